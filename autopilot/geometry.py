@@ -1,0 +1,112 @@
+"""Quaternions, rotations, frame conversions (ENU/FLU <-> NED/FRD) and the local map projection.
+
+Quaternions are [w, x, y, z], body to world. Plain numpy, no MAVLink: the link modules call these
+at the boundary, which is the only place frames change.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (body to world)."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def quat_from_yaw(yaw: float) -> np.ndarray:
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+def yaw_of(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def tilt_of(q: np.ndarray) -> float:
+    """Angle between body z and world z, rad."""
+    w, x, y, z = q
+    return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))
+
+
+# ENU <-> NED swaps x/y and negates z; FLU <-> FRD negates y and z. The quaternion of a body-to-world
+# rotation changes as q_ned_frd = Q_ENU2NED * q_enu_flu * Q_FLU2FRD, with both constants self-inverse.
+_ENU_NED = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])  # 180 deg about (1,1,0)/sqrt2
+_FLU_FRD = np.array([0.0, 1.0, 0.0, 0.0])  # 180 deg about x
+
+
+def enu_to_ned(v) -> np.ndarray:
+    return np.array([v[1], v[0], -v[2]])
+
+
+ned_to_enu = enu_to_ned  # the swap is its own inverse
+
+
+def flu_to_frd(v) -> np.ndarray:
+    return np.array([v[0], -v[1], -v[2]])
+
+
+frd_to_flu = flu_to_frd
+
+
+def quat_enu_flu_to_ned_frd(q) -> np.ndarray:
+    return quat_mul(quat_mul(_ENU_NED, np.asarray(q, dtype=float)), _FLU_FRD)
+
+
+quat_ned_frd_to_enu_flu = quat_enu_flu_to_ned_frd  # same conjugation both ways
+
+
+class LocalProjection:
+    """Azimuthal equidistant projection about home, as PX4's map_projection: lat/lon <-> local ENU."""
+
+    def __init__(self, lat_deg: float, lon_deg: float, alt_m: float):
+        self.lat_deg, self.lon_deg, self.alt_m = lat_deg, lon_deg, alt_m
+        self._lat0 = math.radians(lat_deg)
+        self._lon0 = math.radians(lon_deg)
+        self._sin0, self._cos0 = math.sin(self._lat0), math.cos(self._lat0)
+
+    def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+        lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+        sin_lat, cos_lat = math.sin(lat), math.cos(lat)
+        cos_d_lon = math.cos(lon - self._lon0)
+        arg = max(-1.0, min(1.0, self._sin0 * sin_lat + self._cos0 * cos_lat * cos_d_lon))
+        c = math.acos(arg)
+        k = c / math.sin(c) if abs(c) > 1e-12 else 1.0
+        north = k * (self._cos0 * sin_lat - self._sin0 * cos_lat * cos_d_lon) * EARTH_RADIUS_M
+        east = k * cos_lat * math.sin(lon - self._lon0) * EARTH_RADIUS_M
+        return np.array([east, north, alt_m - self.alt_m])
+
+    def to_global(self, enu) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m AMSL) of a local ENU point."""
+        x_n, y_e = enu[1] / EARTH_RADIUS_M, enu[0] / EARTH_RADIUS_M
+        c = math.hypot(x_n, y_e)
+        if c < 1e-15:
+            return self.lat_deg, self.lon_deg, self.alt_m + enu[2]
+        sin_c, cos_c = math.sin(c), math.cos(c)
+        lat = math.asin(cos_c * self._sin0 + x_n * sin_c * self._cos0 / c)
+        lon = self._lon0 + math.atan2(y_e * sin_c, c * self._cos0 * cos_c - x_n * self._sin0 * sin_c)
+        return math.degrees(lat), math.degrees(lon), self.alt_m + enu[2]
+
+
+# PX4 SITL's default home (Zurich), used by the simulator and by the bundled mission files.
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)

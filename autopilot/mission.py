@@ -1,0 +1,116 @@
+"""The mission as the autopilot stores it: MAVLink mission items, checked once when they arrive.
+
+Items mirror MISSION_ITEM_INT (lat/lon as degrees x 1e7 integers, so that a mission downloads exactly
+as it was uploaded). This module knows the MAVLink numbers but not the wire: the link modules turn
+messages into `MissionItem`s and the navigator turns items into a reference trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+# MAV_CMD
+NAV_WAYPOINT = 16
+NAV_RETURN_TO_LAUNCH = 20
+NAV_LAND = 21
+NAV_TAKEOFF = 22
+DO_CHANGE_SPEED = 178
+
+# MAV_FRAME
+FRAME_GLOBAL = 0
+FRAME_MISSION = 2
+FRAME_GLOBAL_RELATIVE_ALT = 3
+FRAME_GLOBAL_INT = 5
+FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+GLOBAL_FRAMES = (FRAME_GLOBAL, FRAME_GLOBAL_INT)
+RELATIVE_FRAMES = (FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+# MAV_MISSION_RESULT
+ACCEPTED = 0
+ERROR = 1
+UNSUPPORTED_FRAME = 2
+UNSUPPORTED = 3
+NO_SPACE = 4
+INVALID = 5
+INVALID_PARAM1 = 6
+INVALID_PARAM2 = 7
+INVALID_PARAM5_X = 10
+INVALID_PARAM6_Y = 11
+INVALID_PARAM7 = 12
+INVALID_SEQUENCE = 13
+DENIED = 14
+OPERATION_CANCELLED = 15
+
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH)
+SUPPORTED_COMMANDS = NAV_COMMANDS + (DO_CHANGE_SPEED,)
+MAX_ITEMS = 500
+COMMAND_NAMES = {
+    NAV_WAYPOINT: "NAV_WAYPOINT", NAV_RETURN_TO_LAUNCH: "NAV_RETURN_TO_LAUNCH", NAV_LAND: "NAV_LAND",
+    NAV_TAKEOFF: "NAV_TAKEOFF", DO_CHANGE_SPEED: "DO_CHANGE_SPEED",
+}
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    seq: int
+    frame: int
+    command: int
+    param1: float = math.nan
+    param2: float = math.nan
+    param3: float = math.nan
+    param4: float = math.nan
+    x: int = 0  # latitude, degrees * 1e7 (or param5 for frame MISSION)
+    y: int = 0  # longitude, degrees * 1e7 (or param6)
+    z: float = 0.0  # altitude, m (AMSL or relative to home by frame), or param7
+    autocontinue: int = 1
+    current: int = 0
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x * 1e-7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y * 1e-7
+
+
+class MissionError(ValueError):
+    """A mission that cannot be flown: `result` is the MAV_MISSION_RESULT to answer with."""
+
+    def __init__(self, result: int, seq: int, reason: str):
+        super().__init__(f"item {seq}: {reason}")
+        self.result, self.seq, self.reason = result, seq, reason
+
+
+def check_item(item: MissionItem) -> None:
+    """Raise MissionError if this autopilot cannot fly `item`."""
+    if item.command not in SUPPORTED_COMMANDS:
+        raise MissionError(UNSUPPORTED, item.seq, f"command {item.command} is not supported")
+    if item.command == DO_CHANGE_SPEED:
+        if not (math.isfinite(item.param2) and item.param2 > 0):
+            raise MissionError(INVALID_PARAM2, item.seq, "DO_CHANGE_SPEED needs a speed > 0 in param2")
+        return
+    if item.command == NAV_RETURN_TO_LAUNCH:
+        return
+    if item.frame not in GLOBAL_FRAMES + RELATIVE_FRAMES:
+        raise MissionError(UNSUPPORTED_FRAME, item.seq, f"frame {item.frame} is not a global frame")
+    if item.command in (NAV_WAYPOINT, NAV_LAND) or (item.x, item.y) != (0, 0):
+        if not -900_000_000 <= item.x <= 900_000_000:
+            raise MissionError(INVALID_PARAM5_X, item.seq, "latitude out of range")
+        if not -1_800_000_000 <= item.y <= 1_800_000_000:
+            raise MissionError(INVALID_PARAM6_Y, item.seq, "longitude out of range")
+    if not math.isfinite(item.z):
+        raise MissionError(INVALID_PARAM7, item.seq, "altitude is not a number")
+    if item.command == NAV_WAYPOINT and math.isfinite(item.param1) and item.param1 < 0:
+        raise MissionError(INVALID_PARAM1, item.seq, "hold time must be >= 0")
+
+
+def check_mission(items: list[MissionItem]) -> None:
+    """Raise MissionError for the first item that cannot be flown, or for a bad sequence."""
+    if len(items) > MAX_ITEMS:
+        raise MissionError(NO_SPACE, len(items), f"more than {MAX_ITEMS} items")
+    for i, item in enumerate(items):
+        if item.seq != i:
+            raise MissionError(INVALID_SEQUENCE, item.seq, f"expected seq {i}")
+        check_item(item)

@@ -1,0 +1,116 @@
+"""Typed messages that flow between the autopilot's modules and into the log.
+
+Every message is a small frozen dataclass. Conventions (see DESIGN.md):
+- `t` is simulation time in seconds (from HIL_SENSOR.time_usec).
+- Local frame ENU, metres from home, z up; body frame FLU; quaternions [w, x, y, z] body to world.
+- Vectors are tuples of floats so that messages stay immutable and serialise as flat arrays.
+
+The field annotations are the log schema: `autopilot.logging.schema` derives the MCAP JSON schema
+from them, so adding a field here is all it takes to log it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Full rigid-body state: /vehicle/truth (simulator) and /estimator/state (estimator)."""
+
+    t: float
+    position: Vec3  # m, ENU from home
+    velocity: Vec3  # m/s, ENU
+    quaternion: Vec4  # [w, x, y, z], body FLU to world ENU
+    angular_velocity: Vec3  # rad/s, body FLU
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Specific force and angular rate in body FLU."""
+
+    t: float
+    accel_m_s2: Vec3
+    gyro_rad_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class GnssFix:
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # AMSL
+    velocity: Vec3  # m/s, ENU
+    fix_type: int
+
+
+@dataclass(frozen=True, slots=True)
+class Reference:
+    """Navigator setpoint for one instant; the NMPC samples it over its horizon."""
+
+    t: float
+    position: Vec3
+    velocity: Vec3
+    yaw: float  # rad, ENU (0 = east, counter-clockwise positive)
+
+
+@dataclass(frozen=True, slots=True)
+class ControlInput:
+    """Controller output U = [F, tau] and the rotor speeds the mixer derived from it."""
+
+    t: float
+    thrust_n: float
+    torque_nm: Vec3  # body FLU
+    rotor_speed_rad_s: Vec4  # motor order of HIL_ACTUATOR_CONTROLS (PX4 quad X)
+    controller: str
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    """Normalised motor commands in [0, 1] (rotor speed / max rotor speed), PX4 quad X order."""
+
+    t: float
+    motors: Vec4
+    armed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Power:
+    """Paper eq. 8 power (N·rad/s, the paper's definition) and shaft power (W), with their integrals."""
+
+    t: float
+    power_eq8: float
+    shaft_power_w: float
+    energy_eq8: float
+    energy_j: float
+
+
+@dataclass(frozen=True, slots=True)
+class SolverStatus:
+    t: float
+    solve_time_ms: float
+    iterations: int
+    status: str  # "ok" or the failure reason
+    cost: float
+
+
+@dataclass(frozen=True, slots=True)
+class MissionProgress:
+    """/mission/current: the item being flown and the flight phase."""
+
+    t: float
+    seq: int
+    total: int
+    state: str  # idle, takeoff, mission, land, landed
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A notable happening (mission item reached, mode change, failed solve): /events."""
+
+    t: float
+    level: str  # info, warning, error
+    text: str
