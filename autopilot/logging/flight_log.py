@@ -1,0 +1,217 @@
+"""MCAP flight log: every bus topic as a JSON channel, stamped with simulation time.
+
+Layout (DESIGN.md, "MCAP log (contract)"): one channel per topic, message encoding "json", one
+"jsonschema" schema per message dataclass (named after it, e.g. "VehicleState"), log_time =
+publish_time = sim time in ns, a metadata record "quadpilot" right after the header.
+
+Crash safety: MCAP buffers messages in memory until a chunk is written, so a SIGKILL loses the open
+chunk. The chunk is therefore closed and handed to the OS at least once per `flush_period_s` of sim
+time (checked on every write) and of wall time (a background thread, which also covers a stalled
+loop that publishes nothing). Data handed to the OS survives the death of the process; it is not
+fsync'ed, so a power cut may still lose it. `autopilot.logging.reader.read_log` reads such a file.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import threading
+import time
+from typing import Any, Mapping
+
+from mcap.writer import CompressionType, Writer
+
+from autopilot.logging.schema import json_schema, to_json_bytes
+
+METADATA_NAME = "quadpilot"
+LIBRARY = "quadpilot"
+
+# Sim times outside [0, _MAX_T) s cannot be an MCAP uint64 ns timestamp (or are NaN); such a message
+# is logged at the previous message's time rather than raising inside someone's publish().
+_MAX_T = 1.8e10
+
+
+class _Channel:
+    __slots__ = ("id", "cls", "seq")
+
+    def __init__(self, channel_id: int, cls: type) -> None:
+        self.id = channel_id
+        self.cls = cls
+        self.seq = 0
+
+
+class FlightLog:
+    """Writes message dataclasses from `autopilot.msgs` to an MCAP file.
+
+    Thread-safe. Use as a context manager or call `close()`; a log left open is closed at interpreter
+    exit. Writes after `close()` are dropped silently, because a bus keeps calling its subscribers
+    during shutdown and has no unsubscribe.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: Mapping[str, str] | None = None,
+        *,
+        flush_period_s: float = 1.0,
+        chunk_size: int = 4 * 1024 * 1024,
+    ) -> None:
+        """Create (truncate) `path` and write the header and the "quadpilot" metadata record.
+
+        `metadata` values are converted with str(). `chunk_size` (bytes, uncompressed) only bounds
+        a chunk's size; chunks are normally cut by the flush period first.
+        """
+        self.path = os.fspath(path)
+        self._period = float(flush_period_s)
+        self._period_ns = round(self._period * 1e9)
+        self._file = open(self.path, "wb")
+        try:
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=LIBRARY)
+            meta = {str(k): str(v) for k, v in (metadata or {}).items()}
+            self._writer.add_metadata(METADATA_NAME, meta)
+            self._flush_writer()  # header and metadata on disk before the first message
+        except BaseException:
+            self._file.close()
+            raise
+
+        self._lock = threading.Lock()
+        self._closed = False
+        self._channels: dict[str, _Channel] = {}
+        self._schemas: dict[type, int] = {}
+        self._last_t_ns = 0
+        self._dirty = False  # messages in the open chunk
+        # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
+        # flush by a sample. Starting at -1: the first message is flushed at once, so even a log
+        # killed within its first second holds the schema, the channel and a message.
+        self._next_flush_ns = -1
+        self._last_flush_wall = time.monotonic()
+
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="flight-log-flush", daemon=True)
+        self._flusher.start()
+        atexit.register(self.close)
+
+    # --- writing (hot path) ------------------------------------------------------------------
+
+    def write(self, topic: str, msg: Any) -> None:
+        """Log one message dataclass on `topic`, at log_time = publish_time = msg.t (s) in ns.
+
+        The first message of a topic registers its channel (and its type's schema). Raises TypeError
+        if `msg` is not a message dataclass or a topic's type changes.
+        """
+        data = to_json_bytes(msg)
+        t = msg.t
+        with self._lock:
+            if self._closed:
+                return
+            ch = self._channels.get(topic)
+            if ch is None:
+                ch = self._register(topic, type(msg))
+            elif ch.cls is not type(msg):
+                raise TypeError(
+                    f"topic {topic!r} carries {ch.cls.__name__}, got {type(msg).__name__}"
+                )
+            if 0.0 <= t < _MAX_T:
+                self._last_t_ns = t_ns = round(t * 1e9)
+            else:
+                t_ns = self._last_t_ns
+            ch.seq += 1
+            self._writer.add_message(ch.id, t_ns, data, t_ns, ch.seq)
+            self._dirty = True
+            if t_ns >= self._next_flush_ns:
+                self._flush_locked()
+
+    def attach(self, bus: Any) -> None:
+        """Log every topic published on `bus` (an `autopilot.bus.Bus`) from now on."""
+        bus.subscribe_all(self.write)
+
+    def _register(self, topic: str, cls: type) -> _Channel:
+        schema_id = self._schemas.get(cls)
+        if schema_id is None:
+            schema = json.dumps(json_schema(cls), separators=(",", ":")).encode()
+            schema_id = self._writer.register_schema(cls.__name__, "jsonschema", schema)
+            self._schemas[cls] = schema_id
+        ch = _Channel(self._writer.register_channel(topic, "json", schema_id), cls)
+        self._channels[topic] = ch
+        return ch
+
+    # --- other records ------------------------------------------------------------------------
+
+    def add_attachment(
+        self, name: str, data: bytes, media_type: str = "application/octet-stream"
+    ) -> None:
+        """Store a file (mission plan, config, ...) in the log, at the latest message's sim time."""
+        with self._lock:
+            if self._closed:
+                raise ValueError(f"{self.path}: flight log is closed")
+            self._flush_locked()  # keep file order = time order: earlier messages go first
+            self._writer.add_attachment(
+                create_time=time.time_ns(),
+                log_time=self._last_t_ns,
+                name=name,
+                media_type=media_type,
+                data=bytes(data),
+            )
+            self._flush_writer()
+
+    # --- flushing -------------------------------------------------------------------------------
+
+    def flush(self) -> None:
+        """Write the open chunk and hand everything to the OS now."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        if self._dirty:
+            self._flush_writer()
+            self._dirty = False
+        self._next_flush_ns = self._last_t_ns + self._period_ns
+        self._last_flush_wall = time.monotonic()
+
+    def _flush_writer(self) -> None:
+        flush = getattr(self._writer, "flush", None)
+        if flush is not None:  # recent mcap: closes the chunk and flushes the stream
+            flush()
+        else:  # older mcap has no public way to close a chunk
+            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+            self._file.flush()
+
+    def _flush_loop(self) -> None:
+        """Wall-clock flusher: runs once a period has passed without a flush."""
+        while not self._stop.wait(max(0.0, self._last_flush_wall + self._period - time.monotonic())):
+            with self._lock:
+                if self._closed:
+                    return
+                # A write may have flushed while this thread waited for the lock
+                if time.monotonic() >= self._last_flush_wall + self._period:
+                    self._flush_locked()
+
+    # --- closing --------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Write the last chunk, the summary and the footer, and close the file. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+        self._stop.set()
+        if self._flusher is not threading.current_thread():
+            self._flusher.join()
+        atexit.unregister(self.close)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> FlightLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

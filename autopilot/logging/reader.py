@@ -1,0 +1,171 @@
+"""Read a quadpilot MCAP flight log into Python lists and numpy arrays; needs only mcap and numpy.
+
+A log written by `FlightLog` and cut short (SIGKILL, full disk) has no summary or footer and may end
+in a partial chunk. The file is therefore always read front to back with mcap's streaming reader,
+which needs neither: reading stops at the first record that cannot be read, and `Log.truncated`
+says the footer was never reached. Chunk CRCs are checked, so a torn chunk is dropped whole
+rather than yielding garbage. For a complete file this gives the same messages the summary would.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class LogError(Exception):
+    """The file is not a readable MCAP flight log (not merely cut short)."""
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema: dict[str, Any] | None  # decoded JSON Schema for "jsonschema" schemas, else None
+
+
+@dataclass(frozen=True)
+class LogAttachment:
+    name: str
+    media_type: str
+    data: bytes
+    log_time_ns: int
+
+
+@dataclass
+class Log:
+    path: str
+    topics: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # file (= time) order
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    channels: dict[str, ChannelInfo] = field(default_factory=dict)
+    attachments: list[LogAttachment] = field(default_factory=list)
+    library: str = ""
+    truncated: bool = False
+    error: str | None = None  # why reading stopped early, when truncated
+
+    def array(self, topic: str, name: str) -> np.ndarray:
+        """Field `name` of every message on `topic`, stacked: shape (n,) for a scalar field, (n, k)
+        for a k-vector. Numbers are float64 with null as nan; all-bool fields give a bool array and
+        string fields a str array."""
+        msgs = self.topics.get(topic)
+        if msgs is None:
+            raise KeyError(f"{self.path}: no topic {topic!r} (has {', '.join(sorted(self.topics))})")
+        try:
+            values = [m[name] for m in msgs]
+        except KeyError:
+            raise KeyError(f"{self.path}: topic {topic!r} has no field {name!r}") from None
+        if not values:
+            return np.empty(0)
+        if all(isinstance(v, bool) for v in values):
+            return np.array(values, dtype=bool)
+        # Strings first: numpy would silently parse a numeric-looking string as a float
+        if any(isinstance(v, str) for v in values):
+            if all(isinstance(v, str) for v in values):
+                return np.array(values, dtype=str)
+            return np.array(values, dtype=object)
+        try:
+            return np.array(values, dtype=float)  # None -> nan, also inside vectors
+        except (TypeError, ValueError):  # ragged vectors
+            return np.array(values, dtype=object)
+
+
+def read_log(path: str | os.PathLike[str]) -> Log:
+    """Read every message, metadata record and attachment of the MCAP file at `path`.
+
+    Never raises for a file that was cut short (sets `truncated`). Raises LogError for a file that
+    is not MCAP or holds a non-JSON channel; OSError if it cannot be opened.
+    """
+    path = os.fspath(path)
+    log = Log(path=path)
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            if MCAP_MAGIC.startswith(head):  # empty, or killed while writing the magic
+                log.truncated = True
+                log.error = f"file ends after {len(head)} bytes"
+                return log
+            raise LogError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
+        f.seek(0)
+        # A record cannot be longer than the file; the limit stops a torn length field from making
+        # the reader allocate gigabytes.
+        size_limit = max(os.fstat(f.fileno()).st_size, 1)
+        records = StreamReader(f, validate_crcs=True, record_size_limit=size_limit).records
+        _Decoder(log).run(records)
+    return log
+
+
+class _Decoder:
+    def __init__(self, log: Log) -> None:
+        self.log = log
+        self.schemas: dict[int, Schema] = {}
+        self.by_channel: dict[int, list[dict[str, Any]]] = {}
+
+    def run(self, records: Any) -> None:
+        log = self.log
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:  # footer and closing magic read: the file is complete
+                return
+            except Exception as e:  # noqa: BLE001
+                # Whatever a cut or torn record raises (EndOfFile, struct.error, a zstd or CRC error,
+                # bad UTF-8...) depends on where the cut falls; all mean "the readable part ends here".
+                log.truncated = True
+                mod = type(e).__module__
+                kind = type(e).__name__ if mod == "builtins" else f"{mod}.{type(e).__name__}"
+                log.error = f"{kind}: {e}"
+                return
+            if isinstance(record, Message):
+                msgs = self.by_channel.get(record.channel_id)
+                if msgs is None:
+                    raise LogError(f"{log.path}: message on unknown channel {record.channel_id}")
+                try:
+                    msgs.append(json.loads(record.data))
+                except ValueError as e:
+                    raise LogError(f"{log.path}: undecodable JSON message: {e}") from None
+            elif isinstance(record, Schema):
+                self.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                self._channel(record)
+            elif isinstance(record, Metadata):
+                log.metadata.setdefault(record.name, {}).update(record.metadata)
+            elif isinstance(record, Attachment):
+                log.attachments.append(
+                    LogAttachment(record.name, record.media_type, record.data, record.log_time)
+                )
+            elif isinstance(record, Header):
+                log.library = record.library
+
+    def _channel(self, ch: Channel) -> None:
+        log = self.log
+        if ch.message_encoding != "json":
+            raise LogError(
+                f"{log.path}: channel {ch.topic!r} has message encoding {ch.message_encoding!r}; "
+                "only JSON channels can be read"
+            )
+        schema = self.schemas.get(ch.schema_id)
+        decoded = None
+        if schema is not None and schema.encoding == "jsonschema":
+            try:
+                decoded = json.loads(schema.data)
+            except ValueError as e:
+                raise LogError(f"{log.path}: schema {schema.name!r} is not JSON: {e}") from None
+        log.channels[ch.topic] = ChannelInfo(
+            topic=ch.topic,
+            message_encoding=ch.message_encoding,
+            schema_name=schema.name if schema is not None else "",
+            schema_encoding=schema.encoding if schema is not None else "",
+            schema=decoded,
+        )
+        # Several channels may share a topic in MCAP; their messages go to one list.
+        self.by_channel[ch.id] = log.topics.setdefault(ch.topic, [])

@@ -1,0 +1,140 @@
+"""JSON Schemas and JSON serialisation for the message dataclasses of `autopilot.msgs`.
+
+The field annotations of a message are its log schema (DESIGN.md, "MCAP log (contract)"):
+
+    float -> number or null        int -> integer        bool -> boolean        str -> string
+    tuple[float, float, float] -> array of 3 numbers-or-null (Vec3; Vec4 has 4)
+    tuple[float, ...] / list[float] -> array of numbers-or-null, any length
+    X | None -> X's schema, also allowing null
+
+JSON has no NaN or infinity, so `to_json_bytes` writes a non-finite float as `null`; the schemas
+allow `null` wherever a float may appear so that such messages still validate.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import types
+import typing
+from typing import Any
+
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+_FLOAT = {"type": ["number", "null"]}
+_SCALARS: dict[Any, dict[str, Any]] = {
+    float: _FLOAT,
+    int: {"type": "integer"},
+    bool: {"type": "boolean"},
+    str: {"type": "string"},
+}
+
+
+def _type_schema(tp: Any, where: str) -> dict[str, Any]:
+    if tp in _SCALARS:  # checked before origins: bool is an int subclass but has its own entry
+        # deep copy: a shallow one would share _FLOAT's "type" list with every schema returned
+        return copy.deepcopy(_SCALARS[tp])
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return {"type": "array", "items": _type_schema(args[0], where)}
+        if not args:
+            raise TypeError(f"{where}: bare tuple annotation; use tuple[float, ...] or a fixed tuple")
+        items = [_type_schema(a, where) for a in args]
+        schema: dict[str, Any] = {"type": "array"}
+        if all(i == items[0] for i in items):
+            schema["items"] = items[0]
+        else:
+            schema["prefixItems"] = items
+            schema["items"] = False
+        schema["minItems"] = schema["maxItems"] = len(args)
+        return schema
+    if origin is list:
+        return {"type": "array", "items": _type_schema(args[0], where)}
+    if origin in (typing.Union, types.UnionType):
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1 and len(args) == 2:
+            inner = _type_schema(rest[0], where)
+            kinds = inner["type"] if isinstance(inner["type"], list) else [inner["type"]]
+            if "null" not in kinds:
+                inner["type"] = [*kinds, "null"]
+            return inner
+    raise TypeError(
+        f"{where}: annotation {tp!r} has no log schema (use float, int, bool, str, "
+        "tuples/lists of those, or X | None)"
+    )
+
+
+def json_schema(cls: type) -> dict[str, Any]:
+    """JSON Schema (draft 2020-12) of a message dataclass, derived from its field annotations.
+
+    Returns a new dict on every call. Raises TypeError for a non-dataclass or an unsupported field.
+    """
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+        raise TypeError(f"{cls!r} is not a dataclass type")
+    hints = typing.get_type_hints(cls)
+    names = _field_names(cls)
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": cls.__name__,
+        "type": "object",
+        "properties": {n: _type_schema(hints[n], f"{cls.__name__}.{n}") for n in names},
+        "required": list(names),
+        "additionalProperties": False,
+    }
+
+
+# --- serialisation (hot path) ----------------------------------------------------------------
+
+
+def _default(obj: Any) -> Any:
+    """json fallback for numpy arrays and scalars that slipped into a message (not hot path)."""
+    tolist = getattr(obj, "tolist", None)
+    if tolist is not None:
+        return tolist()
+    raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
+
+
+_encode = json.JSONEncoder(
+    separators=(",", ":"), allow_nan=False, check_circular=False, default=_default
+).encode
+
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    names = _FIELDS.get(cls)
+    if names is None:
+        if not dataclasses.is_dataclass(cls):
+            raise TypeError(f"{cls.__name__} is not a message dataclass")
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
+
+
+def _finite(obj: Any) -> Any:
+    """Copy of a decoded-to-Python value with every non-finite float replaced by None."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    tolist = getattr(obj, "tolist", None)  # numpy array / scalar
+    if tolist is not None:
+        return _finite(tolist())
+    return obj
+
+
+def to_json_bytes(msg: Any) -> bytes:
+    """Compact JSON of a message dataclass instance; NaN and +-inf become null."""
+    cls = type(msg)
+    names = _FIELDS.get(cls) or _field_names(cls)
+    d = {n: getattr(msg, n) for n in names}
+    try:
+        s = _encode(d)
+    except ValueError:  # a non-finite float somewhere: the rare path
+        s = _encode(_finite(d))
+    return s.encode()

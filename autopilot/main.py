@@ -1,0 +1,221 @@
+"""`quadpilot autopilot`: wiring and the main loop, nothing else.
+
+One thread, driven by the simulator: every HIL_SENSOR is one step of sensors -> estimator ->
+commander -> (every control period) navigator reference -> NMPC -> mixer -> HIL_ACTUATOR_CONTROLS,
+each stage publishing its typed message on the bus, which the MCAP logger records. The GCS link is
+served between steps, on wall-clock time.
+
+`hold_on_ground` makes lockstep runs repeatable when a ground station drives them: while the vehicle
+sits on the ground with nothing to fly, the autopilot stops answering the simulator (so simulated
+time stands still) until a takeoff or mission starts. How long the GCS took to upload and arm then
+cannot change the flight.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import select
+import signal
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot import airframe as af
+from autopilot.bus import Bus
+from autopilot.commander import Commander
+from autopilot.control import codegen, ocp
+from autopilot.control.nmpc import NmpcController
+from autopilot.control.solver import NmpcSolver
+from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging.flight_log import FlightLog
+from autopilot.mavlink import hil_bridge
+from autopilot.mavlink.gcs import GcsLink
+from autopilot.mavlink.link import Address, UdpLink
+from autopilot.mixer import Mixer
+from autopilot.msgs import (ActuatorCommand, ControlInput, Event, MissionProgress, Power, SolverStatus,
+                            VehicleState)
+
+CONTROLLERS = {"nmpc": "plain", "nmpc-aero": "aero"}
+ESTIMATORS = ("truth",)
+HOLD_AFTER_S = 0.5  # sim time the vehicle settles on the ground before a hold may begin
+IDLE_MOTOR_COMMAND = 0.1  # armed on the ground: props spin slowly, as PX4's idle
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    sim_bind: Address = ("127.0.0.1", 4560)
+    gcs_bind: Address = ("127.0.0.1", 18570)
+    gcs_targets: tuple[Address, ...] = (("127.0.0.1", 14550), ("127.0.0.1", 14540))
+    controller: str = "nmpc-aero"
+    estimator: str = "truth"
+    control_rate_hz: float = 50.0  # 20 ms budget: the qrqp RTI takes ~5 ms mean, ~15 ms worst here
+    log_path: str | None = None
+    hold_on_ground: bool = False
+    home: tuple[float, float, float] = DEFAULT_HOME
+    metadata: dict = field(default_factory=dict)
+
+
+class Autopilot:
+    def __init__(self, config: AutopilotConfig, log=print):
+        if config.controller not in CONTROLLERS:
+            raise ValueError(f"unknown controller {config.controller!r}; choose from {sorted(CONTROLLERS)}")
+        if config.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {config.estimator!r}; choose from {ESTIMATORS}")
+        self.config = config
+        self.log = log
+        self.airframe = af.QUADX_1KG
+        self.bus = Bus()
+        self.projection = LocalProjection(*config.home)
+        self.ocp_config = ocp.OcpConfig(variant=CONTROLLERS[config.controller], airframe=self.airframe)
+        library = codegen.build_library(self.ocp_config, log=log)
+        self.controller = NmpcController(NmpcSolver(self.ocp_config, library), config.controller)
+        self.mixer = Mixer(self.airframe)
+        self.commander = Commander(self.projection)
+        self.flight_log = None
+        if config.log_path:
+            meta = {"controller": config.controller, "estimator": config.estimator,
+                    "control_rate_hz": str(config.control_rate_hz), "solver_cache_key": library.key,
+                    "ocp": json.dumps(self.ocp_config.describe(), default=str)}
+            meta.update({k: str(v) for k, v in config.metadata.items()})
+            self.flight_log = FlightLog(config.log_path, meta)
+            self.flight_log.attach(self.bus)
+        self.sim = UdpLink(config.sim_bind)
+        self.gcs_link = UdpLink(config.gcs_bind)
+        self.gcs = GcsLink(self.gcs_link, list(config.gcs_targets), self.commander, self.projection,
+                           on_mission=self._on_mission, log=log)
+        self._stop = False
+        self._truth: VehicleState | None = None
+        self._last_sensor_us = -1
+        self._last_reply = None
+        self._pending = None
+        self._next_control_t = 0.0
+        self._motors = np.zeros(4)
+        self._energy_eq8 = 0.0
+        self._energy_j = 0.0
+        self._was_flying = False
+        self._reached_logged = 0
+
+    def stop(self, *_):
+        self._stop = True
+
+    # -- events ---------------------------------------------------------------------------------
+    def _on_mission(self, items) -> None:
+        self.commander.set_mission(items)
+        self._event("info", f"Mission accepted: {len(items)} items")
+        if self.flight_log is not None:
+            self.flight_log.add_attachment(
+                f"mission-{len(items)}-items.json",
+                json.dumps([dataclasses.asdict(it) for it in items]).encode(), "application/json")
+
+    def _event(self, level: str, text: str) -> None:
+        t = self._last_sensor_us * 1e-6 if self._last_sensor_us >= 0 else 0.0
+        self.bus.publish("/events", Event(t, level, text))
+        self.gcs.statustext(level, text)
+
+    # -- the step -------------------------------------------------------------------------------
+    def _holding(self) -> bool:
+        c = self.commander
+        return (self.config.hold_on_ground and not c.flying
+                and self._last_sensor_us * 1e-6 >= HOLD_AFTER_S)
+
+    def _on_sim_message(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HIL_STATE_QUATERNION":
+            self._truth = hil_bridge.truth_from_hil_state(msg, self.projection)
+        elif kind == "HIL_SENSOR":
+            if msg.time_usec == self._last_sensor_us and self._last_reply is not None:
+                self.sim.send(self._last_reply, self._sim_addr)  # our answer was lost: say it again
+            elif msg.time_usec > self._last_sensor_us:
+                self._pending = msg
+
+    def _step(self, sensor) -> None:
+        t = sensor.time_usec * 1e-6
+        bus, c = self.bus, self.commander
+        bus.publish("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
+        truth = self._truth
+        if truth is not None:
+            bus.publish("/vehicle/truth", truth)
+            bus.publish("/estimator/state", truth)  # --estimator truth
+            c.update(t, truth)
+        for notice in c.drain_notices():
+            self._event(notice.level, notice.text)
+        while self._reached_logged < len(c.reached):
+            self._event("info", f"Mission item {c.reached[self._reached_logged]} reached")
+            self._reached_logged += 1
+        self._reached_logged = min(self._reached_logged, len(c.reached))
+
+        if t + 1e-9 >= self._next_control_t and truth is not None:
+            period = 1.0 / self.config.control_rate_hz
+            self._next_control_t = t + period
+            self._control(t, truth, period)
+        self._last_sensor_us = sensor.time_usec
+        cmd = ActuatorCommand(t, tuple(float(u) for u in self._motors), c.armed)
+        self._last_reply = hil_bridge.actuator_message(cmd, sensor.time_usec)
+        self.sim.send(self._last_reply, self._sim_addr)
+
+    def _control(self, t: float, state: VehicleState, period: float) -> None:
+        bus, c = self.bus, self.commander
+        if c.flying and c.plan is not None:
+            if not self._was_flying:
+                self.controller.reset()
+            x = np.concatenate([state.position, state.velocity, state.quaternion, state.angular_velocity])
+            u, sol = self.controller.update(t, x, c.plan)
+            bus.publish("/reference", c.plan.reference(t))
+            bus.publish("/nmpc/status", SolverStatus(t, sol.solve_time_ms, sol.iterations, sol.status, sol.cost))
+            if sol.status != "ok":
+                self._event("warning", f"NMPC {sol.status} at t={t:.2f}s: holding last input")
+            mix = self.mixer.mix(u)
+            speeds, self._motors = mix.rotor_speed_rad_s, mix.motor_commands
+        else:
+            idle = IDLE_MOTOR_COMMAND if c.armed else 0.0
+            self._motors = np.full(4, idle)
+            speeds = self._motors * self.airframe.rotor_speed_max_rad_s
+            u = self.mixer.inputs_from_speeds(speeds)
+        self._was_flying = c.flying
+        bus.publish("/control/input", ControlInput(
+            t, float(u[0]), (float(u[1]), float(u[2]), float(u[3])), tuple(float(w) for w in speeds),
+            self.controller.name))
+        bus.publish("/actuator/command", ActuatorCommand(t, tuple(float(m) for m in self._motors), c.armed))
+        p_eq8, p_w = self.mixer.power(speeds)
+        self._energy_eq8 += p_eq8 * period
+        self._energy_j += p_w * period
+        bus.publish("/power", Power(t, p_eq8, p_w, self._energy_eq8, self._energy_j))
+        bus.publish("/mission/current", MissionProgress(t, c.mission_seq(), len(c.mission), c.phase()))
+
+    # -- the loop -------------------------------------------------------------------------------
+    def run(self) -> int:
+        cfg = self.config
+        self.log(f"autopilot: {cfg.controller}, estimator {cfg.estimator}, control {cfg.control_rate_hz:g} Hz; "
+                 f"simulator port {self.sim.address[1]}, GCS port {self.gcs_link.address[1]} -> "
+                 + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets))
+        self._sim_addr = None
+        try:
+            while not self._stop:
+                ready, _, _ = select.select([self.sim, self.gcs_link], [], [], 0.02)
+                if self.sim in ready:
+                    for msg, addr in self.sim.receive():
+                        self._sim_addr = addr
+                        self._on_sim_message(msg)
+                if self.gcs_link in ready:
+                    self.gcs.poll()
+                else:
+                    self.gcs.missions.poll()
+                if self._pending is not None and not self._holding():
+                    sensor, self._pending = self._pending, None
+                    self._step(sensor)
+                self.gcs.update(max(self._last_sensor_us, 0) * 1e-6, self._truth, self._energy_j)
+        finally:
+            if self.flight_log is not None:
+                self.flight_log.close()
+            self.sim.close()
+            self.gcs_link.close()
+            self.log("autopilot: stopped" + (f", log {cfg.log_path}" if cfg.log_path else ""))
+        return 0
+
+
+def main(config: AutopilotConfig) -> int:
+    pilot = Autopilot(config)
+    signal.signal(signal.SIGTERM, pilot.stop)
+    signal.signal(signal.SIGINT, pilot.stop)
+    return pilot.run()

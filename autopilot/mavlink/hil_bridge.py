@@ -1,0 +1,45 @@
+"""The autopilot's end of the simulator link: HIL messages <-> typed messages, NED/FRD <-> ENU/FLU.
+
+The only place on the autopilot side where simulator frames are converted (DESIGN.md conventions).
+"""
+
+from __future__ import annotations
+
+from autopilot.geometry import LocalProjection, frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu
+from autopilot.mavlink.link import mavlink
+from autopilot.msgs import ActuatorCommand, GnssFix, ImuSample, VehicleState
+
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+def _tuple(v) -> tuple:
+    return tuple(float(a) for a in v)
+
+
+def truth_from_hil_state(msg, projection: LocalProjection) -> VehicleState:
+    """HIL_STATE_QUATERNION (NED/FRD, degE7, mm, cm/s) -> VehicleState (ENU/FLU, m, m/s)."""
+    position = projection.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+    velocity = ned_to_enu((msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2))
+    q = quat_ned_frd_to_enu_flu(msg.attitude_quaternion)
+    if q[0] < 0:
+        q = -q
+    rates = frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+    return VehicleState(msg.time_usec * 1e-6, _tuple(position), _tuple(velocity), _tuple(q), _tuple(rates))
+
+
+def imu_from_hil_sensor(msg) -> ImuSample:
+    return ImuSample(msg.time_usec * 1e-6, _tuple(frd_to_flu((msg.xacc, msg.yacc, msg.zacc))),
+                     _tuple(frd_to_flu((msg.xgyro, msg.ygyro, msg.zgyro))))
+
+
+def gnss_from_hil_gps(msg) -> GnssFix:
+    velocity = ned_to_enu((msg.vn * 1e-2, msg.ve * 1e-2, msg.vd * 1e-2))
+    return GnssFix(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                   _tuple(velocity), msg.fix_type)
+
+
+def actuator_message(cmd: ActuatorCommand, time_usec: int):
+    controls = [float(u) for u in cmd.motors] + [0.0] * 12
+    mode = MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
+    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)
+

@@ -1,0 +1,256 @@
+"""Mission -> time-parameterised reference trajectory (pure math: no I/O, no MAVLink).
+
+When a mission starts, `Plan.from_mission` turns the stored `MissionItem`s into a chain of straight
+segments flown at constant velocity (a piecewise-linear reference, as García & Rosero, JAMRIS 2022),
+each with a constant yaw. The NMPC then samples the plan over its horizon with `Plan.sample`, which is
+vectorised (one `np.searchsorted` per call) because it runs every control tick.
+
+Frames and units (DESIGN.md): ENU metres from home, z up; yaw in rad ENU (0 = east, CCW positive);
+time in seconds of simulation time.
+
+Rules:
+- GLOBAL / GLOBAL_INT items carry AMSL altitude (home_alt_amsl is subtracted); GLOBAL_RELATIVE_ALT(_INT)
+  items carry altitude relative to home. Horizontal position from `LocalProjection.to_enu`.
+  A nav item whose lat/lon are both 0 (or NaN) means "here" (keep the current horizontal position).
+- NAV_TAKEOFF climbs vertically at climb speed to its altitude (config.takeoff_altitude_m if z <= 0
+  or NaN), then, if lat/lon are given, flies there at the current speed. If the first nav item is
+  not a takeoff and the start is on the ground (z < 0.5 m), an implicit vertical takeoff to that
+  item's altitude is inserted, tagged with that item's seq.
+- NAV_WAYPOINT: straight segment at the current speed; param1 > 0 adds a zero-velocity hold of that
+  many seconds; param4 (deg, 0 = north, clockwise) sets the yaw from the start of the segment.
+- DO_CHANGE_SPEED: param2 > 0 sets the horizontal speed of subsequent segments; no time of its own.
+- NAV_LAND: fly to its lat/lon at the current altitude (if given and > 5 cm away), then descend at
+  land speed to z = -land_sink_m. NAV_RETURN_TO_LAUNCH: fly above home at the current altitude at
+  config.cruise_speed_m_s, then descend the same way. Every segment of both is phase "land", and
+  the plan ends there: items after the first land/RTL are not flown.
+- Without a land item the plan ends holding at the last point reached.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot import mission as m
+from autopilot.msgs import Reference, Vec3
+
+GROUND_Z_M = 0.5  # below this the start counts as "on the ground" (implicit takeoff)
+LAND_HORIZONTAL_TOLERANCE_M = 0.05
+
+
+@dataclass(frozen=True)
+class NavigatorConfig:
+    takeoff_altitude_m: float = 2.0  # used when NAV_TAKEOFF has z <= 0 / NaN, or for an implicit takeoff
+    climb_speed_m_s: float = 1.0
+    land_speed_m_s: float = 0.5
+    cruise_speed_m_s: float = 1.0  # until a DO_CHANGE_SPEED says otherwise
+    land_sink_m: float = 0.3  # the landing reference goes this far below ground so the vehicle settles
+
+
+@dataclass(frozen=True, slots=True)
+class Segment:
+    """Constant-velocity straight piece of the reference, from p0 at t0 to p1 at t1 (ENU, s)."""
+
+    t0: float
+    t1: float
+    p0: Vec3
+    p1: Vec3
+    yaw: float  # rad ENU, constant over the segment
+    seq: int  # the mission item this segment flies toward
+    phase: str  # "takeoff" | "mission" | "land"
+
+    @property
+    def duration(self) -> float:
+        return self.t1 - self.t0
+
+    @property
+    def velocity(self) -> Vec3:
+        dt = self.t1 - self.t0
+        if dt <= 0.0:
+            return (0.0, 0.0, 0.0)
+        return tuple((b - a) / dt for a, b in zip(self.p0, self.p1))  # type: ignore[return-value]
+
+
+def mavlink_yaw_to_enu(yaw_deg: float) -> float:
+    """MAVLink yaw (deg, 0 = north, clockwise) -> ENU yaw (rad, 0 = east, CCW), wrapped to [-pi, pi)."""
+    yaw = math.pi / 2 - math.radians(yaw_deg)
+    return (yaw + math.pi) % (2 * math.pi) - math.pi
+
+
+def _finite(v) -> bool:
+    return v is not None and math.isfinite(v)
+
+
+class _Builder:
+    """Accumulates segments while walking the mission."""
+
+    def __init__(self, position, yaw: float, t: float):
+        self.p = np.asarray(position, dtype=float).reshape(3).copy()
+        self.yaw = float(yaw)
+        self.t = float(t)
+        self.segments: list[Segment] = []
+
+    def go(self, target, speed: float, seq: int, phase: str) -> None:
+        target = np.asarray(target, dtype=float)
+        length = float(np.linalg.norm(target - self.p))
+        dt = length / speed if length > 0.0 else 0.0
+        self._add(target, dt, seq, phase)
+
+    def hold(self, seconds: float, seq: int, phase: str) -> None:
+        if seconds > 0.0:
+            self._add(self.p, seconds, seq, phase)
+
+    def _add(self, target, dt: float, seq: int, phase: str) -> None:
+        t1 = self.t + dt
+        self.segments.append(Segment(self.t, t1, tuple(float(v) for v in self.p),
+                                     tuple(float(v) for v in target), self.yaw, seq, phase))
+        self.p = np.array(target, dtype=float)
+        self.t = t1
+
+
+class Plan:
+    """The whole flight as a time-parameterised reference, built once when a mission starts."""
+
+    def __init__(self, segments, item_times: dict[int, float], start_time: float, start_position,
+                 start_yaw: float):
+        self.start_time = float(start_time)
+        start_position = tuple(float(v) for v in np.asarray(start_position, dtype=float).reshape(3))
+        if not segments:  # nothing to fly: hold at the start
+            segments = [Segment(self.start_time, self.start_time, start_position, start_position,
+                                float(start_yaw), -1, "mission")]
+        self.segments: tuple[Segment, ...] = tuple(segments)
+        self.item_times: dict[int, float] = dict(item_times)
+        self.end_time: float = self.segments[-1].t1
+        self.final_position: Vec3 = self.segments[-1].p1
+        self.final_yaw: float = self.segments[-1].yaw
+        # Flat arrays for the hot path.
+        self._t0 = np.array([s.t0 for s in self.segments])
+        self._p0 = np.array([s.p0 for s in self.segments])
+        self._v = np.array([s.velocity for s in self.segments])
+        self._yaw = np.array([s.yaw for s in self.segments])
+
+    # ---- building -------------------------------------------------------------------------------
+
+    @staticmethod
+    def from_mission(items, projection, home_alt_amsl: float, start_position, start_yaw: float,
+                     start_time: float, config: NavigatorConfig = NavigatorConfig()) -> "Plan":
+        items = list(items)
+        b = _Builder(start_position, start_yaw, start_time)
+        speed = config.cruise_speed_m_s
+        item_times: dict[int, float] = {}
+
+        def horizontal(item):
+            """ENU (east, north) of the item, or None for "here" (lat/lon both 0, or NaN)."""
+            lat, lon = item.lat_deg, item.lon_deg
+            if not (_finite(lat) and _finite(lon)) or (item.x == 0 and item.y == 0):
+                return None
+            return projection.to_enu(lat, lon, home_alt_amsl)[:2]
+
+        def altitude(item):
+            """Altitude relative to home, m (NaN if not given)."""
+            if not _finite(item.z):
+                return math.nan
+            if item.frame in m.GLOBAL_FRAMES:
+                return float(item.z) - home_alt_amsl
+            if item.frame in m.RELATIVE_FRAMES:
+                return float(item.z)
+            raise m.MissionError(m.UNSUPPORTED_FRAME, item.seq, f"frame {item.frame} is not a global frame")
+
+        def takeoff_altitude(alt):
+            return alt if _finite(alt) and alt > 0.0 else config.takeoff_altitude_m
+
+        def set_yaw(item):
+            if _finite(item.param4):
+                b.yaw = mavlink_yaw_to_enu(item.param4)
+
+        def land_here(seq):
+            b.go((b.p[0], b.p[1], -config.land_sink_m), config.land_speed_m_s, seq, "land")
+
+        first_nav = next((it for it in items if it.command in m.NAV_COMMANDS), None)
+        if (first_nav is not None and first_nav.command != m.NAV_TAKEOFF and b.p[2] < GROUND_Z_M):
+            alt = altitude(first_nav) if first_nav.command == m.NAV_WAYPOINT else math.nan
+            alt = max(takeoff_altitude(alt), b.p[2])
+            b.go((b.p[0], b.p[1], alt), config.climb_speed_m_s, first_nav.seq, "takeoff")
+
+        for item in items:
+            cmd, seq = item.command, item.seq
+            if cmd == m.DO_CHANGE_SPEED:
+                if _finite(item.param2) and item.param2 > 0.0:
+                    speed = float(item.param2)
+            elif cmd == m.NAV_TAKEOFF:
+                alt = max(takeoff_altitude(altitude(item)), b.p[2])
+                set_yaw(item)
+                b.go((b.p[0], b.p[1], alt), config.climb_speed_m_s, seq, "takeoff")
+                xy = horizontal(item)
+                if xy is not None:
+                    b.go((xy[0], xy[1], alt), speed, seq, "takeoff")
+            elif cmd == m.NAV_WAYPOINT:
+                xy = horizontal(item)
+                alt = altitude(item)
+                target = (b.p[0] if xy is None else xy[0], b.p[1] if xy is None else xy[1],
+                          alt if _finite(alt) else b.p[2])
+                set_yaw(item)
+                b.go(target, speed, seq, "mission")
+                if _finite(item.param1):
+                    b.hold(float(item.param1), seq, "mission")
+            elif cmd == m.NAV_LAND:
+                xy = horizontal(item)
+                set_yaw(item)
+                if xy is not None and math.hypot(xy[0] - b.p[0], xy[1] - b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
+                    b.go((xy[0], xy[1], b.p[2]), speed, seq, "land")
+                land_here(seq)
+            elif cmd == m.NAV_RETURN_TO_LAUNCH:
+                if math.hypot(b.p[0], b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
+                    b.go((0.0, 0.0, b.p[2]), config.cruise_speed_m_s, seq, "land")
+                land_here(seq)
+            else:
+                raise m.MissionError(m.UNSUPPORTED, seq, f"command {cmd} is not supported")
+            item_times[seq] = b.t
+            if cmd in (m.NAV_LAND, m.NAV_RETURN_TO_LAUNCH):
+                break  # the flight ends on the ground
+        return Plan(b.segments, item_times, start_time, start_position, start_yaw)
+
+    # ---- sampling (hot path) --------------------------------------------------------------------
+
+    def sample(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (n, 3), velocities (n, 3) and yaw (n,) at `times` (s), ENU.
+
+        Right-continuous at corners (a time on a boundary gets the next segment's velocity). Before
+        the start the reference is the start point, after the end the final point, both with zero
+        velocity."""
+        t = np.asarray(times, dtype=float)
+        tc = np.minimum(np.maximum(t, self.start_time), self.end_time)
+        i = np.searchsorted(self._t0, tc, side="right") - 1
+        dt = tc - self._t0[i]
+        vel = self._v[i]
+        pos = self._p0[i] + vel * dt[:, None]
+        moving = (t >= self.start_time) & (t < self.end_time)
+        vel = vel * moving[:, None]
+        return pos, vel, self._yaw[i]
+
+    def reference(self, t: float) -> Reference:
+        pos, vel, yaw = self.sample(np.array([float(t)]))
+        p, v = pos[0], vel[0]
+        return Reference(float(t), (float(p[0]), float(p[1]), float(p[2])),
+                         (float(v[0]), float(v[1]), float(v[2])), float(yaw[0]))
+
+    # ---- progress -------------------------------------------------------------------------------
+
+    def _segment_at(self, t: float) -> Segment:
+        tc = min(max(float(t), self.start_time), self.end_time)
+        i = int(np.searchsorted(self._t0, tc, side="right")) - 1
+        return self.segments[i]
+
+    def phase(self, t: float) -> str:
+        """"takeoff" | "mission" | "land" of the segment flown at t (clamped to the plan's span)."""
+        return self._segment_at(t).phase
+
+    def current_seq(self, t: float) -> int:
+        """Seq of the mission item being flown toward at t (the next one from its arrival time on)."""
+        return self._segment_at(t).seq
+
+    def __repr__(self) -> str:
+        return (f"Plan({len(self.segments)} segments, t {self.start_time:.3f}..{self.end_time:.3f} s, "
+                f"items {sorted(self.item_times)})")

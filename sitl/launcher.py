@@ -1,0 +1,143 @@
+"""`quadpilot fly` and `quadpilot sitl`: start the simulator and the autopilot as child processes.
+
+Ports follow PX4 SITL with an instance offset i, picked so that several flights can run side by side:
+the autopilot listens for the simulator on 4560+i and for ground stations on 18570+i, and sends
+telemetry to 14550+i (QGC) and 14540+i (MAVSDK/API). `fly` itself is the ground station on 14540+i.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from autopilot.control import codegen, ocp
+from autopilot.main import CONTROLLERS
+from sitl import summary
+from sitl.mission_file import MissionFileError, load_mission
+
+SIM_PORT, GCS_BIND_PORT, QGC_PORT, API_PORT = 4560, 18570, 14550, 14540
+MAX_INSTANCES = 64
+
+
+class FlyError(RuntimeError):
+    pass
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+            return True
+        except OSError:
+            return False
+
+
+def pick_instance(start: int = 0) -> int:
+    for i in range(start, start + MAX_INSTANCES):
+        if all(_port_free(base + i) for base in (SIM_PORT, GCS_BIND_PORT, QGC_PORT, API_PORT)):
+            return i
+    raise FlyError("no free instance: ports 4560+i, 18570+i, 14540+i, 14550+i are all taken")
+
+
+@dataclass
+class Children:
+    procs: list[subprocess.Popen]
+
+    def alive(self) -> bool:
+        return all(p.poll() is None for p in self.procs)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        for p in self.procs:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
+                   hold_on_ground: bool, gcs_targets: list[int], metadata: dict[str, str]) -> Children:
+    py = [sys.executable, "-m", "sitl.cli"]
+    pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
+                  "--estimator", "truth", "--gcs-targets", ",".join(f"127.0.0.1:{p}" for p in gcs_targets)]
+    if log_path:
+        pilot += ["--log", log_path]
+    if hold_on_ground:
+        pilot.append("--hold-on-ground")
+    for key, value in metadata.items():
+        pilot += ["--meta", f"{key}={value}"]
+    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return Children([subprocess.Popen(pilot, env=env), subprocess.Popen(sim, env=env)])
+
+
+def default_log_path(mission_path: Path, controller: str) -> str:
+    Path("logs").mkdir(exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return str(Path("logs") / f"{stamp}-{mission_path.stem}-{controller}.mcap")
+
+
+def build_solver(controller: str) -> None:
+    codegen.build_library(ocp.OcpConfig(variant=CONTROLLERS[controller]))
+
+
+def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
+        timeout_s: float) -> int:
+    from sitl import gcs  # pymavlink's mavutil is slow to import; only the ground station needs it
+
+    try:
+        mission = load_mission(mission_path)
+    except MissionFileError as exc:
+        print(f"quadpilot fly: {exc}", file=sys.stderr)
+        return 2
+    log_path = log_path or default_log_path(Path(mission_path), controller)
+    build_solver(controller)
+    instance = pick_instance()
+    children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
+                              gcs_targets=[API_PORT + instance],
+                              metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed})
+    wall_start = time.monotonic()
+    try:
+        station = gcs.GroundStation(f"udpin:127.0.0.1:{API_PORT + instance}", alive=children.alive)
+        station.fly_mission(mission.items, timeout_s=timeout_s)
+    except gcs.GcsError as exc:
+        print(f"quadpilot fly: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("quadpilot fly: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        children.stop()
+    wall = time.monotonic() - wall_start
+    figures = summary.summarize(log_path)
+    print(summary.format_summary(figures))
+    print(f"wall time        {wall:8.1f} s")
+    return 0
+
+
+def sitl(speed: str, seed: int, log_path: str | None, controller: str) -> int:
+    build_solver(controller)
+    instance = pick_instance()
+    children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
+                              gcs_targets=[QGC_PORT + instance, API_PORT + instance],
+                              metadata={"seed": str(seed), "speed": speed})
+    print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{QGC_PORT + instance}, "
+          f"MAVSDK udpin://0.0.0.0:{API_PORT + instance}; Ctrl-C stops", flush=True)
+    try:
+        while children.alive():
+            time.sleep(0.2)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        children.stop()

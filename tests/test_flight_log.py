@@ -1,0 +1,468 @@
+"""MCAP flight log: round trip through a Bus, schemas, NaN, metadata, and logs cut short by a crash."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import select
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import typing
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from autopilot import msgs
+from autopilot.bus import Bus
+from autopilot.logging.flight_log import FlightLog
+from autopilot.logging.reader import LogError, read_log
+
+REPO = Path(__file__).resolve().parents[1]
+
+MESSAGE_TYPES = [
+    obj
+    for obj in vars(msgs).values()
+    if isinstance(obj, type) and dataclasses.is_dataclass(obj) and obj.__module__ == msgs.__name__
+]
+# Contract topics where DESIGN.md names one; every other message type gets a test topic.
+TOPICS = {
+    msgs.Reference: "/reference",
+    msgs.ControlInput: "/control/input",
+    msgs.Power: "/power",
+    msgs.SolverStatus: "/nmpc/status",
+    msgs.MissionProgress: "/mission/current",
+    msgs.Event: "/events",
+}
+
+
+def topics_of(cls: type) -> list[str]:
+    if cls is msgs.VehicleState:  # two topics, one schema
+        return ["/vehicle/truth", "/estimator/state"]
+    return [TOPICS.get(cls, f"/test/{cls.__name__}")]
+
+
+def sample_value(tp: typing.Any, i: int) -> typing.Any:
+    """A value of annotation `tp` that varies with i and needs full float precision to round-trip."""
+    if tp is float:
+        return i / 3 - 1e-7 * i * i
+    if tp is bool:
+        return i % 2 == 0
+    if tp is int:
+        return i * 7 - 3
+    if tp is str:
+        return f"s{i} ü"  # non-ASCII survives
+    if typing.get_origin(tp) is tuple:
+        return tuple(sample_value(a, i + k) for k, a in enumerate(typing.get_args(tp)))
+    raise TypeError(f"no sample for {tp!r}")
+
+
+def sample(cls: type, i: int, t: float) -> typing.Any:
+    hints = typing.get_type_hints(cls)
+    values = {f.name: sample_value(hints[f.name], i) for f in dataclasses.fields(cls)}
+    values["t"] = t
+    return cls(**values)
+
+
+def as_json_values(msg: typing.Any) -> dict[str, typing.Any]:
+    """What a message should decode to: tuples as lists, non-finite floats as None."""
+
+    def conv(v: typing.Any) -> typing.Any:
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        return v
+
+    return {f.name: conv(getattr(msg, f.name)) for f in dataclasses.fields(msg)}
+
+
+def write_flight(path: Path, seconds: float, metadata: dict[str, str] | None = None) -> dict[str, list]:
+    """Every message type on its topics at 100 Hz of sim time; returns what was published."""
+    bus = Bus()
+    published: dict[str, list] = {}
+    with FlightLog(path, metadata or {"vehicle": "x500"}) as log:
+        log.attach(bus)
+        for k in range(round(seconds * 100)):
+            for j, cls in enumerate(MESSAGE_TYPES):
+                for topic in topics_of(cls):
+                    msg = sample(cls, k + j, k * 0.01)
+                    bus.publish(topic, msg)
+                    published.setdefault(topic, []).append(msg)
+    return published
+
+
+# --- a validator for the subset of JSON Schema that autopilot.logging.schema emits ------------------
+
+_KEYWORDS = {"$schema", "title", "type", "properties", "required", "additionalProperties", "items",
+             "prefixItems", "minItems", "maxItems"}
+
+
+def _is_type(v: typing.Any, kind: str) -> bool:
+    if kind == "null":
+        return v is None
+    if kind == "boolean":
+        return isinstance(v, bool)
+    if isinstance(v, bool):  # bool is an int subclass but never a JSON number
+        return False
+    if kind == "integer":
+        return isinstance(v, int) or (isinstance(v, float) and v.is_integer())
+    if kind == "number":
+        return isinstance(v, (int, float))
+    return isinstance(v, {"string": str, "array": list, "object": dict}[kind])
+
+
+def validate(value: typing.Any, schema: typing.Any, where: str = "$") -> None:
+    """Raise AssertionError naming the offending path if `value` does not match `schema`."""
+    if schema is True:
+        return
+    assert schema is not False, f"{where}: no value allowed here"
+    unknown = set(schema) - _KEYWORDS
+    assert not unknown, f"{where}: validator does not implement {unknown}"  # never ignore a rule
+    if "type" in schema:
+        kinds = [schema["type"]] if isinstance(schema["type"], str) else schema["type"]
+        assert any(_is_type(value, k) for k in kinds), f"{where}: {value!r} is not {kinds}"
+    if isinstance(value, dict):
+        for name in schema.get("required", ()):
+            assert name in value, f"{where}: missing {name!r}"
+        props = schema.get("properties", {})
+        for name, v in value.items():
+            if name in props:
+                validate(v, props[name], f"{where}.{name}")
+            else:
+                validate(v, schema.get("additionalProperties", True), f"{where}.{name}")
+    if isinstance(value, list):
+        assert len(value) >= schema.get("minItems", 0), f"{where}: fewer than minItems"
+        assert len(value) <= schema.get("maxItems", math.inf), f"{where}: more than maxItems"
+        prefix = schema.get("prefixItems", [])
+        for i, item in enumerate(value):
+            validate(item, prefix[i] if i < len(prefix) else schema.get("items", True), f"{where}[{i}]")
+
+
+# --- round trip ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, list]]:
+    path = tmp_path_factory.mktemp("log") / "flight.mcap"
+    return path, write_flight(path, 3.0, {"vehicle": "x500", "note": "héllo = 1; two words"})
+
+
+def test_all_message_types_round_trip(flight: tuple[Path, dict[str, list]]) -> None:
+    path, published = flight
+    log = read_log(path)
+    assert not log.truncated and log.error is None
+    assert log.library == "quadpilot"
+    assert set(log.topics) == set(published)
+    for topic, sent in published.items():
+        assert log.topics[topic] == [as_json_values(m) for m in sent], topic
+        info = log.channels[topic]
+        assert (info.message_encoding, info.schema_encoding) == ("json", "jsonschema")
+        assert info.schema_name == type(sent[0]).__name__
+
+
+def test_metadata_round_trip(flight: tuple[Path, dict[str, list]]) -> None:
+    expected = {"quadpilot": {"vehicle": "x500", "note": "héllo = 1; two words"}}
+    assert read_log(flight[0]).metadata == expected
+
+
+def test_every_message_validates_against_its_channel_schema(
+    flight: tuple[Path, dict[str, list]],
+) -> None:
+    log = read_log(flight[0])
+    for topic, messages in log.topics.items():
+        schema = log.channels[topic].schema
+        assert schema is not None and schema["title"] == log.channels[topic].schema_name
+        for m in messages:
+            validate(m, schema, topic)
+
+
+def test_validator_rejects_what_it_should() -> None:
+    schema = {
+        "type": "object",
+        "properties": {"v": {"type": "array", "items": {"type": ["number", "null"]}, "minItems": 3,
+                             "maxItems": 3}, "n": {"type": "integer"}},
+        "required": ["v", "n"],
+        "additionalProperties": False,
+    }
+    validate({"v": [1, None, 2.5], "n": 3}, schema)
+    bad_values = [
+        {"v": [1, 2], "n": 3},
+        {"v": [1, 2, 3, 4], "n": 3},
+        {"v": [1, "x", 3], "n": 3},
+        {"v": [1, 2, 3], "n": True},
+        {"v": [1, 2, 3]},
+        {"v": [1, 2, 3], "n": 1, "extra": 0},
+    ]
+    for bad in bad_values:
+        with pytest.raises(AssertionError):
+            validate(bad, schema)
+
+
+def test_schemas_are_valid_draft_2020_12_per_jsonschema(flight: tuple[Path, dict[str, list]]) -> None:
+    jsonschema = pytest.importorskip("jsonschema")  # cross-check of the validator above when present
+    log = read_log(flight[0])
+    for topic, messages in log.topics.items():
+        validator = jsonschema.Draft202012Validator(log.channels[topic].schema)
+        validator.check_schema(validator.schema)
+        for m in messages[:20]:
+            validator.validate(m)
+
+
+def test_mcap_summary_and_times_for_standard_readers(flight: tuple[Path, dict[str, list]]) -> None:
+    """The finished file has a summary (seekable, indexed) and log_time = publish_time = sim time ns."""
+    with open(flight[0], "rb") as f:
+        reader = make_reader(f)
+        header, summary = reader.get_header(), reader.get_summary()
+        assert (header.profile, header.library) == ("", "quadpilot")
+        assert summary is not None and summary.statistics is not None
+        # One schema per message type, although VehicleState is on two topics
+        names = sorted(s.name for s in summary.schemas.values())
+        assert names == sorted(c.__name__ for c in MESSAGE_TYPES)
+        assert summary.statistics.message_count == sum(len(v) for v in flight[1].values())
+        for _schema, channel, message in reader.iter_messages(topics=["/power"]):
+            t = float(message.data.split(b'"t":', 1)[1].split(b",", 1)[0])
+            assert message.log_time == message.publish_time == round(t * 1e9)
+
+
+def test_nan_and_inf_become_null_and_array_nan(tmp_path: Path) -> None:
+    path = tmp_path / "nan.mcap"
+    with FlightLog(path, {}) as log:
+        q, zero = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        bad = msgs.VehicleState(0.0, (math.nan, 1.0, 2.0), zero, q, (0.0, -math.inf, 0.0))
+        log.write("/vehicle/truth", bad)
+        log.write("/vehicle/truth", msgs.VehicleState(0.01, (0.5, 1.0, 2.0), zero, q, zero))
+        log.write("/power", msgs.Power(0.0, math.nan, 1.0, math.inf, 2.0))
+    out = read_log(path)
+    truth = out.topics["/vehicle/truth"]
+    assert truth[0]["position"] == [None, 1.0, 2.0] and truth[0]["angular_velocity"] == [0.0, None, 0.0]
+    assert out.topics["/power"] == [{"t": 0.0, "power_eq8": None, "shaft_power_w": 1.0,
+                                     "energy_eq8": None, "energy_j": 2.0}]
+    pos = out.array("/vehicle/truth", "position")
+    assert pos.shape == (2, 3) and np.isnan(pos[0, 0]) and pos[1, 0] == 0.5
+    assert np.isnan(out.array("/power", "power_eq8")).all()
+    for topic, messages in out.topics.items():
+        for m in messages:
+            validate(m, out.channels[topic].schema, topic)
+
+
+def test_array_shapes_and_kinds(flight: tuple[Path, dict[str, list]]) -> None:
+    log = read_log(flight[0])
+    n = len(log.topics["/control/input"])
+    assert log.array("/control/input", "t").shape == (n,)
+    assert log.array("/control/input", "t").dtype == np.float64
+    assert log.array("/control/input", "rotor_speed_rad_s").shape == (n, 4)
+    assert log.array("/control/input", "controller").dtype.kind == "U"
+    assert log.array("/test/ActuatorCommand", "armed").dtype == bool
+    np.testing.assert_array_equal(log.array("/power", "t"), [m.t for m in flight[1]["/power"]])
+    with pytest.raises(KeyError, match="no topic"):
+        log.array("/nope", "t")
+    with pytest.raises(KeyError, match="no field"):
+        log.array("/power", "nope")
+
+
+def test_attachment_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "att.mcap"
+    with FlightLog(path, {}) as log:
+        log.write("/power", msgs.Power(2.5, 1.0, 1.0, 1.0, 1.0))
+        log.add_attachment("mission.plan", b'{"items": []}', "application/json")
+    (att,) = read_log(path).attachments
+    assert (att.name, att.media_type, att.data, att.log_time_ns) == (
+        "mission.plan", "application/json", b'{"items": []}', 2_500_000_000)
+
+
+def test_close_is_idempotent_and_late_writes_are_dropped(tmp_path: Path) -> None:
+    path = tmp_path / "close.mcap"
+    log = FlightLog(path, {})
+    log.write("/power", msgs.Power(0.0, 1.0, 1.0, 1.0, 1.0))
+    log.close()
+    log.close()
+    log.write("/power", msgs.Power(0.1, 1.0, 1.0, 1.0, 1.0))  # e.g. a bus still publishing at shutdown
+    assert log.closed
+    out = read_log(path)
+    assert not out.truncated and len(out.topics["/power"]) == 1
+
+
+def test_a_topic_keeps_its_type(tmp_path: Path) -> None:
+    with FlightLog(tmp_path / "type.mcap", {}) as log:
+        log.write("/power", msgs.Power(0.0, 1.0, 1.0, 1.0, 1.0))
+        with pytest.raises(TypeError, match="/power"):
+            log.write("/power", msgs.Event(0.0, "info", "x"))
+
+
+# --- files that are not (whole) logs ---------------------------------------------------------------
+
+
+def test_not_mcap_raises_one_line_log_error(tmp_path: Path) -> None:
+    path = tmp_path / "notes.txt"
+    path.write_bytes(b"this is not an MCAP file\n" * 10)
+    with pytest.raises(LogError) as err:
+        read_log(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("size", [0, 5])
+def test_file_cut_inside_the_magic_is_truncated_not_an_error(tmp_path: Path, size: int) -> None:
+    path = tmp_path / "tiny.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n"[:size])
+    out = read_log(path)
+    assert out.truncated and out.topics == {}
+
+
+def test_log_cut_at_60_percent(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    published = write_flight(full, 10.0)
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    log = read_log(cut)
+    assert log.truncated and log.error
+    assert log.metadata == {"quadpilot": {"vehicle": "x500"}}
+    for topic, got in log.topics.items():  # each topic: an unbroken prefix of what was published
+        assert got == [as_json_values(m) for m in published[topic][: len(got)]], topic
+    # Chunks are cut every sim second, so at most about a second is lost beyond the cut itself
+    assert log.topics["/power"][-1]["t"] >= 0.6 * 10.0 - 1.5
+
+
+def test_log_cut_anywhere_never_raises(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    published = write_flight(full, 2.5)
+    expected = {topic: [as_json_values(m) for m in sent] for topic, sent in published.items()}
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    last = -1
+    # ~200 cuts spread over the file, and every cut in the footer and closing magic
+    sizes = {*range(0, len(data), max(1, len(data) // 200)), *range(len(data) - 40, len(data))}
+    for size in sorted(sizes):
+        cut.write_bytes(data[:size])
+        log = read_log(cut)
+        assert log.truncated, size
+        n = len(log.topics.get("/power", []))
+        assert n >= last, size  # more bytes never give fewer messages
+        last = n
+        for topic, got in log.topics.items():
+            assert got == expected[topic][: len(got)], (size, topic)
+    assert last == len(expected["/power"])  # data section complete once only the summary is missing
+
+
+# --- crash safety ------------------------------------------------------------------------------------
+
+
+def state(t: float) -> msgs.VehicleState:
+    return msgs.VehicleState(t, (t, 2 * t, 3.0), (1.0, 2.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.1))
+
+
+def test_sim_time_flush_puts_chunks_on_disk(tmp_path: Path) -> None:
+    """Writing 30 s of sim time in a fraction of a wall second: the open file already holds all but
+    the last sim second."""
+    path = tmp_path / "open.mcap"
+    with FlightLog(path, {}) as log:
+        for k in range(3000):
+            log.write("/vehicle/truth", state(k * 0.01))
+        on_disk = read_log(path)  # read while the writer is still open
+        assert on_disk.truncated
+        assert on_disk.topics["/vehicle/truth"][-1]["t"] >= 29.99 - 1.0
+
+
+def test_wall_clock_flush_while_nothing_is_published(tmp_path: Path) -> None:
+    """A loop that stalls (sim time stops) still gets its last messages on disk within a period."""
+    path = tmp_path / "stall.mcap"
+    with FlightLog(path, {}, flush_period_s=0.2) as log:
+        for k in range(10):
+            log.write("/vehicle/truth", state(k * 0.01))  # 0.09 s of sim time: no sim-time flush
+        time.sleep(0.5)
+        assert len(read_log(path).topics["/vehicle/truth"]) == 10
+
+
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from autopilot import msgs
+    from autopilot.bus import Bus
+    from autopilot.logging.flight_log import FlightLog
+
+    bus = Bus()
+    log = FlightLog(sys.argv[1], {"run": "sigkill"})
+    log.attach(bus)
+    print("ready", flush=True)
+    start = time.perf_counter()
+    k = 0
+    while True:
+        t = k * 0.01  # 100 Hz of sim time
+        bus.publish("/vehicle/truth", msgs.VehicleState(t, (t, 0.0, 1.0), (1.0, 0.0, 0.0),
+                                                        (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+        bus.publish("/power", msgs.Power(t, 1.0, 2.0, t, 2.0 * t))
+        print(k, flush=True)  # the step whose messages FlightLog.write has returned from
+        k += 1
+        time.sleep(max(0.0, start + k * 0.001 - time.perf_counter()))  # sim time runs 10x wall
+    """
+)
+
+
+def test_sigkill_while_writing(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 30.0)
+        assert ready and proc.stdout.readline() == "ready\n", proc.stderr.read() if proc.poll() else ""
+        time.sleep(2.0)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate(timeout=10)
+    steps = [int(line) for line in out.splitlines(keepends=True) if line.endswith("\n")]
+    t_kill = steps[-1] * 0.01
+    assert t_kill > 5.0, f"child barely ran: {err}"
+
+    log = read_log(path)
+    assert log.truncated
+    assert log.metadata == {"quadpilot": {"run": "sigkill"}}
+    t = log.array("/vehicle/truth", "t")
+    np.testing.assert_allclose(t, np.arange(len(t)) * 0.01)  # no gaps
+    assert t[-1] >= t_kill - 1.0, (t[-1], t_kill)
+
+
+# --- cost ----------------------------------------------------------------------------------------------
+
+
+def test_write_cost(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 65 s flight: five topics at 100 Hz and the IMU at 500 Hz. Prints the cost; asserts nothing
+    about time (machines differ), only that it all arrived."""
+    bus = Bus()
+    per_tick = [
+        ("/vehicle/truth", state(0.0)),
+        ("/estimator/state", state(0.0)),
+        ("/reference", msgs.Reference(0.0, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), 0.7)),
+        ("/control/input",
+         msgs.ControlInput(0.0, 14.7, (0.01, -0.02, 0.003), (812.3, 809.1, 815.9, 811.0), "nmpc")),
+        ("/power", msgs.Power(0.0, 3012.5, 245.1, 1000.25, 81.3)),
+    ]
+    imu = msgs.ImuSample(0.0, (0.12, -0.03, 9.79), (0.001, -0.002, 0.0005))
+    # Build messages first so that only publish + log is timed
+    schedule = []
+    for k in range(65 * 500):
+        t = k * 0.002
+        schedule.append(("/imu", dataclasses.replace(imu, t=t)))
+        if k % 5 == 0:
+            schedule += [(topic, dataclasses.replace(m, t=t)) for topic, m in per_tick]
+    path = tmp_path / "bench.mcap"
+    with FlightLog(path, {}) as log:
+        log.attach(bus)
+        start = time.perf_counter()
+        for topic, m in schedule:
+            bus.publish(topic, m)
+        elapsed = time.perf_counter() - start
+    per_msg_us = elapsed / len(schedule) * 1e6
+    core_pct = elapsed / 65.0 * 100  # share of one core if the flight ran in real time
+    with capsys.disabled():
+        print(
+            f"\nFlightLog.write: {len(schedule)} msgs, {per_msg_us:.1f} us/msg, "
+            f"{core_pct:.2f}% of a core at real time, {os.path.getsize(path) / 1e6:.2f} MB"
+        )
+    log = read_log(path)
+    assert sum(len(v) for v in log.topics.values()) == len(schedule)
