@@ -5,8 +5,9 @@ commander -> (every control period) navigator reference -> NMPC -> mixer -> HIL_
 each stage publishing its typed message on the bus, which the MCAP logger records. The GCS link is
 served between steps, on wall-clock time.
 
-`hold_on_ground` makes lockstep runs repeatable when a ground station drives them: while the vehicle
-sits on the ground with nothing to fly, the autopilot stops answering the simulator (so simulated
+`hold_on_ground` makes lockstep runs repeatable when a ground station drives them: GCS requests are
+left waiting until the vehicle has settled for HOLD_AFTER_S of simulated time; from then on, while
+it sits on the ground with nothing to fly, the autopilot stops answering the simulator (simulated
 time stands still) until a takeoff or mission starts. How long the GCS took to upload and arm then
 cannot change the flight.
 """
@@ -95,6 +96,8 @@ class Autopilot:
         self._energy_j = 0.0
         self._was_flying = False
         self._reached_logged = 0
+        self._last_progress = None
+        self._last_arming = (False, False)
 
     def stop(self, *_):
         self._stop = True
@@ -145,7 +148,14 @@ class Autopilot:
             self._reached_logged += 1
         self._reached_logged = min(self._reached_logged, len(c.reached))
 
-        if t + 1e-9 >= self._next_control_t and truth is not None:
+        progress = MissionProgress(t, c.mission_seq(), len(c.mission), c.phase())
+        if (progress.seq, progress.total, progress.state) != self._last_progress:
+            self._last_progress = (progress.seq, progress.total, progress.state)
+            bus.publish("/mission/current", progress)
+        # A tick is due by the clock, or at once when arming or flying changed (motors stop at touchdown).
+        due = t + 1e-9 >= self._next_control_t or (c.armed, c.flying) != self._last_arming
+        if due and truth is not None:
+            self._last_arming = (c.armed, c.flying)
             period = 1.0 / self.config.control_rate_hz
             self._next_control_t = t + period
             self._control(t, truth, period)
@@ -181,7 +191,6 @@ class Autopilot:
         self._energy_eq8 += p_eq8 * period
         self._energy_j += p_w * period
         bus.publish("/power", Power(t, p_eq8, p_w, self._energy_eq8, self._energy_j))
-        bus.publish("/mission/current", MissionProgress(t, c.mission_seq(), len(c.mission), c.phase()))
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self) -> int:
@@ -197,7 +206,10 @@ class Autopilot:
                     for msg, addr in self.sim.receive():
                         self._sim_addr = addr
                         self._on_sim_message(msg)
-                if self.gcs_link in ready:
+                # Until the hold begins, GCS requests wait in the socket buffer: every command of
+                # a held run then acts at the same simulated instant.
+                settling = cfg.hold_on_ground and self._last_sensor_us * 1e-6 < HOLD_AFTER_S
+                if self.gcs_link in ready and not settling:
                     self.gcs.poll()
                 else:
                     self.gcs.missions.poll()

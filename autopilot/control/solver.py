@@ -76,7 +76,7 @@ class NmpcSolver:
         gap = np.abs(np.asarray(g).ravel()[NX:NX + NX]).max()  # first shooting gap
         if not (np.all(np.isfinite(w)) and np.isfinite(cost)):
             status = "non_finite"
-        elif gap > GAP_TOLERANCE * 100:
+        elif gap > GAP_TOLERANCE:
             status = "diverged"
         else:
             status = "ok"

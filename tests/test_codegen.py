@@ -1,0 +1,156 @@
+"""Code generation and its on-disk cache (autopilot/control/codegen.py), and one solve through
+solver.NmpcSolver. The "plain" OCP is built once per module (~7 s) into a private tmp cache; the
+corrupt-entry test rebuilds once more (the only other build in this file)."""
+
+import json
+import shutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from autopilot.airframe import Airframe
+from autopilot.control import codegen, ocp, solver
+
+CONFIG = ocp.OcpConfig(variant="plain")
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("nmpc-cache")
+
+
+@pytest.fixture(scope="module")
+def library(cache_dir):
+    logs = []
+    lib = codegen.build_library(CONFIG, cache_dir=cache_dir, log=logs.append)
+    assert lib.build_seconds is not None and lib.build_seconds > 0
+    assert any("generating C" in line for line in logs)
+    return lib
+
+
+def hover_state():
+    x = np.zeros(ocp.NX)
+    x[2] = 5.0
+    x[6] = 1.0
+    return x
+
+
+def test_entry_layout(library, cache_dir):
+    entry = cache_dir / library.key
+    assert library.path == entry / "nmpc.so"
+    assert library.key == codegen.cache_key(CONFIG)
+    assert sorted(p.name for p in entry.iterdir()) == ["manifest.json", "nmpc.c", "nmpc.so"]
+    manifest = json.loads((entry / "manifest.json").read_text())
+    assert manifest["key"] == library.key and manifest["function"] == codegen.FUNCTION_NAME
+    assert manifest["sha256"] == codegen._sha256(library.path)
+    assert codegen._valid_entry(entry)
+    assert not list(cache_dir.glob(".build-*"))  # the temporary build directory is gone
+
+
+def test_library_loads_and_solves_hover(library):
+    fn = library.load()
+    assert fn.name() == codegen.FUNCTION_NAME and fn.n_in() == 4 and fn.n_out() == 5
+
+    nmpc = solver.NmpcSolver(CONFIG, library)
+    x = hover_state()
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    hover_u = [CONFIG.airframe.hover_thrust_n, 0.0, 0.0, 0.0]
+    for _ in range(2):  # cold start, then warm start from the first solution
+        sol = nmpc.solve(x, ref)
+        assert sol.status == "ok"
+        np.testing.assert_allclose(sol.u, hover_u, atol=1e-6)
+        assert sol.states.shape == (CONFIG.horizon + 1, ocp.NX)
+        np.testing.assert_allclose(sol.states, ref, atol=1e-6)
+        assert np.isfinite(sol.cost) and sol.cost < 1e-6
+
+
+def test_solve_off_reference_is_finite_and_climbs(library):
+    nmpc = solver.NmpcSolver(CONFIG, library)
+    x = hover_state()
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    ref[:, 2] += 1.0  # one metre above: the first input asks for more than hover thrust
+    sol = nmpc.solve(x, ref)
+    assert sol.status == "ok"
+    assert np.all(np.isfinite(sol.u))
+    assert sol.u[0] > CONFIG.airframe.hover_thrust_n
+    # within the per-rotor thrust limits (as linear constraints through the inverse mixer)
+    thrusts = np.linalg.solve(CONFIG.airframe.mixer, sol.u)
+    assert np.all(thrusts >= CONFIG.airframe.rotor_thrust_min_n - 1e-6)
+    assert np.all(thrusts <= CONFIG.airframe.rotor_thrust_max_n + 1e-6)
+
+
+def test_second_build_is_a_cache_hit(library, cache_dir):
+    logs = []
+    again = codegen.build_library(CONFIG, cache_dir=cache_dir, log=logs.append)
+    assert again.build_seconds is None
+    assert again.path == library.path and again.key == library.key
+    assert logs == []  # nothing generated, nothing compiled
+
+
+def test_corrupt_entries_are_invalid_and_rebuilt(library, cache_dir, tmp_path):
+    other = tmp_path / "cache"
+    entry = other / library.key
+    shutil.copytree(cache_dir / library.key, entry)
+    assert codegen._valid_entry(entry)  # an intact copy is valid
+
+    lib_file, manifest = entry / "nmpc.so", entry / "manifest.json"
+    good_lib, good_manifest = lib_file.read_bytes(), manifest.read_text()
+
+    # a few bytes of the library overwritten
+    with open(lib_file, "r+b") as f:
+        f.seek(len(good_lib) // 2)
+        f.write(b"\xde\xad\xbe\xef")
+    assert not codegen._valid_entry(entry)
+    lib_file.write_bytes(good_lib)
+    assert codegen._valid_entry(entry)
+
+    # truncated library (half-written)
+    lib_file.write_bytes(good_lib[: len(good_lib) // 3])
+    assert not codegen._valid_entry(entry)
+    lib_file.write_bytes(good_lib)
+
+    # manifest: unparsable, wrong hash, missing
+    manifest.write_text(good_manifest[:-10])
+    assert not codegen._valid_entry(entry)
+    meta = json.loads(good_manifest)
+    manifest.write_text(json.dumps(dict(meta, sha256="0" * 64)))
+    assert not codegen._valid_entry(entry)
+    manifest.unlink()
+    assert not codegen._valid_entry(entry)
+    manifest.write_text(good_manifest)
+
+    # library missing
+    lib_file.unlink()
+    assert not codegen._valid_entry(entry)
+    assert not codegen._valid_entry(other / "no-such-key")
+
+    # The one extra build of this file: a corrupt entry is replaced, never loaded.
+    lib_file.write_bytes(good_lib[:100])
+    logs = []
+    rebuilt = codegen.build_library(CONFIG, cache_dir=other, log=logs.append)
+    assert any("corrupt" in line for line in logs)
+    assert rebuilt.build_seconds is not None and rebuilt.path == lib_file
+    assert codegen._valid_entry(entry)
+    assert json.loads(manifest.read_text())["sha256"] == codegen._sha256(lib_file)
+    # the original cache was not touched
+    assert codegen._valid_entry(cache_dir / library.key)
+
+
+def test_cache_key_stable_and_sensitive_to_the_config():
+    key = codegen.cache_key(CONFIG)
+    assert len(key) == 16 and int(key, 16) >= 0
+    assert codegen.cache_key(CONFIG) == key
+    assert codegen.cache_key(ocp.OcpConfig(variant="plain")) == key  # equal config, new object
+
+    changed = [
+        replace(CONFIG, horizon=CONFIG.horizon + 1),
+        replace(CONFIG, variant="aero"),
+        replace(CONFIG, dt=CONFIG.dt * 2),
+        replace(CONFIG, rk4_substeps=2),
+        replace(CONFIG, terminal_weight_scale=1.0),
+        replace(CONFIG, airframe=Airframe(mass_kg=1.2)),
+    ]
+    keys = [codegen.cache_key(c) for c in changed]
+    assert key not in keys
+    assert len(set(keys)) == len(keys)

@@ -1,0 +1,134 @@
+"""Mixer (autopilot/mixer.py): exact inversion of eq. 2, saturation, and the rotor power of eq. 8."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from autopilot.airframe import Airframe
+from autopilot.mixer import Mixer
+
+AF = Airframe()
+MIXER = Mixer(AF)
+W_MAX = AF.rotor_speed_max_rad_s
+F_MAX = AF.rotor_thrust_max_n  # 5e-6 * 1000^2 = 5 N per rotor
+
+
+def random_inputs_inside_limits(seed, n=300, margin=1e-6):
+    rng = np.random.default_rng(seed)
+    thrusts = rng.uniform(AF.rotor_thrust_min_n + margin, F_MAX - margin, size=(n, 4))
+    return thrusts @ AF.mixer.T, thrusts
+
+
+def test_round_trip_inside_limits():
+    inputs, thrusts = random_inputs_inside_limits(1)
+    for u, f in zip(inputs, thrusts):
+        speeds, saturated = MIXER.rotor_speeds(u)
+        assert not saturated
+        np.testing.assert_allclose(speeds, np.sqrt(f / AF.k_thrust), rtol=1e-9)
+        np.testing.assert_allclose(MIXER.inputs_from_speeds(speeds), u, rtol=1e-9, atol=1e-9)
+        mix = MIXER.mix(u)
+        assert not mix.saturated
+        np.testing.assert_array_equal(mix.rotor_speed_rad_s, speeds)
+        np.testing.assert_allclose(mix.motor_commands, speeds / W_MAX, rtol=1e-15)
+        assert np.all((mix.motor_commands >= 0) & (mix.motor_commands <= 1))
+
+
+def test_round_trip_from_speeds():
+    rng = np.random.default_rng(2)
+    for w in rng.uniform(0.0, W_MAX, size=(100, 4)):
+        speeds, saturated = MIXER.rotor_speeds(MIXER.inputs_from_speeds(w))
+        assert not saturated
+        np.testing.assert_allclose(speeds, w, rtol=1e-9, atol=1e-9)
+
+
+def test_mixer_rows_follow_the_airframe_conventions():
+    """U = [F, tau_x, tau_y, tau_z]: one rotor at a time, PX4 quad-X order and spins."""
+    l, km, f = AF.rotor_offset_m, AF.k_moment, 1.0
+    expected = {
+        0: [f, -l * f, -l * f, -km * f],  # front-right, CCW
+        1: [f, l * f, l * f, -km * f],  # rear-left, CCW
+        2: [f, l * f, -l * f, km * f],  # front-left, CW
+        3: [f, -l * f, l * f, km * f],  # rear-right, CW
+    }
+    for i, u in expected.items():
+        thrusts = np.zeros(4)
+        thrusts[i] = f
+        np.testing.assert_allclose(AF.mixer @ thrusts, u, atol=1e-15)
+
+
+def test_collective_beyond_limits_saturates_and_clips():
+    u = np.array([4 * F_MAX * 1.3, 0.0, 0.0, 0.0])
+    speeds, saturated = MIXER.rotor_speeds(u)
+    assert saturated
+    np.testing.assert_array_equal(speeds, W_MAX)
+    mix = MIXER.mix(u)
+    assert mix.saturated
+    np.testing.assert_array_equal(mix.motor_commands, 1.0)
+
+
+def test_one_rotor_beyond_limit_clips_only_that_rotor():
+    thrusts = np.array([2.0, 2.0, 2.0, F_MAX * 1.5])
+    speeds, saturated = MIXER.rotor_speeds(AF.mixer @ thrusts)
+    assert saturated
+    assert speeds[3] == W_MAX
+    np.testing.assert_allclose(speeds[:3], np.sqrt(2.0 / AF.k_thrust), rtol=1e-9)
+
+
+def test_negative_thrust_request_clipped_to_zero_and_flagged():
+    # Big roll torque at low collective: tau_x = l (-F1 + F2 + F3 - F4) with F1 = F4 = -0.5 N.
+    thrusts = np.array([-0.5, 1.5, 1.5, -0.5])
+    u = AF.mixer @ thrusts
+    speeds, saturated = MIXER.rotor_speeds(u)
+    assert saturated
+    np.testing.assert_array_equal(speeds[[0, 3]], 0.0)
+    np.testing.assert_allclose(speeds[[1, 2]], np.sqrt(1.5 / AF.k_thrust), rtol=1e-9)
+    assert MIXER.mix(u).saturated
+    # A negative collective: every rotor at zero, flagged.
+    speeds, saturated = MIXER.rotor_speeds([-1.0, 0.0, 0.0, 0.0])
+    assert saturated
+    np.testing.assert_array_equal(speeds, 0.0)
+
+
+def test_zero_thrust_is_not_saturation():
+    speeds, saturated = MIXER.rotor_speeds(np.zeros(4))
+    assert not saturated
+    np.testing.assert_array_equal(speeds, 0.0)
+
+
+def test_minimum_rotor_speed_clips_and_flags():
+    af = replace(AF, rotor_speed_min_rad_s=200.0)
+    mixer = Mixer(af)
+    w_low = 100.0
+    speeds, saturated = mixer.rotor_speeds(mixer.inputs_from_speeds(np.full(4, w_low)))
+    assert saturated
+    np.testing.assert_allclose(speeds, 200.0)
+    speeds, saturated = mixer.rotor_speeds(mixer.inputs_from_speeds(np.full(4, 500.0)))
+    assert not saturated
+    np.testing.assert_allclose(speeds, 500.0, rtol=1e-9)
+
+
+def test_hover_speeds_and_power_by_hand():
+    # m g = 1 kg * 9.81 = 9.81 N, 2.4525 N per rotor, w_h = sqrt(2.4525 / 5e-6) = sqrt(490500)
+    w_h = 700.3570517957252
+    assert AF.hover_rotor_speed_rad_s == pytest.approx(w_h, rel=1e-12)
+    speeds, saturated = MIXER.rotor_speeds([9.81, 0.0, 0.0, 0.0])
+    assert not saturated
+    np.testing.assert_allclose(speeds, w_h, rtol=1e-12)
+    np.testing.assert_allclose(MIXER.mix([9.81, 0, 0, 0]).motor_commands, w_h / 1000.0, rtol=1e-12)
+
+    power_eq8, shaft_w = MIXER.power(speeds)
+    # eq. 8: kT * sum w^3 = 5e-6 * 4 * 700.357^3 = 9.81 N * 700.357 rad/s = 6870.50 N·rad/s
+    assert power_eq8 == pytest.approx(6870.502678116066, rel=1e-12)
+    assert power_eq8 == pytest.approx(9.81 * w_h, rel=1e-12)
+    # shaft: kM * kT * sum w^3 = 0.02 m * 6870.50 = 137.41 W
+    assert shaft_w == pytest.approx(137.4100535623213, rel=1e-12)
+    assert shaft_w == pytest.approx(AF.k_moment * power_eq8, rel=1e-15)
+
+
+def test_power_general_formula():
+    w = np.array([100.0, 200.0, 300.0, 400.0])
+    cubes = 1e6 + 8e6 + 27e6 + 64e6  # = 1e8
+    power_eq8, shaft_w = MIXER.power(w)
+    assert power_eq8 == pytest.approx(5e-6 * cubes, rel=1e-15)  # 500 N·rad/s
+    assert shaft_w == pytest.approx(0.02 * 5e-6 * cubes, rel=1e-15)  # 10 W
