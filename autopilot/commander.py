@@ -4,7 +4,7 @@ Modes are PX4's (main mode, AUTO sub mode) so ground stations show and set them 
 PX4. The flight state follows the vehicle:
 
     idle --arm+takeoff/mission--> takeoff/mission --land item/LAND--> land --touchdown--> landed
-    (disarms automatically)                     \--plan ends without landing--> hold
+    (disarms automatically)                     +--plan ends without landing--> hold
 
 Each transition that flies builds a new time-parameterised Plan (navigator.py) from the stored
 mission or from the command; the controller only ever follows `commander.plan`.
