@@ -27,7 +27,7 @@ from autopilot.bus import Bus
 from autopilot.commander import Commander
 from autopilot.control import codegen, ocp
 from autopilot.control.nmpc import NmpcController
-from autopilot.control.solver import NmpcSolver
+from autopilot.control.solver import load_solver
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.flight_log import FlightLog
 from autopilot.mavlink import hil_bridge
@@ -50,7 +50,8 @@ class AutopilotConfig:
     gcs_targets: tuple[Address, ...] = (("127.0.0.1", 14550), ("127.0.0.1", 14540))
     controller: str = "nmpc-aero"
     estimator: str = "truth"
-    control_rate_hz: float = 50.0  # 20 ms budget: the qrqp RTI takes ~5 ms mean, ~15 ms worst here
+    control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core
+    solver: str = codegen.DEFAULT_SOLVER
     log_path: str | None = None
     hold_on_ground: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
@@ -69,14 +70,15 @@ class Autopilot:
         self.bus = Bus()
         self.projection = LocalProjection(*config.home)
         self.ocp_config = ocp.OcpConfig(variant=CONTROLLERS[config.controller], airframe=self.airframe)
-        library = codegen.build_library(self.ocp_config, log=log)
-        self.controller = NmpcController(NmpcSolver(self.ocp_config, library), config.controller)
+        library = codegen.build_library(self.ocp_config, config.solver, log=log)
+        self.controller = NmpcController(load_solver(self.ocp_config, library), config.controller)
         self.mixer = Mixer(self.airframe)
         self.commander = Commander(self.projection)
         self.flight_log = None
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator,
-                    "control_rate_hz": str(config.control_rate_hz), "solver_cache_key": library.key,
+                    "control_rate_hz": str(config.control_rate_hz), "solver": config.solver,
+                    "solver_cache_key": library.key,
                     "ocp": json.dumps(self.ocp_config.describe(), default=str)}
             meta.update({k: str(v) for k, v in config.metadata.items()})
             self.flight_log = FlightLog(config.log_path, meta)

@@ -25,6 +25,7 @@ def _endpoints(text: str) -> list[tuple[str, int]]:
 
 
 def parser() -> argparse.ArgumentParser:
+    from autopilot.control.codegen import DEFAULT_SOLVER, SOLVERS
     from autopilot.main import CONTROLLERS, ESTIMATORS
 
     p = argparse.ArgumentParser(prog="quadpilot", description="NMPC quadrotor autopilot in the loop with a simulator")
@@ -57,7 +58,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
     ap.add_argument("--estimator", choices=ESTIMATORS, default="truth",
                     help="state source for the controller (only 'truth' so far: the simulator's ground truth)")
-    ap.add_argument("--control-rate", type=float, default=50.0, help="Hz")
+    ap.add_argument("--control-rate", type=float, default=100.0, help="Hz")
+    ap.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER, help="NMPC solver (see README)")
     ap.add_argument("--log", help="MCAP log path")
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
                     "(default 127.0.0.1:14550+i,127.0.0.1:14540+i)")
@@ -93,7 +95,7 @@ def main(argv=None) -> int:
         meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
         return ap_main(AutopilotConfig(sim_bind=("127.0.0.1", 4560 + i), gcs_bind=("127.0.0.1", 18570 + i),
                                        gcs_targets=tuple(targets), controller=args.controller,
-                                       estimator=args.estimator, control_rate_hz=args.control_rate,
+                                       estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        log_path=args.log, hold_on_ground=args.hold_on_ground, metadata=meta))
     if args.command == "gcs" and args.gcs_command == "upload":
         from sitl.gcs import upload_file

@@ -1,5 +1,5 @@
-"""Code generation and its on-disk cache (autopilot/control/codegen.py), and one solve through
-solver.NmpcSolver. The "plain" OCP is built once per module (~7 s) into a private tmp cache; the
+"""Code generation and its on-disk cache (autopilot/control/codegen.py), and solves through the
+loaded solver. The "plain" OCP is built once per module (~7 s) into a private tmp cache; the
 corrupt-entry test rebuilds once more (the only other build in this file)."""
 
 import json
@@ -40,19 +40,16 @@ def test_entry_layout(library, cache_dir):
     entry = cache_dir / library.key
     assert library.path == entry / "nmpc.so"
     assert library.key == codegen.cache_key(CONFIG)
-    assert sorted(p.name for p in entry.iterdir()) == ["manifest.json", "nmpc.c", "nmpc.so"]
+    assert sorted(p.name for p in entry.iterdir()) == ["manifest.json", "nmpc.so", "qp_stage.c", "rti_hpipm.c"]
     manifest = json.loads((entry / "manifest.json").read_text())
-    assert manifest["key"] == library.key and manifest["function"] == codegen.FUNCTION_NAME
+    assert manifest["key"] == library.key and manifest["solver"] == codegen.DEFAULT_SOLVER
     assert manifest["sha256"] == codegen._sha256(library.path)
     assert codegen._valid_entry(entry)
     assert not list(cache_dir.glob(".build-*"))  # the temporary build directory is gone
 
 
 def test_library_loads_and_solves_hover(library):
-    fn = library.load()
-    assert fn.name() == codegen.FUNCTION_NAME and fn.n_in() == 4 and fn.n_out() == 5
-
-    nmpc = solver.NmpcSolver(CONFIG, library)
+    nmpc = solver.load_solver(CONFIG, library)
     x = hover_state()
     ref = np.tile(x, (CONFIG.horizon + 1, 1))
     hover_u = [CONFIG.airframe.hover_thrust_n, 0.0, 0.0, 0.0]
@@ -66,7 +63,7 @@ def test_library_loads_and_solves_hover(library):
 
 
 def test_solve_off_reference_is_finite_and_climbs(library):
-    nmpc = solver.NmpcSolver(CONFIG, library)
+    nmpc = solver.load_solver(CONFIG, library)
     x = hover_state()
     ref = np.tile(x, (CONFIG.horizon + 1, 1))
     ref[:, 2] += 1.0  # one metre above: the first input asks for more than hover thrust
@@ -74,7 +71,7 @@ def test_solve_off_reference_is_finite_and_climbs(library):
     assert sol.status == "ok"
     assert np.all(np.isfinite(sol.u))
     assert sol.u[0] > CONFIG.airframe.hover_thrust_n
-    # within the per-rotor thrust limits (as linear constraints through the inverse mixer)
+    # within the per-rotor thrust limits (boxes on the rotor thrusts, U = M t)
     thrusts = np.linalg.solve(CONFIG.airframe.mixer, sol.u)
     assert np.all(thrusts >= CONFIG.airframe.rotor_thrust_min_n - 1e-6)
     assert np.all(thrusts <= CONFIG.airframe.rotor_thrust_max_n + 1e-6)

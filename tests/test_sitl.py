@@ -67,8 +67,9 @@ def test_one_solver_status_per_control_tick(square_flight):
     ref_t = log.array("/reference", "t")
     assert len(status_t) > 1000
     np.testing.assert_array_equal(status_t, ref_t)
-    # Every control tick in flight has its status: ticks are 20 ms apart without gaps.
-    assert np.allclose(np.diff(status_t), 0.02, atol=1e-6)
+    # Every control tick in flight has its status: ticks one control period apart, without gaps.
+    period = 1.0 / float(log.metadata["quadpilot"]["control_rate_hz"])
+    assert np.allclose(np.diff(status_t), period, atol=1e-6)
     assert all(msg["status"] == "ok" for msg in log.topics["/nmpc/status"])
     assert all(np.isfinite(log.array("/nmpc/status", "solve_time_ms")))
 

@@ -1,14 +1,18 @@
 """Turn an OCP description into a compiled solver library, cached on disk by what it came from.
 
-The solver is CasADi's sqpmethod run as a real-time iteration (one SQP step per control tick with a
-Gauss-Newton Hessian, qrqp for the QP), wrapped in a function `nmpc_step` and generated to C with
-all its dependencies, then compiled with the system C compiler into a shared library.
+Two generated solvers, both one real-time iteration (RTI) per control tick with a Gauss-Newton
+Hessian, warm-started from the previous solution:
+- "hpipm-rti" (default): CasADi generates C for one shooting interval and its Jacobians
+  (ocp.stage_function); rti_hpipm.c linearises all N intervals with it and solves the structured QP
+  with HPIPM (Riccati-based interior point, shipped with CasADi), as acados does;
+- "qrqp-rti": CasADi's sqpmethod with its qrqp QP solver, the whole solver generated to C.
+(IPOPT, the paper's solver, cannot be generated; the benchmark runs it in-process.)
 
-Cache layout: <cache>/<key>/{nmpc.c, nmpc.so, manifest.json}. The key is a hash of the OCP
-description, the solver options, the CasADi version, the compiler flags and the source of the modules
-that shape the generated code, so any change to those builds a new library. A build happens in a
-temporary directory that is renamed into place only when complete, and the manifest records the
-library's sha256: a half-written, stale or corrupt entry is rebuilt, never loaded.
+Cache layout: <cache>/<key>/{*.c, nmpc.so, manifest.json}. The key is a hash of the OCP
+description, the solver kind and options, the CasADi version, the compiler flags and the source of
+the modules that shape the generated code, so any change to those builds a new library. A build
+happens in a temporary directory that is renamed into place only when complete, and the manifest
+records the library's sha256: a half-written, stale or corrupt entry is rebuilt, never loaded.
 """
 
 from __future__ import annotations
@@ -30,8 +34,12 @@ import casadi as ca
 from autopilot.control import model, ocp
 
 FUNCTION_NAME = "nmpc_step"
+SOLVERS = ("hpipm-rti", "qrqp-rti")
+DEFAULT_SOLVER = "hpipm-rti"
 CC = os.environ.get("CC", "gcc")
 CFLAGS = ("-O2", "-fPIC", "-shared")
+RTI_SOURCE = Path(__file__).with_name("rti_hpipm.c")
+CASADI_DIR = Path(ca.__file__).parent
 
 # One SQP iteration per tick (RTI): the warm start from the previous tick is already close, and a
 # fixed cost per tick matters more at 100 Hz than full convergence.
@@ -61,42 +69,39 @@ def default_cache_dir() -> Path:
     return Path(base) / "quadpilot"
 
 
-def cache_key(config: ocp.OcpConfig) -> str:
+def cache_key(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER) -> str:
     sources = "".join(inspect.getsource(mod) for mod in (model, ocp, sys.modules[__name__]))
+    sources += RTI_SOURCE.read_text()
     blob = json.dumps(
-        {"ocp": config.describe(), "solver": SOLVER_OPTIONS, "casadi": ca.__version__,
+        {"ocp": config.describe(), "solver": solver, "options": SOLVER_OPTIONS, "casadi": ca.__version__,
          "cc": CC, "cflags": CFLAGS, "sources": hashlib.sha256(sources.encode()).hexdigest()},
         sort_keys=True, default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def solver_function(config: ocp.OcpConfig) -> ca.Function:
-    """nmpc_step(w0, p, lam_x0, lam_g0) -> (w, cost, g, lam_x, lam_g): one RTI step of the OCP."""
+def sqp_function(config: ocp.OcpConfig) -> ca.Function:
+    """nmpc_step(w0, p, lbw, ubw) -> (w, cost, g): one sqpmethod/qrqp iteration of the OCP.
+
+    Multipliers start at zero every tick: warm-started with the previous tick's, qrqp takes wrong
+    active sets once the thrust limits engage and stalls for hundreds of ms (measured)."""
     problem = ocp.build(config)
     nlp = {"x": problem.w, "p": problem.p, "f": problem.f, "g": problem.g}
     opts = dict(SOLVER_OPTIONS, hess_lag=problem.gauss_newton_hessian())
     solver = ca.nlpsol("rti", "sqpmethod", nlp, opts)
-    w0 = ca.MX.sym("w0", problem.nw)
-    p = ca.MX.sym("p", problem.np)
-    lam_x0 = ca.MX.sym("lam_x0", problem.nw)
-    lam_g0 = ca.MX.sym("lam_g0", problem.g.numel())
-    sol = solver(x0=w0, p=p, lam_x0=lam_x0, lam_g0=lam_g0, lbg=problem.lbg, ubg=problem.ubg)
-    return ca.Function(
-        FUNCTION_NAME, [w0, p, lam_x0, lam_g0],
-        [sol["x"], sol["f"], sol["g"], sol["lam_x"], sol["lam_g"]],
-        ["w0", "p", "lam_x0", "lam_g0"], ["w", "cost", "g", "lam_x", "lam_g"],
-    )
+    w0, p = ca.MX.sym("w0", problem.nw), ca.MX.sym("p", problem.np)
+    lbw, ubw = ca.MX.sym("lbw", problem.nw), ca.MX.sym("ubw", problem.nw)
+    sol = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+    return ca.Function(FUNCTION_NAME, [w0, p, lbw, ubw], [sol["x"], sol["f"], sol["g"]],
+                       ["w0", "p", "lbw", "ubw"], ["w", "cost", "g"])
 
 
 @dataclass(frozen=True)
 class Library:
     path: Path
     key: str
+    solver: str
     build_seconds: float | None  # None when it came from the cache
-
-    def load(self) -> ca.Function:
-        return ca.external(FUNCTION_NAME, str(self.path))
 
 
 def _sha256(path: Path) -> str:
@@ -112,13 +117,32 @@ def _valid_entry(entry: Path) -> bool:
         return False
 
 
-def build_library(config: ocp.OcpConfig, cache_dir: Path | None = None, log=print) -> Library:
+def _generate(config: ocp.OcpConfig, solver: str, tmp: Path) -> list[str]:
+    """Write the C sources for `solver` into tmp; return the compiler arguments that build them."""
+    if solver == "hpipm-rti":
+        cg = ca.CodeGenerator("qp_stage.c", {"with_header": False, "casadi_int": "long long int"})
+        cg.add(ocp.stage_function(config))
+        cg.generate(str(tmp) + os.sep)
+        shutil.copy(RTI_SOURCE, tmp / RTI_SOURCE.name)
+        dims = [f"-DQP_NX={ocp.NX}", f"-DQP_NU={ocp.NU}", f"-DQP_N={config.horizon}"]
+        return [*dims, f"-I{CASADI_DIR / 'include'}", str(tmp / RTI_SOURCE.name), str(tmp / "qp_stage.c"),
+                f"-L{CASADI_DIR}", "-lhpipm", "-lblasfeo", f"-Wl,-rpath,{CASADI_DIR}"]
+    cg = ca.CodeGenerator("nmpc.c", {"with_header": False})
+    cg.add(sqp_function(config))
+    cg.generate(str(tmp) + os.sep)
+    return [str(tmp / "nmpc.c")]
+
+
+def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir: Path | None = None,
+                  log=print) -> Library:
     """Return the compiled solver for `config`, generating and compiling it on first use."""
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; choose from {SOLVERS}")
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    key = cache_key(config)
+    key = cache_key(config, solver)
     entry = cache_dir / key
     if _valid_entry(entry):
-        return Library(entry / "nmpc.so", key, None)
+        return Library(entry / "nmpc.so", key, solver, None)
     if entry.exists():
         log(f"nmpc: cache entry {entry} is incomplete or corrupt; rebuilding")
         shutil.rmtree(entry, ignore_errors=True)
@@ -127,21 +151,17 @@ def build_library(config: ocp.OcpConfig, cache_dir: Path | None = None, log=prin
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=cache_dir, prefix=f".build-{key}-") as tmp:
         tmp = Path(tmp)
-        log(f"nmpc: generating C for the {config.variant} OCP (N={config.horizon}) ...")
-        fn = solver_function(config)
-        cg = ca.CodeGenerator("nmpc.c", {"with_header": False})
-        cg.add(fn)
-        cg.generate(str(tmp) + os.sep)
-        c_file = tmp / "nmpc.c"
-        log(f"nmpc: compiling {c_file.stat().st_size / 1e3:.0f} kB of C with {CC} "
-            f"(first build only; cached in {cache_dir}) ...")
-        cmd = [CC, *CFLAGS, str(c_file), "-o", str(tmp / "nmpc.so"), "-lm"]
+        log(f"nmpc: generating C for the {config.variant} OCP (N={config.horizon}, {solver}) ...")
+        sources = _generate(config, solver, tmp)
+        size = sum(f.stat().st_size for f in tmp.glob("*.c"))
+        log(f"nmpc: compiling {size / 1e3:.0f} kB of C with {CC} (first build only; cached in {cache_dir}) ...")
+        cmd = [CC, *CFLAGS, *sources, "-o", str(tmp / "nmpc.so"), "-lm"]
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:
             raise CodegenError(f"compiling the NMPC failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
         seconds = time.perf_counter() - start
-        manifest = {"key": key, "function": FUNCTION_NAME, "casadi": ca.__version__,
-                    "ocp": config.describe(), "solver": SOLVER_OPTIONS, "cflags": CFLAGS,
+        manifest = {"key": key, "solver": solver, "casadi": ca.__version__,
+                    "ocp": config.describe(), "options": SOLVER_OPTIONS, "cflags": CFLAGS,
                     "build_seconds": round(seconds, 2), "sha256": _sha256(tmp / "nmpc.so")}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
         try:
@@ -152,4 +172,4 @@ def build_library(config: ocp.OcpConfig, cache_dir: Path | None = None, log=prin
         # TemporaryDirectory cleanup tolerates the directory having been renamed away.
         os.makedirs(tmp, exist_ok=True)
     log(f"nmpc: built {entry / 'nmpc.so'} in {seconds:.1f} s")
-    return Library(entry / "nmpc.so", key, seconds)
+    return Library(entry / "nmpc.so", key, solver, seconds)

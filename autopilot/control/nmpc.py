@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.control import ocp
-from autopilot.control.solver import NmpcSolver, Solution
+from autopilot.control.solver import Solution
 from autopilot.navigator import Plan
 
 
@@ -30,7 +30,7 @@ def reference_states(plan: Plan, t: float, horizon: int, dt: float, q_now: np.nd
 
 
 class NmpcController:
-    def __init__(self, solver: NmpcSolver, name: str):
+    def __init__(self, solver, name: str):
         self.solver = solver
         self.name = name
         self.config = solver.config

@@ -1,18 +1,26 @@
-"""The NMPC's optimal control problem (paper eq. 9), described apart from any solver.
+"""The NMPC's optimal control problem (paper eq. 9), described once, apart from any solver.
 
-Multiple shooting over N RK4 intervals of `dt`: decision vector w = [x_0, u_0, ..., x_{N-1}, u_{N-1},
-x_N], gap constraints F(x_k, u_k) - x_{k+1} = 0, the initial state lifted as x_0 - x_hat = 0, and
-per-rotor thrust limits as linear constraints on U through the inverse mixer. The problem is an MX
-graph that *calls* the RK4 step F (an SX function) once per stage instead of inlining it: generated
-C then holds F and its Jacobian once, not N expanded copies (a few hundred kB that gcc compiles in
-seconds, against minutes for the expanded graph). Everything that changes
-during a flight (state estimate, reference over the horizon, weights) is a runtime parameter, so a new
-mission or a retuned weight never regenerates code.
+Stage-wise, as acados and HPIPM see an OCP:
+    min  sum_{k<N} |x_k - x_ref,k|^2_H + |U_k - u_ref|^2_R  +  s_N |x_N - x_ref,N|^2_H
+    s.t. x_{k+1} = F(x_k, U_k)  (RK4 over dt of the model, model.py),  x_0 = x_hat,
+         U_k = M t_k with rotor thrusts t_min <= t_k <= t_max  (the paper's per-rotor limits; taking
+         the rotor thrusts t as the decision variables makes them simple boxes),
+         |v_k| <= v_max per axis and |q_x|, |q_y| <= sin(tilt_max/2)  for k >= 1 (path boxes).
+Everything that changes in flight (the state estimate, the reference over the horizon, the weights)
+is a runtime input, so a new mission or retuned weight never regenerates code.
+
+Two views of this one description:
+- `build(config)`: the whole NLP in CasADi symbols (multiple shooting, w = [x_0, t_0, ..., x_N]) for
+  CasADi's nlpsol solvers (sqpmethod, IPOPT) — used by the alternative solvers and the benchmark;
+- `stage_function(config)`: F and its Jacobians for one interval, which the HPIPM real-time
+  iteration (rti_hpipm.c) linearises every tick; the cost and boxes there are the same formulas, with
+  `box_bounds` giving the numbers (tests check the two views solve to the same answer).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -21,9 +29,13 @@ import numpy as np
 from autopilot.airframe import Airframe
 from autopilot.control import model
 
-# Weights on the state error [p, v, q, w] and the input error [F, tau]; tuned on the square and helix
-# (see README "Controller"): position dominates, quaternion x/y are nearly free so the vehicle can tilt,
-# yaw (q_z) is held firmly, torques are expensive so the attitude loop stays well damped.
+NX, NU = model.NX, model.NU
+VELOCITY_INDICES = (3, 4, 5)
+TILT_INDICES = (7, 8)  # q_x, q_y
+
+# Weights on the state error [p, v, q, w] and on U - u_ref = [F, tau] - [mg, 0]: position dominates,
+# q_x/q_y are nearly free so the vehicle can tilt, yaw (q_z) is held firmly, torques are expensive so
+# the attitude loop stays well damped.
 DEFAULT_STATE_WEIGHTS = (300.0, 300.0, 400.0, 20.0, 20.0, 30.0, 0.0, 2.0, 2.0, 60.0, 2.0, 2.0, 2.0)
 DEFAULT_INPUT_WEIGHTS = (1.0, 200.0, 200.0, 200.0)
 
@@ -35,24 +47,86 @@ class OcpConfig:
     dt: float = 0.05  # s per shooting interval: a 1 s look-ahead
     rk4_substeps: int = 1
     terminal_weight_scale: float = 5.0
+    velocity_max_m_s: float = 5.0
+    tilt_max_deg: float = 35.0
     airframe: Airframe = field(default_factory=Airframe)
 
     def describe(self) -> dict:
-        """Everything the generated code depends on (the cache key is a hash of this)."""
+        """Everything that defines the problem (the solver cache key is a hash of this)."""
         return dataclasses.asdict(self)
+
+
+def thrust_step(config: OcpConfig) -> ca.Function:
+    """F(x, t) -> x_next with the rotor thrusts t as input (U = M t)."""
+    step = model.rk4_step(config.airframe, config.variant, config.dt, config.rk4_substeps)
+    x, t = ca.SX.sym("x", NX), ca.SX.sym("t", NU)
+    return ca.Function("F", [x, t], [step(x, config.airframe.mixer @ t)], ["x", "t"], ["x_next"])
+
+
+def stage_function(config: OcpConfig) -> ca.Function:
+    """qp_stage(x, t) -> (x_next, dF/dx, dF/dt), dense, for the real-time iteration's linearisation."""
+    x, t = ca.SX.sym("x", NX), ca.SX.sym("t", NU)
+    x_next = thrust_step(config)(x, t)
+    return ca.Function("qp_stage", [x, t],
+                       [x_next, ca.densify(ca.jacobian(x_next, x)), ca.densify(ca.jacobian(x_next, t))],
+                       ["x", "t"], ["x_next", "A", "B"])
+
+
+def path_bounds(config: OcpConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on (v_x, v_y, v_z, q_x, q_y) from stage 1 on."""
+    s = math.sin(math.radians(config.tilt_max_deg) / 2)
+    v = config.velocity_max_m_s
+    return np.array([-v, -v, -v, -s, -s]), np.array([v, v, v, s, s])
+
+
+def rotor_thrust_bounds(config: OcpConfig) -> tuple[float, float]:
+    return config.airframe.rotor_thrust_min_n, config.airframe.rotor_thrust_max_n
+
+
+def box_bounds(config: OcpConfig, x_hat) -> tuple[np.ndarray, np.ndarray]:
+    """lbw, ubw over w = [x_0, t_0, x_1, t_1, ..., x_N]."""
+    n, stride = config.horizon, NX + NU
+    lbw = np.full(stride * n + NX, -np.inf)
+    ubw = np.full(stride * n + NX, np.inf)
+    lbw[:NX] = ubw[:NX] = x_hat
+    t_lo, t_hi = rotor_thrust_bounds(config)
+    p_lo, p_hi = path_bounds(config)
+    path = np.array(VELOCITY_INDICES + TILT_INDICES)
+    for k in range(n + 1):
+        if k < n:
+            lbw[k * stride + NX:(k + 1) * stride] = t_lo
+            ubw[k * stride + NX:(k + 1) * stride] = t_hi
+        if k >= 1:
+            lbw[k * stride + path] = p_lo
+            ubw[k * stride + path] = p_hi
+    return lbw, ubw
+
+
+def parameter_layout(horizon: int) -> dict[str, slice]:
+    """Where each runtime quantity sits in the NLP's parameter vector p."""
+    sizes = [("x_ref", NX * (horizon + 1)), ("u_ref", NU), ("q_diag", NX), ("r_diag", NU)]
+    layout, start = {}, 0
+    for name, size in sizes:
+        layout[name] = slice(start, start + size)
+        start += size
+    layout["size"] = slice(0, start)
+    return layout
+
+
+def hover_input(config: OcpConfig) -> np.ndarray:
+    """u_ref = [m g, 0, 0, 0]: the input the cost pulls toward."""
+    return np.array([config.airframe.hover_thrust_n, 0.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
 class Ocp:
-    """The NLP in CasADi symbols, with the dimensions and bounds a solver needs."""
+    """The NLP view: decision vector, parameters, cost, gap constraints (= 0)."""
 
     config: OcpConfig
     w: ca.MX
     p: ca.MX
     f: ca.MX
     g: ca.MX
-    lbg: np.ndarray
-    ubg: np.ndarray
 
     @property
     def nw(self) -> int:
@@ -62,55 +136,38 @@ class Ocp:
     def np(self) -> int:
         return self.p.numel()
 
+    @property
+    def ng(self) -> int:
+        return self.g.numel()
+
     def gauss_newton_hessian(self) -> ca.Function:
         """Lagrangian Hessian without constraint curvature: the cost is quadratic, so this is exact
         for the cost and drops only the dynamics' second derivatives (no spikes, always convex)."""
         lam_f = ca.MX.sym("lam_f")
-        lam_g = ca.MX.sym("lam_g", self.g.numel())
-        hess = ca.triu(ca.hessian(lam_f * self.f, self.w)[0])
-        return ca.Function(
-            "nlp_hess_l", [self.w, self.p, lam_f, lam_g], [hess],
-            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"],
-        )
-
-
-NX, NU = model.NX, model.NU
-
-
-def parameter_layout(horizon: int) -> dict[str, slice]:
-    """Where each runtime quantity sits in the parameter vector p."""
-    sizes = [("x_hat", NX), ("x_ref", NX * (horizon + 1)), ("u_ref", NU), ("q_diag", NX), ("r_diag", NU)]
-    layout, start = {}, 0
-    for name, size in sizes:
-        layout[name] = slice(start, start + size)
-        start += size
-    layout["size"] = slice(0, start)
-    return layout
+        lam_g = ca.MX.sym("lam_g", self.ng)
+        hess = ca.hessian(lam_f * self.f, self.w)[0]
+        return ca.Function("nlp_hess_l", [self.w, self.p, lam_f, lam_g], [hess],
+                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
 
 def build(config: OcpConfig) -> Ocp:
+    """Multiple shooting. An MX graph that *calls* the step F once per stage instead of inlining it,
+    so generated C holds F and its Jacobian once, not N expanded copies."""
     n = config.horizon
-    step = model.rk4_step(config.airframe, config.variant, config.dt, config.rk4_substeps)
+    step = thrust_step(config)
+    mixer = config.airframe.mixer
     layout = parameter_layout(n)
     p = ca.MX.sym("p", layout["size"].stop)
-    x_hat = p[layout["x_hat"]]
     x_ref = ca.reshape(p[layout["x_ref"]], NX, n + 1)
     u_ref, q_diag, r_diag = p[layout["u_ref"]], p[layout["q_diag"]], p[layout["r_diag"]]
-
     xs = [ca.MX.sym(f"x{k}", NX) for k in range(n + 1)]
-    us = [ca.MX.sym(f"u{k}", NU) for k in range(n)]
-    w = ca.vertcat(*[v for k in range(n) for v in (xs[k], us[k])], xs[n])
-
-    mix_inv = np.linalg.inv(config.airframe.mixer)
-    f_min, f_max = config.airframe.rotor_thrust_min_n, config.airframe.rotor_thrust_max_n
-    cost = 0
-    g, lbg, ubg = [xs[0] - x_hat], [np.zeros(NX)], [np.zeros(NX)]
+    ts = [ca.MX.sym(f"t{k}", NU) for k in range(n)]
+    w = ca.vertcat(*[v for k in range(n) for v in (xs[k], ts[k])], xs[n])
+    cost, gaps = 0, []
     for k in range(n):
-        ex, eu = xs[k] - x_ref[:, k], us[k] - u_ref
+        ex, eu = xs[k] - x_ref[:, k], mixer @ ts[k] - u_ref
         cost += ca.dot(q_diag * ex, ex) + ca.dot(r_diag * eu, eu)
-        g += [step(xs[k], us[k]) - xs[k + 1], mix_inv @ us[k]]
-        lbg += [np.zeros(NX), np.full(4, f_min)]
-        ubg += [np.zeros(NX), np.full(4, f_max)]
+        gaps.append(step(xs[k], ts[k]) - xs[k + 1])
     ex = xs[n] - x_ref[:, n]
     cost += config.terminal_weight_scale * ca.dot(q_diag * ex, ex)
-    return Ocp(config, w, p, cost, ca.vertcat(*g), np.concatenate(lbg), np.concatenate(ubg))
+    return Ocp(config, w, p, cost, ca.vertcat(*gaps))

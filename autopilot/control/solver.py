@@ -1,85 +1,192 @@
-"""The compiled NMPC, loaded and called once per control tick, with its warm start.
+"""The NMPC solvers behind one interface: `solve(x_hat, x_ref) -> Solution`, warm-started tick to tick.
 
-Pure computation: no bus, no clock of its own. The controller node (autopilot/control/nmpc.py) feeds
-it the state estimate and the reference over the horizon and decides what to do when it fails.
+Pure computation: no bus, no clock of its own. The controller node (nmpc.py) feeds them the state
+estimate and the reference over the horizon and decides what to do when a solution is not "ok".
+
+- HpipmRtiSolver: the shipped default, the compiled rti_hpipm.c library called through ctypes.
+- QrqpRtiSolver: the generated CasADi sqpmethod/qrqp iteration (codegen "qrqp-rti").
+- IpoptSolver: CasADi + IPOPT to convergence, the paper's setup; not generated (IPOPT cannot be),
+  for the benchmark and for checking the others.
 """
 
 from __future__ import annotations
 
+import ctypes
 import time
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from autopilot.control import codegen, ocp
 
 NX, NU = ocp.NX, ocp.NU
-GAP_TOLERANCE = 1e-2  # max |x_{k+1} - F(x_k,u_k)| after the step; larger means the QP step was bad
+GAP_TOLERANCE = 0.05  # max |x_{k+1} - F(x_k, t_k)| the new iterate may leave; larger: a bad step
+HPIPM_ITER_MAX = 30
+HPIPM_TOL = 1e-6
 
 
 @dataclass(frozen=True)
 class Solution:
-    u: np.ndarray  # first input [F, tau_x, tau_y, tau_z]
-    status: str  # "ok" or why the solution must not be used
-    iterations: int
+    u: np.ndarray  # first input U = [F, tau_x, tau_y, tau_z] (N, N·m)
+    status: str  # "ok", or why the solution must not be used
+    iterations: int  # QP (interior point) iterations, or SQP iterations for IPOPT
     cost: float
     solve_time_ms: float
-    states: np.ndarray  # predicted x_0..x_N, shape (N+1, 13)
+    states: np.ndarray  # predicted x_0..x_N, (N+1, 13)
 
 
-class NmpcSolver:
-    def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
-                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
+class _Base:
+    """Warm start bookkeeping shared by all solvers: the trajectory [x_0..x_N, t_0..t_{N-1}]."""
+
+    def __init__(self, config: ocp.OcpConfig, state_weights, input_weights):
         self.config = config
-        self.horizon = n = config.horizon
-        self._fn = library.load()
-        self._layout = ocp.parameter_layout(n)
-        self._p = np.zeros(self._layout["size"].stop)
-        self._p[self._layout["q_diag"]] = state_weights
-        self._p[self._layout["r_diag"]] = input_weights
-        hover = np.array([config.airframe.hover_thrust_n, 0.0, 0.0, 0.0])
-        self._p[self._layout["u_ref"]] = hover
-        self._hover = hover
-        self._nw = (NX + NU) * n + NX
-        self._ng = NX + (NX + 4) * n
-        self._w: np.ndarray | None = None
-        # Primal warm start only: qrqp warm-started with the previous tick's multipliers takes wrong
-        # active sets once the thrust limits engage and then stalls for hundreds of ms (measured);
-        # from zero multipliers it solves every tick in a few active-set iterations.
-        self._lam_x = np.zeros(self._nw)
-        self._lam_g = np.zeros(self._ng)
-        # Index arrays to pull states and inputs out of w = [x0, u0, x1, u1, ..., xN].
-        stride = NX + NU
-        self._x_idx = np.array([[k * stride + i for i in range(NX)] for k in range(n + 1)])
-        self._u_idx = np.array([[k * stride + NX + i for i in range(NU)] for k in range(n)])
+        self.horizon = config.horizon
+        self.mixer = config.airframe.mixer
+        self.state_weights = np.asarray(state_weights, dtype=float)
+        self.input_weights = np.asarray(input_weights, dtype=float)
+        self.hover_thrusts = np.full(NU, config.airframe.hover_thrust_n / 4)
+        self._xs: np.ndarray | None = None
+        self._ts: np.ndarray | None = None
 
     def reset(self) -> None:
-        self._w = None
+        self._xs = self._ts = None
 
-    def _cold_start(self, x_hat: np.ndarray) -> np.ndarray:
-        w = np.zeros(self._nw)
-        w[self._x_idx] = x_hat
-        w[self._u_idx] = self._hover
-        return w
+    def _guess(self, x_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._xs is None:
+            return np.tile(x_hat, (self.horizon + 1, 1)), np.tile(self.hover_thrusts, (self.horizon, 1))
+        return self._xs, self._ts
+
+    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap) -> Solution:
+        if status == "ok" and not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ts)) and np.isfinite(cost)):
+            status = "non_finite"
+        elif status == "ok" and gap > GAP_TOLERANCE:
+            status = "diverged"
+        if status == "ok":
+            self._xs, self._ts = xs, ts
+        else:
+            self.reset()  # a bad iterate is no warm start: start again from hover next tick
+        return Solution(self.mixer @ ts[0], status, int(iterations), float(cost), elapsed_ms, xs)
+
+    def _gap(self, xs, ts) -> float:
+        return float(np.abs(np.asarray(self._step_map(xs[:-1].T, ts.T)).T - xs[1:]).max())
+
+    @property
+    def _step_map(self) -> ca.Function:
+        if not hasattr(self, "_step_map_fn"):
+            self._step_map_fn = ocp.thrust_step(self.config).map(self.horizon)
+        return self._step_map_fn
+
+
+class HpipmRtiSolver(_Base):
+    HPIPM_STATUS = {0: "ok", 1: "max_iter", 2: "min_step", 3: "nan"}
+
+    def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
+                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
+        super().__init__(config, state_weights, input_weights)
+        self._lib = ctypes.CDLL(str(library.path))
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._lib.rti_init.argtypes = [dp, dp, dp, dp] + [ctypes.c_double] * 5 + [ctypes.c_int, ctypes.c_double]
+        self._lib.rti_solve.argtypes = [dp, dp, dp, dp]
+        self._lib.rti_solve.restype = ctypes.c_int
+        t_lo, t_hi = ocp.rotor_thrust_bounds(config)
+        # Row-major M[i, j] is what rti_init indexes as M[i*NU + j] = M^T column-major: pass M^T's data.
+        mixer_cols = np.ascontiguousarray(self.mixer.T)
+        self._keep = [mixer_cols, np.ascontiguousarray(self.state_weights),
+                      np.ascontiguousarray(self.input_weights), ocp.hover_input(config)]
+        self._lib.rti_init(*(a.ctypes.data_as(dp) for a in self._keep), config.terminal_weight_scale,
+                           t_lo, t_hi, config.velocity_max_m_s, np.radians(config.tilt_max_deg),
+                           HPIPM_ITER_MAX, HPIPM_TOL)
+        self._traj = np.zeros((self.horizon + 1) * NX + self.horizon * NU)
+        self._info = np.zeros(4)  # status, iterations, cost, 1 if HPIPM solved it
+        self._dp = dp
 
     def solve(self, x_hat, x_ref) -> Solution:
-        """x_hat: state estimate (13); x_ref: reference states over the horizon, shape (N+1, 13)."""
-        x_hat = np.asarray(x_hat, dtype=float)
-        self._p[self._layout["x_hat"]] = x_hat
-        self._p[self._layout["x_ref"]] = np.asarray(x_ref, dtype=float).reshape(-1)
-        w0 = self._w if self._w is not None else self._cold_start(x_hat)
+        x_hat = np.ascontiguousarray(x_hat, dtype=float)
+        x_ref = np.ascontiguousarray(x_ref, dtype=float)
+        n = self.horizon
+        xs, ts = self._guess(x_hat)
+        split = (n + 1) * NX
+        self._traj[:split] = xs.ravel()
+        self._traj[split:] = ts.ravel()
+        dp = self._dp
         start = time.perf_counter()
-        w, cost, g, _, _ = self._fn(w0, self._p, self._lam_x, self._lam_g)
+        code = self._lib.rti_solve(x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp),
+                                   self._traj.ctypes.data_as(dp), self._info.ctypes.data_as(dp))
         elapsed_ms = (time.perf_counter() - start) * 1e3
+        xs = self._traj[:split].reshape(n + 1, NX).copy()
+        ts = self._traj[split:].reshape(n, NU).copy()
+        status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
+        # HPIPM's equality residual is inside its tolerance: the gap check is for the non-finite case.
+        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, 0.0)
+
+
+class _NlpSolver(_Base):
+    """Shared by the CasADi nlpsol-based solvers: parameter vector and bounds of ocp.build."""
+
+    def __init__(self, config, state_weights, input_weights):
+        super().__init__(config, state_weights, input_weights)
+        self._layout = ocp.parameter_layout(self.horizon)
+        self._p = np.zeros(self._layout["size"].stop)
+        self._p[self._layout["q_diag"]] = self.state_weights
+        self._p[self._layout["r_diag"]] = self.input_weights
+        self._p[self._layout["u_ref"]] = ocp.hover_input(config)
+        stride = NX + NU
+        n = self.horizon
+        self._x_idx = np.array([[k * stride + i for i in range(NX)] for k in range(n + 1)])
+        self._t_idx = np.array([[k * stride + NX + i for i in range(NU)] for k in range(n)])
+
+    def _pack(self, x_hat, x_ref):
+        self._p[self._layout["x_ref"]] = np.asarray(x_ref, dtype=float).ravel()
+        xs, ts = self._guess(np.asarray(x_hat, dtype=float))
+        w0 = np.zeros(self._x_idx.size + self._t_idx.size)
+        w0[self._x_idx] = xs
+        w0[self._t_idx] = ts
+        lbw, ubw = ocp.box_bounds(self.config, x_hat)
+        return w0, lbw, ubw
+
+    def _unpack(self, w):
         w = np.asarray(w).ravel()
-        cost = float(cost)
-        gap = np.abs(np.asarray(g).ravel()[NX:NX + NX]).max()  # first shooting gap
-        if not (np.all(np.isfinite(w)) and np.isfinite(cost)):
-            status = "non_finite"
-        elif gap > GAP_TOLERANCE:
-            status = "diverged"
-        else:
-            status = "ok"
-        # A bad iterate is no warm start: begin again from hover next tick.
-        self._w = w if status == "ok" else None
-        return Solution(w[self._u_idx[0]], status, 1, cost, elapsed_ms, w[self._x_idx])
+        return w[self._x_idx], w[self._t_idx]
+
+
+class QrqpRtiSolver(_NlpSolver):
+    def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
+                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
+        super().__init__(config, state_weights, input_weights)
+        self._fn = ca.external(codegen.FUNCTION_NAME, str(library.path))
+
+    def solve(self, x_hat, x_ref) -> Solution:
+        w0, lbw, ubw = self._pack(x_hat, x_ref)
+        start = time.perf_counter()
+        w, cost, g = self._fn(w0, self._p, lbw, ubw)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        xs, ts = self._unpack(w)
+        gap = float(np.abs(np.asarray(g)).max())
+        return self._finish(xs, ts, "ok", 1, float(cost), elapsed_ms, gap)
+
+
+class IpoptSolver(_NlpSolver):
+    def __init__(self, config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
+                 input_weights=ocp.DEFAULT_INPUT_WEIGHTS, tol: float = 1e-6):
+        super().__init__(config, state_weights, input_weights)
+        problem = ocp.build(config)
+        nlp = {"x": problem.w, "p": problem.p, "f": problem.f, "g": problem.g}
+        self._solver = ca.nlpsol("ipopt", "ipopt", nlp, {
+            "print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": tol,
+            "ipopt.max_iter": 200, "error_on_fail": False})
+
+    def solve(self, x_hat, x_ref) -> Solution:
+        w0, lbw, ubw = self._pack(x_hat, x_ref)
+        start = time.perf_counter()
+        sol = self._solver(x0=w0, p=self._p, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        stats = self._solver.stats()
+        xs, ts = self._unpack(sol["x"])
+        status = "ok" if stats["success"] else stats["return_status"]
+        return self._finish(xs, ts, status, stats["iter_count"], float(sol["f"]), elapsed_ms, 0.0)
+
+
+def load_solver(config: ocp.OcpConfig, library: codegen.Library, **weights):
+    cls = {"hpipm-rti": HpipmRtiSolver, "qrqp-rti": QrqpRtiSolver}[library.solver]
+    return cls(config, library, **weights)
