@@ -50,6 +50,7 @@ class SimConfig:
     home: tuple[float, float, float] = DEFAULT_HOME
     start_yaw_deg: float = 0.0  # MAVLink heading: 0 = north
     mass_scale: float = 1.0  # the truth vehicle's mass relative to the autopilot's airframe
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # constant wind, m/s ENU (drag acts on airspeed)
     duration_s: float | None = None  # stop after this much simulated time (None: until signalled)
 
 
@@ -80,7 +81,7 @@ class Simulator:
         x, t_us = self.x, self.time_usec
         q_ned = quat_enu_flu_to_ned_frd(x[dynamics.QUAT])
         rates_frd = flu_to_frd(x[dynamics.OMEGA])
-        accel_frd = flu_to_frd(self.dynamics.specific_force_body(x, self.motors))
+        accel_frd = flu_to_frd(self.dynamics.specific_force_body(x, self.motors, wind=self.config.wind))
         lat, lon, alt = self.projection.to_global(x[dynamics.POS])
         vel_ned = enu_to_ned(x[dynamics.VEL])
         rot_ned = quat_to_rot(q_ned)
@@ -137,7 +138,7 @@ class Simulator:
             self._send_sensors()
             if not self._await_actuators():
                 break
-            self.x = self.dynamics.step(self.x, self.motors)
+            self.x = self.dynamics.step(self.x, self.motors, wind=cfg.wind)
             self.step_index += 1
             if cfg.speed is not None:
                 ahead = wall_start + self.step_index / cfg.rate_hz / cfg.speed - time.monotonic()
