@@ -12,9 +12,11 @@ from dataclasses import dataclass
 
 # MAV_CMD
 NAV_WAYPOINT = 16
+NAV_LOITER_TIME = 19
 NAV_RETURN_TO_LAUNCH = 20
 NAV_LAND = 21
 NAV_TAKEOFF = 22
+DO_JUMP = 177
 DO_CHANGE_SPEED = 178
 
 # MAV_FRAME
@@ -42,12 +44,14 @@ INVALID_SEQUENCE = 13
 DENIED = 14
 OPERATION_CANCELLED = 15
 
-NAV_COMMANDS = (NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH)
-SUPPORTED_COMMANDS = NAV_COMMANDS + (DO_CHANGE_SPEED,)
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH)
+SUPPORTED_COMMANDS = NAV_COMMANDS + (DO_CHANGE_SPEED, DO_JUMP)
 MAX_ITEMS = 500
+MAX_JUMP_REPEAT = 100  # DO_JUMP repeats are unrolled into the plan when it is built: keep that bounded
 COMMAND_NAMES = {
-    NAV_WAYPOINT: "NAV_WAYPOINT", NAV_RETURN_TO_LAUNCH: "NAV_RETURN_TO_LAUNCH", NAV_LAND: "NAV_LAND",
-    NAV_TAKEOFF: "NAV_TAKEOFF", DO_CHANGE_SPEED: "DO_CHANGE_SPEED",
+    NAV_WAYPOINT: "NAV_WAYPOINT", NAV_LOITER_TIME: "NAV_LOITER_TIME",
+    NAV_RETURN_TO_LAUNCH: "NAV_RETURN_TO_LAUNCH", NAV_LAND: "NAV_LAND", NAV_TAKEOFF: "NAV_TAKEOFF",
+    DO_CHANGE_SPEED: "DO_CHANGE_SPEED", DO_JUMP: "DO_JUMP",
 }
 
 
@@ -91,6 +95,15 @@ def check_item(item: MissionItem) -> None:
         if not (math.isfinite(item.param2) and item.param2 > 0):
             raise MissionError(INVALID_PARAM2, item.seq, "DO_CHANGE_SPEED needs a speed > 0 in param2")
         return
+    if item.command == DO_JUMP:
+        if not (math.isfinite(item.param1) and item.param1 >= 0 and item.param1 == int(item.param1)):
+            raise MissionError(INVALID_PARAM1, item.seq, "DO_JUMP needs a target seq >= 0 in param1")
+        if not (math.isfinite(item.param2) and 0 <= item.param2 <= MAX_JUMP_REPEAT
+                and item.param2 == int(item.param2)):
+            # PX4 takes -1 as "forever"; a plan built up front cannot hold an endless loop.
+            raise MissionError(INVALID_PARAM2, item.seq,
+                               f"DO_JUMP repeat count must be a whole number 0..{MAX_JUMP_REPEAT}")
+        return
     if item.command == NAV_RETURN_TO_LAUNCH:
         return
     if item.frame not in GLOBAL_FRAMES + RELATIVE_FRAMES:
@@ -102,8 +115,12 @@ def check_item(item: MissionItem) -> None:
             raise MissionError(INVALID_PARAM6_Y, item.seq, "longitude out of range")
     if not math.isfinite(item.z):
         raise MissionError(INVALID_PARAM7, item.seq, "altitude is not a number")
-    if item.command == NAV_WAYPOINT and math.isfinite(item.param1) and item.param1 < 0:
+    if item.command in (NAV_WAYPOINT, NAV_LOITER_TIME) and math.isfinite(item.param1) and item.param1 < 0:
         raise MissionError(INVALID_PARAM1, item.seq, "hold time must be >= 0")
+    if item.command == NAV_LOITER_TIME and not math.isfinite(item.param1):
+        raise MissionError(INVALID_PARAM1, item.seq, "NAV_LOITER_TIME needs a time in param1")
+    if item.command == NAV_WAYPOINT and math.isfinite(item.param2) and item.param2 < 0:
+        raise MissionError(INVALID_PARAM2, item.seq, "acceptance radius must be >= 0")
 
 
 def check_mission(items: list[MissionItem]) -> None:
@@ -114,3 +131,6 @@ def check_mission(items: list[MissionItem]) -> None:
         if item.seq != i:
             raise MissionError(INVALID_SEQUENCE, item.seq, f"expected seq {i}")
         check_item(item)
+        if item.command == DO_JUMP and not (int(item.param1) < len(items) and int(item.param1) != i):
+            raise MissionError(INVALID_PARAM1, item.seq, f"DO_JUMP target {int(item.param1)} is not "
+                               f"another item of this mission (0..{len(items) - 1})")

@@ -18,7 +18,19 @@ Rules:
   item's altitude is inserted, tagged with that item's seq.
 - NAV_WAYPOINT: straight segment at the current speed; param1 > 0 adds a zero-velocity hold of that
   many seconds; param4 (deg, 0 = north, clockwise) sets the yaw from the start of the segment.
+- NAV_LOITER_TIME: fly to its position like a waypoint, then hold there param1 seconds.
 - DO_CHANGE_SPEED: param2 > 0 sets the horizontal speed of subsequent segments; no time of its own.
+- DO_JUMP: jump to item param1, param2 more times (unrolled when the plan is built, so `visits`
+  lists an item once per pass; `item_times` keeps each item's first visit).
+- Leading waypoints where a vehicle on the ground already is (within acceptance radius, below
+  GROUND_Z_M) are reached at once. That is what seq 0 of an ArduPilot-style upload is (its home row,
+  which MAVProxy's `wp load` sends as an ordinary waypoint): it neither drags the vehicle down nor
+  costs time.
+- `start_seq` starts the plan at that item (resume after HOLD, DO_SET_MISSION_CURRENT); speed
+  changes before it still apply.
+- `config.trajectory` "minimum_jerk" replaces each constant-velocity leg with a rest-to-rest
+  minimum-jerk (quintic) leg through the same points, as slow as needed to keep both the peak speed
+  (1.875 L/T) within the leg's speed and the peak acceleration (5.77 L/T^2) within max_accel_m_s2.
 - NAV_LAND: fly to its lat/lon at the current altitude (if given and > 5 cm away), then descend at
   land speed to z = -land_sink_m. NAV_RETURN_TO_LAUNCH: fly above home at the current altitude at
   config.cruise_speed_m_s, then descend the same way. Every segment of both is phase "land", and
@@ -47,6 +59,17 @@ class NavigatorConfig:
     land_speed_m_s: float = 0.5
     cruise_speed_m_s: float = 1.0  # until a DO_CHANGE_SPEED says otherwise
     land_sink_m: float = 0.3  # the landing reference goes this far below ground so the vehicle settles
+    trajectory: str = "linear"  # or "minimum_jerk"
+    max_accel_m_s2: float = 2.0  # minimum-jerk legs only
+    acceptance_radius_m: float = 0.5  # for "already there" at the start
+
+
+TRAJECTORIES = ("linear", "minimum_jerk")
+# Peak speed and acceleration of the rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5,
+# as multiples of L/T and L/T^2.
+MIN_JERK_PEAK_SPEED = 1.875
+MIN_JERK_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
+MAX_VISITS = 20_000  # unrolled DO_JUMP passes; beyond this the mission is refused
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +83,7 @@ class Segment:
     yaw: float  # rad ENU, constant over the segment
     seq: int  # the mission item this segment flies toward
     phase: str  # "takeoff" | "mission" | "land"
+    smooth: bool = False  # minimum-jerk profile along p0 -> p1 instead of constant velocity
 
     @property
     def duration(self) -> float:
@@ -86,26 +110,32 @@ def _finite(v) -> bool:
 class _Builder:
     """Accumulates segments while walking the mission."""
 
-    def __init__(self, position, yaw: float, t: float):
+    def __init__(self, position, yaw: float, t: float, smooth: bool = False, max_accel: float = math.inf):
         self.p = np.asarray(position, dtype=float).reshape(3).copy()
         self.yaw = float(yaw)
         self.t = float(t)
+        self.smooth, self.max_accel = smooth, max_accel
         self.segments: list[Segment] = []
 
     def go(self, target, speed: float, seq: int, phase: str) -> None:
         target = np.asarray(target, dtype=float)
         length = float(np.linalg.norm(target - self.p))
-        dt = length / speed if length > 0.0 else 0.0
-        self._add(target, dt, seq, phase)
+        if length <= 0.0:
+            dt = 0.0
+        elif self.smooth:
+            dt = max(MIN_JERK_PEAK_SPEED * length / speed, math.sqrt(MIN_JERK_PEAK_ACCEL * length / self.max_accel))
+        else:
+            dt = length / speed
+        self._add(target, dt, seq, phase, self.smooth)
 
     def hold(self, seconds: float, seq: int, phase: str) -> None:
         if seconds > 0.0:
             self._add(self.p, seconds, seq, phase)
 
-    def _add(self, target, dt: float, seq: int, phase: str) -> None:
+    def _add(self, target, dt: float, seq: int, phase: str, smooth: bool = False) -> None:
         t1 = self.t + dt
         self.segments.append(Segment(self.t, t1, tuple(float(v) for v in self.p),
-                                     tuple(float(v) for v in target), self.yaw, seq, phase))
+                                     tuple(float(v) for v in target), self.yaw, seq, phase, smooth))
         self.p = np.array(target, dtype=float)
         self.t = t1
 
@@ -114,7 +144,7 @@ class Plan:
     """The whole flight as a time-parameterised reference, built once when a mission starts."""
 
     def __init__(self, segments, item_times: dict[int, float], start_time: float, start_position,
-                 start_yaw: float):
+                 start_yaw: float, visits: tuple[tuple[int, float], ...] | None = None):
         self.start_time = float(start_time)
         start_position = tuple(float(v) for v in np.asarray(start_position, dtype=float).reshape(3))
         if not segments:  # nothing to fly: hold at the start
@@ -122,6 +152,9 @@ class Plan:
                                 float(start_yaw), -1, "mission")]
         self.segments: tuple[Segment, ...] = tuple(segments)
         self.item_times: dict[int, float] = dict(item_times)
+        # (seq, arrival time) in flying order; an item appears once per DO_JUMP pass.
+        self.visits: tuple[tuple[int, float], ...] = tuple(
+            visits if visits is not None else sorted(item_times.items(), key=lambda kv: kv[1]))
         self.end_time: float = self.segments[-1].t1
         self.final_position: Vec3 = self.segments[-1].p1
         self.final_yaw: float = self.segments[-1].yaw
@@ -130,16 +163,28 @@ class Plan:
         self._p0 = np.array([s.p0 for s in self.segments])
         self._v = np.array([s.velocity for s in self.segments])
         self._yaw = np.array([s.yaw for s in self.segments])
+        self._smooth = np.array([s.smooth for s in self.segments])
+        self._any_smooth = bool(self._smooth.any())
+        self._dp = np.array([s.p1 for s in self.segments]) - self._p0
+        self._dur = np.array([s.duration for s in self.segments])
 
     # ---- building -------------------------------------------------------------------------------
 
     @staticmethod
     def from_mission(items, projection, home_alt_amsl: float, start_position, start_yaw: float,
-                     start_time: float, config: NavigatorConfig = NavigatorConfig()) -> "Plan":
+                     start_time: float, config: NavigatorConfig = NavigatorConfig(),
+                     start_seq: int = 0) -> "Plan":
         items = list(items)
-        b = _Builder(start_position, start_yaw, start_time)
+        if config.trajectory not in TRAJECTORIES:
+            raise ValueError(f"unknown trajectory {config.trajectory!r}; choose from {TRAJECTORIES}")
+        b = _Builder(start_position, start_yaw, start_time, smooth=config.trajectory == "minimum_jerk",
+                     max_accel=config.max_accel_m_s2)
         speed = config.cruise_speed_m_s
+        for item in items[:start_seq]:  # a resumed mission keeps the speed it had reached
+            if item.command == m.DO_CHANGE_SPEED and _finite(item.param2) and item.param2 > 0.0:
+                speed = float(item.param2)
         item_times: dict[int, float] = {}
+        visits: list[tuple[int, float]] = []
 
         def horizontal(item):
             """ENU (east, north) of the item, or None for "here" (lat/lon both 0, or NaN)."""
@@ -168,14 +213,41 @@ class Plan:
         def land_here(seq):
             b.go((b.p[0], b.p[1], -config.land_sink_m), config.land_speed_m_s, seq, "land")
 
-        first_nav = next((it for it in items if it.command in m.NAV_COMMANDS), None)
+        def already_there(item) -> bool:
+            if item.command != m.NAV_WAYPOINT or b.p[2] >= GROUND_Z_M:
+                return False
+            alt, xy = altitude(item), horizontal(item)
+            near = xy is None or math.hypot(xy[0] - b.p[0], xy[1] - b.p[1]) <= config.acceptance_radius_m
+            return near and _finite(alt) and alt < GROUND_Z_M
+
+        pc = max(0, int(start_seq))
+        while pc < len(items) and already_there(items[pc]):
+            item_times.setdefault(items[pc].seq, b.t)
+            visits.append((items[pc].seq, b.t))
+            pc += 1
+
+        first_nav = next((it for it in items[pc:] if it.command in m.NAV_COMMANDS), None)
         if (first_nav is not None and first_nav.command != m.NAV_TAKEOFF and b.p[2] < GROUND_Z_M):
-            alt = altitude(first_nav) if first_nav.command == m.NAV_WAYPOINT else math.nan
+            alt = altitude(first_nav) if first_nav.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) else math.nan
             alt = max(takeoff_altitude(alt), b.p[2])
             b.go((b.p[0], b.p[1], alt), config.climb_speed_m_s, first_nav.seq, "takeoff")
 
-        for item in items:
+        jumps_left: dict[int, int] = {}
+        while pc < len(items):
+            if len(visits) >= MAX_VISITS:
+                raise m.MissionError(m.INVALID_PARAM2, items[pc].seq,
+                                     f"DO_JUMP loops unroll to more than {MAX_VISITS} items")
+            item = items[pc]
             cmd, seq = item.command, item.seq
+            pc += 1
+            if cmd == m.DO_JUMP:
+                left = jumps_left.setdefault(seq, int(item.param2))
+                if left > 0:
+                    jumps_left[seq] = left - 1
+                    pc = int(item.param1)
+                item_times.setdefault(seq, b.t)
+                visits.append((seq, b.t))
+                continue
             if cmd == m.DO_CHANGE_SPEED:
                 if _finite(item.param2) and item.param2 > 0.0:
                     speed = float(item.param2)
@@ -186,7 +258,7 @@ class Plan:
                 xy = horizontal(item)
                 if xy is not None:
                     b.go((xy[0], xy[1], alt), speed, seq, "takeoff")
-            elif cmd == m.NAV_WAYPOINT:
+            elif cmd in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME):
                 xy = horizontal(item)
                 alt = altitude(item)
                 target = (b.p[0] if xy is None else xy[0], b.p[1] if xy is None else xy[1],
@@ -207,10 +279,11 @@ class Plan:
                 land_here(seq)
             else:
                 raise m.MissionError(m.UNSUPPORTED, seq, f"command {cmd} is not supported")
-            item_times[seq] = b.t
+            item_times.setdefault(seq, b.t)
+            visits.append((seq, b.t))
             if cmd in (m.NAV_LAND, m.NAV_RETURN_TO_LAUNCH):
                 break  # the flight ends on the ground
-        return Plan(b.segments, item_times, start_time, start_position, start_yaw)
+        return Plan(b.segments, item_times, start_time, start_position, start_yaw, visits)
 
     # ---- sampling (hot path) --------------------------------------------------------------------
 
@@ -226,6 +299,15 @@ class Plan:
         dt = tc - self._t0[i]
         vel = self._v[i]
         pos = self._p0[i] + vel * dt[:, None]
+        if self._any_smooth:
+            # Minimum-jerk legs: position along the leg by s(tau), velocity by s'(tau)/T.
+            smooth = self._smooth[i]
+            dur = self._dur[i]
+            tau = np.where(dur > 0.0, dt / np.where(dur > 0.0, dur, 1.0), 0.0)
+            s = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+            ds = 30.0 * tau ** 2 * (1.0 - tau) ** 2
+            pos = np.where(smooth[:, None], self._p0[i] + self._dp[i] * s[:, None], pos)
+            vel = np.where(smooth[:, None], vel * ds[:, None], vel)
         moving = (t >= self.start_time) & (t < self.end_time)
         vel = vel * moving[:, None]
         return pos, vel, self._yaw[i]

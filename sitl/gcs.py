@@ -1,8 +1,13 @@
 """`quadpilot gcs ...` and the ground station inside `quadpilot fly`: pymavlink against any autopilot
-that speaks the PX4 dialect of MAVLink (ours, or PX4 SITL itself)."""
+that speaks the PX4 dialect of MAVLink (ours, or PX4 SITL itself).
+
+Exit codes of the `gcs` commands: 0 done; 1 the vehicle refused, did not answer, or the link failed;
+2 a bad argument or mission file (nothing was sent). Errors are one line on stderr.
+"""
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -10,14 +15,25 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from autopilot.mavlink.mission_client import MissionTransferError, upload_mission  # noqa: E402
+from autopilot.mavlink.mission_client import (  # noqa: E402
+    MissionTransferError, clear_mission, download_mission, upload_mission,
+)
 
-MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_MISSION_START = 300
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+FORCE_DISARM_MAGIC = 21196
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                     5: "IN_PROGRESS", 6: "CANCELLED"}
+# `quadpilot gcs mode NAME`: PX4 custom modes (main 4 = AUTO, sub mode), as MAVSDK and QGC name them.
+MODES = {"takeoff": 2, "hold": 3, "loiter": 3, "mission": 4, "rtl": 5, "land": 6}
 LANDED_ON_GROUND = 1
+MISSION_STATE_COMPLETE = 5
 STALL_TIMEOUT_S = 30.0  # no telemetry this long: the autopilot or the simulator is gone
+DEFAULT_CONNECT = "udpin:0.0.0.0:14550"
 
 
 class GcsError(RuntimeError):
@@ -58,14 +74,26 @@ class GroundStation:
                                             command, attempt, *p)
             deadline = time.monotonic() + timeout_s / 3
             while time.monotonic() < deadline:
-                ack = self.recv("COMMAND_ACK", timeout=0.2)
-                if ack is not None and ack.command == command:
-                    if ack.result != 0:
-                        raise GcsError(f"command {command} refused: "
-                                       f"{MAV_RESULT_NAMES.get(ack.result, ack.result)}")
+                msg = self.recv(["COMMAND_ACK", "STATUSTEXT"], timeout=0.2)
+                if msg is None:
+                    continue
+                if msg.get_type() == "STATUSTEXT":
+                    self._last_text = msg.text
+                elif msg.command == command:
+                    if msg.result != 0:
+                        why = getattr(self, "_last_text", "")
+                        raise GcsError(f"command {command} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
+                                       + (f" ({why})" if why else ""))
                     return
         raise GcsError(f"no COMMAND_ACK for command {command} within {timeout_s:.0f} s")
 
+    def set_mode(self, name: str) -> None:
+        sub = MODES.get(name.lower())
+        if sub is None:
+            raise GcsError(f"unknown mode {name!r}; choose from {', '.join(sorted(MODES))}")
+        self.command(MAV_CMD_DO_SET_MODE, 1, 4, sub)
+
+    # -- missions --
     def upload(self, items) -> None:
         def progress(sent, total):
             if sent == total or sent % 10 == 0:
@@ -75,8 +103,26 @@ class GroundStation:
         except MissionTransferError as exc:
             raise GcsError(f"mission upload failed: {exc}") from None
 
+    def download(self):
+        try:
+            return download_mission(self.conn, timeout=5.0)
+        except MissionTransferError as exc:
+            raise GcsError(f"mission download failed: {exc}") from None
+
+    def clear(self) -> None:
+        try:
+            clear_mission(self.conn, timeout=5.0)
+        except MissionTransferError as exc:
+            raise GcsError(f"mission clear failed: {exc}") from None
+
+    def home(self, timeout_s: float = 5.0):
+        """(lat deg, lon deg, alt m AMSL) from HOME_POSITION."""
+        self.conn.mav.command_long_send(self.conn.target_system, 1, 410, 0, 0, 0, 0, 0, 0, 0, 0)
+        msg = self.wait_for("HOME_POSITION", timeout_s)
+        return msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
+
     def fly_mission(self, items, timeout_s: float = 600.0) -> None:
-        """Upload, arm, start, follow progress until landed and disarmed."""
+        """Upload, arm, start, follow progress until landed and disarmed; land if the mission does not."""
         self.wait_heartbeat(120.0)  # the first run compiles the solver
         self.upload(items)
         self.say(f"mission: {len(items)} items uploaded")
@@ -84,24 +130,30 @@ class GroundStation:
         self.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.command(MAV_CMD_MISSION_START, 0, len(items) - 1)
         self.say("mission: armed and started")
+        self.follow(len(items), timeout_s, land_when_complete=True)
+
+    def follow(self, total: int, timeout_s: float, land_when_complete: bool = False) -> None:
+        """Print progress until the vehicle has flown, landed and disarmed."""
         deadline = time.monotonic() + timeout_s
         last_telemetry = time.monotonic()
         in_air = False
         armed = True
         landed_state = None
+        landing = False
         while True:
             now = time.monotonic()
             if now > deadline:
                 raise GcsError(f"mission not finished after {timeout_s:.0f} s of wall time")
             if now - last_telemetry > STALL_TIMEOUT_S:
                 raise GcsError(f"no telemetry for {STALL_TIMEOUT_S:.0f} s")
-            msg = self.recv(["HEARTBEAT", "EXTENDED_SYS_STATE", "MISSION_ITEM_REACHED", "STATUSTEXT"])
+            msg = self.recv(["HEARTBEAT", "EXTENDED_SYS_STATE", "MISSION_ITEM_REACHED", "STATUSTEXT",
+                             "MISSION_CURRENT"])
             if msg is None:
                 continue
             last_telemetry = now
             kind = msg.get_type()
             if kind == "MISSION_ITEM_REACHED":
-                self.say(f"mission: item {msg.seq + 1}/{len(items)} reached")
+                self.say(f"mission: item {msg.seq + 1}/{total} reached")
             elif kind == "STATUSTEXT":
                 self.say(f"autopilot: {msg.text}")
             elif kind == "EXTENDED_SYS_STATE":
@@ -109,9 +161,80 @@ class GroundStation:
                 in_air = in_air or landed_state != LANDED_ON_GROUND
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            elif (kind == "MISSION_CURRENT" and land_when_complete and not landing and in_air and armed
+                  and getattr(msg, "mission_state", 0) == MISSION_STATE_COMPLETE):
+                self.say("mission: complete, landing")
+                self.command(MAV_CMD_NAV_LAND)
+                landing = True
             if in_air and not armed and landed_state == LANDED_ON_GROUND:
                 self.say("mission: landed and disarmed")
                 return
+
+    # -- parameters --
+    def param_get(self, name: str, timeout_s: float = 3.0):
+        for _ in range(3):
+            self.conn.mav.param_request_read_send(self.conn.target_system, 1, name.encode(), -1)
+            msg = self._param_value(name, timeout_s / 3)
+            if msg is not None:
+                return msg
+        raise GcsError(f"no parameter {name} (no PARAM_VALUE within {timeout_s:.0f} s)")
+
+    def param_set(self, name: str, value: float, timeout_s: float = 3.0):
+        current = self.param_get(name, timeout_s)
+        for _ in range(3):
+            self.conn.mav.param_set_send(self.conn.target_system, 1, name.encode(), float(value), current.param_type)
+            msg = self._param_value(name, timeout_s / 3)
+            if msg is None:
+                continue
+            if not math.isclose(msg.param_value, float(value), rel_tol=1e-6, abs_tol=1e-9):
+                why = getattr(self, "_last_text", "")
+                raise GcsError(f"{name} stays {msg.param_value:g}: the autopilot refused {value:g}"
+                               + (f" ({why})" if why else ""))
+            return msg
+        raise GcsError(f"no PARAM_VALUE for {name} after PARAM_SET within {timeout_s:.0f} s")
+
+    def param_list(self, timeout_s: float = 5.0) -> list:
+        values: dict[int, object] = {}
+        count = None
+        self.conn.mav.param_request_list_send(self.conn.target_system, 1)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and (count is None or len(values) < count):
+            msg = self.recv("PARAM_VALUE", timeout=0.3)
+            if msg is None:
+                if count is not None:  # re-request what the list lost (UDP)
+                    for i in set(range(count)) - set(values):
+                        self.conn.mav.param_request_read_send(self.conn.target_system, 1, b"", i)
+                continue
+            count = msg.param_count
+            values[msg.param_index] = msg
+        if count is None or len(values) < count:
+            raise GcsError(f"parameter list incomplete: {len(values)}/{count or '?'} within {timeout_s:.0f} s")
+        return [values[i] for i in sorted(values)]
+
+    def _param_value(self, name: str, timeout_s: float):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.recv(["PARAM_VALUE", "STATUSTEXT"], timeout=0.2)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                self._last_text = msg.text
+            elif msg.param_id == name:
+                return msg
+        return None
+
+    # -- status --
+    def status(self, listen_s: float = 2.5) -> dict:
+        """The latest of each status message heard within `listen_s` seconds."""
+        wanted = ["HEARTBEAT", "GLOBAL_POSITION_INT", "SYS_STATUS", "BATTERY_STATUS", "MISSION_CURRENT",
+                  "EXTENDED_SYS_STATE"]
+        seen: dict[str, object] = {}
+        deadline = time.monotonic() + listen_s
+        while time.monotonic() < deadline and len(seen) < len(wanted):
+            msg = self.recv(wanted, timeout=0.2)
+            if msg is not None and msg.get_srcComponent() == 1:
+                seen[msg.get_type()] = msg
+        return seen
 
     def wait_for(self, kind: str, timeout_s: float):
         deadline = time.monotonic() + timeout_s
@@ -122,20 +245,124 @@ class GroundStation:
         raise GcsError(f"no {kind} from the autopilot within {timeout_s:.0f} s")
 
 
-def upload_file(connect: str, mission_path: str) -> int:
-    from sitl.mission_file import MissionFileError, load_mission
+def format_status(seen: dict) -> str:
+    lines = []
+    hb = seen.get("HEARTBEAT")
+    if hb is not None:
+        armed = bool(hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        mode = mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode) if hb.autopilot == 12 else hb.custom_mode
+        lines.append(f"mode       {mode}   {'ARMED' if armed else 'disarmed'}")
+    ext = seen.get("EXTENDED_SYS_STATE")
+    if ext is not None:
+        landed = {1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}.get(ext.landed_state, "unknown")
+        lines.append(f"landed     {landed}")
+    pos = seen.get("GLOBAL_POSITION_INT")
+    if pos is not None:
+        lines.append(f"position   {pos.lat * 1e-7:.7f} {pos.lon * 1e-7:.7f}  {pos.relative_alt * 1e-3:.2f} m "
+                     f"above home  ({pos.alt * 1e-3:.1f} m AMSL)")
+    bat = seen.get("BATTERY_STATUS")
+    sys_status = seen.get("SYS_STATUS")
+    if bat is not None:
+        lines.append(f"battery    {bat.battery_remaining} %  {bat.voltages[0] * BATTERY_CELLS_MV:.2f} V  "
+                     f"energy used {bat.energy_consumed * 100:.0f} J")
+    elif sys_status is not None:
+        lines.append(f"battery    {sys_status.battery_remaining} %  {sys_status.voltage_battery / 1000:.2f} V")
+    mc = seen.get("MISSION_CURRENT")
+    if mc is not None:
+        state = {1: "no mission", 2: "not started", 3: "active", 4: "paused", 5: "complete"}.get(
+            getattr(mc, "mission_state", 0), "unknown")
+        lines.append(f"mission    item {mc.seq + 1 if mc.total else 0}/{mc.total}  {state}")
+    return "\n".join(lines)
 
+
+BATTERY_CELLS_MV = 4 / 1000  # BATTERY_STATUS.voltages[0] is one of 4 equal cells, in mV
+
+
+# -- the `quadpilot gcs` commands ---------------------------------------------------------------
+
+def _station(connect: str) -> GroundStation:
+    station = GroundStation(connect)
+    station.wait_heartbeat(10.0)
+    return station
+
+
+def run(args) -> int:
+    """Dispatch `quadpilot gcs <command>`; returns the exit code."""
+    from sitl.mission_file import MissionFileError, load_mission, save_plan
+
+    name = f"quadpilot gcs {args.gcs_command}"
     try:
-        mission = load_mission(mission_path)
-    except MissionFileError as exc:
-        print(f"quadpilot gcs upload: {exc}", file=sys.stderr)
-        return 2
-    try:
-        station = GroundStation(connect)
-        station.wait_heartbeat(10.0)
-        station.upload(mission.items)
+        mission = None
+        if args.gcs_command in ("upload", "fly"):
+            try:
+                mission = load_mission(args.mission)
+            except MissionFileError as exc:
+                print(f"{name}: {exc}", file=sys.stderr)
+                return 2
+        if args.gcs_command == "mode" and args.mode.lower() not in MODES:
+            print(f"{name}: unknown mode {args.mode!r}; choose from {', '.join(sorted(MODES))}", file=sys.stderr)
+            return 2
+        station = _station(args.connect)
+        cmd = args.gcs_command
+        if cmd == "upload":
+            station.upload(mission.items)
+            print(f"uploaded {len(mission.items)} items from {args.mission}")
+        elif cmd == "download":
+            items = station.download()
+            save_plan(args.output, items, station.home())
+            print(f"downloaded {len(items)} items to {args.output}")
+        elif cmd == "clear":
+            station.clear()
+            print("mission cleared")
+        elif cmd == "fly":
+            station.upload(mission.items)
+            station.say(f"mission: {len(mission.items)} items uploaded")
+            station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            station.command(MAV_CMD_MISSION_START, 0, len(mission.items) - 1)
+            station.say("mission: armed and started")
+            station.follow(len(mission.items), args.timeout, land_when_complete=True)
+        elif cmd == "status":
+            seen = station.status()
+            print(format_status(seen))
+        elif cmd == "arm":
+            station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            print("armed")
+        elif cmd == "disarm":
+            station.command(MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC if args.force else 0)
+            print("disarmed")
+        elif cmd == "takeoff":
+            station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, math.nan if args.altitude is None
+                            else args.altitude)
+            print("taking off")
+        elif cmd == "mode":
+            station.set_mode(args.mode)
+            print(f"mode {args.mode.upper()}")
+        elif cmd == "land":
+            station.command(MAV_CMD_NAV_LAND)
+            print("landing")
+        elif cmd == "rtl":
+            station.command(MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            print("returning to launch")
+        elif cmd == "param":
+            if args.param_command == "get":
+                msg = station.param_get(args.name)
+                print(f"{msg.param_id} = {msg.param_value:g}")
+            elif args.param_command == "set":
+                msg = station.param_set(args.name, args.value)
+                print(f"{msg.param_id} = {msg.param_value:g}")
+            else:
+                for msg in station.param_list():
+                    print(f"{msg.param_id:<16} {msg.param_value:g}")
+        return 0
     except GcsError as exc:
-        print(f"quadpilot gcs upload: {exc}", file=sys.stderr)
+        print(f"{name}: {exc}", file=sys.stderr)
         return 1
-    print(f"uploaded {len(mission.items)} items from {mission_path}")
-    return 0
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr)
+        return 130
+
+
+def upload_file(connect: str, mission_path: str) -> int:
+    """`quadpilot gcs upload` (kept for scripts that call it directly)."""
+    from types import SimpleNamespace
+    return run(SimpleNamespace(gcs_command="upload", mission=mission_path, connect=connect))

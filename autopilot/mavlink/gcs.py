@@ -1,9 +1,14 @@
-"""The ground-station link: PX4-compatible heartbeat and telemetry, commands, and the mission protocol.
+"""The ground-station link: routing, commands, and the mission, parameter and telemetry services.
 
-Telemetry goes to the configured endpoints (QGC's 14550 and the API port 14540 by default) and to
-every peer that has spoken to us; replies go to the sender. Periodic messages run on wall-clock time
-(a GCS is a wall-clock program even when the simulation runs faster); their content is the
-simulation's.
+Telemetry (telemetry.py) goes to the configured endpoints (QGC's 14550 and the API port 14540 by
+default) and to every peer that has spoken to us; replies go to the sender. The mission protocol is
+mission_transfer.py, the parameter protocol param_protocol.py; this module routes messages to them
+and answers commands.
+
+Commands: every COMMAND_LONG / COMMAND_INT addressed to us (system 1 or 0, component 1 or 0) gets one
+COMMAND_ACK with a true MAV_RESULT: ACCEPTED, DENIED when the vehicle's state forbids it (e.g.
+TAKEOFF while disarmed), UNSUPPORTED for a command or mode this autopilot does not have, FAILED when
+it was allowed but could not be done. Handlers are idempotent because clients resend after ~0.5 s.
 """
 
 from __future__ import annotations
@@ -11,57 +16,60 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
-
 from autopilot import commander as cmdr
-from autopilot.geometry import LocalProjection, enu_to_ned, quat_enu_flu_to_ned_frd, yaw_of
+from autopilot.geometry import LocalProjection
 from autopilot.mavlink.link import Address, UdpLink, mavlink
 from autopilot.mavlink.mission_transfer import MissionServer
+from autopilot.mavlink.param_protocol import ParamServer
+from autopilot.mavlink.telemetry import Rates, Telemetry
 from autopilot.msgs import VehicleState
 
 SYSTEM_ID, COMPONENT_ID = 1, 1
-# MAV_PROTOCOL_CAPABILITY: MISSION_FLOAT | MISSION_INT | COMMAND_INT | MAVLINK2
-CAPABILITIES = 1 | 4 | 8 | 8192
+# MAV_PROTOCOL_CAPABILITY: MISSION_FLOAT | MISSION_INT | COMMAND_INT | PARAM_ENCODE_C_CAST | MAVLINK2 |
+# SET_ATTITUDE_TARGET is not claimed: there is no offboard control.
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0xFF  # 0.1.0 release, PX4's encoding
-
-# name -> period (s); SET_MESSAGE_INTERVAL comes with the full protocol issue.
-TELEMETRY_PERIODS = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0,
-                     "HOME_POSITION": 2.0, "MISSION_CURRENT": 1.0, "GLOBAL_POSITION_INT": 0.1,
-                     "ATTITUDE_QUATERNION": 0.1}
 
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_PAUSE_CONTINUE = 193
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
 MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_GET_HOME_POSITION = 410
+MAV_CMD_GET_MESSAGE_INTERVAL = 510
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 FORCE_DISARM_MAGIC = 21196
-
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
-MAV_LANDED_STATE = {"idle": 1, "landed": 1, "takeoff": 3, "mission": 2, "hold": 2, "land": 4}
-MAV_MODE_FLAG = {"custom": 1, "auto": 4, "guided": 8, "stabilize": 16, "armed": 128}
+MAV_MODE_FLAG_CUSTOM = 1
 
 
 class GcsLink:
     def __init__(self, link: UdpLink, targets: list[Address], commander: cmdr.Commander,
-                 projection: LocalProjection, on_mission=None, log=print):
+                 projection: LocalProjection, on_mission=None, log=print, clock=time.monotonic):
         self.link = link
         self.targets = list(targets)
         self.peers: list[Address] = []
         self.commander = commander
         self.projection = projection
         self.log = log
-        self.missions = MissionServer(self._reply, time.monotonic, on_accepted=on_mission,
+        self._clock = clock
+        self.missions = MissionServer(self._reply, clock, on_accepted=on_mission,
                                       system_id=SYSTEM_ID, component_id=COMPONENT_ID)
-        self._next_due = {name: 0.0 for name in TELEMETRY_PERIODS}
-        self._last_mission_current: tuple[int, int] | None = None
+        self.params = ParamServer(commander.params, self._reply, self.broadcast,
+                                  lambda text: self.statustext("warning", text), SYSTEM_ID, COMPONENT_ID)
+        self.telemetry = Telemetry(commander, projection)
+        self.rates = Rates()
+        self._last_mission_current: tuple | None = None
         self._announced_reached = 0
-        self.sim_time_s = 0.0
-        self.state: VehicleState | None = None
-        self.energy_j = 0.0
+        self._reached_epoch = commander.reached_epoch
+        self._last_gcs_heartbeat: float | None = None  # wall time of the last heartbeat from a GCS
 
     # -- sending --------------------------------------------------------------------------------
     def _reply(self, msg, addr: Address) -> None:
@@ -87,27 +95,41 @@ class GcsLink:
         self.missions.poll()
 
     def _handle(self, msg, addr: Address) -> None:
-        if self.missions.handle(msg, addr):
+        if self.missions.handle(msg, addr) or self.params.handle(msg, addr):
             return
         kind = msg.get_type()
-        if kind in ("COMMAND_LONG", "COMMAND_INT"):
-            if msg.target_system not in (0, SYSTEM_ID):
+        if kind == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self._last_gcs_heartbeat = self._clock()
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(msg):
                 return
-            params = [msg.param1, msg.param2, msg.param3, msg.param4,
-                      msg.param5 if kind == "COMMAND_LONG" else msg.x,
-                      msg.param6 if kind == "COMMAND_LONG" else msg.y, msg.param7 if kind == "COMMAND_LONG" else msg.z]
+            if kind == "COMMAND_LONG":
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+            else:  # x, y are int32 (degrees*1e7 for positions); none of our commands reads them
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
             result = self._command(msg.command, params, addr)
             self.link.send(mavlink.MAVLink_command_ack_message(
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
         elif kind == "SET_MODE" and msg.target_system in (0, SYSTEM_ID):
-            self.commander.set_mode(*cmdr.split_custom_mode(msg.custom_mode))
-        elif kind == "MISSION_SET_CURRENT":
-            pass  # comes with the full mission protocol issue
+            # No ACK exists for this message: clients (QGC) confirm with the next heartbeat.
+            if msg.base_mode & MAV_MODE_FLAG_CUSTOM:
+                self.commander.set_mode(*cmdr.split_custom_mode(msg.custom_mode))
+        elif kind == "MISSION_SET_CURRENT" and self._for_us(msg):
+            if self.commander.set_current(msg.seq) == cmdr.ACCEPTED:
+                self.rates.send_now("MISSION_CURRENT")  # the spec's answer to MISSION_SET_CURRENT
+        elif kind == "PING" and msg.target_system == 0:
+            self.link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                        msg.get_srcComponent()), addr)
+
+    @staticmethod
+    def _for_us(msg) -> bool:
+        return msg.target_system in (0, SYSTEM_ID) and msg.target_component in (0, COMPONENT_ID)
 
     def _command(self, command: int, p: list[float], addr: Address) -> int:
         c = self.commander
         if command == MAV_CMD_COMPONENT_ARM_DISARM:
-            return c.arm() if p[0] >= 0.5 else c.disarm(force=int(p[1]) == FORCE_DISARM_MAGIC)
+            return c.arm() if p[0] >= 0.5 else c.disarm(force=int(_or(p[1], 0)) == FORCE_DISARM_MAGIC)
         if command == MAV_CMD_NAV_TAKEOFF:
             return c.takeoff(p[6])
         if command == MAV_CMD_NAV_LAND:
@@ -115,106 +137,82 @@ class GcsLink:
         if command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return c.return_to_launch()
         if command == MAV_CMD_MISSION_START:
-            return c.start_mission()
+            # p1 first item (0 = from the current one, as PX4 treats an unset start); p2 last is ignored.
+            first = int(_or(p[0], 0))
+            return c.start_mission(first if first > 0 else None)
         if command == MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & MAV_MODE_FLAG["custom"]:
+            if not int(_or(p[0], 0)) & MAV_MODE_FLAG_CUSTOM:
                 return cmdr.UNSUPPORTED
-            return c.set_mode(int(p[1]), int(p[2]))
+            main, sub = int(_or(p[1], 0)), int(_or(p[2], 0))
+            if main != cmdr.MAIN_AUTO or sub not in cmdr.MODE_NAMES:
+                return cmdr.UNSUPPORTED
+            return c.set_mode(main, sub)
+        if command == MAV_CMD_DO_PAUSE_CONTINUE:
+            return c.hold() if int(_or(p[0], 0)) == 0 else c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION)
+        if command == MAV_CMD_DO_CHANGE_SPEED:
+            return c.change_speed(p[1])
+        if command == MAV_CMD_DO_SET_MISSION_CURRENT:
+            result = c.set_current(int(_or(p[0], -1)))
+            self.rates.send_now("MISSION_CURRENT")
+            return result
+        if command == MAV_CMD_GET_HOME_POSITION:
+            self.link.send(self.telemetry.build("HOME_POSITION"), addr)
+            return cmdr.ACCEPTED
         if command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self.link.send(self._autopilot_version(), addr)
             return cmdr.ACCEPTED
         if command == MAV_CMD_REQUEST_MESSAGE:
-            msg = self._message_by_id(int(p[0]))
+            msg = self._message_by_id(int(_or(p[0], -1)))
             if msg is None:
                 return cmdr.UNSUPPORTED
             self.link.send(msg, addr)
             return cmdr.ACCEPTED
         if command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            return cmdr.ACCEPTED  # rates are fixed for now; accepted so clients proceed
+            return cmdr.ACCEPTED if self.rates.set_interval(int(_or(p[0], -1)), _or(p[1], 0)) else cmdr.UNSUPPORTED
+        if command == MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(_or(p[0], -1))
+            self.link.send(mavlink.MAVLink_message_interval_message(msg_id, self.rates.interval_us(msg_id)), addr)
+            return cmdr.ACCEPTED
         return cmdr.UNSUPPORTED
 
     def _message_by_id(self, msg_id: int):
-        builders = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
-                    mavlink.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
-                    mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
-                    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state}
-        build = builders.get(msg_id)
-        return build() if build else None
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        if msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            return mavlink.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
+        entry = mavlink.mavlink_map.get(msg_id)
+        if entry is None:
+            return None
+        return self.telemetry.build(entry.msgname)
 
-    # -- telemetry ------------------------------------------------------------------------------
+    # -- every loop -----------------------------------------------------------------------------
     def update(self, sim_time_s: float, state: VehicleState | None, energy_j: float) -> None:
-        self.sim_time_s, self.state, self.energy_j = sim_time_s, state, energy_j
+        self.telemetry.update(sim_time_s, state, energy_j)
         c = self.commander
         reached = c.reached
+        if c.reached_epoch != self._reached_epoch:  # a mission (re)started: the list was cleared
+            self._reached_epoch, self._announced_reached = c.reached_epoch, 0
         while self._announced_reached < len(reached):
             self.broadcast(mavlink.MAVLink_mission_item_reached_message(reached[self._announced_reached]))
             self._announced_reached += 1
-        if len(reached) < self._announced_reached:
-            self._announced_reached = len(reached)
-        current = (c.mission_seq(), len(c.mission))
-        now = time.monotonic()
+        current = (c.mission_seq(), len(c.mission), c.state, c.mission_complete)
         if current != self._last_mission_current:
             self._last_mission_current = current
-            self._next_due["MISSION_CURRENT"] = 0.0
-        for name, period in TELEMETRY_PERIODS.items():
-            if now < self._next_due[name]:
-                continue
-            self._next_due[name] = now + period
-            msg = self._telemetry(name)
+            self.rates.send_now("MISSION_CURRENT")
+        now = self._clock()
+        heard = self._last_gcs_heartbeat
+        if heard is not None and now - heard > c.params["COM_DL_LOSS_T"]:
+            c.datalink_lost()
+        for name in self.rates.due(now):
+            msg = self.telemetry.build(name)
             if msg is not None:
                 self.broadcast(msg)
-
-    def _telemetry(self, name: str):
-        s = self.state
-        if name == "HEARTBEAT":
-            return self._heartbeat()
-        if name == "SYS_STATUS":
-            sensors = 0x1 | 0x2 | 0x4 | 0x8 | 0x20  # gyro, accel, mag, baro, GPS
-            return mavlink.MAVLink_sys_status_message(sensors, sensors, sensors, 0, 16000, -1, -1,
-                                                      0, 0, 0, 0, 0, 0)
-        if name == "EXTENDED_SYS_STATE":
-            return self._extended_sys_state()
-        if name == "HOME_POSITION":
-            return self._home_position()
-        if name == "MISSION_CURRENT":
-            seq, total = self._last_mission_current or (0, 0)
-            state = {"idle": 1, "landed": 5, "mission": 2, "hold": 3}.get(self.commander.state, 2)
-            return mavlink.MAVLink_mission_current_message(seq, total, state if total else 1, 0)
-        if s is None:
-            return None
-        boot_ms = int(self.sim_time_s * 1000) & 0xFFFFFFFF
-        if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self.projection.to_global(s.position)
-            vn = enu_to_ned(s.velocity)
-            hdg = (math.degrees(math.pi / 2 - yaw_of(np.array(s.quaternion))) % 360.0)
-            return mavlink.MAVLink_global_position_int_message(
-                boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                int(round(s.position[2] * 1000)), *(int(round(v * 100)) for v in vn),
-                int(round(hdg * 100)) % 36000)
-        if name == "ATTITUDE_QUATERNION":
-            q = quat_enu_flu_to_ned_frd(s.quaternion)
-            w = s.angular_velocity
-            return mavlink.MAVLink_attitude_quaternion_message(
-                boot_ms, *map(float, q), float(w[0]), float(-w[1]), float(-w[2]), [0.0, 0.0, 0.0, 0.0])
-        return None
-
-    def _heartbeat(self):
-        c = self.commander
-        base = MAV_MODE_FLAG["custom"] | MAV_MODE_FLAG["auto"] | MAV_MODE_FLAG["guided"] | \
-            MAV_MODE_FLAG["stabilize"] | (MAV_MODE_FLAG["armed"] if c.armed else 0)
-        status = MAV_STATE_ACTIVE if c.armed else MAV_STATE_STANDBY
-        # type QUADROTOR (2), autopilot PX4 (12)
-        return mavlink.MAVLink_heartbeat_message(2, 12, base, c.custom_mode, status, 3)
-
-    def _extended_sys_state(self):
-        return mavlink.MAVLink_extended_sys_state_message(0, MAV_LANDED_STATE.get(self.commander.state, 0))
-
-    def _home_position(self):
-        p = self.projection
-        return mavlink.MAVLink_home_position_message(
-            int(round(p.lat_deg * 1e7)), int(round(p.lon_deg * 1e7)), int(round(p.alt_m * 1000)),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.sim_time_s * 1e6))
 
     def _autopilot_version(self):
         return mavlink.MAVLink_autopilot_version_message(
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18)
+
+
+def _or(value: float, default: float) -> float:
+    """A command parameter, or `default` where the client left it unset (NaN)."""
+    return default if value is None or not math.isfinite(value) else value

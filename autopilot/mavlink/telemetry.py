@@ -1,0 +1,238 @@
+"""Periodic telemetry to ground stations: what each message says, and how often it goes out.
+
+Default rates (Hz) follow PX4's "normal" MAVLink mode for the messages QGC, MAVSDK and MAVProxy read:
+
+    HEARTBEAT 1, SYS_STATUS 1, EXTENDED_SYS_STATE 1, MISSION_CURRENT 1 (and at once on a change),
+    HOME_POSITION 0.5, GPS_RAW_INT 1, BATTERY_STATUS 1, VFR_HUD 4, GLOBAL_POSITION_INT 10,
+    LOCAL_POSITION_NED 10, ATTITUDE 10, ATTITUDE_QUATERNION 10
+
+SET_MESSAGE_INTERVAL changes one (interval in µs; -1 stops it, 0 restores the default), to at most
+MAX_RATE_HZ, the rate the autopilot's loop serves the link at. Rates run on wall-clock time, since a
+GCS is a wall-clock program even when the simulation runs faster; the content is the simulation's.
+
+Frames: the state is ENU/FLU inside; NED/FRD on the wire, converted here and only here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot.geometry import enu_to_ned, quat_enu_flu_to_ned_frd, yaw_of
+from autopilot.mavlink.link import mavlink
+
+DEFAULT_RATES_HZ = {
+    "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0, "MISSION_CURRENT": 1.0,
+    "HOME_POSITION": 0.5, "GPS_RAW_INT": 1.0, "BATTERY_STATUS": 1.0, "VFR_HUD": 4.0,
+    "GLOBAL_POSITION_INT": 10.0, "LOCAL_POSITION_NED": 10.0, "ATTITUDE": 10.0, "ATTITUDE_QUATERNION": 10.0,
+}
+MAX_RATE_HZ = 50.0
+MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+NAMES_BY_ID = {i: name for name, i in MESSAGE_IDS.items()}
+
+# A nominal 4S 5 Ah pack, so that BATTERY_STATUS tells the flight's energy (paper eq. 8 made physical)
+# in the units ground stations show. The simulator has no battery: the voltage is a linear sag.
+BATTERY_CAPACITY_J = 5.0 * 14.8 * 3600.0
+BATTERY_FULL_V, BATTERY_EMPTY_V, BATTERY_CELLS = 16.8, 14.0, 4
+
+# SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, pre-arm check (MAVSDK's "armable").
+SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20
+PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+MAV_LANDED_STATE = {"idle": 1, "landed": 1, "takeoff": 3, "mission": 2, "hold": 2, "land": 4}
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
+MODE_FLAGS = {"custom": 1, "auto": 4, "guided": 8, "stabilize": 16, "armed": 128}
+# MISSION_CURRENT.mission_state
+NO_MISSION, NOT_STARTED, ACTIVE, PAUSED, COMPLETE = 1, 2, 3, 4, 5
+
+
+class Rates:
+    """Per-message send period, on a clock the caller gives."""
+
+    def __init__(self):
+        self.period = {name: 1.0 / hz for name, hz in DEFAULT_RATES_HZ.items()}
+        self._due = {name: 0.0 for name in DEFAULT_RATES_HZ}
+
+    def set_interval(self, msg_id: int, interval_us: float) -> bool:
+        """SET_MESSAGE_INTERVAL; False for a message this autopilot does not stream."""
+        name = NAMES_BY_ID.get(msg_id)
+        if name is None:
+            return False
+        if interval_us < 0:
+            self.period[name] = math.inf
+        elif interval_us == 0:
+            self.period[name] = 1.0 / DEFAULT_RATES_HZ[name]
+        else:
+            self.period[name] = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
+        self._due[name] = 0.0
+        return True
+
+    def interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL.interval_us: -1 stopped, 0 not streamed here."""
+        name = NAMES_BY_ID.get(msg_id)
+        if name is None:
+            return 0
+        period = self.period[name]
+        return -1 if math.isinf(period) else int(round(period * 1e6))
+
+    def send_now(self, name: str) -> None:
+        self._due[name] = 0.0
+
+    def due(self, now: float) -> list[str]:
+        out = []
+        for name, period in self.period.items():
+            if now >= self._due[name] and not math.isinf(period):
+                self._due[name] = now + period
+                out.append(name)
+        return out
+
+
+class Telemetry:
+    """Builds each telemetry message from the commander and the latest state (None before the first)."""
+
+    def __init__(self, commander, projection):
+        self.commander = commander
+        self.projection = projection
+        self.sim_time_s = 0.0
+        self.state = None
+        self.energy_j = 0.0
+        self._power_w = 0.0
+        self._last_energy = (0.0, 0.0)  # (sim time, energy) of the last update, for the current draw
+
+    def update(self, sim_time_s: float, state, energy_j: float) -> None:
+        t0, e0 = self._last_energy
+        if sim_time_s > t0 + 0.1:  # a power figure over at least 0.1 s of flight, not per tick noise
+            self._power_w = (energy_j - e0) / (sim_time_s - t0)
+            self._last_energy = (sim_time_s, energy_j)
+        elif sim_time_s < t0:
+            self._last_energy = (sim_time_s, energy_j)
+        self.sim_time_s, self.state, self.energy_j = sim_time_s, state, energy_j
+
+    def build(self, name: str):
+        builder = getattr(self, "_" + name.lower(), None)
+        return builder() if builder is not None else None
+
+    @property
+    def _boot_ms(self) -> int:
+        return int(self.sim_time_s * 1000) & 0xFFFFFFFF
+
+    # -- status --
+    def _heartbeat(self):
+        c = self.commander
+        base = MODE_FLAGS["custom"] | MODE_FLAGS["auto"] | MODE_FLAGS["guided"] | MODE_FLAGS["stabilize"] | \
+            (MODE_FLAGS["armed"] if c.armed else 0)
+        status = MAV_STATE_ACTIVE if c.armed else MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                                                 c.custom_mode, status, 3)
+
+    def _battery(self) -> tuple[float, int, float]:
+        """(voltage V, remaining %, current A)."""
+        remaining = max(0.0, 1.0 - self.energy_j / BATTERY_CAPACITY_J)
+        volts = BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * remaining
+        return volts, int(round(100 * remaining)), max(self._power_w, 0.0) / volts
+
+    def _sys_status(self):
+        healthy = SENSORS | (PREARM if self.state is not None else 0)
+        volts, remaining, amps = self._battery()
+        return mavlink.MAVLink_sys_status_message(SENSORS | PREARM, SENSORS | PREARM, healthy, 0,
+                                                  int(volts * 1000), int(amps * 100), remaining, 0, 0, 0, 0, 0, 0)
+
+    def _battery_status(self):
+        volts, remaining, amps = self._battery()
+        cells = [int(volts / BATTERY_CELLS * 1000)] * BATTERY_CELLS + [65535] * (10 - BATTERY_CELLS)
+        consumed_mah = int(self.energy_j / volts / 3.6)
+        return mavlink.MAVLink_battery_status_message(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells, int(amps * 100),
+            consumed_mah, int(self.energy_j / 100), remaining, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK,
+            [0, 0, 0, 0], 0, 0)
+
+    def _extended_sys_state(self):
+        return mavlink.MAVLink_extended_sys_state_message(0, MAV_LANDED_STATE.get(self.commander.state, 0))
+
+    def _mission_current(self):
+        c = self.commander
+        total = len(c.mission)
+        if not total:
+            state = NO_MISSION
+        elif c.state == "mission":
+            state = ACTIVE
+        elif c.mission_complete:
+            state = COMPLETE
+        elif c.current_seq > 0 or c.reached:
+            state = PAUSED
+        else:
+            state = NOT_STARTED
+        mode = 1 if c.state == "mission" else 2
+        return mavlink.MAVLink_mission_current_message(c.mission_seq(), total, state, mode if total else 0)
+
+    def _home_position(self):
+        p = self.projection
+        return mavlink.MAVLink_home_position_message(
+            int(round(p.lat_deg * 1e7)), int(round(p.lon_deg * 1e7)), int(round(p.alt_m * 1000)),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.sim_time_s * 1e6))
+
+    # -- state --
+    def _gps_raw_int(self):
+        s = self.state
+        if s is None:
+            return None
+        lat, lon, alt = self.projection.to_global(s.position)
+        vn = enu_to_ned(s.velocity)
+        ground = math.hypot(vn[0], vn[1])
+        cog = math.degrees(math.atan2(vn[1], vn[0])) % 360.0 if ground > 0.1 else 0.0
+        # The simulator's HIL_GPS is a perfect fix: report a healthy 3D fix (MAVSDK wants >= 3).
+        return mavlink.MAVLink_gps_raw_int_message(
+            int(self.sim_time_s * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000)), 80, 120, int(ground * 100), int(cog * 100) % 36000, 12)
+
+    def _global_position_int(self):
+        s = self.state
+        if s is None:
+            return None
+        lat, lon, alt = self.projection.to_global(s.position)
+        vn = enu_to_ned(s.velocity)
+        return mavlink.MAVLink_global_position_int_message(
+            self._boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            int(round(s.position[2] * 1000)), *(int(round(v * 100)) for v in vn), int(round(self._heading() * 100)) % 36000)
+
+    def _local_position_ned(self):
+        s = self.state
+        if s is None:
+            return None
+        p, v = enu_to_ned(s.position), enu_to_ned(s.velocity)
+        return mavlink.MAVLink_local_position_ned_message(self._boot_ms, *map(float, p), *map(float, v))
+
+    def _vfr_hud(self):
+        s = self.state
+        if s is None:
+            return None
+        ground = math.hypot(s.velocity[0], s.velocity[1])
+        throttle = int(round(100 * max(self._power_w, 0.0) / 400.0)) if self.commander.armed else 0
+        return mavlink.MAVLink_vfr_hud_message(ground, ground, int(round(self._heading())) % 360,
+                                               min(throttle, 100), float(self.projection.alt_m + s.position[2]),
+                                               float(s.velocity[2]))
+
+    def _attitude_quaternion(self):
+        s = self.state
+        if s is None:
+            return None
+        q = quat_enu_flu_to_ned_frd(s.quaternion)
+        w = s.angular_velocity
+        return mavlink.MAVLink_attitude_quaternion_message(
+            self._boot_ms, *map(float, q), float(w[0]), float(-w[1]), float(-w[2]), [0.0, 0.0, 0.0, 0.0])
+
+    def _attitude(self):
+        s = self.state
+        if s is None:
+            return None
+        w, x, y, z = (float(v) for v in quat_enu_flu_to_ned_frd(s.quaternion))
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        r = s.angular_velocity
+        return mavlink.MAVLink_attitude_message(self._boot_ms, roll, pitch, yaw, float(r[0]), float(-r[1]),
+                                                float(-r[2]))
+
+    def _heading(self) -> float:
+        """Degrees from north, clockwise."""
+        return math.degrees(math.pi / 2 - yaw_of(np.array(self.state.quaternion))) % 360.0

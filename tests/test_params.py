@@ -1,0 +1,56 @@
+"""The parameter table and store: fixed set, checked values, persistence across restarts."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from autopilot.control import ocp
+from autopilot.params import PARAMS, ParamError, ParamStore, nmpc_weights
+
+
+def test_table_is_mavlink_ready_and_defaults_match_the_modules():
+    names = [p.name for p in PARAMS]
+    assert len(names) == len(set(names))
+    assert all(len(n) <= 16 and n.isupper() for n in names)  # PARAM_VALUE.param_id is 16 chars
+    for p in PARAMS:
+        assert p.minimum <= p.default <= p.maximum, p.name
+    weights = nmpc_weights(ParamStore())
+    assert weights["state_weights"] == ocp.DEFAULT_STATE_WEIGHTS
+    assert weights["input_weights"] == ocp.DEFAULT_INPUT_WEIGHTS
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("NO_SUCH_PARAM", 1.0, "no parameter"),
+    ("MIS_TAKEOFF_ALT", 1000.0, "outside"),
+    ("MIS_TAKEOFF_ALT", float("nan"), "not a number"),
+    ("QP_TRAJ_TYPE", 0.5, "whole number"),
+])
+def test_bad_values_are_refused_and_change_nothing(name, value, match):
+    store = ParamStore()
+    before = store.values()
+    with pytest.raises(ParamError, match=match):
+        store.set(name, value)
+    assert store.values() == before
+
+
+def test_values_survive_a_restart_and_a_bad_file_does_not_stop_startup(tmp_path):
+    path = tmp_path / "params.json"
+    store = ParamStore(path=path)
+    seen = []
+    store.subscribe(lambda name, value: seen.append((name, value)))
+    store.set("MPC_XY_CRUISE", 2.5)
+    store.set("QP_TRAJ_TYPE", 1)
+    assert seen == [("MPC_XY_CRUISE", 2.5), ("QP_TRAJ_TYPE", 1)]
+    assert json.loads(path.read_text()) == {"MPC_XY_CRUISE": 2.5, "QP_TRAJ_TYPE": 1}
+    again = ParamStore(path=path)
+    assert again["MPC_XY_CRUISE"] == 2.5 and again["QP_TRAJ_TYPE"] == 1
+
+    path.write_text('{"MPC_XY_CRUISE": 99, "NOPE": 1}')
+    warnings = []
+    store = ParamStore(path=path, warn=warnings.append)
+    assert store["MPC_XY_CRUISE"] == 1.0  # out of range in the file: the default
+    assert len(warnings) == 2
+    path.write_text("{ not json")
+    assert ParamStore(path=path, warn=warnings.append)["MPC_XY_CRUISE"] == 1.0
