@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import select
@@ -100,7 +101,9 @@ def write_flight(path: Path, seconds: float, metadata: dict[str, str] | None = N
 # --- a validator for the subset of JSON Schema that autopilot.logging.schema emits ------------------
 
 _KEYWORDS = {"$schema", "title", "type", "properties", "required", "additionalProperties", "items",
-             "prefixItems", "minItems", "maxItems"}
+             "prefixItems", "minItems", "maxItems", "minimum", "maximum", "oneOf", "const"}
+# Annotations only: they never make a value invalid (Foxglove's schemas carry them)
+_ANNOTATIONS = {"description", "$comment", "contentEncoding"}
 
 
 def _is_type(v: typing.Any, kind: str) -> bool:
@@ -122,8 +125,22 @@ def validate(value: typing.Any, schema: typing.Any, where: str = "$") -> None:
     if schema is True:
         return
     assert schema is not False, f"{where}: no value allowed here"
-    unknown = set(schema) - _KEYWORDS
+    unknown = set(schema) - _KEYWORDS - _ANNOTATIONS
     assert not unknown, f"{where}: validator does not implement {unknown}"  # never ignore a rule
+    if "const" in schema:
+        assert value == schema["const"] and type(value) is type(schema["const"]), f"{where}: {value!r} != const"
+    if "oneOf" in schema:
+        matches = 0
+        for option in schema["oneOf"]:
+            try:
+                validate(value, option, where)
+                matches += 1
+            except AssertionError:
+                pass
+        assert matches == 1, f"{where}: {value!r} matches {matches} of oneOf"
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        assert value >= schema.get("minimum", -math.inf), f"{where}: {value!r} below minimum"
+        assert value <= schema.get("maximum", math.inf), f"{where}: {value!r} above maximum"
     if "type" in schema:
         kinds = [schema["type"]] if isinstance(schema["type"], str) else schema["type"]
         assert any(_is_type(value, k) for k in kinds), f"{where}: {value!r} is not {kinds}"
@@ -199,6 +216,11 @@ def test_validator_rejects_what_it_should() -> None:
         {"v": [1, 2, 3]},
         {"v": [1, 2, 3], "n": 1, "extra": 0},
     ]
+    enum = {"oneOf": [{"const": 0}, {"const": 1}], "type": "integer", "minimum": 0, "maximum": 1}
+    validate(1, enum)
+    for bad in (2, -1, 1.5, True, "1"):
+        with pytest.raises(AssertionError):
+            validate(bad, enum)
     for bad in bad_values:
         with pytest.raises(AssertionError):
             validate(bad, schema)
@@ -466,3 +488,209 @@ def test_write_cost(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         )
     log = read_log(path)
     assert sum(len(v) for v in log.topics.values()) == len(schedule)
+
+
+# --- Foxglove topics, raw MAVLink, recovery ------------------------------------------------------------
+
+from dataclasses import dataclass  # noqa: E402
+
+from autopilot.geometry import DEFAULT_HOME, LocalProjection  # noqa: E402
+from autopilot.logging import foxglove  # noqa: E402
+from autopilot.logging.mavlink_log import MavlinkRecorder  # noqa: E402
+from autopilot.logging.recover import recover  # noqa: E402
+from autopilot.navigator import Segment  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Prediction:  # what the lead may publish on /nmpc/prediction: a flat positions array
+    t: float
+    positions: tuple[float, ...]
+
+
+class FakePlan:
+    def __init__(self) -> None:
+        self.segments = [Segment(0.0, 2.0, (0.0, 0.0, 0.0), (0.0, 0.0, 2.0), 0.0, 0, "takeoff"),
+                         Segment(2.0, 4.0, (0.0, 0.0, 2.0), (2.0, 0.0, 2.0), 0.0, 1, "mission")]
+        self.final_position = (2.0, 0.0, 2.0)
+        self.item_times = {0: 2.0, 1: 4.0}
+
+    def reference(self, t: float) -> msgs.Reference:
+        return msgs.Reference(t, (min(max(t - 2.0, 0.0), 2.0), 0.0, min(t, 2.0)), (0.0, 0.0, 0.0), 0.0)
+
+
+class FakeMavlink:
+    """Just what MavlinkRecorder reads of a pymavlink message."""
+
+    def __init__(self, name: str, seq: int, text: bytes = b"", severity: int = 6) -> None:
+        self.name, self.seq, self.text, self.severity = name, seq, text, severity
+
+    def get_type(self) -> str:
+        return self.name
+
+    def get_msgId(self) -> int:  # noqa: N802 (pymavlink's name)
+        return 253 if self.name == "STATUSTEXT" else 107
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return 1
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return 200
+
+    def get_seq(self) -> int:
+        return self.seq
+
+
+def fly_synthetic(path: Path, seconds: float = 3.0) -> None:
+    """A bus with the autopilot's topics at their rates, the Foxglove adapter and a MAVLink tap."""
+    bus = Bus()
+    plan = FakePlan()
+    clock = {"t": 0.0}
+    with FlightLog(path, {"run": "synthetic"}) as log:
+        log.attach(bus)
+        adapter = foxglove.FoxgloveAdapter(log, LocalProjection(*DEFAULT_HOME), plan=lambda: plan)
+        adapter.attach(bus)
+        tap = MavlinkRecorder(log, "sim", lambda: clock["t"], adapter.statustext)
+        bus.publish("/mission/current", msgs.MissionProgress(0.0, 0, 2, "takeoff"))
+        for k in range(round(seconds * 400)):
+            t = clock["t"] = k * 0.0025
+            tap("rx", FakeMavlink("HIL_SENSOR", k % 256), b"\xfd" + bytes(20), ("127.0.0.1", 4560))
+            s = state(t) if k != 10 else msgs.VehicleState(t, (math.nan, 0.0, 0.0), (0.0,) * 3,
+                                                           (1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
+            bus.publish("/vehicle/truth", s)
+            bus.publish("/estimator/state", s)
+            if k % 8 == 0:
+                bus.publish("/reference", plan.reference(t))
+                bus.publish("/nmpc/prediction", Prediction(t, tuple(float(i) for i in range(63))))
+        tap("rx", FakeMavlink("STATUSTEXT", 0, b"Low battery\x00\x00", severity=4), b"\xfd", ("127.0.0.1", 1))
+        tap("rx", None, b"garbage" * 100, ("127.0.0.1", 9))
+        bus.publish("/sensors/gnss", msgs.GnssFix(t, 47.0, 8.0, 500.0, (0.0, 0.0, 0.0), 3))
+        bus.publish("/events", msgs.Event(t, "warning", "NMPC diverged"))
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("fox") / "fox.mcap"
+    fly_synthetic(path)
+    return path
+
+
+def test_foxglove_topics_use_the_well_known_schema_names(synthetic: Path) -> None:
+    log = read_log(synthetic)
+    for topic, name in foxglove.TOPICS.items():
+        assert log.channels[topic].schema_name == name, topic
+        assert log.channels[topic].schema == foxglove.SCHEMAS[name]
+    assert len(log.topics["/tf_static"]) == 1
+    # Decimated to 50 Hz from 400 Hz truth, less the one NaN pose that is not drawn
+    assert 145 <= len(log.topics["/tf"]) <= 150 and len(log.topics["/tf"]) == len(log.topics["/pose/truth"])
+    tf = log.topics["/tf"][5]
+    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("map", "base_link")
+    assert tf["translation"]["x"] == pytest.approx(5 * 0.02) and tf["rotation"]["w"] == 1.0
+    (path_update,) = log.topics["/mission/path"]
+    (entity,) = path_update["entities"]
+    assert [(p["x"], p["z"]) for p in entity["lines"][0]["points"]] == [(0.0, 0.0), (0.0, 2.0), (2.0, 2.0)]
+    assert len(entity["spheres"]) == 2
+    horizon = log.topics["/nmpc/horizon"][0]["entities"][0]["lines"][0]["points"]
+    assert len(horizon) == 21 and horizon[1] == {"x": 3.0, "y": 4.0, "z": 5.0}
+    assert log.topics["/gnss"][0]["latitude"] == 47.0
+    assert log.topics["/location"][0]["latitude"] == pytest.approx(DEFAULT_HOME[0])
+    levels = {(m["name"], m["message"], m["level"]) for m in log.topics["/log"]}
+    assert levels == {("autopilot", "NMPC diverged", 3), ("sim:1/200", "Low battery", 3)}
+
+
+def test_every_message_validates_and_timestamps_equal_log_time(synthetic: Path) -> None:
+    log = read_log(synthetic)
+    for topic, messages in log.topics.items():
+        for m in messages:
+            validate(m, log.channels[topic].schema, topic)
+    with open(synthetic, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            body = json.loads(message.data)
+            stamp = body.get("timestamp") or (body.get("entities") or [{}])[0].get("timestamp")
+            if stamp is not None:
+                assert stamp["sec"] * 10**9 + stamp["nsec"] == message.log_time, channel.topic
+            else:
+                assert round(body["t"] * 1e9) == message.log_time, channel.topic
+
+
+def test_raw_mavlink_frames_round_trip(synthetic: Path) -> None:
+    import base64
+
+    frames = read_log(synthetic).topics["/mavlink/sim"]
+    assert len(frames) == 1200 + 2
+    assert frames[3]["seq"] == 3 and frames[3]["name"] == "HIL_SENSOR" and frames[3]["compid"] == 200
+    assert base64.b64decode(frames[0]["frame"]) == b"\xfd" + bytes(20)
+    bad = frames[-1]
+    assert (bad["name"], bad["msgid"]) == ("BAD_DATA", -1) and len(base64.b64decode(bad["frame"])) == 280
+
+
+def test_recover_a_cut_log_gives_a_complete_indexed_file(synthetic: Path, tmp_path: Path) -> None:
+    data = synthetic.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    before = read_log(cut)
+    assert before.truncated
+    out = tmp_path / "recovered.mcap"
+    result = recover(cut, out)
+    assert result.truncated and result.messages == sum(len(v) for v in before.topics.values())
+    after = read_log(out)
+    assert not after.truncated
+    assert after.topics == before.topics and after.metadata == before.metadata
+    assert {t: c.schema_name for t, c in after.channels.items()} == {t: c.schema_name for t, c in before.channels.items()}
+    with open(out, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == result.messages
+    # A complete file recovers to the same content
+    again = tmp_path / "again.mcap"
+    assert not recover(synthetic, again).truncated
+    assert read_log(again).topics == read_log(synthetic).topics
+    with pytest.raises(LogError, match="different output"):
+        recover(out, out)
+
+
+def test_json_channel_and_write_keep_their_topics_apart(tmp_path: Path) -> None:
+    with FlightLog(tmp_path / "mixed.mcap", {}) as log:
+        ch = log.json_channel("/x", "foxglove.Log", foxglove.SCHEMAS["foxglove.Log"])
+        assert log.json_channel("/x", "foxglove.Log", {}) is ch
+        with pytest.raises(TypeError):
+            log.write("/x", msgs.Event(0.0, "info", "x"))
+        log.write("/power", msgs.Power(0.0, 1.0, 1.0, 1.0, 1.0))
+        with pytest.raises(TypeError):
+            log.json_channel("/power", "foxglove.Log", {})
+    assert log.time_ns(math.nan) is None and log.time_ns(-1.0) is None and log.time_ns(1.5) == 1_500_000_000
+
+
+def test_adapter_and_tap_cost(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Per-message cost of what this issue adds to a flight's logging: the Foxglove adapter on
+    400 Hz truth/estimate and 50 Hz reference, and the MAVLink tap for ~1,200 frames per second.
+    Prints the figures; asserts only that everything arrived."""
+    seconds = 10.0
+    n = round(seconds * 400)
+    bus = Bus()
+    states = [state(k * 0.0025) for k in range(n)]
+    refs = [msgs.Reference(k * 0.0025, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0), 0.5) for k in range(n)]
+    sensor = FakeMavlink("HIL_SENSOR", 0)
+    frame = bytes(74)
+    clock = {"t": 0.0}
+    with FlightLog(tmp_path / "cost.mcap", {}) as log:
+        adapter = foxglove.FoxgloveAdapter(log, LocalProjection(*DEFAULT_HOME))
+        adapter.attach(bus)
+        start = time.perf_counter()
+        for k in range(n):
+            bus.publish("/vehicle/truth", states[k])
+            bus.publish("/estimator/state", states[k])
+            if k % 8 == 0:
+                bus.publish("/reference", refs[k])
+        fox = time.perf_counter() - start
+        tap = MavlinkRecorder(log, "sim", lambda: clock["t"])
+        start = time.perf_counter()
+        for k in range(3 * n):
+            clock["t"] = k * 0.0025 / 3
+            tap("rx", sensor, frame, ("127.0.0.1", 4560))
+        raw = time.perf_counter() - start
+    written = {t: len(v) for t, v in read_log(tmp_path / "cost.mcap").topics.items()}
+    assert written["/mavlink/sim"] == 3 * n and written["/pose/reference"] == n // 8
+    with capsys.disabled():
+        print(f"\nFoxglove adapter: {fox / seconds * 1e3:.2f} ms per sim second "
+              f"({fox / (2 * n + n // 8) * 1e6:.2f} us per bus message in, "
+              f"{sum(v for t, v in written.items() if not t.startswith('/mavlink')) / seconds:.0f} msgs/s out); "
+              f"MAVLink tap: {raw / (3 * n) * 1e6:.2f} us per frame, {raw / seconds * 1e3:.2f} ms per sim second")

@@ -35,7 +35,7 @@ _MAX_T = 1.8e10
 class _Channel:
     __slots__ = ("id", "cls", "seq")
 
-    def __init__(self, channel_id: int, cls: type) -> None:
+    def __init__(self, channel_id: int, cls: type | str) -> None:
         self.id = channel_id
         self.cls = cls
         self.seq = 0
@@ -80,6 +80,7 @@ class FlightLog:
         self._closed = False
         self._channels: dict[str, _Channel] = {}
         self._schemas: dict[type, int] = {}
+        self._named_schemas: dict[str, int] = {}  # schemas of json_channel topics, by name
         self._last_t_ns = 0
         self._dirty = False  # messages in the open chunk
         # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
@@ -111,17 +112,58 @@ class FlightLog:
                 ch = self._register(topic, type(msg))
             elif ch.cls is not type(msg):
                 raise TypeError(
-                    f"topic {topic!r} carries {ch.cls.__name__}, got {type(msg).__name__}"
+                    f"topic {topic!r} carries {getattr(ch.cls, '__name__', ch.cls)}, "
+                    f"got {type(msg).__name__}"
                 )
             if 0.0 <= t < _MAX_T:
                 self._last_t_ns = t_ns = round(t * 1e9)
             else:
                 t_ns = self._last_t_ns
-            ch.seq += 1
-            self._writer.add_message(ch.id, t_ns, data, t_ns, ch.seq)
-            self._dirty = True
-            if t_ns >= self._next_flush_ns:
-                self._flush_locked()
+            self._add_locked(ch, t_ns, data)
+
+    def json_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> Any:
+        """Register `topic` for messages that the caller encodes itself (`write_encoded`), with
+        its own JSON Schema under `schema_name` (e.g. a Foxglove well-known schema). Returns the
+        handle to write with; registering a topic again returns the same handle."""
+        with self._lock:
+            ch = self._channels.get(topic)
+            if ch is not None:
+                if ch.cls is not schema_name:
+                    raise TypeError(f"topic {topic!r} is already registered with another schema")
+                return ch
+            schema_id = self._named_schemas.get(schema_name)
+            if schema_id is None:
+                data = json.dumps(schema, separators=(",", ":")).encode()
+                schema_id = self._writer.register_schema(schema_name, "jsonschema", data)
+                self._named_schemas[schema_name] = schema_id
+            # The schema name stands in for the class: write() refuses such a topic.
+            ch = _Channel(self._writer.register_channel(topic, "json", schema_id), schema_name)
+            self._channels[topic] = ch
+            return ch
+
+    def write_encoded(self, channel: Any, t_ns: int, data: bytes) -> None:
+        """Log JSON bytes already encoded for a `json_channel` at log_time = publish_time = t_ns.
+
+        The hot path of adapters that format their messages directly; t_ns must come from
+        `time_ns` so that the time inside a message and its log_time agree."""
+        with self._lock:
+            if self._closed:
+                return
+            if t_ns > self._last_t_ns:
+                self._last_t_ns = t_ns
+            self._add_locked(channel, t_ns, data)
+
+    @staticmethod
+    def time_ns(t: float) -> int | None:
+        """Sim time t (s) as an MCAP timestamp in ns, or None if it cannot be one (NaN, < 0)."""
+        return round(t * 1e9) if 0.0 <= t < _MAX_T else None
+
+    def _add_locked(self, ch: _Channel, t_ns: int, data: bytes) -> None:
+        ch.seq += 1
+        self._writer.add_message(ch.id, t_ns, data, t_ns, ch.seq)
+        self._dirty = True
+        if t_ns >= self._next_flush_ns:
+            self._flush_locked()
 
     def attach(self, bus: Any) -> None:
         """Log every topic published on `bus` (an `autopilot.bus.Bus`) from now on."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Collection, Iterator
 
 import numpy as np
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
@@ -79,39 +79,35 @@ class Log:
             return np.array(values, dtype=object)
 
 
-def read_log(path: str | os.PathLike[str]) -> Log:
-    """Read every message, metadata record and attachment of the MCAP file at `path`.
+class RecordStream:
+    """The records of an open MCAP file, front to back, stopping at the first one that cannot be read.
 
-    Never raises for a file that was cut short (sets `truncated`). Raises LogError for a file that
-    is not MCAP or holds a non-JSON channel; OSError if it cannot be opened.
+    After iterating, `truncated` says whether the footer was never reached and `error` why reading
+    stopped. Raises LogError if the file does not start like MCAP (an empty file, or one cut
+    inside the magic, is merely truncated). Shared by `read_log` and `recover`.
     """
-    path = os.fspath(path)
-    log = Log(path=path)
-    with open(path, "rb") as f:
+
+    def __init__(self, f: Any, path: str) -> None:
+        self.path = path
+        self.truncated = False
+        self.error: str | None = None
+        self._f = f
         head = f.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC:
-            if MCAP_MAGIC.startswith(head):  # empty, or killed while writing the magic
-                log.truncated = True
-                log.error = f"file ends after {len(head)} bytes"
-                return log
-            raise LogError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
+        self._empty = head != MCAP_MAGIC
+        if self._empty:
+            if not MCAP_MAGIC.startswith(head):
+                raise LogError(f"{path}: not an MCAP file (starts with {head[:8]!r})")
+            self.truncated = True
+            self.error = f"file ends after {len(head)} bytes"
         f.seek(0)
+
+    def __iter__(self) -> Iterator[Any]:
+        if self._empty:
+            return
         # A record cannot be longer than the file; the limit stops a torn length field from making
         # the reader allocate gigabytes.
-        size_limit = max(os.fstat(f.fileno()).st_size, 1)
-        records = StreamReader(f, validate_crcs=True, record_size_limit=size_limit).records
-        _Decoder(log).run(records)
-    return log
-
-
-class _Decoder:
-    def __init__(self, log: Log) -> None:
-        self.log = log
-        self.schemas: dict[int, Schema] = {}
-        self.by_channel: dict[int, list[dict[str, Any]]] = {}
-
-    def run(self, records: Any) -> None:
-        log = self.log
+        size_limit = max(os.fstat(self._f.fileno()).st_size, 1)
+        records = StreamReader(self._f, validate_crcs=True, record_size_limit=size_limit).records
         while True:
             try:
                 record = next(records)
@@ -120,15 +116,50 @@ class _Decoder:
             except Exception as e:  # noqa: BLE001
                 # Whatever a cut or torn record raises (EndOfFile, struct.error, a zstd or CRC error,
                 # bad UTF-8...) depends on where the cut falls; all mean "the readable part ends here".
-                log.truncated = True
+                self.truncated = True
                 mod = type(e).__module__
                 kind = type(e).__name__ if mod == "builtins" else f"{mod}.{type(e).__name__}"
-                log.error = f"{kind}: {e}"
+                self.error = f"{kind}: {e}"
                 return
+            yield record
+
+
+def read_log(path: str | os.PathLike[str],
+             topics: Collection[str] | Callable[[str], bool] | None = None) -> Log:
+    """Read every message, metadata record and attachment of the MCAP file at `path`.
+
+    `topics`, if given (names, or a predicate on the name), limits the messages decoded to those
+    topics; the channels of all are still listed. A review need not parse what it does not use.
+    Never raises for a file that was cut short (sets `truncated`). Raises LogError for a file that
+    is not MCAP or holds a non-JSON channel; OSError if it cannot be opened.
+    """
+    path = os.fspath(path)
+    log = Log(path=path)
+    with open(path, "rb") as f:
+        stream = RecordStream(f, path)
+        wanted = topics if topics is None or callable(topics) else set(topics).__contains__
+        _Decoder(log, wanted).run(stream)
+    log.truncated, log.error = stream.truncated, stream.error
+    return log
+
+
+class _Decoder:
+    def __init__(self, log: Log, topics: Callable[[str], bool] | None) -> None:
+        self.log = log
+        self.wanted = topics
+        self.schemas: dict[int, Schema] = {}
+        self.by_channel: dict[int, list[dict[str, Any]] | None] = {}
+
+    def run(self, records: Any) -> None:
+        log = self.log
+        for record in records:
             if isinstance(record, Message):
-                msgs = self.by_channel.get(record.channel_id)
-                if msgs is None:
-                    raise LogError(f"{log.path}: message on unknown channel {record.channel_id}")
+                try:
+                    msgs = self.by_channel[record.channel_id]
+                except KeyError:
+                    raise LogError(f"{log.path}: message on unknown channel {record.channel_id}") from None
+                if msgs is None:  # a topic not asked for
+                    continue
                 try:
                     msgs.append(json.loads(record.data))
                 except ValueError as e:
@@ -167,5 +198,8 @@ class _Decoder:
             schema_encoding=schema.encoding if schema is not None else "",
             schema=decoded,
         )
+        if self.wanted is not None and not self.wanted(ch.topic):
+            self.by_channel[ch.id] = None
+            return
         # Several channels may share a topic in MCAP; their messages go to one list.
         self.by_channel[ch.id] = log.topics.setdefault(ch.topic, [])

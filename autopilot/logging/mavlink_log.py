@@ -1,0 +1,86 @@
+"""Raw MAVLink of a link into the flight log: one JSON channel per link, the type in each message.
+
+`MavlinkRecorder` is a `UdpLink.tap`. Each frame that crossed the link becomes one `MavlinkFrame` on
+/mavlink/<link> (e.g. /mavlink/sim, /mavlink/gcs), stamped with the autopilot's sim time: the header
+fields to count, filter and spot losses by (name, msgid, sysid, compid, seq), and the exact bytes on
+the wire in base64, so a flight can be replayed or parsed again at protocol level:
+
+    from pymavlink.dialects.v20 import common
+    msg = common.MAVLink(None).parse_char(base64.b64decode(record["frame"]))
+
+A received datagram that held no valid frame is kept too, as name "BAD_DATA" with msgid -1.
+
+Frames are not decoded into fields here: formatting the header costs ~1 us, while pymavlink's
+to_dict plus JSON costs ~16 us per message, and this runs for ~1,200 frames per simulated second.
+"""
+
+from __future__ import annotations
+
+import binascii
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from autopilot.logging.schema import json_schema
+
+BAD_DATA = "BAD_DATA"
+MAX_BAD_DATAGRAM = 280  # a MAVLink 2 frame's maximum: garbage beyond it says nothing more
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkFrame:
+    """One MAVLink frame as it crossed a link (the schema of /mavlink/<link>)."""
+
+    t: float  # s, autopilot sim time when the frame was received or sent
+    direction: str  # "rx" or "tx"
+    peer: str  # "host:port" it came from or went to
+    name: str  # message type, e.g. "HIL_SENSOR"; "BAD_DATA" for a datagram without a valid frame
+    msgid: int  # -1 for BAD_DATA
+    sysid: int
+    compid: int
+    seq: int  # the sender's 8-bit sequence number: gaps in rx are losses
+    frame: str  # base64 of the bytes on the wire
+
+
+def frame_schema() -> dict:
+    schema = json_schema(MavlinkFrame)
+    # Tells Foxglove (and any JSON Schema reader) that the string holds bytes.
+    schema["properties"]["frame"]["contentEncoding"] = "base64"
+    return schema
+
+
+class MavlinkRecorder:
+    """Call as tap(direction, msg, data, addr). `clock` gives sim time (s) for the stamps.
+
+    `on_statustext(t, severity, text, source)` is told about every STATUSTEXT received, so that
+    /log (foxglove.Log) shows what the simulator or a ground station said.
+    """
+
+    def __init__(self, flight_log: Any, link: str, clock: Callable[[], float],
+                 on_statustext: Callable[[float, int, str, str], None] | None = None):
+        self.flight_log = flight_log
+        self.link = link
+        self.clock = clock
+        self.on_statustext = on_statustext
+        self._channel = flight_log.json_channel(f"/mavlink/{link}", MavlinkFrame.__name__, frame_schema())
+        self._last_t_ns = 0
+
+    def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
+        t = self.clock()
+        t_ns = self.flight_log.time_ns(t)
+        if t_ns is None:  # keep the frame at the last good time rather than lose it
+            t_ns = self._last_t_ns
+            t = t_ns * 1e-9
+        self._last_t_ns = t_ns
+        if msg is None:
+            head = (BAD_DATA, -1, 0, 0, 0)
+            data = data[:MAX_BAD_DATAGRAM]
+        else:
+            head = (msg.get_type(), msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
+        record = ('{"t":%r,"direction":"%s","peer":"%s:%d","name":"%s","msgid":%d,"sysid":%d,"compid":%d,'
+                  '"seq":%d,"frame":"' % (t, direction, addr[0], addr[1], *head)).encode()
+        self.flight_log.write_encoded(self._channel, t_ns,
+                                      record + binascii.b2a_base64(data, newline=False) + b'"}')
+        if head[0] == "STATUSTEXT" and direction == "rx" and self.on_statustext is not None:
+            text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
+            self.on_statustext(t, int(msg.severity), text.rstrip("\x00"),
+                               f"{self.link}:{head[2]}/{head[3]}")
