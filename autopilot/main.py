@@ -29,7 +29,10 @@ from autopilot.control import codegen, ocp
 from autopilot.control.nmpc import NmpcController
 from autopilot.control.solver import load_solver
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging import run_info
 from autopilot.logging.flight_log import FlightLog
+from autopilot.logging.foxglove import FoxgloveAdapter
+from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink import hil_bridge
 from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, UdpLink
@@ -80,11 +83,19 @@ class Autopilot:
                     "control_rate_hz": str(config.control_rate_hz), "solver": config.solver,
                     "solver_cache_key": library.key,
                     "ocp": json.dumps(self.ocp_config.describe(), default=str)}
-            meta.update({k: str(v) for k, v in config.metadata.items()})
+            meta.update({**run_info.run_metadata(), **{k: str(v) for k, v in config.metadata.items()}})
             self.flight_log = FlightLog(config.log_path, meta)
             self.flight_log.attach(self.bus)
+            self.foxglove = FoxgloveAdapter(self.flight_log, self.projection, plan=lambda: self.commander.plan)
+            self.foxglove.attach(self.bus)
+            run_info.attach_run_files(self.flight_log, {"autopilot": config, "ocp": self.ocp_config.describe(),
+                                      "navigator": self.commander.nav_config}, config.metadata.get("mission_file"))
         self.sim = UdpLink(config.sim_bind)
         self.gcs_link = UdpLink(config.gcs_bind)
+        if self.flight_log is not None:  # raw MAVLink of both links, stamped with sim time
+            for name, link in (("sim", self.sim), ("gcs", self.gcs_link)):
+                link.tap = MavlinkRecorder(self.flight_log, name, lambda: max(self._last_sensor_us, 0) * 1e-6,
+                                           self.foxglove.statustext)
         self.gcs = GcsLink(self.gcs_link, list(config.gcs_targets), self.commander, self.projection,
                            on_mission=self._on_mission, log=log)
         self._stop = False

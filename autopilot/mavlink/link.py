@@ -3,12 +3,17 @@
 pymavlink's mavutil udpin connection neither reports who sent a message nor survives garbage well,
 so this keeps the socket itself and parses each datagram with a fresh parser: a malformed datagram
 (or a frame split by a bad peer) can cost only itself, never the messages after it.
+
+`tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
+the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
+records both links this way; the link itself stays free of logging).
 """
 
 from __future__ import annotations
 
 import os
 import socket
+from typing import Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -28,6 +33,7 @@ class UdpLink:
         self.received = 0
         self.sent = 0
         self.bad_datagrams = 0
+        self.tap: Callable[[str, object, bytes, Address], None] | None = None
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -51,16 +57,28 @@ class UdpLink:
             msgs = [m for m in msgs if m.get_type() != "BAD_DATA"]
             if not msgs:
                 self.bad_datagrams += 1
+            tap = self.tap
+            if tap is not None:
+                for msg in msgs:
+                    tap("rx", msg, msg.get_msgbuf(), addr)
+                if not msgs:
+                    tap("rx", None, data, addr)
             for msg in msgs:
                 self.received += 1
                 out.append((msg, addr))
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        data = msg.pack(self._packer)
+        # pack() stamps the sequence number but only MAVLink.send() advances it; without this every
+        # frame is seq 0 and no receiver (QGC's link quality, the log review) can count losses.
+        self._packer.seq = (self._packer.seq + 1) % 256
         try:
-            self.sock.sendto(msg.pack(self._packer), addr)
+            self.sock.sendto(data, addr)
             self.sent += 1
         except OSError:  # nobody listening there (yet): UDP is fire and forget
-            pass
+            return
+        if self.tap is not None:
+            self.tap("tx", msg, data, addr)
 
     def close(self) -> None:
         self.sock.close()
