@@ -1,0 +1,167 @@
+"""`quadpilot review` and `quadpilot log recover` on real flights: one flown to the end, one SIGKILLed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from autopilot import mission as m
+from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging import foxglove
+from autopilot.logging.reader import read_log
+from sitl import review
+from sitl.mission_file import save_plan
+from test_flight_log import validate
+
+ROOT = Path(__file__).resolve().parents[1]
+PNGS = {"path.png", "position.png", "velocity.png", "attitude.png", "inputs.png", "power.png", "solver.png",
+        "estimator.png"}
+
+pytestmark = pytest.mark.sitl
+
+
+def short_mission(path: Path, hold_s: float = 0.0) -> Path:
+    """Take off to 1.5 m, fly 1 m out (holding there `hold_s`), land: about 8 s of flight."""
+    lat, lon, _ = LocalProjection(*DEFAULT_HOME).to_global((1.0, 0.5, 0.0))
+    here = dict(x=int(round(DEFAULT_HOME[0] * 1e7)), y=int(round(DEFAULT_HOME[1] * 1e7)))
+    there = dict(x=int(round(lat * 1e7)), y=int(round(lon * 1e7)))
+    save_plan(path, [
+        m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_TAKEOFF, z=1.5, **here),
+        m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_WAYPOINT, z=1.5, param1=hold_s, **there),
+        m.MissionItem(2, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_LAND, **there),
+    ], DEFAULT_HOME)
+    return path
+
+
+def fly_command(mission: Path, log: Path) -> list[str]:
+    return [sys.executable, "-m", "sitl.cli", "fly", str(mission), "--log", str(log)]
+
+
+def cli(*argv: str) -> int:
+    """The two commands through an argparse built as sitl/cli.py will build it."""
+    parser = argparse.ArgumentParser(prog="quadpilot")
+    sub = parser.add_subparsers(dest="command", required=True)
+    review.add_review_parser(sub)
+    review.add_log_parser(sub)
+    args = parser.parse_args(list(argv))
+    return args.func(args)
+
+
+@pytest.fixture(scope="session")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("flown")
+    log = d / "short.mcap"
+    result = subprocess.run(fly_command(short_mission(d / "short.plan"), log), cwd=ROOT, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    return log
+
+
+def test_review_of_a_flown_mission_produces_every_file(flown: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "review"
+    assert cli("review", str(flown), "--out", str(out)) == 0
+    table = capsys.readouterr().out
+    for label in ("RMSE 3D", "solve time p99", "deadline misses", "fallback events", "mean shaft power",
+                  "path length", "sim rx lost"):
+        assert label in table
+    assert {p.name for p in out.iterdir()} == PNGS | {"summary.json", "index.html"}
+    for name in PNGS:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    page = (out / "index.html").read_text()
+    assert page.count("src='data:image/png;base64,") == len(PNGS)
+    assert "src='http" not in page and "<link" not in page  # self-contained
+    s = json.loads((out / "summary.json").read_text())
+    assert s["final_state"] == "landed" and s["items_reached"] == [0, 1, 2] and not s["truncated"]
+    assert 0 < s["rmse_m"] < 0.1 and s["path_length_m"] > 2.0 and 100 < s["shaft_power_w_mean"] < 200
+    assert s["solve_ms_mean"] <= s["solve_ms_p95"] <= s["solve_ms_p99"] <= s["solve_ms_max"]
+    rate = float(read_log(flown, topics=[]).metadata["quadpilot"]["control_rate_hz"])
+    assert s["deadline_ms"] == pytest.approx(1e3 / rate) and s["fallback_events"] == 0 and s["estimator_position_max_m"] == 0.0
+    sim = s["mavlink"]["sim"]
+    assert sim["rx"]["HIL_SENSOR"] > 1000 and sim["tx"]["HIL_ACTUATOR_CONTROLS"] > 1000
+    assert sim["rx_lost"] == 0 and s["mavlink"]["gcs"]["rx"]["MISSION_ITEM_INT"] >= 3  # resent items count too
+
+
+def test_compare_overlays_a_second_flight(flown: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "cmp"
+    assert cli("review", str(flown), "--out", str(out), "--compare", str(flown)) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["compare"]["rmse_m"] == s["rmse_m"]  # the same flight twice: the same figures
+    assert "short (2)" in capsys.readouterr().out
+
+
+def test_flown_log_messages_validate_and_carry_the_run(flown: Path) -> None:
+    log = read_log(flown)
+    assert {"/tf", "/tf_static", "/pose/truth", "/pose/estimate", "/pose/reference", "/mission/path",
+            "/location", "/log", "/mavlink/sim", "/mavlink/gcs"} <= set(log.topics)
+    for topic, messages in log.topics.items():
+        if topic in foxglove.TOPICS:
+            assert log.channels[topic].schema_name == foxglove.TOPICS[topic]
+        for msg in messages:
+            validate(msg, log.channels[topic].schema, topic)
+    meta = log.metadata["quadpilot"]
+    for key in ("quadpilot_version", "controller", "seed", "ocp", "mission_file", "casadi_version"):
+        assert key in meta, key
+    names = {a.name for a in log.attachments}
+    assert {"parameters.json", "short.plan"} <= names
+    params = json.loads(next(a for a in log.attachments if a.name == "parameters.json").data)
+    assert params["ocp"]["horizon"] > 0 and params["autopilot"]["controller"] == meta["controller"]
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(c) for c in (task / "children").read_text().split()]
+    return kids
+
+
+def test_sigkilled_flight_is_reviewed_and_recovered(tmp_path: Path, capsys) -> None:
+    log = tmp_path / "killed.mcap"
+    mission = short_mission(tmp_path / "long.plan", hold_s=30.0)
+    fly = subprocess.Popen(fly_command(mission, log), cwd=ROOT, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        flown_s = 0.0
+        while flown_s < 4.0:  # some flight on disk: the log is flushed every sim second
+            assert fly.poll() is None and time.monotonic() < deadline, fly.stderr.read() if fly.poll() else ""
+            time.sleep(0.5)
+            if log.exists():
+                ref = read_log(log, topics=["/reference"]).topics.get("/reference", [])
+                flown_s = ref[-1]["t"] - ref[0]["t"] if ref else 0.0
+        pilot = [p for p in _children(fly.pid) if b"autopilot" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(pilot) == 1
+        os.kill(pilot[0], signal.SIGKILL)
+        assert fly.wait(60) != 0  # the ground station sees the autopilot die and gives up
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+            fly.wait()
+    cut = read_log(log)
+    assert cut.truncated and len(cut.topics["/reference"]) > 150
+
+    out = tmp_path / "review"
+    assert cli("review", str(log), "--out", str(out)) == 0
+    printed = capsys.readouterr().out
+    assert "cut short" in printed and "log recover" in printed
+    assert {p.name for p in out.iterdir()} == PNGS | {"summary.json", "index.html"}
+    s = json.loads((out / "summary.json").read_text())
+    assert s["truncated"] and s["truncation"] and s["flight_time_s"] > 3.0
+    assert "cut short" in (out / "index.html").read_text()
+
+    fixed = tmp_path / "fixed.mcap"
+    assert cli("log", "recover", str(log), str(fixed)) == 0
+    assert "cut short" in capsys.readouterr().out
+    whole = read_log(fixed)
+    assert not whole.truncated and whole.topics == cut.topics and whole.attachments == cut.attachments
+    with open(fixed, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == sum(len(v) for v in cut.topics.values())
