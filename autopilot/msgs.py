@@ -92,9 +92,20 @@ class Power:
 class SolverStatus:
     t: float
     solve_time_ms: float
-    iterations: int
+    iterations: int  # QP iterations: active-set sweeps (riccati) or interior-point iterations (hpipm)
     status: str  # "ok" or the failure reason
     cost: float
+    qp: str  # riccati, hpipm, qrqp, ipopt: which QP method produced the solution
+    controller: str  # "nmpc", or "lqr-fallback" when this tick's solution was not used
+    disturbance_n: Vec3  # estimated external force the NMPC predicted with (offset-free), ENU
+
+
+@dataclass(frozen=True, slots=True)
+class Prediction:
+    """/nmpc/prediction: the NMPC's predicted positions over the horizon, flat [x0, y0, z0, x1, ...]."""
+
+    t: float
+    positions: tuple[float, ...]
 
 
 @dataclass(frozen=True, slots=True)

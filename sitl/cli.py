@@ -16,6 +16,16 @@ def _speed(text: str) -> str:
     return text
 
 
+def _vector3(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected three comma-separated numbers, not {text!r}")
+    return values
+
+
 def _endpoints(text: str) -> list[tuple[str, int]]:
     out = []
     for part in filter(None, text.split(",")):
@@ -38,12 +48,19 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--speed", type=_speed, default="max", help="'max' (lockstep, as fast as possible) or a factor of real time")
     fly.add_argument("--seed", type=int, default=0)
     fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
+    fly.add_argument("--mass-scale", type=float, default=1.0, help="simulated vehicle's mass / the model's (model error)")
+    fly.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    fly.add_argument("--no-disturbance-estimate", action="store_true",
+                     help="NMPC without its offset-free disturbance estimate (for comparison)")
 
     sitl = sub.add_parser("sitl", help="run simulator and autopilot for outside ground stations until Ctrl-C")
     sitl.add_argument("--speed", type=_speed, default="1")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--log")
     sitl.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
+    sitl.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
+    sitl.add_argument("--params", default="logs/params.json",
+                      help="parameter file, kept across restarts (default logs/params.json)")
 
     sim = sub.add_parser("sim", help="the simulator process alone")
     sim.add_argument("--instance", type=int, default=0, help="port offset: sends to the autopilot on 4560+i")
@@ -52,6 +69,7 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--rate", type=float, default=400.0, help="physics and IMU rate, Hz")
     sim.add_argument("--mass-scale", type=float, default=1.0, help="truth mass / model mass")
     sim.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    sim.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
 
     ap = sub.add_parser("autopilot", help="the autopilot process alone")
     ap.add_argument("--instance", type=int, default=0, help="port offset i: simulator 4560+i, GCS bind 18570+i")
@@ -61,33 +79,79 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--control-rate", type=float, default=100.0, help="Hz")
     ap.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER, help="NMPC solver (see README)")
     ap.add_argument("--log", help="MCAP log path")
+    ap.add_argument("--params", help="parameter file kept across restarts (default params.json next to --log)")
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
                     "(default 127.0.0.1:14550+i,127.0.0.1:14540+i)")
     ap.add_argument("--hold-on-ground", action="store_true",
                     help="freeze simulated time on the ground until a flight starts (repeatable lockstep runs)")
     ap.add_argument("--meta", action="append", default=[], help="key=value recorded in the log's metadata")
+    ap.add_argument("--no-disturbance-estimate", action="store_true",
+                    help="NMPC without its offset-free disturbance estimate")
+    ap.add_argument("--realtime", action="store_true",
+                    help="the simulator is paced by the wall clock: an NMPC solution later than one control "
+                         "period hands that tick to the LQR fallback")
 
-    gcs = sub.add_parser("gcs", help="ground-station scripts")
-    gsub = gcs.add_subparsers(dest="gcs_command", required=True)
-    up = gsub.add_parser("upload", help="upload a mission file to a running autopilot")
-    up.add_argument("mission")
-    up.add_argument("--connect", default="udpin:0.0.0.0:14550", help="pymavlink connection string")
+    _gcs_parser(sub)
     return p
+
+
+def _gcs_parser(sub) -> None:
+    from sitl.gcs import DEFAULT_CONNECT, MODES
+
+    gcs = sub.add_parser("gcs", help="ground-station commands for a running autopilot (ours or PX4)",
+                         description="Exit codes: 0 done, 1 refused / no answer, 2 bad argument or file.")
+    gsub = gcs.add_subparsers(dest="gcs_command", required=True)
+
+    def command(name, help_text):
+        c = gsub.add_parser(name, help=help_text)
+        c.add_argument("--connect", default=DEFAULT_CONNECT,
+                       help=f"pymavlink connection string (default {DEFAULT_CONNECT}, where the autopilot "
+                            "sends QGC's telemetry)")
+        return c
+
+    command("upload", "upload a mission file (.plan or .waypoints)").add_argument("mission")
+    command("download", "download the mission into a QGC .plan").add_argument("output", help=".plan path to write")
+    command("clear", "delete the mission")
+    fly = command("fly", "upload a mission, arm, start, follow progress until landed (lands if the mission does not)")
+    fly.add_argument("mission")
+    fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
+    command("status", "mode, armed, position, battery and energy, mission progress")
+    command("arm", "arm the motors")
+    command("disarm", "disarm the motors").add_argument("--force", action="store_true",
+                                                        help="even in flight (the vehicle falls)")
+    command("takeoff", "take off (arm first)").add_argument("--altitude", type=float,
+                                                           help="m above home (default MIS_TAKEOFF_ALT)")
+    command("mode", "switch flight mode").add_argument("mode", help=" | ".join(sorted(MODES)))
+    command("land", "land where the vehicle is")
+    command("rtl", "return to launch and land")
+    param = command("param", "read and write parameters")
+    psub = param.add_subparsers(dest="param_command", required=True)
+    psub.add_parser("list", help="every parameter and its value")
+    psub.add_parser("get", help="one parameter").add_argument("name")
+    pset = psub.add_parser("set", help="change a parameter (kept across restarts)")
+    pset.add_argument("name")
+    pset.add_argument("value", type=float)
+    for sp in psub.choices.values():  # --connect after the subcommand too
+        sp.add_argument("--connect", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     if args.command == "fly":
         from sitl.launcher import fly
-        return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout)
+        sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)))
+        ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
+        return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
+                   sim_args=sim_args, autopilot_args=ap_args)
     if args.command == "sitl":
         from sitl.launcher import sitl
-        return sitl(args.speed, args.seed, args.log, args.controller)
+        return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
+                    params_path=args.params)
     if args.command == "sim":
         from sitl.sim import SimConfig, SIM_PORT, main as sim_main
         return sim_main(SimConfig(autopilot=("127.0.0.1", SIM_PORT + args.instance), rate_hz=args.rate,
                                   speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
-                                  mass_scale=args.mass_scale, duration_s=args.duration))
+                                  mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind))
     if args.command == "autopilot":
         from autopilot.main import AutopilotConfig, main as ap_main
         i = args.instance
@@ -96,10 +160,13 @@ def main(argv=None) -> int:
         return ap_main(AutopilotConfig(sim_bind=("127.0.0.1", 4560 + i), gcs_bind=("127.0.0.1", 18570 + i),
                                        gcs_targets=tuple(targets), controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
-                                       log_path=args.log, hold_on_ground=args.hold_on_ground, metadata=meta))
-    if args.command == "gcs" and args.gcs_command == "upload":
-        from sitl.gcs import upload_file
-        return upload_file(args.connect, args.mission)
+                                       disturbance_estimate=not args.no_disturbance_estimate,
+                                       realtime=args.realtime,
+                                       log_path=args.log, params_path=args.params,
+                                       hold_on_ground=args.hold_on_ground, metadata=meta))
+    if args.command == "gcs":
+        from sitl.gcs import run
+        return run(args)
     return 2
 
 

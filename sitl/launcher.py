@@ -66,7 +66,8 @@ class Children:
 
 
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
-                   hold_on_ground: bool, gcs_targets: list[int], metadata: dict[str, str]) -> Children:
+                   hold_on_ground: bool, gcs_targets: list[int], metadata: dict[str, str],
+                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
     py = [sys.executable, "-m", "sitl.cli"]
     pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
                   "--estimator", "truth", "--gcs-targets", ",".join(f"127.0.0.1:{p}" for p in gcs_targets)]
@@ -76,7 +77,10 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
         pilot.append("--hold-on-ground")
     for key, value in metadata.items():
         pilot += ["--meta", f"{key}={value}"]
-    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed)]
+    if speed != "max":
+        pilot.append("--realtime")
+    pilot += list(autopilot_args)
+    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return Children([subprocess.Popen(pilot, env=env), subprocess.Popen(sim, env=env)])
 
@@ -92,7 +96,7 @@ def build_solver(controller: str) -> None:
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
-        timeout_s: float) -> int:
+        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
     from sitl import gcs  # pymavlink's mavutil is slow to import; only the ground station needs it
 
     try:
@@ -105,7 +109,9 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
     instance = pick_instance()
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
                               gcs_targets=[API_PORT + instance],
-                              metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed})
+                              metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
+                                        "sim_args": " ".join(sim_args)},
+                              sim_args=sim_args, autopilot_args=autopilot_args)
     wall_start = time.monotonic()
     try:
         station = gcs.GroundStation(f"udpin:127.0.0.1:{API_PORT + instance}", alive=children.alive)
@@ -125,14 +131,19 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
     return 0
 
 
-def sitl(speed: str, seed: int, log_path: str | None, controller: str) -> int:
+def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
+         params_path: str | None = None) -> int:
     build_solver(controller)
-    instance = pick_instance()
+    instance = pick_instance() if instance is None else instance
+    # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
                               gcs_targets=[QGC_PORT + instance, API_PORT + instance],
-                              metadata={"seed": str(seed), "speed": speed})
+                              metadata={"seed": str(seed), "speed": speed},
+                              autopilot_args=("--params", params_path) if params_path else ())
     print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{QGC_PORT + instance}, "
-          f"MAVSDK udpin://0.0.0.0:{API_PORT + instance}; Ctrl-C stops", flush=True)
+          f"MAVSDK udpin://0.0.0.0:{API_PORT + instance}, MAVProxy --master=udpin:0.0.0.0:{QGC_PORT + instance}"
+          f"; parameters {params_path or 'not kept'}; Ctrl-C stops", flush=True)
     try:
         while children.alive():
             time.sleep(0.2)

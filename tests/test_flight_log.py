@@ -59,7 +59,10 @@ def sample_value(tp: typing.Any, i: int) -> typing.Any:
     if tp is str:
         return f"s{i} ü"  # non-ASCII survives
     if typing.get_origin(tp) is tuple:
-        return tuple(sample_value(a, i + k) for k, a in enumerate(typing.get_args(tp)))
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:  # any length: take five
+            args = (args[0],) * 5
+        return tuple(sample_value(a, i + k) for k, a in enumerate(args))
     raise TypeError(f"no sample for {tp!r}")
 
 

@@ -27,8 +27,9 @@ def quat_rotation(q: ca.SX) -> ca.SX:
     )
 
 
-def dynamics_expr(airframe: Airframe, variant: str, x: ca.SX, u: ca.SX) -> ca.SX:
-    """dx/dt for state x and input u (CasADi expressions)."""
+def dynamics_expr(airframe: Airframe, variant: str, x: ca.SX, u: ca.SX, force_ext=None) -> ca.SX:
+    """dx/dt for state x and input u (CasADi expressions); `force` is an external force in the world
+    frame (N), the disturbance the offset-free NMPC estimates."""
     if variant not in VARIANTS:
         raise ValueError(f"unknown model variant {variant!r}; expected one of {VARIANTS}")
     v, q, w = x[3:6], x[6:10], x[10:13]
@@ -55,6 +56,8 @@ def dynamics_expr(airframe: Airframe, variant: str, x: ca.SX, u: ca.SX) -> ca.SX
         q[0] * w[1] - q[1] * w[2] + q[3] * w[0],
         q[0] * w[2] + q[1] * w[1] - q[2] * w[0],
     )
+    if force_ext is not None:
+        force += force_ext
     accel = force / airframe.mass_kg + np.array([0.0, 0.0, -GRAVITY])
     return ca.vertcat(v, accel, q_dot, moment / inertia)
 
@@ -65,16 +68,21 @@ def continuous_dynamics(airframe: Airframe, variant: str) -> ca.Function:
     return ca.Function("f", [x, u], [dynamics_expr(airframe, variant, x, u)], ["x", "u"], ["xdot"])
 
 
-def rk4_step(airframe: Airframe, variant: str, dt: float, substeps: int = 1) -> ca.Function:
-    """F(x, u) -> x after dt of fixed-step RK4 with u held."""
-    f = continuous_dynamics(airframe, variant)
-    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+def rk4_step(airframe: Airframe, variant: str, dt: float, substeps: int = 1,
+             with_force: bool = False) -> ca.Function:
+    """F(x, u) -> x after dt of fixed-step RK4 with u held; F(x, u, d) with an external world force d
+    (N, held too) when `with_force`."""
+    x, u, d = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("d", 3)
+    xd = ca.SX.sym("xd", NX)
+    f = ca.Function("f", [xd, u, d], [dynamics_expr(airframe, variant, xd, u, d if with_force else None)])
     h = dt / substeps
     xk = x
     for _ in range(substeps):
-        k1 = f(xk, u)
-        k2 = f(xk + h / 2 * k1, u)
-        k3 = f(xk + h / 2 * k2, u)
-        k4 = f(xk + h * k3, u)
+        k1 = f(xk, u, d)
+        k2 = f(xk + h / 2 * k1, u, d)
+        k3 = f(xk + h / 2 * k2, u, d)
+        k4 = f(xk + h * k3, u, d)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    if with_force:
+        return ca.Function("F", [x, u, d], [xk], ["x", "u", "d"], ["x_next"])
     return ca.Function("F", [x, u], [xk], ["x", "u"], ["x_next"])

@@ -1,15 +1,20 @@
 """The NMPC controller node: state + plan in, U = [F, tau] and the solver's report out.
 
-Samples the navigator's plan over the horizon into reference states, calls the compiled solver, and
-owns the failure policy: a solution that is not "ok" is reported and the last good input is held
-(the next tick solves again from a cold start).
+Samples the navigator's plan over the horizon into reference states, estimates the external force
+(disturbance.py) for offset-free tracking, calls the compiled solver, and owns the failure policy:
+a solution that is not "ok" (or that came too late, when running in real time) is not used; the
+hover LQR (lqr.py) flies that tick, and the NMPC takes over again at its next good solution.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from autopilot.control import ocp
+from autopilot.control.disturbance import DisturbanceObserver
+from autopilot.control.lqr import HoverLqr
 from autopilot.control.solver import Solution
 from autopilot.navigator import Plan
 
@@ -29,22 +34,52 @@ def reference_states(plan: Plan, t: float, horizon: int, dt: float, q_now: np.nd
     return ref
 
 
+@dataclass(frozen=True)
+class Decision:
+    u: np.ndarray  # the input to fly: U = [F, tau]
+    solution: Solution
+    source: str  # "nmpc" or "lqr-fallback"
+    force: np.ndarray  # the disturbance estimate the NMPC used (N, ENU)
+    change: str | None  # a hand-over to report, or None
+
+
 class NmpcController:
-    def __init__(self, solver, name: str):
+    def __init__(self, solver, name: str, period_s: float, disturbance_estimate: bool = True,
+                 deadline_ms: float | None = None):
         self.solver = solver
         self.name = name
         self.config = solver.config
-        self.last_good_u = np.array([self.config.airframe.hover_thrust_n, 0.0, 0.0, 0.0])
-        self.failures = 0
+        self.observer = DisturbanceObserver(self.config, period_s) if disturbance_estimate else None
+        self.fallback = HoverLqr(self.config, period_s, solver.state_weights, solver.input_weights)
+        self.deadline_ms = deadline_ms  # None in lockstep: simulated time waits for the solver
+        self.source = "nmpc"
+        self.fallback_ticks = 0
+        self.handovers = 0
 
     def reset(self) -> None:
         self.solver.reset()
+        if self.observer is not None:
+            self.observer.reset()
 
-    def update(self, t: float, x: np.ndarray, plan: Plan) -> tuple[np.ndarray, Solution]:
+    def update(self, t: float, x: np.ndarray, plan: Plan) -> Decision:
         ref = reference_states(plan, t, self.config.horizon, self.config.dt, x[6:10])
-        sol = self.solver.solve(x, ref)
-        if sol.status == "ok":
-            self.last_good_u = sol.u
-            return sol.u, sol
-        self.failures += 1
-        return self.last_good_u, sol
+        force = self.observer.update(x) if self.observer is not None else np.zeros(3)
+        sol = self.solver.solve(x, ref, force)
+        late = self.deadline_ms is not None and sol.solve_time_ms > self.deadline_ms
+        usable = sol.status == "ok" and not late
+        source = "nmpc" if usable else "lqr-fallback"
+        u = sol.u if usable else self.fallback.input(x, ref[0])
+        change = None
+        if source != self.source:
+            self.handovers += 1
+            why = "late" if late and sol.status == "ok" else sol.status
+            change = ("NMPC back in control" if usable else f"NMPC {why}: LQR fallback engaged")
+            self.source = source
+        if not usable:
+            self.fallback_ticks += 1
+        return Decision(u, sol, source, force, change)
+
+    def applied(self, x: np.ndarray, rotor_thrusts: np.ndarray) -> None:
+        """What the vehicle flew with after mixing and limits: the observer's model input."""
+        if self.observer is not None:
+            self.observer.applied(x, rotor_thrusts)

@@ -2,12 +2,13 @@
 
 Stage-wise, as acados and HPIPM see an OCP:
     min  sum_{k<N} |x_k - x_ref,k|^2_H + |U_k - u_ref|^2_R  +  s_N |x_N - x_ref,N|^2_H
-    s.t. x_{k+1} = F(x_k, U_k)  (RK4 over dt of the model, model.py),  x_0 = x_hat,
+    s.t. x_{k+1} = F(x_k, U_k, d)  (RK4 over dt of the model, model.py),  x_0 = x_hat,
          U_k = M t_k with rotor thrusts t_min <= t_k <= t_max  (the paper's per-rotor limits; taking
          the rotor thrusts t as the decision variables makes them simple boxes),
          |v_k| <= v_max per axis and |q_x|, |q_y| <= sin(tilt_max/2)  for k >= 1 (path boxes).
-Everything that changes in flight (the state estimate, the reference over the horizon, the weights)
-is a runtime input, so a new mission or retuned weight never regenerates code.
+Everything that changes in flight (the state estimate, the reference over the horizon, the weights,
+and d, the estimated external force that makes the tracking offset-free: disturbance.py) is a
+runtime input, so a new mission, retuned weight or new disturbance never regenerates code.
 
 Two views of this one description:
 - `build(config)`: the whole NLP in CasADi symbols (multiple shooting, w = [x_0, t_0, ..., x_N]) for
@@ -56,20 +57,21 @@ class OcpConfig:
         return dataclasses.asdict(self)
 
 
-def thrust_step(config: OcpConfig) -> ca.Function:
-    """F(x, t) -> x_next with the rotor thrusts t as input (U = M t)."""
-    step = model.rk4_step(config.airframe, config.variant, config.dt, config.rk4_substeps)
-    x, t = ca.SX.sym("x", NX), ca.SX.sym("t", NU)
-    return ca.Function("F", [x, t], [step(x, config.airframe.mixer @ t)], ["x", "t"], ["x_next"])
+def thrust_step(config: OcpConfig, dt: float | None = None) -> ca.Function:
+    """F(x, t, d) -> x_next with the rotor thrusts t as input (U = M t) and an external force d."""
+    step = model.rk4_step(config.airframe, config.variant, config.dt if dt is None else dt,
+                          config.rk4_substeps, with_force=True)
+    x, t, d = ca.SX.sym("x", NX), ca.SX.sym("t", NU), ca.SX.sym("d", 3)
+    return ca.Function("F", [x, t, d], [step(x, config.airframe.mixer @ t, d)], ["x", "t", "d"], ["x_next"])
 
 
 def stage_function(config: OcpConfig) -> ca.Function:
-    """qp_stage(x, t) -> (x_next, dF/dx, dF/dt), dense, for the real-time iteration's linearisation."""
-    x, t = ca.SX.sym("x", NX), ca.SX.sym("t", NU)
-    x_next = thrust_step(config)(x, t)
-    return ca.Function("qp_stage", [x, t],
+    """qp_stage(x, t, d) -> (x_next, dF/dx, dF/dt), dense, for the real-time iteration's linearisation."""
+    x, t, d = ca.SX.sym("x", NX), ca.SX.sym("t", NU), ca.SX.sym("d", 3)
+    x_next = thrust_step(config)(x, t, d)
+    return ca.Function("qp_stage", [x, t, d],
                        [x_next, ca.densify(ca.jacobian(x_next, x)), ca.densify(ca.jacobian(x_next, t))],
-                       ["x", "t"], ["x_next", "A", "B"])
+                       ["x", "t", "d"], ["x_next", "A", "B"])
 
 
 def path_bounds(config: OcpConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -104,7 +106,7 @@ def box_bounds(config: OcpConfig, x_hat) -> tuple[np.ndarray, np.ndarray]:
 
 def parameter_layout(horizon: int) -> dict[str, slice]:
     """Where each runtime quantity sits in the NLP's parameter vector p."""
-    sizes = [("x_ref", NX * (horizon + 1)), ("u_ref", NU), ("q_diag", NX), ("r_diag", NU)]
+    sizes = [("x_ref", NX * (horizon + 1)), ("u_ref", NU), ("q_diag", NX), ("r_diag", NU), ("force", 3)]
     layout, start = {}, 0
     for name, size in sizes:
         layout[name] = slice(start, start + size)
@@ -160,6 +162,7 @@ def build(config: OcpConfig) -> Ocp:
     p = ca.MX.sym("p", layout["size"].stop)
     x_ref = ca.reshape(p[layout["x_ref"]], NX, n + 1)
     u_ref, q_diag, r_diag = p[layout["u_ref"]], p[layout["q_diag"]], p[layout["r_diag"]]
+    force = p[layout["force"]]
     xs = [ca.MX.sym(f"x{k}", NX) for k in range(n + 1)]
     ts = [ca.MX.sym(f"t{k}", NU) for k in range(n)]
     w = ca.vertcat(*[v for k in range(n) for v in (xs[k], ts[k])], xs[n])
@@ -167,7 +170,7 @@ def build(config: OcpConfig) -> Ocp:
     for k in range(n):
         ex, eu = xs[k] - x_ref[:, k], mixer @ ts[k] - u_ref
         cost += ca.dot(q_diag * ex, ex) + ca.dot(r_diag * eu, eu)
-        gaps.append(step(xs[k], ts[k]) - xs[k + 1])
+        gaps.append(step(xs[k], ts[k], force) - xs[k + 1])
     ex = xs[n] - x_ref[:, n]
     cost += config.terminal_weight_scale * ca.dot(q_diag * ex, ex)
     return Ocp(config, w, p, cost, ca.vertcat(*gaps))

@@ -31,7 +31,7 @@
 #endif
 
 typedef long long casadi_int;
-int qp_stage(const double **arg, double **res, casadi_int *iw, double *w, int mem);
+int qp_stage(const double **arg, double **res, casadi_int *iw, double *w, int mem); /* (x, t, d) */
 int qp_stage_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 
 #define AS_ITER_MAX 6
@@ -316,14 +316,15 @@ static int state_boxes_hold(const double *xs) {
 
 static int hpipm_solve(const double *x_hat, double *xs, double *ts, int *iter);
 
-/* traj: in/out, [x_0..x_N (QP_NX each), t_0..t_{QP_N-1} (QP_NU each)]: the linearisation point in, the new
- * solution out. x_ref: (QP_N+1) x QP_NX. info out: [status, iterations, cost, max gap after the step]. */
-int rti_solve(const double *x_hat, const double *x_ref, double *traj, double *info) {
+/* traj: in/out, [x_0..x_N (QP_NX each), t_0..t_{N-1} (QP_NU each)]: the linearisation point in, the
+ * new solution out. x_ref: (N+1) x QP_NX. force: the external world force (3) the model predicts
+ * with. info out: [status, iterations, cost, 1 if HPIPM solved the QP]. */
+int rti_solve(const double *x_hat, const double *x_ref, const double *force, double *traj, double *info) {
     if (!S_.ready) return -1;
     double *xs = traj, *ts = traj + (QP_N + 1) * QP_NX;
     double xnext[QP_NX];
     for (int k = 0; k < QP_N; k++) {
-        const double *arg[2] = {xs + k * QP_NX, ts + k * QP_NU};
+        const double *arg[3] = {xs + k * QP_NX, ts + k * QP_NU, force};
         double *res[3] = {xnext, S_.A[k], S_.B[k]};
         qp_stage(arg, res, S_.iw, S_.w, 0);
         /* b = F(xbar, tbar) - A xbar - B tbar: the affine part of the linearised step */

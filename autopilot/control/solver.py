@@ -34,6 +34,7 @@ class Solution:
     cost: float
     solve_time_ms: float
     states: np.ndarray  # predicted x_0..x_N, (N+1, 13)
+    qp: str  # which QP method produced it: riccati, hpipm, qrqp, ipopt
 
 
 class _Base:
@@ -57,7 +58,7 @@ class _Base:
             return np.tile(x_hat, (self.horizon + 1, 1)), np.tile(self.hover_thrusts, (self.horizon, 1))
         return self._xs, self._ts
 
-    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap) -> Solution:
+    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp) -> Solution:
         if status == "ok" and not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ts)) and np.isfinite(cost)):
             status = "non_finite"
         elif status == "ok" and gap > GAP_TOLERANCE:
@@ -66,16 +67,7 @@ class _Base:
             self._xs, self._ts = xs, ts
         else:
             self.reset()  # a bad iterate is no warm start: start again from hover next tick
-        return Solution(self.mixer @ ts[0], status, int(iterations), float(cost), elapsed_ms, xs)
-
-    def _gap(self, xs, ts) -> float:
-        return float(np.abs(np.asarray(self._step_map(xs[:-1].T, ts.T)).T - xs[1:]).max())
-
-    @property
-    def _step_map(self) -> ca.Function:
-        if not hasattr(self, "_step_map_fn"):
-            self._step_map_fn = ocp.thrust_step(self.config).map(self.horizon)
-        return self._step_map_fn
+        return Solution(self.mixer @ ts[0], status, int(iterations), float(cost), elapsed_ms, xs, qp)
 
 
 class HpipmRtiSolver(_Base):
@@ -87,7 +79,7 @@ class HpipmRtiSolver(_Base):
         self._lib = ctypes.CDLL(str(library.path))
         dp = ctypes.POINTER(ctypes.c_double)
         self._lib.rti_init.argtypes = [dp, dp, dp, dp] + [ctypes.c_double] * 5 + [ctypes.c_int, ctypes.c_double]
-        self._lib.rti_solve.argtypes = [dp, dp, dp, dp]
+        self._lib.rti_solve.argtypes = [dp, dp, dp, dp, dp]
         self._lib.rti_solve.restype = ctypes.c_int
         t_lo, t_hi = ocp.rotor_thrust_bounds(config)
         # Row-major M[i, j] is what rti_init indexes as M[i*NU + j] = M^T column-major: pass M^T's data.
@@ -101,9 +93,10 @@ class HpipmRtiSolver(_Base):
         self._info = np.zeros(4)  # status, iterations, cost, 1 if HPIPM solved it
         self._dp = dp
 
-    def solve(self, x_hat, x_ref) -> Solution:
+    def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
         x_hat = np.ascontiguousarray(x_hat, dtype=float)
         x_ref = np.ascontiguousarray(x_ref, dtype=float)
+        force = np.ascontiguousarray(force, dtype=float)
         n = self.horizon
         xs, ts = self._guess(x_hat)
         split = (n + 1) * NX
@@ -111,14 +104,15 @@ class HpipmRtiSolver(_Base):
         self._traj[split:] = ts.ravel()
         dp = self._dp
         start = time.perf_counter()
-        code = self._lib.rti_solve(x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp),
+        code = self._lib.rti_solve(x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp), force.ctypes.data_as(dp),
                                    self._traj.ctypes.data_as(dp), self._info.ctypes.data_as(dp))
         elapsed_ms = (time.perf_counter() - start) * 1e3
         xs = self._traj[:split].reshape(n + 1, NX).copy()
         ts = self._traj[split:].reshape(n, NU).copy()
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
         # HPIPM's equality residual is inside its tolerance: the gap check is for the non-finite case.
-        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, 0.0)
+        qp = "hpipm" if self._info[3] else "riccati"
+        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, 0.0, qp)
 
 
 class _NlpSolver(_Base):
@@ -136,8 +130,9 @@ class _NlpSolver(_Base):
         self._x_idx = np.array([[k * stride + i for i in range(NX)] for k in range(n + 1)])
         self._t_idx = np.array([[k * stride + NX + i for i in range(NU)] for k in range(n)])
 
-    def _pack(self, x_hat, x_ref):
+    def _pack(self, x_hat, x_ref, force):
         self._p[self._layout["x_ref"]] = np.asarray(x_ref, dtype=float).ravel()
+        self._p[self._layout["force"]] = force
         xs, ts = self._guess(np.asarray(x_hat, dtype=float))
         w0 = np.zeros(self._x_idx.size + self._t_idx.size)
         w0[self._x_idx] = xs
@@ -156,14 +151,14 @@ class QrqpRtiSolver(_NlpSolver):
         super().__init__(config, state_weights, input_weights)
         self._fn = ca.external(codegen.FUNCTION_NAME, str(library.path))
 
-    def solve(self, x_hat, x_ref) -> Solution:
-        w0, lbw, ubw = self._pack(x_hat, x_ref)
+    def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
+        w0, lbw, ubw = self._pack(x_hat, x_ref, force)
         start = time.perf_counter()
         w, cost, g = self._fn(w0, self._p, lbw, ubw)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         xs, ts = self._unpack(w)
         gap = float(np.abs(np.asarray(g)).max())
-        return self._finish(xs, ts, "ok", 1, float(cost), elapsed_ms, gap)
+        return self._finish(xs, ts, "ok", 1, float(cost), elapsed_ms, gap, "qrqp")
 
 
 class IpoptSolver(_NlpSolver):
@@ -176,15 +171,15 @@ class IpoptSolver(_NlpSolver):
             "print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": tol,
             "ipopt.max_iter": 200, "error_on_fail": False})
 
-    def solve(self, x_hat, x_ref) -> Solution:
-        w0, lbw, ubw = self._pack(x_hat, x_ref)
+    def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
+        w0, lbw, ubw = self._pack(x_hat, x_ref, force)
         start = time.perf_counter()
         sol = self._solver(x0=w0, p=self._p, lbx=lbw, ubx=ubw, lbg=0, ubg=0)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         stats = self._solver.stats()
         xs, ts = self._unpack(sol["x"])
         status = "ok" if stats["success"] else stats["return_status"]
-        return self._finish(xs, ts, status, stats["iter_count"], float(sol["f"]), elapsed_ms, 0.0)
+        return self._finish(xs, ts, status, stats["iter_count"], float(sol["f"]), elapsed_ms, 0.0, "ipopt")
 
 
 def load_solver(config: ocp.OcpConfig, library: codegen.Library, **weights):

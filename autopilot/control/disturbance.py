@@ -1,0 +1,49 @@
+"""Offset-free tracking: an estimate of the constant external force the model does not know about.
+
+A mass error, a steady wind or a miscalibrated thrust all show up the same way: the vehicle's
+velocity does not change as the model predicted. Each control tick this observer compares the
+measured velocity with the model's prediction over the last period (made with the input that was
+applied and the current estimate) and moves the estimate toward the force that explains the
+difference. The NMPC predicts with the estimate (ocp.py's `d`), so in steady state the prediction
+matches and the position offset vanishes: the integrating-disturbance form of offset-free MPC.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.control import ocp
+
+TIME_CONSTANT_S = 0.5  # how fast the estimate follows: slower than the attitude loop, faster than a gust
+LIMIT_FRACTION_OF_WEIGHT = 0.5  # never believe a disturbance larger than half the vehicle's weight
+
+
+class DisturbanceObserver:
+    def __init__(self, config: ocp.OcpConfig, period_s: float, time_constant_s: float = TIME_CONSTANT_S):
+        self.mass = config.airframe.mass_kg
+        self.period = period_s
+        self.gain = min(1.0, period_s / time_constant_s)
+        self.limit = LIMIT_FRACTION_OF_WEIGHT * config.airframe.hover_thrust_n
+        self._step = ocp.thrust_step(config, dt=period_s)
+        self.force = np.zeros(3)
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        self.force[:] = 0.0
+        self._last = None
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Call once per tick with the state estimate, before solving; returns the force (N, ENU)."""
+        if self._last is not None:
+            x_prev, t_prev = self._last
+            predicted = np.asarray(self._step(x_prev, t_prev, self.force)).ravel()
+            residual_force = self.mass * (x[3:6] - predicted[3:6]) / self.period
+            self.force = self.force + self.gain * residual_force
+            norm = float(np.linalg.norm(self.force))
+            if norm > self.limit:
+                self.force *= self.limit / norm
+        return self.force
+
+    def applied(self, x: np.ndarray, rotor_thrusts: np.ndarray) -> None:
+        """The state and the rotor thrusts the vehicle flew with over the coming period."""
+        self._last = (np.array(x, dtype=float), np.array(rotor_thrusts, dtype=float))
