@@ -82,6 +82,7 @@ class Commander:
         self.speed_override: float | None = None  # DO_CHANGE_SPEED command, until the next mission start
         self._next_visit = 0  # index into plan.visits of the next item to be reached
         self._failsafe_done = False
+        self.arm_check = lambda: None  # other modules' pre-arm checks (the estimator's): a reason or None
 
     # -- queries --------------------------------------------------------------------------------
     @property
@@ -132,6 +133,10 @@ class Commander:
             return ACCEPTED
         if self.vehicle is None:
             self._say("warning", "Arming denied: no state estimate yet")
+            return DENIED
+        reason = self.arm_check()
+        if reason:
+            self._say("warning", f"Arming denied: {reason}")
             return DENIED
         if self.vehicle.position[2] > 0.3:
             self._say("warning", "Arming denied: not on the ground")

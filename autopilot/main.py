@@ -19,6 +19,7 @@ import json
 import select
 import signal
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from autopilot.mavlink import hil_bridge
 from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, UdpLink
 from autopilot.mixer import Mixer
+from autopilot.params import NMPC_PARAMS, ParamStore, nmpc_weights
 from autopilot.msgs import (ActuatorCommand, ControlInput, Event, MissionProgress, Power, SolverStatus,
                             VehicleState)
 
@@ -56,6 +58,7 @@ class AutopilotConfig:
     control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core
     solver: str = codegen.DEFAULT_SOLVER
     log_path: str | None = None
+    params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
     hold_on_ground: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
     metadata: dict = field(default_factory=dict)
@@ -74,9 +77,17 @@ class Autopilot:
         self.projection = LocalProjection(*config.home)
         self.ocp_config = ocp.OcpConfig(variant=CONTROLLERS[config.controller], airframe=self.airframe)
         library = codegen.build_library(self.ocp_config, config.solver, log=log)
-        self.controller = NmpcController(load_solver(self.ocp_config, library), config.controller)
+        params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
+                                             if config.log_path else None)
+        self.params = ParamStore(path=params_path, warn=log)
+        self._library, self._weights_changed = library, False
+        # NMPC weights are solver parameters set at construction: a change made on the ground takes
+        # effect at the next takeoff (a new solver); one made in flight waits for the one after.
+        self.params.subscribe(lambda name, _: setattr(self, "_weights_changed",
+                                                      self._weights_changed or name in NMPC_PARAMS))
+        self.controller = self._make_controller()
         self.mixer = Mixer(self.airframe)
-        self.commander = Commander(self.projection)
+        self.commander = Commander(self.projection, self.params)
         self.flight_log = None
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator,
@@ -111,6 +122,10 @@ class Autopilot:
         self._reached_logged = 0
         self._last_progress = None
         self._last_arming = (False, False)
+
+    def _make_controller(self) -> NmpcController:
+        solver = load_solver(self.ocp_config, self._library, **nmpc_weights(self.params))
+        return NmpcController(solver, self.config.controller)
 
     def stop(self, *_):
         self._stop = True
@@ -181,6 +196,9 @@ class Autopilot:
         bus, c = self.bus, self.commander
         if c.flying and c.plan is not None:
             if not self._was_flying:
+                if self._weights_changed:
+                    self._weights_changed = False
+                    self.controller = self._make_controller()
                 self.controller.reset()
             x = np.concatenate([state.position, state.velocity, state.quaternion, state.angular_velocity])
             u, sol = self.controller.update(t, x, c.plan)

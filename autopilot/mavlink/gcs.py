@@ -47,7 +47,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 FORCE_DISARM_MAGIC = 21196
-MAV_MODE_FLAG_CUSTOM = 1
+MAV_MODE_FLAG_CUSTOM, MAV_MODE_FLAG_AUTO = 1, 4
 
 
 class GcsLink:
@@ -70,6 +70,7 @@ class GcsLink:
         self._announced_reached = 0
         self._reached_epoch = commander.reached_epoch
         self._last_gcs_heartbeat: float | None = None  # wall time of the last heartbeat from a GCS
+        self._after_ack: list = []  # messages a command asked for, sent after its COMMAND_ACK
 
     # -- sending --------------------------------------------------------------------------------
     def _reply(self, msg, addr: Address) -> None:
@@ -108,9 +109,12 @@ class GcsLink:
                 params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
             else:  # x, y are int32 (degrees*1e7 for positions); none of our commands reads them
                 params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+            self._after_ack: list = []
             result = self._command(msg.command, params, addr)
             self.link.send(mavlink.MAVLink_command_ack_message(
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
+            for reply in self._after_ack:  # a requested message follows its ACK, as the spec orders
+                self.link.send(reply, addr)
         elif kind == "SET_MODE" and msg.target_system in (0, SYSTEM_ID):
             # No ACK exists for this message: clients (QGC) confirm with the next heartbeat.
             if msg.base_mode & MAV_MODE_FLAG_CUSTOM:
@@ -118,6 +122,8 @@ class GcsLink:
         elif kind == "MISSION_SET_CURRENT" and self._for_us(msg):
             if self.commander.set_current(msg.seq) == cmdr.ACCEPTED:
                 self.rates.send_now("MISSION_CURRENT")  # the spec's answer to MISSION_SET_CURRENT
+        elif kind == "FILE_TRANSFER_PROTOCOL" and self._for_us(msg):
+            self.link.send(_ftp_nak(msg), addr)
         elif kind == "PING" and msg.target_system == 0:
             self.link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                                         msg.get_srcComponent()), addr)
@@ -141,8 +147,12 @@ class GcsLink:
             first = int(_or(p[0], 0))
             return c.start_mission(first if first > 0 else None)
         if command == MAV_CMD_DO_SET_MODE:
-            if not int(_or(p[0], 0)) & MAV_MODE_FLAG_CUSTOM:
-                return cmdr.UNSUPPORTED
+            base = int(_or(p[0], 0))
+            if not base & MAV_MODE_FLAG_CUSTOM:
+                # A plain base mode, as PX4 reads it: AUTO_ENABLED means the mission (pymavlink's and
+                # MAVProxy's `mode 4` send this); anything else has no mode here.
+                return c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION) if base & MAV_MODE_FLAG_AUTO else \
+                    cmdr.UNSUPPORTED
             main, sub = int(_or(p[1], 0)), int(_or(p[2], 0))
             if main != cmdr.MAIN_AUTO or sub not in cmdr.MODE_NAMES:
                 return cmdr.UNSUPPORTED
@@ -156,22 +166,22 @@ class GcsLink:
             self.rates.send_now("MISSION_CURRENT")
             return result
         if command == MAV_CMD_GET_HOME_POSITION:
-            self.link.send(self.telemetry.build("HOME_POSITION"), addr)
+            self._after_ack.append(self.telemetry.build("HOME_POSITION"))
             return cmdr.ACCEPTED
         if command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.link.send(self._autopilot_version(), addr)
+            self._after_ack.append(self._autopilot_version())
             return cmdr.ACCEPTED
         if command == MAV_CMD_REQUEST_MESSAGE:
             msg = self._message_by_id(int(_or(p[0], -1)))
             if msg is None:
                 return cmdr.UNSUPPORTED
-            self.link.send(msg, addr)
+            self._after_ack.append(msg)
             return cmdr.ACCEPTED
         if command == MAV_CMD_SET_MESSAGE_INTERVAL:
             return cmdr.ACCEPTED if self.rates.set_interval(int(_or(p[0], -1)), _or(p[1], 0)) else cmdr.UNSUPPORTED
         if command == MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(_or(p[0], -1))
-            self.link.send(mavlink.MAVLink_message_interval_message(msg_id, self.rates.interval_us(msg_id)), addr)
+            self._after_ack.append(mavlink.MAVLink_message_interval_message(msg_id, self.rates.interval_us(msg_id)))
             return cmdr.ACCEPTED
         return cmdr.UNSUPPORTED
 
@@ -216,3 +226,19 @@ class GcsLink:
 def _or(value: float, default: float) -> float:
     """A command parameter, or `default` where the client left it unset (NaN)."""
     return default if value is None or not math.isfinite(value) else value
+
+
+# MAVLink FTP: there is no file system to serve. Saying so at once (a NAK) spares clients their
+# timeout: MAVProxy tries FTP for the parameter list first and waits 12 s for an answer otherwise.
+FTP_OPEN_FILE_RO, FTP_NAK, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 4, 129, 7, 10
+
+
+def _ftp_nak(msg):
+    request = bytes(msg.payload)
+    seq = int.from_bytes(request[0:2], "little")
+    opcode = request[3]
+    error = FTP_ERR_FILE_NOT_FOUND if opcode == FTP_OPEN_FILE_RO else FTP_ERR_UNKNOWN_COMMAND
+    header = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes([request[2], FTP_NAK, 1, opcode, 0, 0]) + bytes(4)
+    payload = header + bytes([error]) + bytes(251 - len(header) - 1)
+    return mavlink.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          list(payload))

@@ -62,13 +62,13 @@ class ParamServer:
             try:
                 index = self.store.index(name)
             except ParamError as exc:
-                self._warn(f"PARAM_SET refused: {exc}")
+                self._warn(f"Refused: {exc}")
                 return True
             try:
                 self.store.set(name, msg.param_value)
             except ParamError as exc:
-                self._warn(f"PARAM_SET refused: {exc}")
                 self._send(self.value_message(index), addr)  # the unchanged value says "refused"
+                self._warn(f"Refused {exc}")  # STATUSTEXT carries 50 characters: keep it short
                 return True
             self._broadcast(self.value_message(index))
         return True

@@ -1,0 +1,46 @@
+"""`quadpilot sitl` as a pytest helper for the real-client tests (MAVSDK, MAVProxy, `quadpilot gcs`)."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from sitl.launcher import API_PORT, QGC_PORT, pick_instance
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def running_sitl(tmp_path: Path, first_instance: int, speed: str = "max", params: Path | None = None):
+    """Yield (instance, process) of a running `quadpilot sitl`; stop it (and its children) after.
+
+    `--speed max` runs lockstep as fast as the NMPC allows (~3x real time here) while the GCS link
+    keeps wall-clock heartbeats and telemetry, which is all a real client needs.
+    """
+    instance = pick_instance(first_instance)
+    out = (tmp_path / f"sitl-{instance}.out").open("w")
+    cmd = [sys.executable, "-m", "sitl.cli", "sitl", "--speed", speed, "--instance", str(instance),
+           "--log", str(tmp_path / f"sitl-{instance}.mcap"), "--params", str(params or tmp_path / "params.json")]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield instance, proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)  # the launcher stops both children (SIGINT may be ignored in CI)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        out.close()
+
+
+def sitl_output(tmp_path: Path, instance: int) -> str:
+    path = tmp_path / f"sitl-{instance}.out"
+    return path.read_text()[-4000:] if path.exists() else ""
+
+
+__all__ = ["API_PORT", "QGC_PORT", "ROOT", "running_sitl", "sitl_output"]
