@@ -74,18 +74,16 @@ class GroundStation:
                                             command, attempt, *p)
             deadline = time.monotonic() + timeout_s / 3
             while time.monotonic() < deadline:
-                msg = self.recv(["COMMAND_ACK", "STATUSTEXT"], timeout=0.2)
-                if msg is None:
+                msg = self.recv("COMMAND_ACK", timeout=0.2)
+                if msg is None or msg.command != command:
                     continue
-                if msg.get_type() == "STATUSTEXT":
-                    self._last_text = msg.text
-                elif msg.command == command:
-                    if msg.result != 0:
-                        why = getattr(self, "_last_text", "")
-                        raise GcsError(f"command {command} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
-                                       + (f" ({why})" if why else ""))
-                    return
-        raise GcsError(f"no COMMAND_ACK for command {command} within {timeout_s:.0f} s")
+                if msg.result != 0:
+                    # The autopilot says why in a STATUSTEXT that follows the ACK.
+                    why = self._statustext_about(("denied", "not supported", "rejected", "does not exist"), 1.0)
+                    raise GcsError(f"{_command_name(command)} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
+                                   + (f" ({why})" if why else ""))
+                return
+        raise GcsError(f"no COMMAND_ACK for {_command_name(command)} within {timeout_s:.0f} s")
 
     def set_mode(self, name: str) -> None:
         sub = MODES.get(name.lower())
@@ -187,7 +185,7 @@ class GroundStation:
             if msg is None:
                 continue
             if not math.isclose(msg.param_value, float(value), rel_tol=1e-6, abs_tol=1e-9):
-                why = getattr(self, "_last_text", "")
+                why = self._statustext_about(name, 1.0)  # the autopilot says why just after
                 raise GcsError(f"{name} stays {msg.param_value:g}: the autopilot refused {value:g}"
                                + (f" ({why})" if why else ""))
             return msg
@@ -211,15 +209,21 @@ class GroundStation:
             raise GcsError(f"parameter list incomplete: {len(values)}/{count or '?'} within {timeout_s:.0f} s")
         return [values[i] for i in sorted(values)]
 
+    def _statustext_about(self, words, timeout_s: float) -> str:
+        """The first STATUSTEXT within `timeout_s` that contains one of `words` (any case), or ""."""
+        words = (words,) if isinstance(words, str) else words
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.recv("STATUSTEXT", timeout=0.1)
+            if msg is not None and any(w.lower() in msg.text.lower() for w in words):
+                return msg.text
+        return ""
+
     def _param_value(self, name: str, timeout_s: float):
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            msg = self.recv(["PARAM_VALUE", "STATUSTEXT"], timeout=0.2)
-            if msg is None:
-                continue
-            if msg.get_type() == "STATUSTEXT":
-                self._last_text = msg.text
-            elif msg.param_id == name:
+            msg = self.recv("PARAM_VALUE", timeout=0.2)
+            if msg is not None and msg.param_id == name:
                 return msg
         return None
 
@@ -243,6 +247,11 @@ class GroundStation:
             if msg is not None:
                 return msg
         raise GcsError(f"no {kind} from the autopilot within {timeout_s:.0f} s")
+
+
+def _command_name(command: int) -> str:
+    entry = mavutil.mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"command {command}"
 
 
 def format_status(seen: dict) -> str:

@@ -1,0 +1,91 @@
+"""`quadpilot gcs ...` against `quadpilot sitl`: every command, its output and its exit code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from autopilot import mission as m
+from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from sitl.mission_file import load_mission, save_plan
+from sitl_process import QGC_PORT, ROOT, running_sitl, sitl_output
+
+pytestmark = pytest.mark.sitl
+PROJ = LocalProjection(*DEFAULT_HOME)
+
+
+def e7(east: float, north: float) -> tuple[int, int]:
+    lat, lon, _ = PROJ.to_global((east, north, 0.0))
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("gcs-cli")
+    with running_sitl(tmp, 44) as (instance, proc):
+        def gcs(*args, timeout=120):
+            result = subprocess.run([sys.executable, "-m", "sitl.cli", "gcs", *args,
+                                     "--connect", f"udpin:127.0.0.1:{QGC_PORT + instance}"],
+                                    cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+            return result
+        first = gcs("status")  # waits for the first heartbeat (the first run compiles the NMPC)
+        assert first.returncode == 0, first.stderr + sitl_output(tmp, instance)
+        yield gcs, tmp
+        assert proc.poll() is None, sitl_output(tmp, instance)
+
+
+def test_params_get_set_list_and_a_refusal(sitl):
+    gcs, _ = sitl
+    r = gcs("param", "set", "MPC_XY_CRUISE", "1.5")
+    assert r.returncode == 0 and r.stdout.strip() == "MPC_XY_CRUISE = 1.5", r.stderr
+    assert gcs("param", "get", "MPC_XY_CRUISE").stdout.strip() == "MPC_XY_CRUISE = 1.5"
+    listing = gcs("param", "list").stdout.splitlines()
+    assert len(listing) == 19 and any(line.split() == ["MPC_XY_CRUISE", "1.5"] for line in listing)
+    r = gcs("param", "set", "MPC_XY_CRUISE", "99")
+    assert r.returncode == 1 and "refused" in r.stderr and "outside" in r.stderr, r.stderr
+    r = gcs("param", "get", "NO_SUCH_PARAM")
+    assert r.returncode == 1 and "no parameter NO_SUCH_PARAM" in r.stderr
+
+
+def test_upload_download_clear_and_bad_input(sitl):
+    gcs, tmp = sitl
+    mission = tmp / "m.plan"
+    items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_TAKEOFF, z=1.5, x=e7(0, 0)[0], y=e7(0, 0)[1]),
+             m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_WAYPOINT, x=e7(1, 0)[0], y=e7(1, 0)[1], z=1.5)]
+    save_plan(mission, items, DEFAULT_HOME)
+    r = gcs("upload", str(mission))
+    assert r.returncode == 0 and "upload: 2/2 items" in r.stdout, r.stderr
+    r = gcs("download", str(tmp / "down.plan"))
+    assert r.returncode == 0, r.stderr
+    down = load_mission(tmp / "down.plan")
+    assert [(i.command, i.x, i.y, i.z) for i in down.items] == [(i.command, i.x, i.y, i.z) for i in items]
+    assert down.home == pytest.approx(DEFAULT_HOME, abs=1e-6)
+    r = gcs("status")
+    assert "mission    item 1/2  not started" in r.stdout, r.stdout
+    assert gcs("clear").returncode == 0
+    assert "no mission" in gcs("status").stdout
+    r = gcs("upload", str(tmp / "missing.plan"))
+    assert r.returncode == 2 and "no such file" in r.stderr
+    r = gcs("mode", "acro")
+    assert r.returncode == 2 and "unknown mode" in r.stderr
+    r = gcs("takeoff")
+    assert r.returncode == 1 and "DENIED" in r.stderr and "disarmed" in r.stderr, r.stderr
+
+
+def test_fly_lands_a_mission_that_does_not_and_status_tells_the_flight(sitl):
+    gcs, tmp = sitl
+    mission = tmp / "hover.plan"
+    items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_TAKEOFF, z=1.5, x=e7(0, 0)[0], y=e7(0, 0)[1]),
+             m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_WAYPOINT, x=e7(0.5, 0.5)[0], y=e7(0.5, 0.5)[1],
+                           z=1.5)]
+    save_plan(mission, items, DEFAULT_HOME)
+    r = gcs("fly", str(mission), "--timeout", "120", timeout=180)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr
+    out = r.stdout
+    assert "mission: item 2/2 reached" in out and "mission: complete, landing" in out
+    assert out.rstrip().endswith("mission: landed and disarmed")
+    status = gcs("status").stdout
+    assert "disarmed" in status and "on ground" in status and "battery" in status and "energy used" in status
+    assert "mission    item" in status and "complete" in status, status
