@@ -39,7 +39,7 @@ from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, UdpLink
 from autopilot.mixer import Mixer
 from autopilot.params import NMPC_PARAMS, ParamStore, nmpc_weights
-from autopilot.msgs import (ActuatorCommand, ControlInput, Event, MissionProgress, Power, SolverStatus,
+from autopilot.msgs import (ActuatorCommand, ControlInput, Event, MissionProgress, Power, Prediction, SolverStatus,
                             VehicleState)
 
 CONTROLLERS = {"nmpc": "plain", "nmpc-aero": "aero"}
@@ -57,6 +57,8 @@ class AutopilotConfig:
     estimator: str = "truth"
     control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core
     solver: str = codegen.DEFAULT_SOLVER
+    disturbance_estimate: bool = True  # offset-free NMPC (control/disturbance.py)
+    realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
     hold_on_ground: bool = False
@@ -125,7 +127,11 @@ class Autopilot:
 
     def _make_controller(self) -> NmpcController:
         solver = load_solver(self.ocp_config, self._library, **nmpc_weights(self.params))
-        return NmpcController(solver, self.config.controller)
+        cfg = self.config
+        # In real time a solution later than a control period is not used; in lockstep time waits.
+        deadline = 1e3 / cfg.control_rate_hz if cfg.realtime else None
+        return NmpcController(solver, cfg.controller, 1.0 / cfg.control_rate_hz,
+                              cfg.disturbance_estimate, deadline)
 
     def stop(self, *_):
         self._stop = True
@@ -201,13 +207,19 @@ class Autopilot:
                     self.controller = self._make_controller()
                 self.controller.reset()
             x = np.concatenate([state.position, state.velocity, state.quaternion, state.angular_velocity])
-            u, sol = self.controller.update(t, x, c.plan)
+            decision = self.controller.update(t, x, c.plan)
+            sol, u = decision.solution, decision.u
             bus.publish("/reference", c.plan.reference(t))
-            bus.publish("/nmpc/status", SolverStatus(t, sol.solve_time_ms, sol.iterations, sol.status, sol.cost))
-            if sol.status != "ok":
-                self._event("warning", f"NMPC {sol.status} at t={t:.2f}s: holding last input")
+            bus.publish("/nmpc/status", SolverStatus(t, sol.solve_time_ms, sol.iterations, sol.status, sol.cost,
+                                                     sol.qp, decision.source,
+                                                     tuple(float(f) for f in decision.force)))
+            bus.publish("/nmpc/prediction", Prediction(t, tuple(float(v) for v in sol.states[:, 0:3].ravel())))
+            if decision.change is not None:
+                self._event("warning" if decision.source != "nmpc" else "info",
+                            f"{decision.change} at t={t:.2f}s")
             mix = self.mixer.mix(u)
             speeds, self._motors = mix.rotor_speed_rad_s, mix.motor_commands
+            self.controller.applied(x, self.airframe.k_thrust * speeds ** 2)
         else:
             idle = IDLE_MOTOR_COMMAND if c.armed else 0.0
             self._motors = np.full(4, idle)

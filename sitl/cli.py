@@ -92,6 +92,12 @@ def parser() -> argparse.ArgumentParser:
                          "period hands that tick to the LQR fallback")
 
     _gcs_parser(sub)
+    from sitl.bench import add_bench_parser
+    from sitl.review import add_log_parser, add_review_parser
+
+    add_review_parser(sub)
+    add_log_parser(sub)
+    add_bench_parser(sub)
     return p
 
 
@@ -137,6 +143,8 @@ def _gcs_parser(sub) -> None:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    if hasattr(args, "func"):  # subcommands that carry their handler (review, log, bench)
+        return args.func(args)
     if args.command == "fly":
         from sitl.launcher import fly
         sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)))

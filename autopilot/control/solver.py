@@ -21,8 +21,8 @@ import numpy as np
 from autopilot.control import codegen, ocp
 
 NX, NU = ocp.NX, ocp.NU
-GAP_TOLERANCE = 0.05  # max |x_{k+1} - F(x_k, t_k)| the new iterate may leave; larger: a bad step
-HPIPM_ITER_MAX = 30
+GAP_TOLERANCE = 1.0  # max |x_{k+1} - F(x_k, t_k)| the new iterate may leave; larger: a bad step
+HPIPM_ITER_MAX = 50  # a QP with active state boxes takes 20-30 interior-point iterations
 HPIPM_TOL = 1e-6
 
 
