@@ -81,6 +81,7 @@ def test_fly_lands_a_mission_that_does_not_and_status_tells_the_flight(sitl):
              m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_WAYPOINT, x=e7(0.5, 0.5)[0], y=e7(0.5, 0.5)[1],
                            z=1.5)]
     save_plan(mission, items, DEFAULT_HOME)
+    assert gcs("param", "set", "QP_TRAJ_TYPE", "1").returncode == 0  # fly the minimum-jerk reference
     r = gcs("fly", str(mission), "--timeout", "120", timeout=180)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr
     out = r.stdout

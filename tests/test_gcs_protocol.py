@@ -163,6 +163,15 @@ def test_commands_refused_with_true_results(vehicle):
         assert version.capabilities & bit
 
 
+def test_set_mode_message_changes_the_mode_the_heartbeat_shows(vehicle):
+    hold = (3 << 24) | (4 << 16)  # PX4 AUTO.LOITER
+    vehicle.mav.set_mode_send(vehicle.target_system, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, hold)
+    assert recv(vehicle, "HEARTBEAT", 3.0, lambda h: h.custom_mode == hold) is not None
+    ready = (1 << 24) | (4 << 16)
+    vehicle.mav.set_mode_send(vehicle.target_system, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ready)
+    assert recv(vehicle, "HEARTBEAT", 3.0, lambda h: h.custom_mode == ready) is not None
+
+
 def test_ping_and_ftp_are_answered(vehicle):
     vehicle.mav.ping_send(123456, 7, 0, 0)
     pong = recv(vehicle, "PING", 3.0, lambda p: p.seq == 7)

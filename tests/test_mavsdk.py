@@ -2,8 +2,9 @@
 
 One flight, as a MAVSDK user flies it: discover the autopilot, wait for a healthy, armable vehicle,
 set the takeoff altitude parameter, upload a mission built from MissionItems, arm, start from the
-ground (the autopilot takes off first, as PX4 does), follow mission_progress to the end while
-flight_mode reads MISSION, return to launch, land, disarm; then download the mission and compare.
+ground (the autopilot takes off first, as PX4 does), pause (HOLD) and resume, follow mission_progress
+to the end while flight_mode reads MISSION, return to launch, land, disarm; then download the mission
+and compare.
 """
 
 from __future__ import annotations
@@ -75,6 +76,12 @@ async def fly(port: int) -> dict:
         try:
             await action.arm()
             await mission.start_mission()
+            # Pause after the first waypoint (HOLD), then resume: the mission goes on from item 1.
+            await until(mission.subscribe_mission_progress(), lambda p: p.current >= 1, 60, "item 0 reached")
+            await mission.pause_mission()
+            await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10, "HOLD mode")
+            await mission.start_mission()
+            await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 10, "MISSION again")
 
             def done(p):
                 progress.append((p.current, p.total))
@@ -103,9 +110,10 @@ def test_mavsdk_flies_a_mission_from_the_ground_returns_and_lands(tmp_path):
             raise
         assert proc.poll() is None, sitl_output(tmp_path, instance)
 
-    assert FlightMode.MISSION in result["modes"], result["modes"]
-    assert result["modes"].index(FlightMode.MISSION) == len(result["modes"]) - 1 or \
-        result["modes"][-1] == FlightMode.HOLD  # after the last item PX4 (and we) hold
+    modes = result["modes"]  # as heartbeats (1 Hz) reported them until progress reached the end
+    if modes[-1] == FlightMode.HOLD:
+        modes = modes[:-1]  # holding after the last item, as PX4 does, if a heartbeat told it already
+    assert modes[-3:] == [FlightMode.MISSION, FlightMode.HOLD, FlightMode.MISSION], modes  # run, pause, resume
     currents = [c for c, _ in result["progress"]]
     assert currents == sorted(currents) and currents[-1] == 3, result["progress"]
     # Back on the ground at home (RTL), within a few decimetres.
