@@ -1,10 +1,12 @@
 """`quadpilot sim`: the simulated quadrotor, speaking PX4's simulator MAVLink interface over UDP.
 
 Each physics step (default 400 Hz) the simulator sends HIL_STATE_QUATERNION (truth) and HIL_SENSOR
-(IMU, magnetometer, barometer; noise-free in this version), and HIL_GPS at 10 Hz, to the autopilot's
-simulator port. The autopilot answers every HIL_SENSOR with HIL_ACTUATOR_CONTROLS stamped with the
+(IMU every step; magnetometer and barometer at their own rates, flagged in fields_updated), and, as
+the sensor profile has them, HIL_GPS and VISION_POSITION_ESTIMATE (sitl/sensors.py: noise, biases,
+latency, faults), to the autopilot's simulator port. HIL_GPS and VISION_POSITION_ESTIMATE carry
+their time of validity, which is earlier than the step that delivers them by the sensor's latency. The autopilot answers every HIL_SENSOR with HIL_ACTUATOR_CONTROLS stamped with the
 same time_usec; in lockstep the simulator does not step until that answer is in, re-sending the
-sensors if an answer is lost. That makes a run a pure function of its inputs and seed, at any
+sensors if an answer is lost (the same messages: a step's noise is drawn once). That makes a run a pure function of its inputs and seed, at any
 speed: `--speed max` runs as fast as both processes can, `--speed F` paces simulated time at F times
 wall-clock time.
 
@@ -27,18 +29,35 @@ from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_to_ned, flu_t
                                 quat_enu_flu_to_ned_frd, quat_to_rot)
 from autopilot.mavlink.link import Address, UdpLink, mavlink
 from sitl import dynamics
+from sitl.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
 
 SIM_PORT = 4560
 RESEND_AFTER_S = 0.2
-GPS_PERIOD_S = 0.1
 # Earth field at PX4's default home (Zurich), NED gauss (WMM: ~21 uT north, 1.5 uT east, 43 uT down).
 MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
-SEA_LEVEL_HPA = 1013.25
+MAG_ENU_GAUSS = enu_to_ned(MAG_NED_GAUSS)
+HIL_SENSOR_IMU = 0x3F  # fields_updated: accel and gyro
+HIL_SENSOR_MAG = 0x1C0
+HIL_SENSOR_BARO = 0x200 | 0x800 | 0x1000  # abs_pressure, pressure_alt, temperature
 
 
-def pressure_hpa(alt_amsl_m: float) -> float:
-    """ISA troposphere: the barometer's pressure at an altitude above mean sea level."""
-    return SEA_LEVEL_HPA * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
+@dataclass(frozen=True)
+class Push:
+    """A constant external force (N, ENU) on the vehicle from t_s for duration_s: a gust, a bump."""
+
+    t_s: float
+    force_n: tuple[float, float, float]
+    duration_s: float
+
+    @staticmethod
+    def parse(text: str) -> "Push":
+        """'T:FX,FY,FZ:DURATION', e.g. '20:3,0,0:0.5' (3 N east for 0.5 s at t = 20 s)."""
+        try:
+            t, force, duration = text.split(":")
+            fx, fy, fz = (float(v) for v in force.split(","))
+            return Push(float(t), (fx, fy, fz), float(duration))
+        except ValueError:
+            raise ValueError(f"a push is T:FX,FY,FZ:DURATION (s, N ENU, s), not {text!r}") from None
 
 
 @dataclass(frozen=True)
@@ -51,7 +70,10 @@ class SimConfig:
     start_yaw_deg: float = 0.0  # MAVLink heading: 0 = north
     mass_scale: float = 1.0  # the truth vehicle's mass relative to the autopilot's airframe
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # constant wind, m/s ENU (drag acts on airspeed)
+    pushes: tuple["Push", ...] = ()  # external force pulses (the paper's disturbance-rejection test)
     duration_s: float | None = None  # stop after this much simulated time (None: until signalled)
+    sensors: str = DEFAULT_PROFILE  # sensor profile, sitl/sensors.py PROFILES
+    faults: tuple[Fault, ...] = ()  # scheduled sensor faults
 
 
 class Simulator:
@@ -59,8 +81,15 @@ class Simulator:
         self.config = config
         self.log = log
         self.dynamics = dynamics.Dynamics(airframe.scaled(config.mass_scale), dt=1.0 / config.rate_hz)
-        self.rng = np.random.default_rng(config.seed)  # the sensor models draw from this (noise-free now)
+        if config.sensors not in PROFILES:
+            raise ValueError(f"unknown sensor profile {config.sensors!r}; choose from {sorted(PROFILES)}")
+        self.rng = np.random.default_rng(config.seed)  # the only source of noise, drawn in step order
         self.projection = LocalProjection(*config.home)
+        self.sensors = SensorSuite(PROFILES[config.sensors], self.rng, config.rate_hz, config.faults)
+        self._cached: tuple[int, list] | None = None
+        self._mean_specific_force: np.ndarray | None = None  # over the last step, body FLU
+        self._last_mag_frd = np.zeros(3)
+        self._last_baro = (pressure_hpa(config.home[2]), float(config.home[2]))
         yaw_enu = math.pi / 2 - math.radians(config.start_yaw_deg)
         self.x = dynamics.initial_state(self.dynamics.airframe, yaw=yaw_enu)
         self.motors = np.zeros(4)
@@ -73,35 +102,72 @@ class Simulator:
         # Integer microseconds from the step count: no float drift, identical on every run.
         return self.step_index * round(1e6 / self.config.rate_hz)
 
+    def _push_force(self) -> tuple[float, float, float]:
+        t = self.time_usec * 1e-6
+        total = [0.0, 0.0, 0.0]
+        for push in self.config.pushes:
+            if push.t_s <= t < push.t_s + push.duration_s:
+                total = [a + b for a, b in zip(total, push.force_n)]
+        return tuple(total)
+
     def stop(self, *_):
         self._stop = True
 
     # -- messages ------------------------------------------------------------------------------
     def _messages(self) -> list:
-        x, t_us = self.x, self.time_usec
+        """This step's messages, made once: a resend repeats them (and draws no new noise)."""
+        if self._cached is None or self._cached[0] != self.step_index:
+            self._cached = (self.step_index, self._make_messages())
+        return self._cached[1]
+
+    def _make_messages(self) -> list:
+        x, t_us, t = self.x, self.time_usec, self.time_usec * 1e-6
         q_ned = quat_enu_flu_to_ned_frd(x[dynamics.QUAT])
         rates_frd = flu_to_frd(x[dynamics.OMEGA])
-        accel_frd = flu_to_frd(self.dynamics.specific_force_body(x, self.motors, wind=self.config.wind))
+        accel_flu = self._mean_specific_force
+        if accel_flu is None:  # before the first step
+            accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self.config.wind,
+                                                          f_ext=self._push_force())
+        accel_frd = flu_to_frd(accel_flu)
         lat, lon, alt = self.projection.to_global(x[dynamics.POS])
         vel_ned = enu_to_ned(x[dynamics.VEL])
-        rot_ned = quat_to_rot(q_ned)
-        mag_frd = rot_ned.T @ MAG_NED_GAUSS
+        rot = quat_to_rot(x[dynamics.QUAT])
+        yaw = math.atan2(rot[1, 0], rot[0, 0])
+        meas = self.sensors.sample(self.step_index, t, accel_flu, x[dynamics.OMEGA], rot.T @ MAG_ENU_GAUSS,
+                                   alt, x[dynamics.POS], x[dynamics.VEL], yaw)
         out = [mavlink.MAVLink_hil_state_quaternion_message(
             t_us, [float(v) for v in q_ned], *map(float, rates_frd),
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            *(int(round(v * 100)) for v in vel_ned), 0, 0,
-            *(int(round(a / GRAVITY * 1000)) for a in accel_frd))]
-        if self.step_index % max(1, round(GPS_PERIOD_S * self.config.rate_hz)) == 0:
-            speed = math.hypot(vel_ned[0], vel_ned[1])
-            cog = (math.degrees(math.atan2(vel_ned[1], vel_ned[0])) % 360.0) if speed > 0.05 else 0.0
+            *(_int16(v * 100) for v in vel_ned), 0, 0,
+            *(_int16(a / GRAVITY * 1000) for a in accel_frd))]
+        for fix in meas.gnss:
+            f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
+            f_vel = enu_to_ned(fix.velocity)
+            speed = math.hypot(f_vel[0], f_vel[1])
+            cog = (math.degrees(math.atan2(f_vel[1], f_vel[0])) % 360.0) if speed > 0.05 else 0.0
+            # eph/epv in cm, as PX4's simulator interface reads them (the standard deviation, not a DOP)
             out.append(mavlink.MAVLink_hil_gps_message(
-                t_us, 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                30, 50, int(round(speed * 100)), *(int(round(v * 100)) for v in vel_ned),
-                int(round(cog * 100)) % 36000, 16))
-        p = pressure_hpa(alt)
+                round(fix.t_valid * 1e6), fix.fix_type, int(round(f_lat * 1e7)), int(round(f_lon * 1e7)),
+                int(round(f_alt * 1000)), max(1, round(fix.eph_m * 100)), max(1, round(fix.epv_m * 100)),
+                _uint16(speed * 100), *(_int16(v * 100) for v in f_vel), int(round(cog * 100)) % 36000, 16))
+        for v in meas.vision:
+            pos_ned = enu_to_ned(v.position)
+            var = v.std_m ** 2
+            cov = [math.nan] * 21
+            cov[0] = cov[6] = cov[11] = var  # x, y, z variances of the upper-triangular pose covariance
+            out.append(mavlink.MAVLink_vision_position_estimate_message(
+                round(v.t_valid * 1e6), *map(float, pos_ned), 0.0, 0.0, float(math.pi / 2 - v.yaw), cov, 0))
+        fields = HIL_SENSOR_IMU
+        if meas.mag is not None:
+            fields |= HIL_SENSOR_MAG
+            self._last_mag_frd = flu_to_frd(meas.mag)
+        if meas.baro_hpa is not None:
+            fields |= HIL_SENSOR_BARO
+            self._last_baro = (meas.baro_hpa, _pressure_altitude(meas.baro_hpa))
+        p, p_alt = self._last_baro
         out.append(mavlink.MAVLink_hil_sensor_message(
-            t_us, *map(float, accel_frd), *map(float, rates_frd), *map(float, mag_frd),
-            p, 0.0, float(alt), 20.0, 0x1FFF, 0))
+            t_us, *map(float, flu_to_frd(meas.accel)), *map(float, flu_to_frd(meas.gyro)),
+            *map(float, self._last_mag_frd), p, 0.0, p_alt, 20.0, fields, 0))
         return out
 
     def _send_sensors(self) -> None:
@@ -130,7 +196,8 @@ class Simulator:
 
     def run(self) -> int:
         cfg = self.config
-        self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
+        faults = "".join(f", fault {f.kind}@{f.start_s:g}" for f in cfg.faults)
+        self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}{faults}, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
                  f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}")
         wall_start = time.monotonic()
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
@@ -138,8 +205,14 @@ class Simulator:
             self._send_sensors()
             if not self._await_actuators():
                 break
-            self.x = self.dynamics.step(self.x, self.motors, wind=cfg.wind)
+            v_before = self.x[dynamics.VEL].copy()
+            self.x = self.dynamics.step(self.x, self.motors, wind=cfg.wind, f_ext=self._push_force())
             self.step_index += 1
+            # The accelerometer reads the step's mean specific force, R^T (dv/dt - g), as a delta-velocity
+            # IMU does: it then also feels the ground's impulse at touchdown, which the instantaneous
+            # specific force misses (contact stops the vehicle between two samples).
+            dv_dt = (self.x[dynamics.VEL] - v_before) * cfg.rate_hz + np.array([0.0, 0.0, GRAVITY])
+            self._mean_specific_force = quat_to_rot(self.x[dynamics.QUAT]).T @ dv_dt
             if cfg.speed is not None:
                 ahead = wall_start + self.step_index / cfg.rate_hz / cfg.speed - time.monotonic()
                 if ahead > 0:
@@ -147,6 +220,21 @@ class Simulator:
         self.link.close()
         self.log(f"sim: stopped at t = {self.time_usec / 1e6:.3f} s")
         return 0
+
+
+def _int16(value: float) -> int:
+    """A MAVLink int16 field: a vehicle past its range (a crash, a divergence) saturates the
+    message rather than stopping the simulator."""
+    return int(min(32767, max(-32768, round(value)))) if math.isfinite(value) else 0
+
+
+def _uint16(value: float) -> int:
+    return int(min(65535, max(0, round(value)))) if math.isfinite(value) else 0
+
+
+def _pressure_altitude(p_hpa: float) -> float:
+    """ISA altitude of a pressure (the inverse of sensors.pressure_hpa)."""
+    return (1.0 - (p_hpa / 1013.25) ** (1.0 / 5.25588)) / 2.25577e-5
 
 
 def main(config: SimConfig) -> int:
