@@ -26,6 +26,7 @@ import numpy as np
 from autopilot import airframe as af
 from autopilot.bus import Bus
 from autopilot.commander import Commander
+from autopilot.estimation.node import EstimatorNode
 from autopilot.control import codegen, ocp
 from autopilot.control.nmpc import NmpcController
 from autopilot.control.solver import load_solver
@@ -43,7 +44,8 @@ from autopilot.msgs import (ActuatorCommand, ControlInput, Event, MissionProgres
                             VehicleState)
 
 CONTROLLERS = {"nmpc": "plain", "nmpc-aero": "aero"}
-ESTIMATORS = ("truth",)
+ESTIMATORS = ("ekf", "truth")  # ekf: autopilot/estimation; truth: the simulator's, for controller-only work
+ESTIMATOR_WAIT_S = 30.0  # sim time a held run waits for the estimator before it lets the GCS in anyway
 HOLD_AFTER_S = 0.5  # sim time the vehicle settles on the ground before a hold may begin
 IDLE_MOTOR_COMMAND = 0.1  # armed on the ground: props spin slowly, as PX4's idle
 
@@ -54,7 +56,7 @@ class AutopilotConfig:
     gcs_bind: Address = ("127.0.0.1", 18570)
     gcs_targets: tuple[Address, ...] = (("127.0.0.1", 14550), ("127.0.0.1", 14540))
     controller: str = "nmpc-aero"
-    estimator: str = "truth"
+    estimator: str = "ekf"
     control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core
     solver: str = codegen.DEFAULT_SOLVER
     disturbance_estimate: bool = True  # offset-free NMPC (control/disturbance.py)
@@ -90,6 +92,8 @@ class Autopilot:
         self.controller = self._make_controller()
         self.mixer = Mixer(self.airframe)
         self.commander = Commander(self.projection, self.params)
+        self.estimator = EstimatorNode(self.bus, self.projection) if config.estimator == "ekf" else None
+        self.commander.arm_check = self._arm_check
         self.flight_log = None
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator,
@@ -113,6 +117,9 @@ class Autopilot:
                            on_mission=self._on_mission, log=log)
         self._stop = False
         self._truth: VehicleState | None = None
+        self._state: VehicleState | None = None  # the controller's state: the estimate (or the truth)
+        self._sensor_queue: list = []  # (topic, msg) from HIL_GPS / VISION_POSITION_ESTIMATE, for the next step
+        self._sensor_last_t: dict[str, float] = {}
         self._last_sensor_us = -1
         self._last_reply = None
         self._pending = None
@@ -151,15 +158,27 @@ class Autopilot:
         self.gcs.statustext(level, text)
 
     # -- the step -------------------------------------------------------------------------------
+    def _arm_check(self) -> str | None:
+        """The estimator's pre-arm check (commander.arm asks it): None when ready to fly."""
+        return self.estimator.arm_check() if self.estimator is not None else None
+
+    def _settled(self) -> bool:
+        """A held run lets the GCS in once the vehicle has settled and the estimator converged."""
+        t = self._last_sensor_us * 1e-6
+        return t >= HOLD_AFTER_S and (self._arm_check() is None or t >= ESTIMATOR_WAIT_S)
+
     def _holding(self) -> bool:
         c = self.commander
-        return (self.config.hold_on_ground and not c.flying
-                and self._last_sensor_us * 1e-6 >= HOLD_AFTER_S)
+        return self.config.hold_on_ground and not c.flying and self._settled()
 
     def _on_sim_message(self, msg) -> None:
         kind = msg.get_type()
         if kind == "HIL_STATE_QUATERNION":
             self._truth = hil_bridge.truth_from_hil_state(msg, self.projection)
+        elif kind == "HIL_GPS":
+            self._sensor_queue.append(("/sensors/gnss", hil_bridge.gnss_from_hil_gps(msg)))
+        elif kind == "VISION_POSITION_ESTIMATE":
+            self._sensor_queue.append(("/sensors/vision", hil_bridge.external_position_from_vision(msg)))
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self._last_sensor_us and self._last_reply is not None:
                 self.sim.send(self._last_reply, self._sim_addr)  # our answer was lost: say it again
@@ -169,12 +188,21 @@ class Autopilot:
     def _step(self, sensor) -> None:
         t = sensor.time_usec * 1e-6
         bus, c = self.bus, self.commander
-        bus.publish("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
+        self._publish_sensors(sensor)  # the estimator runs on /sensors/imu and publishes /estimator/state
         truth = self._truth
         if truth is not None:
             bus.publish("/vehicle/truth", truth)
-            bus.publish("/estimator/state", truth)  # --estimator truth
-            c.update(t, truth)
+        if self.estimator is None:
+            self._state = truth
+            if truth is not None:
+                bus.publish("/estimator/state", truth)  # --estimator truth
+        else:
+            self._state = self.estimator.state
+            for notice in self.estimator.drain_notices():
+                self._event(notice.level, notice.text)
+        state = self._state
+        if state is not None:
+            c.update(t, state)
         for notice in c.drain_notices():
             self._event(notice.level, notice.text)
         while self._reached_logged < len(c.reached):
@@ -188,15 +216,30 @@ class Autopilot:
             bus.publish("/mission/current", progress)
         # A tick is due by the clock, or at once when arming or flying changed (motors stop at touchdown).
         due = t + 1e-9 >= self._next_control_t or (c.armed, c.flying) != self._last_arming
-        if due and truth is not None:
+        if due and state is not None:
             self._last_arming = (c.armed, c.flying)
             period = 1.0 / self.config.control_rate_hz
             self._next_control_t = t + period
-            self._control(t, truth, period)
+            self._control(t, state, period)
         self._last_sensor_us = sensor.time_usec
         cmd = ActuatorCommand(t, tuple(float(u) for u in self._motors), c.armed)
         self._last_reply = hil_bridge.actuator_message(cmd, sensor.time_usec)
         self.sim.send(self._last_reply, self._sim_addr)
+
+    def _publish_sensors(self, sensor) -> None:
+        """This step's samples, the IMU last: GNSS and external position that came with it (once each,
+        though the simulator may have re-sent them), then magnetometer and barometer if updated."""
+        bus = self.bus
+        for topic, msg in self._sensor_queue:
+            if msg.t > self._sensor_last_t.get(topic, -1.0):
+                self._sensor_last_t[topic] = msg.t
+                bus.publish(topic, msg)
+        self._sensor_queue.clear()
+        for topic, msg in (("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
+                           ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))):
+            if msg is not None:
+                bus.publish(topic, msg)
+        bus.publish("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
 
     def _control(self, t: float, state: VehicleState, period: float) -> None:
         bus, c = self.bus, self.commander
@@ -251,7 +294,7 @@ class Autopilot:
                         self._on_sim_message(msg)
                 # Until the hold begins, GCS requests wait in the socket buffer: every command of
                 # a held run then acts at the same simulated instant.
-                settling = cfg.hold_on_ground and self._last_sensor_us * 1e-6 < HOLD_AFTER_S
+                settling = cfg.hold_on_ground and not self._settled()
                 if self.gcs_link in ready and not settling:
                     self.gcs.poll()
                 else:
@@ -259,7 +302,7 @@ class Autopilot:
                 if self._pending is not None and not self._holding():
                     sensor, self._pending = self._pending, None
                     self._step(sensor)
-                self.gcs.update(max(self._last_sensor_us, 0) * 1e-6, self._truth, self._energy_j)
+                self.gcs.update(max(self._last_sensor_us, 0) * 1e-6, self._state, self._energy_j)
         finally:
             if self.flight_log is not None:
                 self.flight_log.close()

@@ -39,12 +39,68 @@ class ImuSample:
 
 @dataclass(frozen=True, slots=True)
 class GnssFix:
+    """A GNSS fix; `t` is its time of validity (the receiver's epoch), earlier than its arrival."""
+
     t: float
     lat_deg: float
     lon_deg: float
     alt_m: float  # AMSL
     velocity: Vec3  # m/s, ENU
     fix_type: int
+    eph_m: float = float("nan")  # horizontal position accuracy, 1 sigma (NaN: not reported)
+    epv_m: float = float("nan")  # vertical
+
+
+@dataclass(frozen=True, slots=True)
+class MagSample:
+    t: float
+    field_gauss: Vec3  # body FLU
+
+
+@dataclass(frozen=True, slots=True)
+class BaroSample:
+    t: float
+    pressure_hpa: float
+    altitude_m: float  # pressure altitude AMSL (ISA)
+
+
+@dataclass(frozen=True, slots=True)
+class ExternalPosition:
+    """Motion-capture style position (VISION_POSITION_ESTIMATE); `t` is its time of validity."""
+
+    t: float
+    position: Vec3  # m, ENU from home
+    std_m: Vec3  # 1 sigma per axis (NaN: not reported)
+    yaw: float  # rad, ENU
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorStatus:
+    """/estimator/status: the filter's health, a few times a second."""
+
+    t: float
+    converged: bool  # the pre-arm check passes
+    dead_reckoning: bool  # no position aiding for a while: inertial only
+    covariance_diagonal: tuple[float, ...]  # error state [dp3 dv3 dth3 dba3 dbg3 dbb], SI units
+    position_std_m: Vec3
+    velocity_std_m_s: Vec3
+    attitude_std_deg: Vec3  # world-frame roll, pitch, yaw error
+    accel_bias_m_s2: Vec3  # body FLU
+    gyro_bias_rad_s: Vec3  # body FLU
+    baro_bias_m: float  # baro height minus estimated height
+    aiding_age_s: float  # since the last accepted position fix
+
+
+@dataclass(frozen=True, slots=True)
+class Innovation:
+    """One measurement update: /estimator/innovation/<sensor>, and /estimator/rejected if refused."""
+
+    t: float
+    sensor: str  # gnss_pos, gnss_vel, vision_pos, baro, mag
+    innovation: tuple[float, ...]  # measurement minus prediction, SI units
+    variance: tuple[float, ...]  # its predicted variance (diag of H P H^T + R)
+    test_ratio: float  # max over axes of innovation^2 / (gate^2 variance); > 1 rejects
+    accepted: bool
 
 
 @dataclass(frozen=True, slots=True)

@@ -26,6 +26,32 @@ def _vector3(text: str) -> tuple[float, float, float]:
     return values
 
 
+def _fault(text: str):
+    from sitl.sensors import Fault
+    try:
+        return Fault.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc))
+
+
+def _sensor_options(p) -> None:
+    from sitl.sensors import DEFAULT_PROFILE, PROFILES
+    p.add_argument("--sensors", choices=sorted(PROFILES), default=DEFAULT_PROFILE,
+                   help=f"simulated sensor profile (default {DEFAULT_PROFILE}; sitl/sensors.py)")
+    p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND@START[:DUR][=VALUE]",
+                   help="scheduled sensor fault, sim time in s, e.g. gnss_dropout@30:5, gnss_bias@20:10=3,0,0 "
+                        "(kinds: gnss_dropout gnss_stuck gnss_bias vision_dropout baro_stuck baro_bias "
+                        "mag_stuck mag_bias); repeatable")
+
+
+def _push(text: str):
+    from sitl.sim import Push
+    try:
+        return Push.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc))
+
+
 def _endpoints(text: str) -> list[tuple[str, int]]:
     out = []
     for part in filter(None, text.split(",")):
@@ -50,8 +76,13 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
     fly.add_argument("--mass-scale", type=float, default=1.0, help="simulated vehicle's mass / the model's (model error)")
     fly.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    fly.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
+                     help="an external force pulse on the simulated vehicle (s, N ENU, s); repeatable")
     fly.add_argument("--no-disturbance-estimate", action="store_true",
                      help="NMPC without its offset-free disturbance estimate (for comparison)")
+    fly.add_argument("--estimator", choices=ESTIMATORS, default="ekf",
+                     help="state source: the EKF on the simulated sensors, or the simulator's truth")
+    _sensor_options(fly)
 
     sitl = sub.add_parser("sitl", help="run simulator and autopilot for outside ground stations until Ctrl-C")
     sitl.add_argument("--speed", type=_speed, default="1")
@@ -70,12 +101,16 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--mass-scale", type=float, default=1.0, help="truth mass / model mass")
     sim.add_argument("--duration", type=float, help="stop after this much simulated time, s")
     sim.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    sim.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
+                     help="an external force pulse (s, N ENU, s); repeatable")
+    _sensor_options(sim)
 
     ap = sub.add_parser("autopilot", help="the autopilot process alone")
     ap.add_argument("--instance", type=int, default=0, help="port offset i: simulator 4560+i, GCS bind 18570+i")
     ap.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
-    ap.add_argument("--estimator", choices=ESTIMATORS, default="truth",
-                    help="state source for the controller (only 'truth' so far: the simulator's ground truth)")
+    ap.add_argument("--estimator", choices=ESTIMATORS, default="ekf",
+                    help="state source for the controller: ekf (autopilot/estimation, from the sensors) or "
+                         "truth (the simulator's ground truth, for controller-only experiments)")
     ap.add_argument("--control-rate", type=float, default=100.0, help="Hz")
     ap.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER, help="NMPC solver (see README)")
     ap.add_argument("--log", help="MCAP log path")
@@ -147,8 +182,11 @@ def main(argv=None) -> int:
         return args.func(args)
     if args.command == "fly":
         from sitl.launcher import fly
-        sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)))
+        sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)),
+                    *(a for p in args.push for a in ("--push", f"{p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}")))
         ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
+        sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
+        ap_args += ("--estimator", args.estimator)
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
                    sim_args=sim_args, autopilot_args=ap_args)
     if args.command == "sitl":
@@ -159,7 +197,9 @@ def main(argv=None) -> int:
         from sitl.sim import SimConfig, SIM_PORT, main as sim_main
         return sim_main(SimConfig(autopilot=("127.0.0.1", SIM_PORT + args.instance), rate_hz=args.rate,
                                   speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
-                                  mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind))
+                                  mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind,
+                                  pushes=tuple(args.push),
+                                  sensors=args.sensors, faults=tuple(args.fault)))
     if args.command == "autopilot":
         from autopilot.main import AutopilotConfig, main as ap_main
         i = args.instance

@@ -69,8 +69,7 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
                    hold_on_ground: bool, gcs_targets: list[int], metadata: dict[str, str],
                    sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
     py = [sys.executable, "-m", "sitl.cli"]
-    pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
-                  "--estimator", "truth", "--gcs-targets", ",".join(f"127.0.0.1:{p}" for p in gcs_targets)]
+    pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller, "--gcs-targets", ",".join(f"127.0.0.1:{p}" for p in gcs_targets)]
     if log_path:
         pilot += ["--log", log_path]
     if hold_on_ground:

@@ -125,7 +125,18 @@ def _estimator(log: Log, out: dict) -> None:
     out["estimator_position_rmse_m"] = _f(np.sqrt(np.mean(np.sum(dp ** 2, axis=1))))
     out["estimator_position_max_m"] = _f(np.linalg.norm(dp, axis=1).max())
     out["estimator_velocity_rmse_m_s"] = _f(np.sqrt(np.mean(np.sum(dv ** 2, axis=1))))
-    out["estimator_attitude_max_deg"] = _f(np.degrees(2 * np.arccos(dot)).max())
+    att = np.degrees(2 * np.arccos(dot))
+    out["estimator_attitude_max_deg"] = _f(att.max())
+    # Over the mission proper, as tracking RMSE is: the figures the estimator's targets are about.
+    mission = phase_at(log, est_t) == "mission"
+    err = np.linalg.norm(dp, axis=1)
+    out["estimator_mission_position_rmse_m"] = _f(np.sqrt(np.mean(err[mission] ** 2))) if mission.any() else None
+    out["estimator_mission_position_max_m"] = _f(err[mission].max()) if mission.any() else None
+    out["estimator_mission_attitude_rmse_deg"] = _f(np.sqrt(np.mean(att[mission] ** 2))) if mission.any() else None
+    out["estimator_mission_attitude_max_deg"] = _f(att[mission].max()) if mission.any() else None
+    out["estimator"] = log.metadata.get("quadpilot", {}).get("estimator")
+    rejected = log.topics.get("/estimator/rejected", [])
+    out["estimator_rejected"] = {s: sum(r["sensor"] == s for r in rejected) for s in sorted({r["sensor"] for r in rejected})}
 
 
 def mavlink_stats(log: Log) -> dict:
@@ -213,5 +224,19 @@ def format_summary(s: dict) -> str:
         f"energy           {num(s.get('energy_eq8'), '8.0f')} N·rad   {num(s.get('energy_j'), '.0f')} J",
         f"NMPC solve       {num(s.get('solve_ms_mean'), '8.2f')} ms mean   p99 {num(s.get('solve_ms_p99'), '.2f')} ms   "
         f"max {num(s.get('solve_ms_max'), '.2f')} ms   failures {s.get('solver_failures', 'n/a')}",
+        *_estimator_line(s),
         f"log              {s['log']}" + ("  (truncated)" if s["truncated"] else ""),
     ])
+
+
+def _estimator_line(s: dict) -> list[str]:
+    if s.get("estimator") == "truth":
+        return ["estimator        truth (the simulator's state; no estimation error)"]
+    if "estimator_mission_position_rmse_m" not in s:
+        return []
+    rejected = s.get("estimator_rejected") or {}
+    return [f"estimator error  {num(s['estimator_mission_position_rmse_m'], '8.3f')} m position RMSE over the mission "
+            f"(max {num(s['estimator_mission_position_max_m'])} m), attitude "
+            f"{num(s['estimator_mission_attitude_rmse_deg'], '.2f')} deg RMSE (max "
+            f"{num(s['estimator_mission_attitude_max_deg'], '.2f')} deg); rejected "
+            + (", ".join(f"{k} {v}" for k, v in rejected.items()) if rejected else "none")]

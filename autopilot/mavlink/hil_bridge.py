@@ -5,11 +5,15 @@ The only place on the autopilot side where simulator frames are converted (DESIG
 
 from __future__ import annotations
 
+import math
+
 from autopilot.geometry import LocalProjection, frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu
 from autopilot.mavlink.link import mavlink
-from autopilot.msgs import ActuatorCommand, GnssFix, ImuSample, VehicleState
+from autopilot.msgs import ActuatorCommand, BaroSample, ExternalPosition, GnssFix, ImuSample, MagSample, VehicleState
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+HIL_SENSOR_MAG = 0x1C0  # fields_updated bits of xmag, ymag, zmag
+HIL_SENSOR_PRESSURE = 0x200  # abs_pressure
 
 
 def _tuple(v) -> tuple:
@@ -32,10 +36,35 @@ def imu_from_hil_sensor(msg) -> ImuSample:
                      _tuple(frd_to_flu((msg.xgyro, msg.ygyro, msg.zgyro))))
 
 
+def mag_from_hil_sensor(msg) -> MagSample | None:
+    """The magnetometer part of HIL_SENSOR (gauss, FRD -> FLU), None if not updated this time."""
+    if not msg.fields_updated & HIL_SENSOR_MAG:
+        return None
+    return MagSample(msg.time_usec * 1e-6, _tuple(frd_to_flu((msg.xmag, msg.ymag, msg.zmag))))
+
+
+def baro_from_hil_sensor(msg) -> BaroSample | None:
+    if not msg.fields_updated & HIL_SENSOR_PRESSURE:
+        return None
+    return BaroSample(msg.time_usec * 1e-6, float(msg.abs_pressure), float(msg.pressure_alt))
+
+
 def gnss_from_hil_gps(msg) -> GnssFix:
+    """HIL_GPS -> GnssFix. eph/epv are read as cm of standard deviation, as PX4's simulator link does."""
     velocity = ned_to_enu((msg.vn * 1e-2, msg.ve * 1e-2, msg.vd * 1e-2))
+    eph = msg.eph * 1e-2 if msg.eph != 0xFFFF else float("nan")
+    epv = msg.epv * 1e-2 if msg.epv != 0xFFFF else float("nan")
     return GnssFix(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                   _tuple(velocity), msg.fix_type)
+                   _tuple(velocity), msg.fix_type, eph, epv)
+
+
+def external_position_from_vision(msg) -> ExternalPosition:
+    """VISION_POSITION_ESTIMATE (NED, m, yaw from north) -> ExternalPosition (ENU, yaw from east)."""
+    cov = list(msg.covariance) if msg.covariance is not None else []
+    std = tuple(math.sqrt(cov[i]) if len(cov) > 11 and math.isfinite(cov[i]) and cov[i] >= 0 else math.nan
+                for i in (0, 6, 11))
+    return ExternalPosition(msg.usec * 1e-6, _tuple(ned_to_enu((msg.x, msg.y, msg.z))), std,
+                            math.pi / 2 - float(msg.yaw))
 
 
 def actuator_message(cmd: ActuatorCommand, time_usec: int):

@@ -1,0 +1,283 @@
+"""The estimator node: feeds the error-state EKF (ekf.py) from the bus and publishes what it knows.
+
+Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`.
+The IMU is the clock: main.py publishes a step's other samples first, then its IMU sample, on which
+the node propagates (400 Hz, trapezoidal average of the last two samples), fuses what arrived in
+time order, and publishes `/estimator/state` (contract). Measurements whose time of validity is in
+the past (GNSS, external position) are fused against the state at that time (ekf.py).
+
+Published besides the state: `/estimator/innovation/<sensor>` for every update (innovation, its
+variance, the test ratio, accepted or not), `/estimator/rejected` for each refused measurement,
+`/estimator/status` at STATUS_RATE_HZ (covariance diagonal, biases, standard deviations, converged,
+dead reckoning). Notable changes (a sensor rejected and accepted again, a reset, GNSS lost and
+regained, convergence) become notices that main.py turns into /events and STATUSTEXT.
+
+Start: the filter initialises after INIT_S of samples at rest (mean specific force for the level,
+mean field for the heading) once a position source has been heard; height starts from a precise fix
+(RTK, motion capture), otherwise at 0: the vehicle boots on the ground at home, and the barometer
+(with its offset estimated) holds the height from there, as PX4's ekf2 does with its origin.
+
+Dead reckoning: without position fixes the filter runs on the IMU, barometer and magnetometer, its
+position uncertainty growing, so fixes that return pass the gate. A position fix rejected for
+RESET_AFTER_S in a row resets the position to it (PX4 does the same after its no-aiding timeout).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.estimation.ekf import ErrorStateEkf, EkfConfig, Fusion
+from autopilot.geometry import LocalProjection
+from autopilot.msgs import (BaroSample, EstimatorStatus, ExternalPosition, GnssFix, ImuSample, Innovation,
+                            MagSample, VehicleState)
+
+SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag")
+STATUS_RATE_HZ = 10.0
+INIT_S = 0.25  # of IMU samples averaged for the initial attitude
+RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
+AIDING_LOST_S = 0.5  # no position fix for this long: dead reckoning
+PRECISE_HEIGHT_M = 0.3  # a fix whose vertical accuracy is better starts the height
+
+
+@dataclass(frozen=True)
+class Notice:
+    """Something worth saying: main.py makes it an /events entry and a STATUSTEXT."""
+
+    level: str  # info, warning
+    text: str
+
+
+@dataclass(frozen=True)
+class ConvergenceCheck:
+    """Pre-arm thresholds on the filter's standard deviations (PX4 checks its innovations likewise)."""
+
+    settle_s: float = 2.0  # after initialisation
+    position_h_m: float = 1.0
+    position_v_m: float = 0.5
+    velocity_m_s: float = 0.3
+    tilt_deg: float = 1.0
+    yaw_deg: float = 3.0
+    gyro_bias_deg_s: float = 0.5  # roll and pitch axes: half the initial uncertainty, being learnt
+    quiet_s: float = 1.0  # no rejected measurement for this long
+
+
+class EstimatorNode:
+    def __init__(self, bus, projection: LocalProjection, config: EkfConfig = EkfConfig(),
+                 check: ConvergenceCheck = ConvergenceCheck()):
+        self.bus = bus
+        self.projection = projection
+        self.ekf = ErrorStateEkf(config)
+        self.config = config
+        self.check = check
+        self.initialised = False
+        self.t_init = math.nan
+        self.notices: list[Notice] = []
+        self._queue: list[tuple[float, int, str, object]] = []
+        self._seq = 0
+        self._last_imu: ImuSample | None = None
+        self._init_accel: list = []
+        self._init_mag: list = []
+        self._init_baro: float | None = None
+        self._init_fix: tuple[np.ndarray, tuple[float, float]] | None = None
+        self._t0 = math.nan  # first IMU sample
+        self._rejecting_since: dict[str, float] = {}
+        self._last_reject_t = -math.inf
+        self._last_aiding_t = -math.inf
+        self._aiding_lost = False
+        self._next_status_t = 0.0
+        self._converged_said = False
+        self.state: VehicleState | None = None
+        for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
+                            ("/sensors/vision", "vision")):
+            bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
+        bus.subscribe("/sensors/imu", lambda _t, msg: self._on_imu(msg))
+
+    # -- queries --------------------------------------------------------------------------------
+    def arm_check(self) -> str | None:
+        """None when the estimate is good enough to fly on, else why not (for the pre-arm check)."""
+        if not self.initialised:
+            return "estimator not initialised (waiting for a position fix)"
+        c, t = self.check, self.ekf.t
+        if t - self.t_init < c.settle_s:
+            return "estimator settling"
+        sd = self.ekf.std()
+        limits = (("horizontal position", max(sd[0], sd[1]), c.position_h_m, "m"),
+                  ("vertical position", sd[2], c.position_v_m, "m"),
+                  ("velocity", max(sd[3:6]), c.velocity_m_s, "m/s"),
+                  ("tilt", math.degrees(max(sd[6], sd[7])), c.tilt_deg, "deg"),
+                  ("yaw", math.degrees(sd[8]), c.yaw_deg, "deg"),
+                  ("gyro bias", math.degrees(max(sd[12:14])), c.gyro_bias_deg_s, "deg/s"))
+        for name, value, limit, unit in limits:
+            if value > limit:
+                return f"estimator not converged ({name} uncertainty {value:.2f} {unit} > {limit:g})"
+        if t - self._last_reject_t < c.quiet_s:
+            return "estimator innovations failing"
+        if self._aiding_lost:
+            return "estimator has no position fix"
+        return None
+
+    def drain_notices(self) -> list[Notice]:
+        out, self.notices = self.notices, []
+        return out
+
+    # -- input ----------------------------------------------------------------------------------
+    def _enqueue(self, kind: str, msg) -> None:
+        self._seq += 1
+        self._queue.append((msg.t, self._seq, kind, msg))
+
+    def _on_imu(self, imu: ImuSample) -> None:
+        if not self.initialised:
+            self._gather(imu)
+            return
+        prev = self._last_imu
+        dt = imu.t - prev.t
+        if dt > 0:
+            a0, a1, g0, g1 = prev.accel_m_s2, imu.accel_m_s2, prev.gyro_rad_s, imu.gyro_rad_s
+            f = np.array((a0[0] + a1[0], a0[1] + a1[1], a0[2] + a1[2])) * 0.5
+            w = ((g0[0] + g1[0]) * 0.5, (g0[1] + g1[1]) * 0.5, (g0[2] + g1[2]) * 0.5)
+            self.ekf.predict(f, w, dt)
+        self._last_imu = imu
+        if self._queue:
+            self._queue.sort(key=lambda e: (e[0], e[1]))
+            queue, self._queue = self._queue, []
+            for _t, _s, kind, msg in queue:
+                getattr(self, f"_fuse_{kind}")(msg)
+        self._supervise(imu.t)
+        self._publish(imu)
+
+    def _gather(self, imu: ImuSample) -> None:
+        """Before initialisation: average the IMU and mag, keep the latest baro and fix."""
+        for _t, _s, kind, msg in self._queue:
+            if kind == "mag":
+                self._init_mag.append(msg.field_gauss)
+            elif kind == "baro":
+                self._init_baro = msg.altitude_m - self.projection.alt_m
+            elif kind == "gnss" and msg.fix_type >= 3:
+                pos = self.projection.to_enu(msg.lat_deg, msg.lon_deg, msg.alt_m)
+                self._init_fix = (pos, (_finite(msg.eph_m, 1.0), _finite(msg.epv_m, 1.0)))
+            elif kind == "vision":
+                self._init_fix = (np.array(msg.position), (_finite(msg.std_m[0], 0.05), _finite(msg.std_m[2], 0.05)))
+        self._queue = []
+        self._init_accel.append(imu.accel_m_s2)
+        self._last_imu = imu
+        if not math.isfinite(self._t0):
+            self._t0 = imu.t
+        enough = imu.t - self._t0 >= INIT_S
+        if not (enough and self._init_mag and self._init_fix is not None):
+            return
+        pos, (h, v) = self._init_fix
+        pos = pos.copy()
+        if v > PRECISE_HEIGHT_M:
+            pos[2], v = 0.0, self.config.init_pos_v
+        self.ekf.initialise(imu.t, np.mean(self._init_accel, axis=0), np.mean(self._init_mag, axis=0),
+                            pos, (h, v), self._init_baro)
+        self.initialised, self.t_init = True, imu.t
+        self._last_aiding_t = imu.t
+        self._say("info", "EKF initialised: level from the accelerometer, heading from the magnetometer")
+
+    # -- fusion ---------------------------------------------------------------------------------
+    def _fuse_gnss(self, fix: GnssFix) -> None:
+        if fix.fix_type < 3:
+            return
+        c = self.config
+        pos = self.projection.to_enu(fix.lat_deg, fix.lon_deg, fix.alt_m)
+        h, v = max(_finite(fix.eph_m, 2.0), c.gnss_pos_min), max(_finite(fix.epv_m, 3.0), c.gnss_pos_min)
+        self._position_fix("gnss_pos", fix.t, pos, np.array([h, h, v]), c.gnss_pos_gate)
+        std = np.full(3, c.gnss_vel_noise)
+        res = self.ekf.fuse_velocity(fix.t, fix.velocity, std, c.gnss_vel_gate)
+        if self._record("gnss_vel", fix.t, res) and self._rejected_for("gnss_vel", fix.t) >= RESET_AFTER_S:
+            self.ekf.reset_velocity(fix.velocity, std)
+            self._reset_said("gnss_vel", "velocity")
+
+    def _fuse_vision(self, ext: ExternalPosition) -> None:
+        c = self.config
+        std = np.array([max(_finite(s, 0.05), c.vision_pos_min) for s in ext.std_m])
+        self._position_fix("vision_pos", ext.t, np.array(ext.position), std, c.vision_gate)
+
+    def _position_fix(self, sensor: str, t: float, pos: np.ndarray, std: np.ndarray, gate: float) -> None:
+        res = self.ekf.fuse_position(t, pos, std, gate)
+        rejected = self._record(sensor, t, res)
+        if not rejected:
+            self._aiding(t)
+        elif self._rejected_for(sensor, t) >= RESET_AFTER_S:
+            self.ekf.reset_position(pos, std)
+            self._reset_said(sensor, "position")
+            self._aiding(t)
+
+    def _fuse_baro(self, baro: BaroSample) -> None:
+        c = self.config
+        height = baro.altitude_m - self.projection.alt_m
+        res = self.ekf.fuse_baro(height, c.baro_noise, c.baro_gate)
+        if self._record("baro", baro.t, res) and self._rejected_for("baro", baro.t) >= RESET_AFTER_S:
+            self.ekf.bb = height - self.ekf.p[2]  # the baro jumped: take its new offset
+            self._reset_said("baro", "baro offset")
+
+    def _fuse_mag(self, mag: MagSample) -> None:
+        c = self.config
+        if c.mag_fusion == "heading":
+            res = self.ekf.fuse_mag_heading(mag.field_gauss, c.mag_heading_noise, c.mag_gate)
+        else:
+            res = self.ekf.fuse_mag_direction(mag.field_gauss, c.mag_direction_noise, c.mag_gate)
+        self._record("mag", mag.t, res)
+
+    def _record(self, sensor: str, t: float, res: Fusion) -> bool:
+        """Publish the update; track runs of rejections; True if this one was rejected."""
+        msg = Innovation(t, sensor, tuple(float(a) for a in res.innovation), tuple(float(a) for a in res.variance),
+                         float(res.test_ratio), res.accepted)
+        self.bus.publish(f"/estimator/innovation/{sensor}", msg)
+        if res.accepted:
+            since = self._rejecting_since.pop(sensor, None)
+            if since is not None:
+                self._say("info", f"EKF: {sensor} accepted again after {t - since:.1f} s")
+            return False
+        self.bus.publish("/estimator/rejected", msg)
+        self._last_reject_t = self.ekf.t
+        if sensor not in self._rejecting_since:
+            self._rejecting_since[sensor] = t
+            self._say("warning", f"EKF: {sensor} rejected (test ratio {res.test_ratio:.1f})")
+        return True
+
+    def _rejected_for(self, sensor: str, t: float) -> float:
+        return t - self._rejecting_since.get(sensor, t)
+
+    def _reset_said(self, sensor: str, what: str) -> None:
+        since = self._rejecting_since.pop(sensor)
+        self._say("warning", f"EKF: {what} reset to {sensor} after {self.ekf.t - since:.1f} s of rejections")
+
+    def _aiding(self, t: float) -> None:
+        if self._aiding_lost:
+            self._say("info", f"EKF: position fixes back after {self.ekf.t - self._last_aiding_t:.1f} s")
+            self._aiding_lost = False
+        self._last_aiding_t = max(self._last_aiding_t, t)
+
+    def _supervise(self, t: float) -> None:
+        if not self._aiding_lost and t - self._last_aiding_t > AIDING_LOST_S:
+            self._aiding_lost = True
+            self._say("warning", f"EKF: no position fix for {AIDING_LOST_S:g} s: dead reckoning")
+        if not self._converged_said and self.arm_check() is None:
+            self._converged_said = True
+            self._say("info", f"EKF converged {t - self.t_init:.1f} s after initialisation")
+
+    # -- output ---------------------------------------------------------------------------------
+    def _publish(self, imu: ImuSample) -> None:
+        e = self.ekf
+        rates = np.asarray(imu.gyro_rad_s) - e.bg
+        self.state = VehicleState(imu.t, tuple(e.p.tolist()), tuple(e.v.tolist()), e.q, tuple(rates.tolist()))
+        self.bus.publish("/estimator/state", self.state)
+        if imu.t + 1e-9 >= self._next_status_t:
+            self._next_status_t = imu.t + 1.0 / STATUS_RATE_HZ
+            sd = e.std()
+            self.bus.publish("/estimator/status", EstimatorStatus(
+                imu.t, self.arm_check() is None, self._aiding_lost, tuple(np.diag(e.P).tolist()),
+                tuple(sd[0:3].tolist()), tuple(sd[3:6].tolist()), tuple(np.degrees(sd[6:9]).tolist()),
+                tuple(e.ba.tolist()), tuple(e.bg.tolist()), float(e.bb), float(imu.t - self._last_aiding_t)))
+
+    def _say(self, level: str, text: str) -> None:
+        self.notices.append(Notice(level, text))
+
+
+def _finite(x: float, default: float) -> float:
+    return x if x is not None and math.isfinite(x) else default
