@@ -31,7 +31,7 @@ ALT = 2.5
 
 def waypoint(east: float, north: float) -> MissionItem:
     lat, lon, _ = PROJ.to_global((east, north, 0.0))
-    return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT, speed_m_s=1.5,
+    return MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT, speed_m_s=1.0,
                        is_fly_through=False, acceptance_radius_m=0.3)
 
 
@@ -44,6 +44,15 @@ async def until(aiter, predicate, timeout: float, what: str):
         return await asyncio.wait_for(first(), timeout)
     except asyncio.TimeoutError:
         raise AssertionError(f"MAVSDK: {what} not seen within {timeout:.0f} s") from None
+
+
+async def recorded(modes: list, mode, timeout: float) -> None:
+    """Wait until `mode` is the latest flight mode the recorder saw."""
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not (modes and modes[-1] == mode):
+        if asyncio.get_running_loop().time() > deadline:
+            raise AssertionError(f"MAVSDK: flight mode {mode.name} not seen within {timeout:.0f} s: {modes}")
+        await asyncio.sleep(0.02)
 
 
 async def fly(port: int) -> dict:
@@ -61,7 +70,7 @@ async def fly(port: int) -> dict:
         await action.set_takeoff_altitude(ALT)  # PARAM_SET MIS_TAKEOFF_ALT
         assert await param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(ALT)
 
-        items = [waypoint(1.5, 0.0), waypoint(1.5, 1.5), waypoint(0.0, 1.5)]
+        items = [waypoint(1.5, 0.0), waypoint(1.5, 1.5), waypoint(0.0, 1.5), waypoint(0.0, 0.5)]
         await mission.set_return_to_launch_after_mission(False)
         await mission.upload_mission(MissionPlan(items))
 
@@ -79,9 +88,9 @@ async def fly(port: int) -> dict:
             # Pause after the first waypoint (HOLD), then resume: the mission goes on from item 1.
             await until(mission.subscribe_mission_progress(), lambda p: p.current >= 1, 60, "item 0 reached")
             await mission.pause_mission()
-            await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10, "HOLD mode")
+            await recorded(modes, FlightMode.HOLD, 10)
             await mission.start_mission()
-            await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, 10, "MISSION again")
+            await recorded(modes, FlightMode.MISSION, 10)
 
             def done(p):
                 progress.append((p.current, p.total))
@@ -115,7 +124,7 @@ def test_mavsdk_flies_a_mission_from_the_ground_returns_and_lands(tmp_path):
         modes = modes[:-1]  # holding after the last item, as PX4 does, if a heartbeat told it already
     assert modes[-3:] == [FlightMode.MISSION, FlightMode.HOLD, FlightMode.MISSION], modes  # run, pause, resume
     currents = [c for c, _ in result["progress"]]
-    assert currents == sorted(currents) and currents[-1] == 3, result["progress"]
+    assert currents == sorted(currents) and currents[-1] == 4, result["progress"]
     # Back on the ground at home (RTL), within a few decimetres.
     east, north, _ = PROJ.to_enu(result["position"].latitude_deg, result["position"].longitude_deg, DEFAULT_HOME[2])
     assert math.hypot(east, north) < 0.5, (east, north)

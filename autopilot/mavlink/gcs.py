@@ -67,6 +67,7 @@ class GcsLink:
         self.telemetry = Telemetry(commander, projection)
         self.rates = Rates()
         self._last_mission_current: tuple | None = None
+        self._last_status: tuple | None = None
         self._announced_reached = 0
         self._reached_epoch = commander.reached_epoch
         self._last_gcs_heartbeat: float | None = None  # wall time of the last heartbeat from a GCS
@@ -209,6 +210,13 @@ class GcsLink:
         if current != self._last_mission_current:
             self._last_mission_current = current
             self.rates.send_now("MISSION_CURRENT")
+        status = (c.custom_mode, c.armed, c.state)
+        if status != self._last_status:
+            # A mode or arming change goes out at once: clients confirm a mode change with the next
+            # heartbeat, and a short-lived mode (a resumed mission's last leg) must not fall between two.
+            self._last_status = status
+            self.rates.send_now("HEARTBEAT")
+            self.rates.send_now("EXTENDED_SYS_STATE")
         now = self._clock()
         heard = self._last_gcs_heartbeat
         if heard is not None and now - heard > c.params["COM_DL_LOSS_T"]:
