@@ -80,6 +80,8 @@ def parser() -> argparse.ArgumentParser:
                      help="an external force pulse on the simulated vehicle (s, N ENU, s); repeatable")
     fly.add_argument("--no-disturbance-estimate", action="store_true",
                      help="NMPC without its offset-free disturbance estimate (for comparison)")
+    fly.add_argument("--energy-weight", type=float, default=0.0,
+                     help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
     fly.add_argument("--estimator", choices=ESTIMATORS, default="ekf",
                      help="state source: the EKF on the simulated sensors, or the simulator's truth")
     _sensor_options(fly)
@@ -122,6 +124,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--meta", action="append", default=[], help="key=value recorded in the log's metadata")
     ap.add_argument("--no-disturbance-estimate", action="store_true",
                     help="NMPC without its offset-free disturbance estimate")
+    ap.add_argument("--energy-weight", type=float, default=0.0,
+                    help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
     ap.add_argument("--realtime", action="store_true",
                     help="the simulator is paced by the wall clock: an NMPC solution later than one control "
                          "period hands that tick to the LQR fallback")
@@ -176,8 +180,17 @@ def _gcs_parser(sub) -> None:
         sp.add_argument("--connect", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
 
+def _gcs_only_parser() -> argparse.ArgumentParser:
+    """`quadpilot gcs ...` alone: a ground station needs neither CasADi nor the autopilot, and the full
+    parser imports both (about 2 s of CPU per call, which scripted ground-station calls pay each time)."""
+    p = argparse.ArgumentParser(prog="quadpilot")
+    _gcs_parser(p.add_subparsers(dest="command", required=True))
+    return p
+
+
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = (_gcs_only_parser() if argv[:1] == ["gcs"] else parser()).parse_args(argv)
     if hasattr(args, "func"):  # subcommands that carry their handler (review, log, bench)
         return args.func(args)
     if args.command == "fly":
@@ -185,6 +198,7 @@ def main(argv=None) -> int:
         sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)),
                     *(a for p in args.push for a in ("--push", f"{p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}")))
         ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
+        ap_args += ("--energy-weight", str(args.energy_weight))
         sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
         ap_args += ("--estimator", args.estimator)
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
@@ -209,6 +223,7 @@ def main(argv=None) -> int:
                                        gcs_targets=tuple(targets), controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
+                                       energy_weight=args.energy_weight,
                                        realtime=args.realtime,
                                        log_path=args.log, params_path=args.params,
                                        hold_on_ground=args.hold_on_ground, metadata=meta))

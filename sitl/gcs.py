@@ -91,6 +91,18 @@ class GroundStation:
             raise GcsError(f"unknown mode {name!r}; choose from {', '.join(sorted(MODES))}")
         self.command(MAV_CMD_DO_SET_MODE, 1, 4, sub)
 
+    def wait_armable(self, timeout_s: float) -> None:
+        """Until SYS_STATUS reports the pre-arm checks healthy (the estimator has converged)."""
+        prearm = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.recv("SYS_STATUS")
+            if msg is None or msg.get_srcComponent() != 1:
+                continue
+            if not msg.onboard_control_sensors_present & prearm or msg.onboard_control_sensors_health & prearm:
+                return  # checks passed, or an autopilot that does not report them
+        raise GcsError(f"the vehicle is not ready to arm after {timeout_s:.0f} s (pre-arm checks failing)")
+
     # -- missions --
     def upload(self, items) -> None:
         def progress(sent, total):
@@ -125,6 +137,7 @@ class GroundStation:
         self.upload(items)
         self.say(f"mission: {len(items)} items uploaded")
         self.wait_for("GLOBAL_POSITION_INT", 10.0)
+        self.wait_armable(60.0)
         self.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.command(MAV_CMD_MISSION_START, 0, len(items) - 1)
         self.say("mission: armed and started")
@@ -326,6 +339,7 @@ def run(args) -> int:
         elif cmd == "fly":
             station.upload(mission.items)
             station.say(f"mission: {len(mission.items)} items uploaded")
+            station.wait_armable(60.0)
             station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
             station.command(MAV_CMD_MISSION_START, 0, len(mission.items) - 1)
             station.say("mission: armed and started")

@@ -132,7 +132,9 @@ class Telemetry:
         return volts, int(round(100 * remaining)), max(self._power_w, 0.0) / volts
 
     def _sys_status(self):
-        healthy = SENSORS | (PREARM if self.state is not None else 0)
+        c = self.commander
+        ready = c.vehicle is not None and c.arm_check() is None  # the commander's own pre-arm checks
+        healthy = SENSORS | (PREARM if ready else 0)
         volts, remaining, amps = self._battery()
         return mavlink.MAVLink_sys_status_message(SENSORS | PREARM, SENSORS | PREARM, healthy, 0,
                                                   int(volts * 1000), int(amps * 100), remaining, 0, 0, 0, 0, 0, 0)
