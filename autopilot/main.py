@@ -302,7 +302,8 @@ class Autopilot:
                 if self._pending is not None and not self._holding():
                     sensor, self._pending = self._pending, None
                     self._step(sensor)
-                self.gcs.update(max(self._last_sensor_us, 0) * 1e-6, self._state, self._energy_j)
+                if not settling:  # a held run stays silent till then: `fly` waits for its first heartbeat
+                    self.gcs.update(max(self._last_sensor_us, 0) * 1e-6, self._state, self._energy_j)
         finally:
             if self.flight_log is not None:
                 self.flight_log.close()

@@ -196,7 +196,7 @@ class Simulator:
 
     def run(self) -> int:
         cfg = self.config
-        faults = "".join(f", fault {f.kind}@{f.start_s:g}" for f in cfg.faults)
+        faults = "".join(f", fault {f.spec}" for f in cfg.faults)
         self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}{faults}, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
                  f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}")
         wall_start = time.monotonic()

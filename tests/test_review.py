@@ -84,7 +84,8 @@ def test_review_of_a_flown_mission_produces_every_file(flown: Path, tmp_path: Pa
     assert 0 < s["rmse_m"] < 0.1 and s["path_length_m"] > 2.0 and 100 < s["shaft_power_w_mean"] < 200
     assert s["solve_ms_mean"] <= s["solve_ms_p95"] <= s["solve_ms_p99"] <= s["solve_ms_max"]
     rate = float(read_log(flown, topics=[]).metadata["quadpilot"]["control_rate_hz"])
-    assert s["deadline_ms"] == pytest.approx(1e3 / rate) and s["fallback_events"] == 0 and s["estimator_position_max_m"] == 0.0
+    assert s["deadline_ms"] == pytest.approx(1e3 / rate) and s["fallback_events"] == 0
+    assert 0.0 < s["estimator_position_max_m"] < 0.1  # the EKF on the default (rtk) sensors
     sim = s["mavlink"]["sim"]
     assert sim["rx"]["HIL_SENSOR"] > 1000 and sim["tx"]["HIL_ACTUATOR_CONTROLS"] > 1000
     assert sim["rx_lost"] == 0 and s["mavlink"]["gcs"]["rx"]["MISSION_ITEM_INT"] >= 3  # resent items count too

@@ -54,7 +54,7 @@ class Notice:
 class ConvergenceCheck:
     """Pre-arm thresholds on the filter's standard deviations (PX4 checks its innovations likewise)."""
 
-    settle_s: float = 2.0  # after initialisation
+    settle_s: float = 1.0  # after initialisation
     position_h_m: float = 1.0
     position_v_m: float = 0.5
     velocity_m_s: float = 0.3
