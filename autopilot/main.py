@@ -28,6 +28,7 @@ from autopilot.bus import Bus
 from autopilot.commander import Commander
 from autopilot.estimation.node import EstimatorNode
 from autopilot.control import codegen, ocp
+from autopilot.control.linear import LinearController
 from autopilot.control.nmpc import NmpcController
 from autopilot.control.solver import load_solver
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
@@ -43,7 +44,9 @@ from autopilot.params import NMPC_PARAMS, ParamStore, nmpc_weights
 from autopilot.msgs import (ActuatorCommand, ControlInput, Event, MissionProgress, Power, Prediction, SolverStatus,
                             VehicleState)
 
-CONTROLLERS = {"nmpc": "plain", "nmpc-aero": "aero"}
+# controller -> the model variant it is designed on (the baselines use the plain model's linearisation)
+CONTROLLERS = {"nmpc": "plain", "nmpc-aero": "aero", "lqi": "plain", "hinf": "plain"}
+BASELINES = ("lqi", "hinf")
 ESTIMATORS = ("ekf", "truth")  # ekf: autopilot/estimation; truth: the simulator's, for controller-only work
 ESTIMATOR_WAIT_S = 30.0  # sim time a held run waits for the estimator before it lets the GCS in anyway
 HOLD_AFTER_S = 0.5  # sim time the vehicle settles on the ground before a hold may begin
@@ -60,6 +63,7 @@ class AutopilotConfig:
     control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core
     solver: str = codegen.DEFAULT_SOLVER
     disturbance_estimate: bool = True  # offset-free NMPC (control/disturbance.py)
+    energy_weight: float = 0.0  # w_E of the NMPC's eq. 8 energy term (ocp.py); 0: the paper's tracking cost
     realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
@@ -80,7 +84,8 @@ class Autopilot:
         self.bus = Bus()
         self.projection = LocalProjection(*config.home)
         self.ocp_config = ocp.OcpConfig(variant=CONTROLLERS[config.controller], airframe=self.airframe)
-        library = codegen.build_library(self.ocp_config, config.solver, log=log)
+        library = (None if config.controller in BASELINES
+                   else codegen.build_library(self.ocp_config, config.solver, log=log))
         params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
                                              if config.log_path else None)
         self.params = ParamStore(path=params_path, warn=log)
@@ -98,7 +103,7 @@ class Autopilot:
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator,
                     "control_rate_hz": str(config.control_rate_hz), "solver": config.solver,
-                    "solver_cache_key": library.key,
+                    "solver_cache_key": library.key if library else "",
                     "ocp": json.dumps(self.ocp_config.describe(), default=str)}
             meta.update({**run_info.run_metadata(), **{k: str(v) for k, v in config.metadata.items()}})
             self.flight_log = FlightLog(config.log_path, meta)
@@ -117,6 +122,7 @@ class Autopilot:
                            on_mission=self._on_mission, log=log)
         self._stop = False
         self._truth: VehicleState | None = None
+        self._precise_truth = False  # an ODOMETRY truth arrived: ignore the quantised HIL_STATE_QUATERNION
         self._state: VehicleState | None = None  # the controller's state: the estimate (or the truth)
         self._sensor_queue: list = []  # (topic, msg) from HIL_GPS / VISION_POSITION_ESTIMATE, for the next step
         self._sensor_last_t: dict[str, float] = {}
@@ -132,8 +138,13 @@ class Autopilot:
         self._last_progress = None
         self._last_arming = (False, False)
 
-    def _make_controller(self) -> NmpcController:
-        solver = load_solver(self.ocp_config, self._library, **nmpc_weights(self.params))
+    def _make_controller(self):
+        cfg = self.config
+        if cfg.controller in BASELINES:
+            return LinearController(self.ocp_config, cfg.controller, 1.0 / cfg.control_rate_hz,
+                                    **nmpc_weights(self.params))
+        solver = load_solver(self.ocp_config, self._library, **nmpc_weights(self.params),
+                             energy_weight=cfg.energy_weight)
         cfg = self.config
         # In real time a solution later than a control period is not used; in lockstep time waits.
         deadline = 1e3 / cfg.control_rate_hz if cfg.realtime else None
@@ -173,7 +184,10 @@ class Autopilot:
 
     def _on_sim_message(self, msg) -> None:
         kind = msg.get_type()
-        if kind == "HIL_STATE_QUATERNION":
+        if kind == "ODOMETRY":  # the simulator's float-precision truth (sitl/sim.py)
+            self._truth = hil_bridge.truth_from_odometry(msg)
+            self._precise_truth = True
+        elif kind == "HIL_STATE_QUATERNION" and not self._precise_truth:
             self._truth = hil_bridge.truth_from_hil_state(msg, self.projection)
         elif kind == "HIL_GPS":
             self._sensor_queue.append(("/sensors/gnss", hil_bridge.gnss_from_hil_gps(msg)))
@@ -251,12 +265,10 @@ class Autopilot:
                 self.controller.reset()
             x = np.concatenate([state.position, state.velocity, state.quaternion, state.angular_velocity])
             decision = self.controller.update(t, x, c.plan)
-            sol, u = decision.solution, decision.u
+            u = decision.u
             bus.publish("/reference", c.plan.reference(t))
-            bus.publish("/nmpc/status", SolverStatus(t, sol.solve_time_ms, sol.iterations, sol.status, sol.cost,
-                                                     sol.qp, decision.source,
-                                                     tuple(float(f) for f in decision.force)))
-            bus.publish("/nmpc/prediction", Prediction(t, tuple(float(v) for v in sol.states[:, 0:3].ravel())))
+            if decision.solution is not None:  # an NMPC tick (the linear baselines solve nothing)
+                self._publish_solution(t, decision)
             if decision.change is not None:
                 self._event("warning" if decision.source != "nmpc" else "info",
                             f"{decision.change} at t={t:.2f}s")
@@ -277,6 +289,13 @@ class Autopilot:
         self._energy_eq8 += p_eq8 * period
         self._energy_j += p_w * period
         bus.publish("/power", Power(t, p_eq8, p_w, self._energy_eq8, self._energy_j))
+
+    def _publish_solution(self, t: float, decision) -> None:
+        sol = decision.solution
+        self.bus.publish("/nmpc/status", SolverStatus(t, sol.solve_time_ms, sol.iterations, sol.status, sol.cost,
+                                                      sol.qp, decision.source,
+                                                      tuple(float(f) for f in decision.force)))
+        self.bus.publish("/nmpc/prediction", Prediction(t, tuple(float(v) for v in sol.states[:, 0:3].ravel())))
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self) -> int:

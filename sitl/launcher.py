@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot.control import codegen, ocp
-from autopilot.main import CONTROLLERS
+from autopilot.main import BASELINES, CONTROLLERS
 from sitl import summary
 from sitl.mission_file import MissionFileError, load_mission
 
@@ -91,7 +91,9 @@ def default_log_path(mission_path: Path, controller: str) -> str:
 
 
 def build_solver(controller: str) -> None:
-    codegen.build_library(ocp.OcpConfig(variant=CONTROLLERS[controller]))
+    """Compile the NMPC here, with progress, before the children start (they then load the cache)."""
+    if controller not in BASELINES:
+        codegen.build_library(ocp.OcpConfig(variant=CONTROLLERS[controller]))
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,

@@ -140,6 +140,12 @@ class Simulator:
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             *(_int16(v * 100) for v in vel_ned), 0, 0,
             *(_int16(a / GRAVITY * 1000) for a in accel_frd))]
+        # HIL_STATE_QUATERNION is PX4's truth message but quantised (1e-7 deg, mm, cm/s): the same
+        # truth at float precision goes as ODOMETRY (local NED from home, velocity in NED too).
+        pos_ned = enu_to_ned(x[dynamics.POS])
+        out.append(mavlink.MAVLink_odometry_message(
+            t_us, ODOMETRY_FRAME, ODOMETRY_FRAME, *map(float, pos_ned), [float(v) for v in q_ned],
+            *map(float, vel_ned), *map(float, rates_frd), [math.nan] * 21, [math.nan] * 21, 0, 0, 100))
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
             f_vel = enu_to_ned(fix.velocity)
@@ -220,6 +226,9 @@ class Simulator:
         self.link.close()
         self.log(f"sim: stopped at t = {self.time_usec / 1e6:.3f} s")
         return 0
+
+
+ODOMETRY_FRAME = 1  # MAV_FRAME_LOCAL_NED, for the pose and (as child frame) the velocity
 
 
 def _int16(value: float) -> int:

@@ -1,7 +1,9 @@
 """The NMPC's optimal control problem (paper eq. 9), described once, apart from any solver.
 
 Stage-wise, as acados and HPIPM see an OCP:
-    min  sum_{k<N} |x_k - x_ref,k|^2_H + |U_k - u_ref|^2_R  +  s_N |x_N - x_ref,N|^2_H
+    min  sum_{k<N} |x_k - x_ref,k|^2_H + |U_k - u_ref|^2_R + w_E E_k  +  s_N |x_N - x_ref,N|^2_H
+         with E_k = dt kT sum_i (t_i/kT)^1.5, the paper's eq. 8 energy of interval k (its "control
+         effort minimisation"; w_E = 0, off, by default)
     s.t. x_{k+1} = F(x_k, U_k, d)  (RK4 over dt of the model, model.py),  x_0 = x_hat,
          U_k = M t_k with rotor thrusts t_min <= t_k <= t_max  (the paper's per-rotor limits; taking
          the rotor thrusts t as the decision variables makes them simple boxes),
@@ -106,13 +108,19 @@ def box_bounds(config: OcpConfig, x_hat) -> tuple[np.ndarray, np.ndarray]:
 
 def parameter_layout(horizon: int) -> dict[str, slice]:
     """Where each runtime quantity sits in the NLP's parameter vector p."""
-    sizes = [("x_ref", NX * (horizon + 1)), ("u_ref", NU), ("q_diag", NX), ("r_diag", NU), ("force", 3)]
+    sizes = [("x_ref", NX * (horizon + 1)), ("u_ref", NU), ("q_diag", NX), ("r_diag", NU), ("force", 3),
+             ("energy_weight", 1)]
     layout, start = {}, 0
     for name, size in sizes:
         layout[name] = slice(start, start + size)
         start += size
     layout["size"] = slice(0, start)
     return layout
+
+
+def energy_coefficient(config: OcpConfig, energy_weight: float) -> float:
+    """a in w_E E_k = a sum_i t_i^1.5 (E_k as in the module docstring)."""
+    return energy_weight * config.dt / math.sqrt(config.airframe.k_thrust)
 
 
 def hover_input(config: OcpConfig) -> np.ndarray:
@@ -163,6 +171,7 @@ def build(config: OcpConfig) -> Ocp:
     x_ref = ca.reshape(p[layout["x_ref"]], NX, n + 1)
     u_ref, q_diag, r_diag = p[layout["u_ref"]], p[layout["q_diag"]], p[layout["r_diag"]]
     force = p[layout["force"]]
+    energy_a = p[layout["energy_weight"]] * config.dt / math.sqrt(config.airframe.k_thrust)
     xs = [ca.MX.sym(f"x{k}", NX) for k in range(n + 1)]
     ts = [ca.MX.sym(f"t{k}", NU) for k in range(n)]
     w = ca.vertcat(*[v for k in range(n) for v in (xs[k], ts[k])], xs[n])
@@ -170,6 +179,7 @@ def build(config: OcpConfig) -> Ocp:
     for k in range(n):
         ex, eu = xs[k] - x_ref[:, k], mixer @ ts[k] - u_ref
         cost += ca.dot(q_diag * ex, ex) + ca.dot(r_diag * eu, eu)
+        cost += energy_a * ca.sum1(ca.fmax(ts[k], 0) ** 1.5)
         gaps.append(step(xs[k], ts[k], force) - xs[k + 1])
     ex = xs[n] - x_ref[:, n]
     cost += config.terminal_weight_scale * ca.dot(q_diag * ex, ex)

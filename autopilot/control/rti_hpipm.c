@@ -35,6 +35,7 @@ int qp_stage(const double **arg, double **res, casadi_int *iw, double *w, int me
 int qp_stage_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 
 #define AS_ITER_MAX 6
+#define ENERGY_T_FLOOR 0.05 /* N: below this the t^1.5 curvature is capped (it is infinite at 0) */
 
 /* Boxes on states from stage 1: velocity (3) and tilt through q_x, q_y (2). */
 #define NBX_PATH 5
@@ -51,7 +52,10 @@ static struct {
     struct d_ocp_qp_ipm_ws ws;
     void *mem;
     double Q[QP_NX * QP_NX], QN[QP_NX * QP_NX], R[QP_NU * QP_NU], S[QP_NU * QP_NX];
-    double q_diag[QP_NX], r_u[QP_NU], u_ref_cost;  /* r_u = -2 M' diag(r) u_ref: the linear input cost */
+    double q_diag[QP_NX], r_u[QP_NU], u_ref_cost;
+    /* Energy term a * sum t^1.5 (paper eq. 8 integrated over a shooting interval), expanded to
+     * second order at each tick's linearisation point: per-stage input Hessian and gradient. */
+    double energy_a, Rk[QP_N][QP_NU * QP_NU], rk[QP_N][QP_NU];  /* r_u = -2 M' diag(r) u_ref: the linear input cost */
     double terminal_scale;
     double lbu[QP_NU], ubu[QP_NU], lbx_path[NBX_PATH], ubx_path[NBX_PATH];
     double A[QP_N][QP_NX * QP_NX], B[QP_N][QP_NX * QP_NU], b[QP_N][QP_NX], q[QP_N + 1][QP_NX];
@@ -66,7 +70,7 @@ static struct {
 /* M: 4x4 mixer (U = M t), column-major; weights diag q (QP_NX), diag r (QP_NU) on U - u_ref. */
 int rti_init(const double *M, const double *q_diag, const double *r_diag, const double *u_ref,
              double terminal_scale, double t_min, double t_max, double v_max, double tilt_max_rad,
-             int iter_max, double tol) {
+             int iter_max, double tol, double energy_a) {
     int nx[QP_N + 1], nu[QP_N + 1], nbx[QP_N + 1], nbu[QP_N + 1], ng[QP_N + 1], ns[QP_N + 1];
     for (int k = 0; k <= QP_N; k++) {
         nx[k] = QP_NX;
@@ -129,6 +133,7 @@ int rti_init(const double *M, const double *q_diag, const double *r_diag, const 
         S_.lbu[i] = t_min;
         S_.ubu[i] = t_max;
     }
+    S_.energy_a = energy_a;
     S_.u_ref_cost = 0.0;
     for (int l = 0; l < QP_NU; l++) S_.u_ref_cost += r_diag[l] * u_ref[l] * u_ref[l];
     double s = sin(0.5 * tilt_max_rad);
@@ -204,11 +209,11 @@ static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
         }
         for (int j = 0; j < nu; j++) {
             for (int i = 0; i < nu; i++) {
-                double v = S_.R[j * nu + i];
+                double v = S_.Rk[k][j * nu + i];
                 for (int l = 0; l < nx; l++) v += B[i * nx + l] * PB[j * nx + l];
                 H[j * nu + i] = v;
             }
-            double v = S_.r_u[j];
+            double v = S_.rk[k][j];
             for (int l = 0; l < nx; l++) v += B[j * nx + l] * Pbp[l];
             g[j] = v;
         }
@@ -289,8 +294,8 @@ static int update_active_set(const double *xs, const double *ts) {
                 lam[i] = v;
             }
             for (int i = 0; i < nu; i++) {
-                double v = S_.r_u[i];
-                for (int l = 0; l < nu; l++) v += S_.R[l * nu + i] * t[l];
+                double v = S_.rk[k][i];
+                for (int l = 0; l < nu; l++) v += S_.Rk[k][l * nu + i] * t[l];
                 for (int l = 0; l < nx; l++) v += S_.B[k][i * nx + l] * lam[l];
                 grad[i] = v;
             }
@@ -339,6 +344,17 @@ int rti_solve(const double *x_hat, const double *x_ref, const double *force, dou
         double scale = k < QP_N ? 1.0 : S_.terminal_scale;
         for (int i = 0; i < QP_NX; i++) S_.q[k][i] = -2.0 * scale * S_.q_diag[i] * x_ref[k * QP_NX + i];
     }
+    for (int k = 0; k < QP_N; k++) {
+        memcpy(S_.Rk[k], S_.R, sizeof S_.R);
+        memcpy(S_.rk[k], S_.r_u, sizeof S_.r_u);
+        if (S_.energy_a > 0.0)
+            for (int i = 0; i < QP_NU; i++) { /* a t^1.5 ~ value + g (t - tb) + h/2 (t - tb)^2 */
+                double tb = fmax(ts[k * QP_NU + i], ENERGY_T_FLOOR);
+                double g = 1.5 * S_.energy_a * sqrt(tb), h = 0.75 * S_.energy_a / sqrt(tb);
+                S_.Rk[k][i * QP_NU + i] += h;
+                S_.rk[k][i] += g - h * tb;
+            }
+    }
     int status = 0, iter = 0, settled = 0;
     for (iter = 1; iter <= AS_ITER_MAX; iter++) {
         riccati_sweep(x_hat, xs, ts);
@@ -371,6 +387,7 @@ int rti_solve(const double *x_hat, const double *x_ref, const double *force, dou
         if (k < QP_N) { /* |M t - u_ref|^2_r = 0.5 t'R t + r_u't + u_ref'diag(r)u_ref */
             const double *t = ts + k * QP_NU;
             cost += S_.u_ref_cost;
+            for (int i = 0; i < QP_NU; i++) cost += S_.energy_a * pow(fmax(t[i], 0.0), 1.5);
             for (int i = 0; i < QP_NU; i++) {
                 double v = S_.r_u[i];
                 for (int l = 0; l < QP_NU; l++) v += 0.5 * S_.R[l * QP_NU + i] * t[l];
@@ -395,9 +412,9 @@ static int hpipm_solve(const double *x_hat, double *xs, double *ts, int *iter) {
         d_ocp_qp_set("Q", k, k < QP_N ? S_.Q : S_.QN, &S_.qp);
         d_ocp_qp_set("q", k, S_.q[k], &S_.qp);
         if (k < QP_N) {
-            d_ocp_qp_set("R", k, S_.R, &S_.qp);
+            d_ocp_qp_set("R", k, S_.Rk[k], &S_.qp);
             d_ocp_qp_set("S", k, S_.S, &S_.qp);
-            d_ocp_qp_set("r", k, S_.r_u, &S_.qp);
+            d_ocp_qp_set("r", k, S_.rk[k], &S_.qp);
             d_ocp_qp_set("idxbu", k, idx_u, &S_.qp);
             d_ocp_qp_set("lbu", k, S_.lbu, &S_.qp);
             d_ocp_qp_set("ubu", k, S_.ubu, &S_.qp);

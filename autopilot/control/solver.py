@@ -40,8 +40,9 @@ class Solution:
 class _Base:
     """Warm start bookkeeping shared by all solvers: the trajectory [x_0..x_N, t_0..t_{N-1}]."""
 
-    def __init__(self, config: ocp.OcpConfig, state_weights, input_weights):
+    def __init__(self, config: ocp.OcpConfig, state_weights, input_weights, energy_weight=0.0):
         self.config = config
+        self.energy_weight = float(energy_weight)
         self.horizon = config.horizon
         self.mixer = config.airframe.mixer
         self.state_weights = np.asarray(state_weights, dtype=float)
@@ -74,11 +75,13 @@ class HpipmRtiSolver(_Base):
     HPIPM_STATUS = {0: "ok", 1: "max_iter", 2: "min_step", 3: "nan"}
 
     def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
-                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
-        super().__init__(config, state_weights, input_weights)
+                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS,
+                 energy_weight: float = 0.0):
+        super().__init__(config, state_weights, input_weights, energy_weight)
         self._lib = ctypes.CDLL(str(library.path))
         dp = ctypes.POINTER(ctypes.c_double)
-        self._lib.rti_init.argtypes = [dp, dp, dp, dp] + [ctypes.c_double] * 5 + [ctypes.c_int, ctypes.c_double]
+        self._lib.rti_init.argtypes = ([dp, dp, dp, dp] + [ctypes.c_double] * 5
+                                       + [ctypes.c_int, ctypes.c_double, ctypes.c_double])
         self._lib.rti_solve.argtypes = [dp, dp, dp, dp, dp]
         self._lib.rti_solve.restype = ctypes.c_int
         t_lo, t_hi = ocp.rotor_thrust_bounds(config)
@@ -88,7 +91,7 @@ class HpipmRtiSolver(_Base):
                       np.ascontiguousarray(self.input_weights), ocp.hover_input(config)]
         self._lib.rti_init(*(a.ctypes.data_as(dp) for a in self._keep), config.terminal_weight_scale,
                            t_lo, t_hi, config.velocity_max_m_s, np.radians(config.tilt_max_deg),
-                           HPIPM_ITER_MAX, HPIPM_TOL)
+                           HPIPM_ITER_MAX, HPIPM_TOL, ocp.energy_coefficient(config, self.energy_weight))
         self._traj = np.zeros((self.horizon + 1) * NX + self.horizon * NU)
         self._info = np.zeros(4)  # status, iterations, cost, 1 if HPIPM solved it
         self._dp = dp
@@ -118,13 +121,14 @@ class HpipmRtiSolver(_Base):
 class _NlpSolver(_Base):
     """Shared by the CasADi nlpsol-based solvers: parameter vector and bounds of ocp.build."""
 
-    def __init__(self, config, state_weights, input_weights):
-        super().__init__(config, state_weights, input_weights)
+    def __init__(self, config, state_weights, input_weights, energy_weight=0.0):
+        super().__init__(config, state_weights, input_weights, energy_weight)
         self._layout = ocp.parameter_layout(self.horizon)
         self._p = np.zeros(self._layout["size"].stop)
         self._p[self._layout["q_diag"]] = self.state_weights
         self._p[self._layout["r_diag"]] = self.input_weights
         self._p[self._layout["u_ref"]] = ocp.hover_input(config)
+        self._p[self._layout["energy_weight"]] = self.energy_weight
         stride = NX + NU
         n = self.horizon
         self._x_idx = np.array([[k * stride + i for i in range(NX)] for k in range(n + 1)])
@@ -147,8 +151,9 @@ class _NlpSolver(_Base):
 
 class QrqpRtiSolver(_NlpSolver):
     def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
-                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
-        super().__init__(config, state_weights, input_weights)
+                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS,
+                 energy_weight: float = 0.0):
+        super().__init__(config, state_weights, input_weights, energy_weight)
         self._fn = ca.external(codegen.FUNCTION_NAME, str(library.path))
 
     def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
@@ -163,8 +168,8 @@ class QrqpRtiSolver(_NlpSolver):
 
 class IpoptSolver(_NlpSolver):
     def __init__(self, config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
-                 input_weights=ocp.DEFAULT_INPUT_WEIGHTS, tol: float = 1e-6):
-        super().__init__(config, state_weights, input_weights)
+                 input_weights=ocp.DEFAULT_INPUT_WEIGHTS, tol: float = 1e-6, energy_weight: float = 0.0):
+        super().__init__(config, state_weights, input_weights, energy_weight)
         problem = ocp.build(config)
         nlp = {"x": problem.w, "p": problem.p, "f": problem.f, "g": problem.g}
         self._solver = ca.nlpsol("ipopt", "ipopt", nlp, {

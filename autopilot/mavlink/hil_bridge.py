@@ -31,6 +31,16 @@ def truth_from_hil_state(msg, projection: LocalProjection) -> VehicleState:
     return VehicleState(msg.time_usec * 1e-6, _tuple(position), _tuple(velocity), _tuple(q), _tuple(rates))
 
 
+def truth_from_odometry(msg) -> VehicleState:
+    """ODOMETRY in MAV_FRAME_LOCAL_NED from home (pose and velocity), body FRD rates -> VehicleState."""
+    q = quat_ned_frd_to_enu_flu(msg.q)
+    if q[0] < 0:
+        q = -q
+    return VehicleState(msg.time_usec * 1e-6, _tuple(ned_to_enu((msg.x, msg.y, msg.z))),
+                        _tuple(ned_to_enu((msg.vx, msg.vy, msg.vz))), _tuple(q),
+                        _tuple(frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))))
+
+
 def imu_from_hil_sensor(msg) -> ImuSample:
     return ImuSample(msg.time_usec * 1e-6, _tuple(frd_to_flu((msg.xacc, msg.yacc, msg.zacc))),
                      _tuple(frd_to_flu((msg.xgyro, msg.ygyro, msg.zgyro))))

@@ -1,0 +1,193 @@
+"""The paper's baselines: LQI and H-infinity controllers designed on the hover-linearised model.
+
+Both act on the same error state: the reduced state (p, v, q_x, q_y, q_z, w; q_w has no first-order
+dynamics at hover) minus the navigator's reference, plus the integrals of the position and yaw
+(q_z) errors, 16 states. Inputs are the four rotor thrusts about hover, so the mixer, the rotor
+limits and the logging are the NMPC's. One design serves every trajectory, as the paper's NMPC did.
+
+LQI (python-control `dlqr` on the model discretised at the control period): the NMPC's own state and
+input weights, plus integral weights chosen on the square and checked on the helix: enough to
+remove a steady offset within a few seconds without overshoot.
+
+H-infinity (python-control `care`, SLICOT via slycot): full-information state feedback on the
+continuous-time plant, disturbance w = [forces on the three velocity states (N), torques on the three
+body rates (N m)], performance z = [H^1/2 x_aug ; R^1/2 u] with the LQI's weights, so the two differ
+in what they guard against: the worst-case disturbance rather than the average. The gain is applied
+at the control rate (100 Hz, far above the loop's bandwidth). A dynamic output-feedback design
+(`hinfsyn` with y = x_aug + noise) was tried first: it wound up and diverged on the helix when the
+rotors saturated, and gave nothing a state-feedback design lacks when the whole state is measured.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import math
+
+import casadi as ca
+import control
+import numpy as np
+
+from autopilot.control import ocp
+from autopilot.geometry import quat_mul
+from autopilot.control.solver import Solution
+
+REDUCED = [i for i in range(ocp.NX) if i != 6]  # all states but q_w
+NR = len(REDUCED)  # 12
+INTEGRATED = [0, 1, 2, 8]  # reduced indices of p_x, p_y, p_z and q_z
+NA = NR + len(INTEGRATED)  # 16
+INTEGRAL_WEIGHTS = (150.0, 150.0, 150.0, 20.0)
+FORCE_DISTURBANCE_N = 1.0
+TORQUE_DISTURBANCE_NM = 0.05
+GAMMA_MARGIN = 2.0  # below ~2 gamma_min the loop is stiff enough that the unmodelled 40 ms motor lag destabilises it on the helix
+
+
+def hover_model(config: ocp.OcpConfig, dt: float | None = None):
+    """(A, B) of the reduced state with rotor-thrust inputs at hover: continuous if dt is None."""
+    x, t = ca.SX.sym("x", ocp.NX), ca.SX.sym("t", ocp.NU)
+    x_hover = np.zeros(ocp.NX)
+    x_hover[6] = 1.0
+    t_hover = np.full(ocp.NU, config.airframe.hover_thrust_n / ocp.NU)
+    if dt is None:
+        from autopilot.control import model
+        xdot = model.dynamics_expr(config.airframe, "plain", x, config.airframe.mixer @ t)
+        out = xdot
+    else:
+        out = ocp.thrust_step(config, dt=dt)(x, t, np.zeros(3))
+    jac = ca.Function("hover_jacobians", [x, t], [ca.jacobian(out, x), ca.jacobian(out, t)])
+    a, b = (np.asarray(m) for m in jac(x_hover, t_hover))
+    return a[np.ix_(REDUCED, REDUCED)], b[REDUCED, :], t_hover
+
+
+def weights(config: ocp.OcpConfig, state_weights, input_weights):
+    q = np.diag(np.concatenate([np.asarray(state_weights, dtype=float)[REDUCED], INTEGRAL_WEIGHTS]))
+    mixer = config.airframe.mixer
+    r = mixer.T @ np.diag(input_weights) @ mixer
+    return q + 1e-6 * np.eye(NA), r
+
+
+def augment_continuous(a, b):
+    """Add the integrators: d/dt integral = (p, q_z) error."""
+    aa = np.zeros((NA, NA))
+    aa[:NR, :NR] = a
+    for row, idx in enumerate(INTEGRATED):
+        aa[NR + row, idx] = 1.0
+    return aa, np.vstack([b, np.zeros((len(INTEGRATED), b.shape[1]))])
+
+
+def augment_discrete(a, b, dt):
+    aa = np.eye(NA)
+    aa[:NR, :NR] = a
+    for row, idx in enumerate(INTEGRATED):
+        aa[NR + row, idx] = dt
+    return aa, np.vstack([b, np.zeros((len(INTEGRATED), b.shape[1]))])
+
+
+def design_lqi(config: ocp.OcpConfig, dt: float, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
+               input_weights=ocp.DEFAULT_INPUT_WEIGHTS) -> np.ndarray:
+    a, b, _ = hover_model(config, dt)
+    aa, bb = augment_discrete(a, b, dt)
+    q, r = weights(config, state_weights, input_weights)
+    gain, _, _ = control.dlqr(aa, bb, q, r)
+    return np.asarray(gain)
+
+
+def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
+                input_weights=ocp.DEFAULT_INPUT_WEIGHTS) -> tuple[np.ndarray, float]:
+    """Full-information H-infinity state feedback u = -K x_aug and the gamma it guarantees.
+
+    The game Riccati equation A'X + XA + H - X (B2 R^-1 B2' - gamma^-2 B1 B1') X = 0 is python-control's
+    `care` with the stacked input [B2 B1] and the indefinite weight diag(R, -gamma^2 I); gamma_min is
+    found by bisection (the smallest gamma with a stabilising X >= 0) and the design uses
+    GAMMA_MARGIN * gamma_min (measured: closer to the optimum the gain grows until the motor lag,
+    which the design model leaves out, makes the helix diverge).
+    """
+    a, b, _ = hover_model(config)
+    aa, b2 = augment_continuous(a, b)
+    q, r = weights(config, state_weights, input_weights)
+    b1 = np.zeros((NA, 6))
+    b1[3:6, 0:3] = np.eye(3) * FORCE_DISTURBANCE_N / config.airframe.mass_kg  # forces on the velocities
+    b1[9:12, 3:6] = np.diag(TORQUE_DISTURBANCE_NM / np.array(config.airframe.inertia_kg_m2))
+
+    def gain(gamma):
+        try:
+            x, _, g = control.care(aa, np.hstack([b2, b1]), q, np.block([
+                [r, np.zeros((ocp.NU, 6))], [np.zeros((6, ocp.NU)), -gamma ** 2 * np.eye(6)]]))
+        except (ValueError, np.linalg.LinAlgError, ArithmeticError):
+            return None
+        k = np.asarray(g)[:ocp.NU]
+        stable = np.linalg.eigvals(aa - b2 @ k).real.max() < 0
+        return k if stable and np.linalg.eigvalsh((x + x.T) / 2).min() > -1e-9 else None
+
+    low, high = 1e-2, 1e3
+    if gain(high) is None:
+        raise RuntimeError("H-infinity design: no stabilising solution even for a large gamma")
+    for _ in range(50):
+        mid = math.sqrt(low * high)
+        low, high = (low, mid) if gain(mid) is not None else (mid, high)
+    gamma = GAMMA_MARGIN * high
+    return gain(gamma), gamma
+
+
+@dataclass(frozen=True)
+class LinearDecision:
+    u: np.ndarray
+    solution: Solution | None
+    source: str
+    force: np.ndarray
+    change: str | None
+
+
+class LinearController:
+    """LQI or H-infinity on the error state; same interface as the NMPC node (update/applied/reset)."""
+
+    def __init__(self, config: ocp.OcpConfig, kind: str, period_s: float,
+                 state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
+        from autopilot.control.nmpc import reference_states  # one reference definition for all controllers
+
+        self._reference = reference_states
+        self.name = kind
+        self.config = config
+        self.period = period_s
+        self.mixer = config.airframe.mixer
+        self.t_hover = np.full(ocp.NU, config.airframe.hover_thrust_n / ocp.NU)
+        self.t_min, self.t_max = ocp.rotor_thrust_bounds(config)
+        if kind == "lqi":
+            self.gain = design_lqi(config, period_s, state_weights, input_weights)
+        elif kind == "hinf":
+            self.gain, self.gamma = design_hinf(config, state_weights, input_weights)
+        else:
+            raise ValueError(f"unknown linear controller {kind!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(len(INTEGRATED))
+
+    def update(self, t: float, x: np.ndarray, plan) -> LinearDecision:
+        ref = self._reference(plan, t, 1, self.config.dt, x[6:10])[0]
+        e = self._error(np.asarray(x, dtype=float), ref)
+        du = -self.gain @ np.concatenate([e, self.integral])
+        thrusts = np.clip(self.t_hover + du, self.t_min, self.t_max)
+        # Integrate after computing the input (forward Euler, as the discrete design assumes), and
+        # not while a rotor saturates (anti-windup by conditional integration).
+        if np.all(thrusts == self.t_hover + du):
+            self.integral += self.period * e[INTEGRATED]
+        return LinearDecision(self.mixer @ thrusts, None, self.name, np.zeros(3), None)
+
+    def applied(self, x, rotor_thrusts) -> None:
+        pass
+
+    @staticmethod
+    def _error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """The reduced error state in the reference's heading frame, where the hover model (designed
+        at yaw 0) holds for any heading: positions and velocities rotated by -yaw_ref, and the
+        attitude error q_ref^-1 q (its vector part)."""
+        q_ref = ref[6:10]
+        yaw = 2.0 * np.arctan2(q_ref[3], q_ref[0])
+        c, s = np.cos(yaw), np.sin(yaw)
+        to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        q_err = quat_mul(q_ref * np.array([1.0, -1.0, -1.0, -1.0]), x[6:10])
+        if q_err[0] < 0:
+            q_err = -q_err
+        return np.concatenate([to_heading @ (x[0:3] - ref[0:3]), to_heading @ (x[3:6] - ref[3:6]),
+                               q_err[1:4], x[10:13]])

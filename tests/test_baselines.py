@@ -1,0 +1,73 @@
+"""The paper's baselines (autopilot/control/linear.py): stable designs, and they fly in SITL."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autopilot.control import linear, ocp
+from autopilot.logging.reader import read_log
+from sitl import summary
+from sitl.bench_paper import format_tables, verdict
+from tests.test_sitl import ROOT, fly
+
+CONFIG = ocp.OcpConfig(variant="plain")
+PERIOD = 0.01
+
+
+def test_lqi_closes_a_stable_loop_on_the_design_model():
+    a, b, _ = linear.hover_model(CONFIG, PERIOD)
+    aa, bb = linear.augment_discrete(a, b, PERIOD)
+    gain = linear.design_lqi(CONFIG, PERIOD)
+    assert np.abs(np.linalg.eigvals(aa - bb @ gain)).max() < 1.0
+
+
+def test_hinf_closes_a_stable_loop_on_the_design_model():
+    gain, gamma = linear.design_hinf(CONFIG)
+    assert np.isfinite(gamma) and gamma > 0
+    a, b, _ = linear.hover_model(CONFIG, PERIOD)  # applied at the control rate: stable there too
+    aa, bb = linear.augment_discrete(a, b, PERIOD)
+    assert np.abs(np.linalg.eigvals(aa - bb @ gain)).max() < 1.0
+    lqi_gain = linear.design_lqi(CONFIG, PERIOD)
+    assert np.abs(gain).max() > np.abs(lqi_gain).max()  # it guards the worst case: a stiffer loop
+
+
+def test_heading_frame_error_is_invariant_to_yaw():
+    """The hover model is designed at yaw 0; the error state must look the same at any heading."""
+    ref = np.zeros(ocp.NX)
+    x = np.zeros(ocp.NX)
+    errors = []
+    for yaw in (0.0, 1.0, -2.5):
+        c, s = np.cos(yaw / 2), np.sin(yaw / 2)
+        ref[6:10] = (c, 0, 0, s)
+        body_offset = np.array([0.3, -0.1, 0.2])  # metres ahead, left, up in the reference heading
+        rot = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        x[0:3] = rot @ body_offset
+        x[6:10] = ref[6:10]
+        errors.append(linear.LinearController._error(x, ref))
+    for e in errors[1:]:
+        np.testing.assert_allclose(e, errors[0], atol=1e-12)
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("controller", ["lqi", "hinf"])
+def test_baseline_flies_the_square(tmp_path, controller):
+    result = fly(ROOT / "mission_files" / "square.plan", tmp_path / f"{controller}.mcap", "--controller", controller)
+    assert result.returncode == 0, result.stderr[-2000:]
+    s = summary.summarize(tmp_path / f"{controller}.mcap")
+    assert s["final_state"] == "landed"
+    assert s["rmse_m"] < 0.05
+    assert "/nmpc/status" not in read_log(tmp_path / f"{controller}.mcap").topics  # nothing was solved
+
+
+def test_paper_tables_and_verdict_format():
+    table2 = [{"trajectory": "square", "controller": c, "rmse_m": r, "power_eq8_mean": 6800.0,
+               "shaft_power_w_mean": 136.0, "energy_j": e, "energy_eq8": e * 50, "paper_rmse_m": None,
+               "paper_power_kw": None, "paper_energy_kj": None}
+              for c, r, e in (("nmpc-aero", 0.004, 8710.0), ("lqi", 0.013, 8712.0), ("hinf", 0.009, 8715.0))]
+    v = verdict(table2)
+    assert v == [{"trajectory": "square", "rmse_ratio_to_best_baseline": pytest.approx(0.004 / 0.009),
+                  "energy_ratio_to_lqi": pytest.approx(8710 / 8712), "rmse_target_met": True,
+                  "energy_target_met": True}]
+    text = format_tables({"table1": [], "table2": table2, "disturbance": [], "verdict": v})
+    assert "square" in text and "met" in text
