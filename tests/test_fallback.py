@@ -1,0 +1,62 @@
+"""The NMPC node's failure policy: a tick without a usable solution is flown by the hover LQR, and the
+NMPC takes over again at its next good solution. Failures are injected around the real solver."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from autopilot.control import codegen, ocp, solver
+from autopilot.control.nmpc import NmpcController
+from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.mixer import Mixer
+from autopilot.navigator import Plan
+from sitl import dynamics
+
+CONFIG = ocp.OcpConfig()
+FAILING_TICKS = range(40, 60)
+
+
+class Injected:
+    """The real compiled solver, with its answer marked failed on chosen ticks."""
+
+    def __init__(self, inner):
+        self.inner, self.tick = inner, 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def solve(self, *args):
+        sol = self.inner.solve(*args)
+        self.tick += 1
+        if self.tick - 1 in FAILING_TICKS:
+            return dataclasses.replace(sol, status="non_finite", u=np.full(4, np.nan))
+        return sol
+
+
+def test_lqr_flies_the_failed_ticks_and_the_nmpc_takes_back_over():
+    inner = solver.load_solver(CONFIG, codegen.build_library(CONFIG))
+    controller = NmpcController(Injected(inner), "nmpc-aero", 0.01)
+    airframe = CONFIG.airframe
+    start = np.array([0.0, 0.0, 2.0])
+    plan = Plan([], {}, 0.0, (1.0, 0.0, 2.0), 0.0)  # hold 1 m east of where the vehicle hovers
+    x = dynamics.initial_state(airframe, position=start)
+    mixer = Mixer(airframe)
+    x[dynamics.ROTOR_SPEED] = airframe.hover_rotor_speed_rad_s
+    plant = dynamics.Dynamics(airframe, dt=0.0025)
+    sources, changes = [], []
+    for k in range(300):
+        d = controller.update(k * 0.01, x[:13], plan)
+        assert np.all(np.isfinite(d.u))  # the failed solution's NaN never reaches the motors
+        sources.append(d.source)
+        if d.change:
+            changes.append((k, d.change))
+        mix = mixer.mix(d.u)
+        controller.applied(x[:13], airframe.k_thrust * mix.rotor_speed_rad_s ** 2)
+        for _ in range(4):
+            x = plant.step(x, mix.motor_commands)
+    assert [i for i, s in enumerate(sources) if s == "lqr-fallback"] == list(FAILING_TICKS)
+    assert changes == [(40, "NMPC non_finite: LQR fallback engaged"), (60, "NMPC back in control")]
+    assert controller.fallback_ticks == len(FAILING_TICKS) and controller.handovers == 2
+    assert np.linalg.norm(x[:3] - [1.0, 0.0, 2.0]) < 0.02  # and it got there
