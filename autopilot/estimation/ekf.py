@@ -256,10 +256,11 @@ class ErrorStateEkf:
         self.bg += dx[BG]
         self.bb += dx[BB]
 
-    def fuse_position(self, t_meas: float, pos, std, gate: float) -> Fusion:
-        """A position fix (m, ENU) valid at t_meas, per-axis standard deviations std (3,)."""
+    def fuse_position(self, t_meas: float, pos, std, gate: float, axes=(0, 1, 2)) -> Fusion:
+        """A position fix (m, ENU) valid at t_meas, per-axis standard deviations std (3,); only `axes`."""
         p_then, _ = self.past(t_meas)
-        return self.update(np.asarray(pos) - p_then, _H_POS, np.square(std), gate)
+        axes = list(axes)
+        return self.update((np.asarray(pos) - p_then)[axes], _H_POS[axes], np.square(std)[axes], gate)
 
     def fuse_velocity(self, t_meas: float, vel, std, gate: float) -> Fusion:
         _, v_then = self.past(t_meas)

@@ -15,7 +15,8 @@ regained, convergence) become notices that main.py turns into /events and STATUS
 Start: the filter initialises after INIT_S of samples at rest (mean specific force for the level,
 mean field for the heading) once a position source has been heard; height starts from a precise fix
 (RTK, motion capture), otherwise at 0: the vehicle boots on the ground at home, and the barometer
-(with its offset estimated) holds the height from there, as PX4's ekf2 does with its origin.
+(with its offset estimated) holds the height from there, as PX4's ekf2 does with its origin; the
+height of such an imprecise fix is then not fused at all (PX4's EKF2_HGT_REF = baro).
 
 Dead reckoning: without position fixes the filter runs on the IMU, barometer and magnetometer, its
 position uncertainty growing, so fixes that return pass the gate. A position fix rejected for
@@ -185,7 +186,10 @@ class EstimatorNode:
         c = self.config
         pos = self.projection.to_enu(fix.lat_deg, fix.lon_deg, fix.alt_m)
         h, v = max(_finite(fix.eph_m, 2.0), c.gnss_pos_min), max(_finite(fix.epv_m, 3.0), c.gnss_pos_min)
-        self._position_fix("gnss_pos", fix.t, pos, np.array([h, h, v]), c.gnss_pos_gate)
+        # Height from a standard receiver is not fused: its error wanders (metres, over a minute), and
+        # fused as white noise it would drag the baro-held height with it. RTK heights are fused.
+        axes = (0, 1, 2) if v <= PRECISE_HEIGHT_M else (0, 1)
+        self._position_fix("gnss_pos", fix.t, pos, np.array([h, h, v]), c.gnss_pos_gate, axes)
         std = np.full(3, c.gnss_vel_noise)
         res = self.ekf.fuse_velocity(fix.t, fix.velocity, std, c.gnss_vel_gate)
         if self._record("gnss_vel", fix.t, res) and self._rejected_for("gnss_vel", fix.t) >= RESET_AFTER_S:
@@ -197,12 +201,15 @@ class EstimatorNode:
         std = np.array([max(_finite(s, 0.05), c.vision_pos_min) for s in ext.std_m])
         self._position_fix("vision_pos", ext.t, np.array(ext.position), std, c.vision_gate)
 
-    def _position_fix(self, sensor: str, t: float, pos: np.ndarray, std: np.ndarray, gate: float) -> None:
-        res = self.ekf.fuse_position(t, pos, std, gate)
+    def _position_fix(self, sensor: str, t: float, pos: np.ndarray, std: np.ndarray, gate: float,
+                      axes=(0, 1, 2)) -> None:
+        res = self.ekf.fuse_position(t, pos, std, gate, axes)
         rejected = self._record(sensor, t, res)
         if not rejected:
             self._aiding(t)
         elif self._rejected_for(sensor, t) >= RESET_AFTER_S:
+            if len(axes) < 3:
+                pos, std = np.append(pos[:2], self.ekf.p[2]), np.append(std[:2], self.ekf.std()[2])
             self.ekf.reset_position(pos, std)
             self._reset_said(sensor, "position")
             self._aiding(t)
