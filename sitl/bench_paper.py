@@ -74,7 +74,7 @@ def disturbance_figures(log_path: Path) -> dict:
     t0, t1 = start + t_push, start + t_push + duration
     after = ref_t >= t1
     window = (ref_t >= t0) & (ref_t <= t1 + 4.0)
-    out_of_band = np.nonzero(after & (norm > RECOVERED_M))[0]
+    out_of_band = np.nonzero(after & window & (norm > RECOVERED_M))[0]  # the hover, not the landing after it
     recovered_at = ref_t[out_of_band[-1]] if len(out_of_band) else t1
     return {"peak_error_m": float(norm[window].max()), "recovery_s": float(recovered_at - t1),
             "t": (ref_t[window] - t0).tolist(), "error_m": norm[window].tolist()}
