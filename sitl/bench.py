@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -24,9 +23,8 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mixer import Mixer
 from autopilot.navigator import Plan
 from sitl import dynamics
-from sitl.mission_file import load_mission
+from sitl.mission_file import bundled, load_mission
 
-HELIX = Path(__file__).resolve().parents[1] / "mission_files" / "helical.plan"
 CONTROL_HZ, PHYSICS_HZ = 100, 400
 SOLVERS = ("hpipm-rti", "qrqp-rti", "ipopt")
 MODELS = ("plain", "aero")
@@ -34,7 +32,7 @@ MODELS = ("plain", "aero")
 
 def helix_plan(projection: LocalProjection) -> tuple[Plan, np.ndarray]:
     """The helical mission without its takeoff, from hover at its first waypoint."""
-    items = [it for it in load_mission(HELIX).items if it.command != m.NAV_TAKEOFF]
+    items = [it for it in load_mission(bundled("helical.plan")).items if it.command != m.NAV_TAKEOFF]
     first = next(it for it in items if it.command == m.NAV_WAYPOINT)
     start = projection.to_enu(first.lat_deg, first.lon_deg, projection.alt_m + first.z)
     items = [m.MissionItem(i, it.frame, it.command, it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z)

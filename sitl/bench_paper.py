@@ -27,9 +27,8 @@ from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
 from sitl import summary
-from sitl.mission_file import save_plan
+from sitl.mission_file import bundled, save_plan
 
-ROOT = Path(__file__).resolve().parents[1]
 TRAJECTORIES = ("square", "helical", "crop")
 CONTROLLERS = ("nmpc", "nmpc-aero", "lqi", "hinf")
 PUSH = (6.0, (3.0, 0.0, 0.0), 0.5)  # t (s, after mission start), force (N, ENU), duration (s)
@@ -90,7 +89,7 @@ def run(out_dir: Path, seed: int, trajectories=TRAJECTORIES, controllers=CONTROL
             done += 1
             log(f"bench paper: [{done}/{total}] {traj} with {ctrl} ...")
             path = out_dir / f"{traj}-{ctrl}.mcap"
-            fly(ROOT / "mission_files" / f"{traj}.plan", path, ctrl, seed)
+            fly(bundled(f"{traj}.plan"), path, ctrl, seed)
             flights[traj, ctrl] = summary.summarize(path) | {"log": str(path)}
     hover = hover_mission(out_dir / "hover.plan")
     push = f"{PUSH[0] + 2.0}:{','.join(map(str, PUSH[1]))}:{PUSH[2]}"  # + the 2 s climb

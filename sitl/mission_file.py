@@ -305,3 +305,12 @@ if __name__ == "__main__":  # `python -m sitl.mission_file FILE...`: check files
             continue
         print(f"{arg}: {len(mf.items)} items, home {mf.home}")
     sys.exit(status)
+
+
+def bundled(name: str) -> Path:
+    """A mission of mission_files/ by name (e.g. "helical.plan"): from the current directory's
+    mission_files/ (a checkout, where the README's commands run) or the source tree's."""
+    for folder in (Path.cwd() / "mission_files", Path(__file__).resolve().parents[1] / "mission_files"):
+        if (folder / name).is_file():
+            return folder / name
+    raise MissionFileError(Path("mission_files") / name, "not found: run from the quadpilot checkout")
