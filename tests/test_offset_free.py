@@ -27,7 +27,7 @@ def hover_plan(tmp_path_factory):
 
 
 def steady_state_error(log_path) -> tuple[float, np.ndarray]:
-    """Mean position error over the last 3 s of the hold, and the final disturbance estimate."""
+    """Mean position error and disturbance estimate over the last 3 s of the hold."""
     log = read_log(log_path)
     ref_t, ref_p = log.array("/reference", "t"), log.array("/reference", "position")
     ref_v = log.array("/reference", "velocity")
@@ -37,13 +37,17 @@ def steady_state_error(log_path) -> tuple[float, np.ndarray]:
     truth_t, truth_p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
     truth = np.column_stack([np.interp(ref_t[window], truth_t, truth_p[:, i]) for i in range(3)])
     error = np.linalg.norm(truth - ref_p[window], axis=1).mean()
-    force = log.array("/nmpc/status", "disturbance_n")[np.searchsorted(log.array("/nmpc/status", "t"), t_end)]
+    status_t = log.array("/nmpc/status", "t")
+    in_window = (status_t > t_end - 3.0) & (status_t <= t_end)
+    force = log.array("/nmpc/status", "disturbance_n")[in_window].mean(axis=0)
     return float(error), force
 
 
 def test_mass_error_leaves_no_steady_state_offset(hover_plan, tmp_path):
-    with_estimate = fly(hover_plan, tmp_path / "on.mcap", "--mass-scale", "1.15")
-    without = fly(hover_plan, tmp_path / "off.mcap", "--mass-scale", "1.15", "--no-disturbance-estimate")
+    # On the true state: this tests the controller (the EKF has its own tests).
+    with_estimate = fly(hover_plan, tmp_path / "on.mcap", "--mass-scale", "1.15", "--estimator", "truth")
+    without = fly(hover_plan, tmp_path / "off.mcap", "--mass-scale", "1.15", "--no-disturbance-estimate",
+                  "--estimator", "truth")
     assert with_estimate.returncode == 0 and without.returncode == 0, with_estimate.stderr + without.stderr
     error_on, force = steady_state_error(tmp_path / "on.mcap")
     error_off, _ = steady_state_error(tmp_path / "off.mcap")
