@@ -111,7 +111,8 @@ class Autopilot:
             self.foxglove = FoxgloveAdapter(self.flight_log, self.projection, plan=lambda: self.commander.plan)
             self.foxglove.attach(self.bus)
             run_info.attach_run_files(self.flight_log, {"autopilot": config, "ocp": self.ocp_config.describe(),
-                                      "navigator": self.commander.nav_config}, config.metadata.get("mission_file"))
+                                      "navigator": self.commander.nav_config, "params": self.params.values()},
+                                      config.metadata.get("mission_file"))
         self.sim = UdpLink(config.sim_bind)
         self.gcs_link = UdpLink(config.gcs_bind)
         if self.flight_log is not None:  # raw MAVLink of both links, stamped with sim time
