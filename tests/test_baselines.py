@@ -44,7 +44,7 @@ def test_heading_frame_error_is_invariant_to_yaw():
         rot = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
         x[0:3] = rot @ body_offset
         x[6:10] = ref[6:10]
-        errors.append(linear.LinearController._error(x, ref))
+        errors.append(linear.heading_frame_error(x, ref))
     for e in errors[1:]:
         np.testing.assert_allclose(e, errors[0], atol=1e-12)
 

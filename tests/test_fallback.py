@@ -15,7 +15,7 @@ from autopilot.navigator import Plan
 from sitl import dynamics
 
 CONFIG = ocp.OcpConfig()
-FAILING_TICKS = range(40, 60)
+FAILING_TICKS = range(40, 240)  # 2 s on the LQR alone: long enough to show it holds the vehicle
 
 
 class Injected:
@@ -40,13 +40,14 @@ def test_lqr_flies_the_failed_ticks_and_the_nmpc_takes_back_over():
     controller = NmpcController(Injected(inner), "nmpc-aero", 0.01)
     airframe = CONFIG.airframe
     start = np.array([0.0, 0.0, 2.0])
-    plan = Plan([], {}, 0.0, (1.0, 0.0, 2.0), 0.0)  # hold 1 m east of where the vehicle hovers
-    x = dynamics.initial_state(airframe, position=start)
+    # Facing north, as every flight starts: the LQR is designed at yaw 0 and must hold at any heading.
+    plan = Plan([], {}, 0.0, (1.0, 0.0, 2.0), np.pi / 2)  # hold 1 m east of where the vehicle hovers
+    x = dynamics.initial_state(airframe, position=start, yaw=np.pi / 2)
     mixer = Mixer(airframe)
     x[dynamics.ROTOR_SPEED] = airframe.hover_rotor_speed_rad_s
     plant = dynamics.Dynamics(airframe, dt=0.0025)
     sources, changes = [], []
-    for k in range(300):
+    for k in range(400):
         d = controller.update(k * 0.01, x[:13], plan)
         assert np.all(np.isfinite(d.u))  # the failed solution's NaN never reaches the motors
         sources.append(d.source)
@@ -57,6 +58,6 @@ def test_lqr_flies_the_failed_ticks_and_the_nmpc_takes_back_over():
         for _ in range(4):
             x = plant.step(x, mix.motor_commands)
     assert [i for i, s in enumerate(sources) if s == "lqr-fallback"] == list(FAILING_TICKS)
-    assert changes == [(40, "NMPC non_finite: LQR fallback engaged"), (60, "NMPC back in control")]
+    assert changes == [(40, "NMPC non_finite: LQR fallback engaged"), (240, "NMPC back in control")]
     assert controller.fallback_ticks == len(FAILING_TICKS) and controller.handovers == 2
     assert np.linalg.norm(x[:3] - [1.0, 0.0, 2.0]) < 0.02  # and it got there

@@ -30,6 +30,7 @@ import numpy as np
 
 from autopilot.control import ocp
 from autopilot.geometry import quat_mul
+from autopilot.control.reference import reference_states
 from autopilot.control.solver import Solution
 
 REDUCED = [i for i in range(ocp.NX) if i != 6]  # all states but q_w
@@ -129,6 +130,21 @@ def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
     return gain(gamma), gamma
 
 
+def heading_frame_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The reduced error state (12) in the reference's heading frame, where the hover model (designed
+    at yaw 0) holds for any heading: positions and velocities rotated by -yaw_ref, and the attitude
+    error q_ref^-1 q (its vector part)."""
+    q_ref = ref[6:10]
+    yaw = 2.0 * np.arctan2(q_ref[3], q_ref[0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    q_err = quat_mul(q_ref * np.array([1.0, -1.0, -1.0, -1.0]), x[6:10])
+    if q_err[0] < 0:
+        q_err = -q_err
+    return np.concatenate([to_heading @ (x[0:3] - ref[0:3]), to_heading @ (x[3:6] - ref[3:6]),
+                           q_err[1:4], x[10:13]])
+
+
 @dataclass(frozen=True)
 class LinearDecision:
     u: np.ndarray
@@ -143,9 +159,6 @@ class LinearController:
 
     def __init__(self, config: ocp.OcpConfig, kind: str, period_s: float,
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
-        from autopilot.control.nmpc import reference_states  # one reference definition for all controllers
-
-        self._reference = reference_states
         self.name = kind
         self.config = config
         self.period = period_s
@@ -164,8 +177,8 @@ class LinearController:
         self.integral = np.zeros(len(INTEGRATED))
 
     def update(self, t: float, x: np.ndarray, plan) -> LinearDecision:
-        ref = self._reference(plan, t, 1, self.config.dt, x[6:10])[0]
-        e = self._error(np.asarray(x, dtype=float), ref)
+        ref = reference_states(plan, t, 1, self.config.dt, x[6:10])[0]
+        e = heading_frame_error(np.asarray(x, dtype=float), ref)
         du = -self.gain @ np.concatenate([e, self.integral])
         thrusts = np.clip(self.t_hover + du, self.t_min, self.t_max)
         # Integrate after computing the input (forward Euler, as the discrete design assumes), and
@@ -177,17 +190,3 @@ class LinearController:
     def applied(self, x, rotor_thrusts) -> None:
         pass
 
-    @staticmethod
-    def _error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """The reduced error state in the reference's heading frame, where the hover model (designed
-        at yaw 0) holds for any heading: positions and velocities rotated by -yaw_ref, and the
-        attitude error q_ref^-1 q (its vector part)."""
-        q_ref = ref[6:10]
-        yaw = 2.0 * np.arctan2(q_ref[3], q_ref[0])
-        c, s = np.cos(yaw), np.sin(yaw)
-        to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-        q_err = quat_mul(q_ref * np.array([1.0, -1.0, -1.0, -1.0]), x[6:10])
-        if q_err[0] < 0:
-            q_err = -q_err
-        return np.concatenate([to_heading @ (x[0:3] - ref[0:3]), to_heading @ (x[3:6] - ref[3:6]),
-                               q_err[1:4], x[10:13]])
