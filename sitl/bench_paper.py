@@ -107,10 +107,9 @@ def run(out_dir: Path, seed: int, trajectories=TRAJECTORIES, controllers=CONTROL
             if (traj, ctrl) not in flights:
                 continue
             s = flights[traj, ctrl]
-            times = read_log(s["log"]).array("/nmpc/status", "solve_time_ms")
             paper = PAPER_TABLE1.get((variant, traj), (None,) * 3)
-            table1.append({"model": variant, "trajectory": traj, "solve_ms_mean": float(np.mean(times)),
-                           "solve_ms_std": float(np.std(times)), "solve_ms_p99": float(np.percentile(times, 99)),
+            table1.append({"model": variant, "trajectory": traj, "solve_ms_mean": s["solve_ms_mean"],
+                           "solve_ms_std": s["solve_ms_std"], "solve_ms_p99": s["solve_ms_p99"],
                            "rmse_m": s["rmse_m"], "paper_solve_ms_mean": paper[0], "paper_solve_ms_std": paper[1],
                            "paper_rmse_m": paper[2]})
     table2 = []

@@ -93,7 +93,7 @@ def _solver(log: Log, out: dict) -> None:
     statuses = [m["status"] for m in log.topics["/nmpc/status"]]
     deadline = control_period_s(log) * 1e3
     finite = solve[np.isfinite(solve)]
-    for key, value in (("mean", np.mean), ("p95", lambda a: np.percentile(a, 95)),
+    for key, value in (("mean", np.mean), ("std", np.std), ("p95", lambda a: np.percentile(a, 95)),
                        ("p99", lambda a: np.percentile(a, 99)), ("max", np.max)):
         out[f"solve_ms_{key}"] = _f(value(finite)) if len(finite) else None
     out["deadline_ms"] = deadline

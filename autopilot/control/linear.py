@@ -28,10 +28,9 @@ import casadi as ca
 import control
 import numpy as np
 
-from autopilot.control import ocp
+from autopilot.control import model, ocp
 from autopilot.geometry import quat_mul
-from autopilot.control.reference import reference_states
-from autopilot.control.solver import Solution
+from autopilot.control.reference import Decision, reference_states
 
 REDUCED = [i for i in range(ocp.NX) if i != 6]  # all states but q_w
 NR = len(REDUCED)  # 12
@@ -50,9 +49,7 @@ def hover_model(config: ocp.OcpConfig, dt: float | None = None):
     x_hover[6] = 1.0
     t_hover = np.full(ocp.NU, config.airframe.hover_thrust_n / ocp.NU)
     if dt is None:
-        from autopilot.control import model
-        xdot = model.dynamics_expr(config.airframe, "plain", x, config.airframe.mixer @ t)
-        out = xdot
+        out = model.dynamics_expr(config.airframe, "plain", x, config.airframe.mixer @ t)
     else:
         out = ocp.thrust_step(config, dt=dt)(x, t, np.zeros(3))
     jac = ca.Function("hover_jacobians", [x, t], [ca.jacobian(out, x), ca.jacobian(out, t)])
@@ -60,11 +57,15 @@ def hover_model(config: ocp.OcpConfig, dt: float | None = None):
     return a[np.ix_(REDUCED, REDUCED)], b[REDUCED, :], t_hover
 
 
-def weights(config: ocp.OcpConfig, state_weights, input_weights):
-    q = np.diag(np.concatenate([np.asarray(state_weights, dtype=float)[REDUCED], INTEGRAL_WEIGHTS]))
+def weights(config: ocp.OcpConfig, state_weights, input_weights, integral: bool = True):
+    """The NMPC's H (reduced, plus INTEGRAL_WEIGHTS when `integral`) and its R seen through the mixer,
+    |M t - u_ref|^2_R: the same objective for every linear design."""
+    diag = np.asarray(state_weights, dtype=float)[REDUCED]
+    if integral:
+        diag = np.concatenate([diag, INTEGRAL_WEIGHTS])
     mixer = config.airframe.mixer
     r = mixer.T @ np.diag(input_weights) @ mixer
-    return q + 1e-6 * np.eye(NA), r
+    return np.diag(diag) + 1e-6 * np.eye(len(diag)), r
 
 
 def augment_continuous(a, b):
@@ -145,15 +146,6 @@ def heading_frame_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
                            q_err[1:4], x[10:13]])
 
 
-@dataclass(frozen=True)
-class LinearDecision:
-    u: np.ndarray
-    solution: Solution | None
-    source: str
-    force: np.ndarray
-    change: str | None
-
-
 class LinearController:
     """LQI or H-infinity on the error state; same interface as the NMPC node (update/applied/reset)."""
 
@@ -176,7 +168,7 @@ class LinearController:
     def reset(self) -> None:
         self.integral = np.zeros(len(INTEGRATED))
 
-    def update(self, t: float, x: np.ndarray, plan) -> LinearDecision:
+    def update(self, t: float, x: np.ndarray, plan) -> Decision:
         ref = reference_states(plan, t, 1, self.config.dt, x[6:10])[0]
         e = heading_frame_error(np.asarray(x, dtype=float), ref)
         du = -self.gain @ np.concatenate([e, self.integral])
@@ -185,7 +177,7 @@ class LinearController:
         # not while a rotor saturates (anti-windup by conditional integration).
         if np.all(thrusts == self.t_hover + du):
             self.integral += self.period * e[INTEGRATED]
-        return LinearDecision(self.mixer @ thrusts, None, self.name, np.zeros(3), None)
+        return Decision(self.mixer @ thrusts, None, self.name, np.zeros(3), None)
 
     def applied(self, x, rotor_thrusts) -> None:
         pass

@@ -21,11 +21,9 @@ class HoverLqr:
     def __init__(self, config: ocp.OcpConfig, period_s: float,
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
         a, b, self.t_hover = linear.hover_model(config, period_s)
-        mixer = config.airframe.mixer
-        q = np.diag(np.asarray(state_weights, dtype=float)[linear.REDUCED]) + 1e-6 * np.eye(linear.NR)
-        r = mixer.T @ np.diag(input_weights) @ mixer  # the NMPC's |M t - u_ref|^2_R
+        q, r = linear.weights(config, state_weights, input_weights, integral=False)
         self.gain, _, _ = control.dlqr(a, b, q, r)
-        self.mixer = mixer
+        self.mixer = config.airframe.mixer
         self.t_min, self.t_max = ocp.rotor_thrust_bounds(config)
 
     def rotor_thrusts(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:

@@ -8,25 +8,14 @@ hover LQR (lqr.py) flies that tick, and the NMPC takes over again at its next go
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from autopilot.control.reference import reference_states
+from autopilot.control.reference import Decision, reference_states
 from autopilot.control.disturbance import DisturbanceObserver
 from autopilot.control.lqr import HoverLqr
 from autopilot.control.solver import Solution
 from autopilot.navigator import Plan
 
-
-
-@dataclass(frozen=True)
-class Decision:
-    u: np.ndarray  # the input to fly: U = [F, tau]
-    solution: Solution
-    source: str  # "nmpc" or "lqr-fallback"
-    force: np.ndarray  # the disturbance estimate the NMPC used (N, ENU)
-    change: str | None  # a hand-over to report, or None
 
 
 class NmpcController:

@@ -171,7 +171,7 @@ def build(config: OcpConfig) -> Ocp:
     x_ref = ca.reshape(p[layout["x_ref"]], NX, n + 1)
     u_ref, q_diag, r_diag = p[layout["u_ref"]], p[layout["q_diag"]], p[layout["r_diag"]]
     force = p[layout["force"]]
-    energy_a = p[layout["energy_weight"]] * config.dt / math.sqrt(config.airframe.k_thrust)
+    energy_a = energy_coefficient(config, p[layout["energy_weight"]])
     xs = [ca.MX.sym(f"x{k}", NX) for k in range(n + 1)]
     ts = [ca.MX.sym(f"t{k}", NU) for k in range(n)]
     w = ca.vertcat(*[v for k in range(n) for v in (xs[k], ts[k])], xs[n])

@@ -1,10 +1,14 @@
-"""The navigator's plan as reference states over a horizon: what every controller tracks."""
+"""What every controller (NMPC, its fallback, the baselines) takes and gives: the navigator's plan as
+reference states over a horizon, and the Decision a control tick returns."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from autopilot.control import ocp
+from autopilot.control.solver import Solution
 from autopilot.navigator import Plan
 
 
@@ -21,3 +25,12 @@ def reference_states(plan: Plan, t: float, horizon: int, dt: float, q_now: np.nd
     if ref[0, 6] * q_now[0] + ref[0, 9] * q_now[3] < 0:
         ref[:, 6:10] *= -1
     return ref
+
+
+@dataclass(frozen=True)
+class Decision:
+    u: np.ndarray  # the input to fly: U = [F, tau]
+    solution: Solution | None  # None: a controller that solves nothing (the linear baselines)
+    source: str  # "nmpc" or "lqr-fallback"
+    force: np.ndarray  # the disturbance estimate the NMPC used (N, ENU)
+    change: str | None  # a hand-over to report, or None

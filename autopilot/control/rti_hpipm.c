@@ -50,7 +50,7 @@ static struct {
     struct d_ocp_qp_sol sol;
     struct d_ocp_qp_ipm_arg arg;
     struct d_ocp_qp_ipm_ws ws;
-    void *mem;
+    void *mem, *dim_mem, *ws_mem;
     double Q[QP_NX * QP_NX], QN[QP_NX * QP_NX], R[QP_NU * QP_NU], S[QP_NU * QP_NX];
     double q_diag[QP_NX], r_u[QP_NU], u_ref_cost;
     /* Energy term a * sum t^1.5 (paper eq. 8 integrated over a shooting interval), expanded to
@@ -84,13 +84,15 @@ int rti_init(const double *M, const double *q_diag, const double *r_diag, const 
     for (int i = 0; i < QP_NU; i++) idx_u[i] = i;
     if (S_.ready) {
         free(S_.mem);
+        free(S_.dim_mem);
+        free(S_.ws_mem);
         free(S_.iw);
         free(S_.w);
         S_.ready = 0;
     }
     hpipm_size_t dim_size = d_ocp_qp_dim_memsize(QP_N);
-    void *dim_mem = malloc(dim_size);
-    d_ocp_qp_dim_create(QP_N, &S_.dim, dim_mem);
+    S_.dim_mem = malloc(dim_size);
+    d_ocp_qp_dim_create(QP_N, &S_.dim, S_.dim_mem);
     d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &S_.dim);
 
     hpipm_size_t qp_size = d_ocp_qp_memsize(&S_.dim), sol_size = d_ocp_qp_sol_memsize(&S_.dim);
@@ -106,9 +108,9 @@ int rti_init(const double *M, const double *q_diag, const double *r_diag, const 
     d_ocp_qp_ipm_arg_set_tol_ineq(&tol, &S_.arg);
     d_ocp_qp_ipm_arg_set_tol_comp(&tol, &S_.arg);
     hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&S_.dim, &S_.arg);
-    void *ws_mem = malloc(ws_size);
-    d_ocp_qp_ipm_ws_create(&S_.dim, &S_.arg, &S_.ws, ws_mem);
-    (void)dim_mem; /* dim, qp, arg and workspace live as long as the library: no per-call malloc */
+    S_.ws_mem = malloc(ws_size);
+    d_ocp_qp_ipm_ws_create(&S_.dim, &S_.arg, &S_.ws, S_.ws_mem);
+    /* dim, qp, arg and workspace live until the next rti_init: no per-call malloc */
     S_.mem = mem;
 
     /* Quadratic costs: HPIPM's 0.5 x'Qx convention, so the weights enter doubled. */
