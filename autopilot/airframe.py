@@ -66,6 +66,14 @@ class Airframe:
             self.k_moment * self.rotor_spin,
         ])
 
+    def rotor_thrust_n(self, rotor_speed_rad_s):
+        """F_i = kT w_i^2, per rotor."""
+        return self.k_thrust * np.square(np.asarray(rotor_speed_rad_s, dtype=float))
+
+    def rotor_speed_rad_s(self, rotor_thrust_n):
+        """The inverse, w_i = sqrt(F_i / kT), of a thrust that is not negative."""
+        return np.sqrt(np.maximum(np.asarray(rotor_thrust_n, dtype=float), 0.0) / self.k_thrust)
+
     @property
     def rotor_thrust_max_n(self) -> float:
         return self.k_thrust * self.rotor_speed_max_rad_s**2

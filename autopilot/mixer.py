@@ -1,10 +1,11 @@
-"""Controller output U = [F, tau] to motor commands, and the rotor power it costs (paper eqs. 2 and 8).
+"""Rotor thrusts to motor commands, and the rotor power they cost (paper eqs. 2 and 8).
 
-Eq. 2 maps rotor thrusts to U; its exact inverse gives each rotor's thrust, then w_i = sqrt(F_i / kT)
-clipped to the rotor range, and the normalised motor command is w_i / w_max (the simulator's motors
-track w_cmd = u * w_max). Power uses the same rotor speeds:
+Controllers ask for per-rotor thrusts (N). Each becomes a rotor speed w_i = sqrt(F_i / kT), clipped to
+the rotor range (a rotor held at a limit is reported as saturated), and the normalised motor command
+is w_i / w_max (the simulator's motors track w_cmd = u * w_max). Power uses the same rotor speeds:
     power_eq8     = kT * sum w_i^3        (the paper's eq. 8, in its units N·rad/s)
     shaft_power_w = kM * kT * sum w_i^3   (reaction torque times speed: watts at the shafts)
+Armed with no controller flying (on the ground) the motors idle, as PX4's do; disarmed they stop.
 """
 
 from __future__ import annotations
@@ -15,36 +16,37 @@ import numpy as np
 
 from autopilot.airframe import Airframe
 
+IDLE_MOTOR_COMMAND = 0.1  # armed on the ground: props spin slowly, as PX4's idle
+
 
 @dataclass(frozen=True)
 class Mix:
-    rotor_speed_rad_s: np.ndarray  # (4,) PX4 quad-X order
+    rotor_speed_rad_s: np.ndarray  # (4,) PX4 quad-X order, within the rotor range
     motor_commands: np.ndarray  # (4,) in [0, 1]
-    saturated: bool  # a rotor hit its speed limit
+    saturated: np.ndarray  # (4,) bool: the rotor was asked for more (or less) than it can give
+    rotor_thrust_n: np.ndarray  # (4,) what the rotors give at those speeds
 
 
 class Mixer:
     def __init__(self, airframe: Airframe):
         self.airframe = airframe
-        self._inverse = np.linalg.inv(airframe.mixer)
 
-    def rotor_speeds(self, u) -> tuple[np.ndarray, bool]:
-        """Exact inversion of eq. 2, clipped to the rotor range."""
+    def mix(self, rotor_thrusts_n) -> Mix:
         a = self.airframe
-        thrusts = self._inverse @ np.asarray(u, dtype=float)
-        speeds = np.sqrt(np.maximum(thrusts, 0.0) / a.k_thrust)
+        thrusts = np.asarray(rotor_thrusts_n, dtype=float)
+        speeds = a.rotor_speed_rad_s(thrusts)
         clipped = np.clip(speeds, a.rotor_speed_min_rad_s, a.rotor_speed_max_rad_s)
-        saturated = bool(np.any(clipped != speeds)) or bool(np.any(thrusts < 0.0))
-        return clipped, saturated
+        return self._mix(clipped, (clipped != speeds) | (thrusts < 0.0))
 
-    def mix(self, u) -> Mix:
-        speeds, saturated = self.rotor_speeds(u)
-        return Mix(speeds, speeds / self.airframe.rotor_speed_max_rad_s, saturated)
+    def idle(self, armed: bool) -> Mix:
+        """No controller flying: idle when armed, stopped when not."""
+        a = self.airframe
+        command = IDLE_MOTOR_COMMAND if armed else 0.0
+        return self._mix(np.full(4, command * a.rotor_speed_max_rad_s), np.zeros(4, dtype=bool))
 
-    def inputs_from_speeds(self, rotor_speed_rad_s) -> np.ndarray:
-        """Eq. 2 forward: the U that these rotor speeds produce."""
-        w = np.asarray(rotor_speed_rad_s, dtype=float)
-        return self.airframe.mixer @ (self.airframe.k_thrust * w * w)
+    def _mix(self, speeds: np.ndarray, saturated: np.ndarray) -> Mix:
+        a = self.airframe
+        return Mix(speeds, speeds / a.rotor_speed_max_rad_s, saturated, a.rotor_thrust_n(speeds))
 
     def power(self, rotor_speed_rad_s) -> tuple[float, float]:
         """(power_eq8 in N·rad/s, shaft power in W)."""

@@ -13,6 +13,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
+from autopilot.mission import MissionItem
+
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
@@ -105,23 +109,87 @@ class Innovation:
 
 @dataclass(frozen=True, slots=True)
 class Reference:
-    """Navigator setpoint for one instant; the NMPC samples it over its horizon."""
+    """/reference: the navigator's setpoint for now (the first sample of /reference/horizon)."""
 
     t: float
     position: Vec3
     velocity: Vec3
     yaw: float  # rad, ENU (0 = east, counter-clockwise positive)
+    acceleration: Vec3 = (0.0, 0.0, 0.0)  # m/s^2, ENU
+    jerk: Vec3 = (0.0, 0.0, 0.0)  # m/s^3, ENU
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceHorizon:
+    """/reference/horizon: the setpoints at t + k dt, k = 0..steps, that every controller tracks.
+
+    Published at the control rate while a trajectory is being flown; `active` False (arrays empty)
+    says there is none (on the ground), as PX4 leaves a setpoint unset. Arrays, read-only, rows per
+    sample; this is the one message that is not logged (it is /reference plus what follows it)."""
+
+    t: float
+    dt: float  # s between samples
+    active: bool
+    position: np.ndarray  # (steps+1, 3) m, ENU
+    velocity: np.ndarray  # (steps+1, 3) m/s
+    acceleration: np.ndarray  # (steps+1, 3) m/s^2
+    jerk: np.ndarray  # (steps+1, 3) m/s^3
+    yaw: np.ndarray  # (steps+1,) rad, ENU
+
+
+@dataclass(frozen=True, slots=True)
+class PlanPath:
+    """/navigator/path: the trajectory a new plan flies, for display (corners and item positions)."""
+
+    t: float
+    corners: tuple[float, ...]  # flat [x0, y0, z0, x1, ...], m ENU
+    items: tuple[float, ...]  # flat, where each mission item is reached
+
+
+@dataclass(frozen=True, slots=True)
+class ActivePlan:
+    """/navigator/plan: the plan (a navigator.Plan) the commander just started flying, or None.
+    An immutable object handed from the commander to the navigator node; not logged (see PlanPath)."""
+
+    t: float
+    plan: object
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """/vehicle/status: arming and flight state after the commander's update (logged on change)."""
+
+    t: float
+    armed: bool
+    flying: bool
+    state: str  # idle, takeoff, mission, hold, land, landed
+    mode: str  # PX4 mode name: READY, TAKEOFF, HOLD, MISSION, RTL, LAND
+
+
+@dataclass(frozen=True, slots=True)
+class RotorSetpoint:
+    """/control/setpoint: the thrust a controller asks of each rotor (N, PX4 quad-X order);
+    `active` False when no controller flies (on the ground: the mixer idles or stops the motors)."""
+
+    t: float
+    active: bool
+    thrust_n: Vec4
+    controller: str
 
 
 @dataclass(frozen=True, slots=True)
 class ControlInput:
-    """Controller output U = [F, tau] and the rotor speeds the mixer derived from it."""
+    """/control/input: what the mixer made of a setpoint. `thrust_n`/`torque_nm` are U = M t of the
+    commanded rotor thrusts (paper eq. 2); speeds, thrusts and `saturated` are after the rotor limits."""
 
     t: float
     thrust_n: float
     torque_nm: Vec3  # body FLU
     rotor_speed_rad_s: Vec4  # motor order of HIL_ACTUATOR_CONTROLS (PX4 quad X)
     controller: str
+    rotor_thrust_n: Vec4  # N per rotor, what the rotors give at those speeds
+    rotor_thrust_setpoint_n: Vec4  # N per rotor, what the controller asked for
+    saturated: tuple[bool, bool, bool, bool]  # the rotor was held at a limit
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,6 +240,22 @@ class MissionProgress:
     seq: int
     total: int
     state: str  # idle, takeoff, mission, land, landed
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItemReached:
+    """/mission/reached: a mission item reached (within its acceptance radius), once per pass."""
+
+    t: float
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class MissionUploaded:
+    """/mission/uploaded: a mission a ground station uploaded and the autopilot accepted."""
+
+    t: float
+    items: tuple[MissionItem, ...]
 
 
 @dataclass(frozen=True, slots=True)

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot import mission as m
-from autopilot.msgs import Reference, Vec3
+from autopilot.msgs import PlanPath, Reference, ReferenceHorizon, Vec3
 
 GROUND_Z_M = 0.5  # below this the start counts as "on the ground" (implicit takeoff)
 LAND_HORIZONTAL_TOLERANCE_M = 0.05
@@ -95,6 +95,17 @@ class Segment:
         if dt <= 0.0:
             return (0.0, 0.0, 0.0)
         return tuple((b - a) / dt for a, b in zip(self.p0, self.p1))  # type: ignore[return-value]
+
+
+def reference_at(horizon: ReferenceHorizon, k: int = 0) -> Reference:
+    """Sample k of a horizon as the /reference message."""
+    def vec(a):
+        return (float(a[k, 0]), float(a[k, 1]), float(a[k, 2]))
+    return Reference(horizon.t + k * horizon.dt, vec(horizon.position), vec(horizon.velocity),
+                     float(horizon.yaw[k]), vec(horizon.acceleration), vec(horizon.jerk))
+
+
+NO_REFERENCE = ReferenceHorizon(math.nan, math.nan, False, *(np.zeros((0, 3)),) * 4, np.zeros(0))
 
 
 def mavlink_yaw_to_enu(yaw_deg: float) -> float:
@@ -312,11 +323,45 @@ class Plan:
         vel = vel * moving[:, None]
         return pos, vel, self._yaw[i]
 
+    def derivatives(self, times) -> tuple[np.ndarray, np.ndarray]:
+        """Accelerations and jerks (n, 3) at `times`: zero on constant-velocity segments (the corners'
+        impulses are not represented); on minimum-jerk legs L/T^2 and L/T^3 times the second and
+        third derivatives of s(tau)."""
+        t = np.asarray(times, dtype=float)
+        acc, jerk = np.zeros((len(t), 3)), np.zeros((len(t), 3))
+        if not self._any_smooth:
+            return acc, jerk
+        tc = np.minimum(np.maximum(t, self.start_time), self.end_time)
+        i = np.searchsorted(self._t0, tc, side="right") - 1
+        dur = self._dur[i]
+        live = self._smooth[i] & (dur > 0.0) & (t >= self.start_time) & (t < self.end_time)
+        safe = np.where(dur > 0.0, dur, 1.0)
+        tau = (tc - self._t0[i]) / safe
+        dds = (60.0 * tau - 180.0 * tau ** 2 + 120.0 * tau ** 3) / safe ** 2
+        ddds = (60.0 - 360.0 * tau + 360.0 * tau ** 2) / safe ** 3
+        acc = np.where(live[:, None], self._dp[i] * dds[:, None], 0.0)
+        jerk = np.where(live[:, None], self._dp[i] * ddds[:, None], 0.0)
+        return acc, jerk
+
+    def horizon(self, t: float, steps: int, dt: float) -> ReferenceHorizon:
+        """The reference at t + k dt, k = 0..steps: what the navigator publishes each control tick."""
+        times = t + dt * np.arange(steps + 1)
+        pos, vel, yaw = self.sample(times)
+        acc, jerk = self.derivatives(times)
+        for a in (pos, vel, yaw, acc, jerk):
+            a.flags.writeable = False
+        return ReferenceHorizon(float(t), float(dt), True, pos, vel, acc, jerk, yaw)
+
     def reference(self, t: float) -> Reference:
-        pos, vel, yaw = self.sample(np.array([float(t)]))
-        p, v = pos[0], vel[0]
-        return Reference(float(t), (float(p[0]), float(p[1]), float(p[2])),
-                         (float(v[0]), float(v[1]), float(v[2])), float(yaw[0]))
+        return reference_at(self.horizon(t, 0, 0.0))
+
+    def path(self, t: float) -> PlanPath:
+        """Corners of the flown polyline and the positions where items are reached, for display."""
+        corners = [s.p0 for s in self.segments] + [self.final_position]
+        corners = [p for i, p in enumerate(corners) if i == 0 or tuple(p) != tuple(corners[i - 1])]
+        items = [self.reference(t_item).position for _, t_item in sorted(self.item_times.items())]
+        return PlanPath(float(t), tuple(float(v) for p in corners for v in p),
+                        tuple(float(v) for p in items for v in p))
 
     # ---- progress -------------------------------------------------------------------------------
 

@@ -54,7 +54,7 @@ def run(name: str, variant: str, ticks: int, log=lambda *_: None) -> dict:
     plant = dynamics.Dynamics(config.airframe, dt=1.0 / PHYSICS_HZ)
     x = dynamics.initial_state(config.airframe, position=start, yaw=np.pi / 2)
     mixer = Mixer(config.airframe)
-    hover = mixer.mix(ocp.hover_input(config)).motor_commands
+    hover = mixer.mix(np.full(4, config.airframe.hover_thrust_n / 4)).motor_commands
     x[dynamics.ROTOR_SPEED] = hover * config.airframe.rotor_speed_max_rad_s
     times, errors, statuses = [], [], []
     steps = PHYSICS_HZ // CONTROL_HZ
@@ -62,12 +62,13 @@ def run(name: str, variant: str, ticks: int, log=lambda *_: None) -> dict:
         t = k / CONTROL_HZ
         x13 = x[:13]
         begin = time.perf_counter()
-        decision = controller.update(t, x13, plan)
+        reference = plan.horizon(t, controller.preview_steps, controller.preview_dt)
+        decision = controller.update(t, x13, reference)
         times.append((time.perf_counter() - begin) * 1e3)
         statuses.append(decision.solution.status)
-        errors.append(np.linalg.norm(x13[:3] - np.array(plan.reference(t).position)))
-        mix = mixer.mix(decision.u)
-        controller.applied(x13, config.airframe.k_thrust * mix.rotor_speed_rad_s ** 2)
+        errors.append(np.linalg.norm(x13[:3] - reference.position[0]))
+        mix = mixer.mix(decision.thrusts)
+        controller.applied(x13, mix.rotor_thrust_n)
         for _ in range(steps):
             x = plant.step(x, mix.motor_commands)
     times = np.array(times)

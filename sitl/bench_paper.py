@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot import controllers
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
@@ -30,7 +31,7 @@ from sitl import summary
 from sitl.mission_file import bundled, save_plan
 
 TRAJECTORIES = ("square", "helical", "crop")
-CONTROLLERS = ("nmpc", "nmpc-aero", "lqi", "hinf")
+CONTROLLERS = tuple(controllers.CONTROLLERS)
 PUSH = (6.0, (3.0, 0.0, 0.0), 0.5)  # t (s, after mission start), force (N, ENU), duration (s)
 RECOVERED_M = 0.05
 FLY_OPTIONS: list[str] = []  # estimator and sensor options, set from the command line

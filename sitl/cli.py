@@ -62,7 +62,8 @@ def _endpoints(text: str) -> list[tuple[str, int]]:
 
 def parser() -> argparse.ArgumentParser:
     from autopilot.control.codegen import DEFAULT_SOLVER, SOLVERS
-    from autopilot.main import CONTROLLERS, ESTIMATORS
+    from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+    from autopilot.main import ESTIMATORS
 
     p = argparse.ArgumentParser(prog="quadpilot", description="NMPC quadrotor autopilot in the loop with a simulator")
     sub = p.add_subparsers(dest="command", required=True)
@@ -70,7 +71,7 @@ def parser() -> argparse.ArgumentParser:
     fly = sub.add_parser("fly", help="fly a mission file in the built-in simulator and print a summary")
     fly.add_argument("mission", help="QGC .plan or QGC WPL 110 .waypoints file")
     fly.add_argument("--log", help="MCAP log path (default logs/<time>-<mission>-<controller>.mcap)")
-    fly.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
+    fly.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
     fly.add_argument("--speed", type=_speed, default="max", help="'max' (lockstep, as fast as possible) or a factor of real time")
     fly.add_argument("--seed", type=int, default=0)
     fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
@@ -82,7 +83,7 @@ def parser() -> argparse.ArgumentParser:
                      help="NMPC without its offset-free disturbance estimate (for comparison)")
     fly.add_argument("--energy-weight", type=float, default=0.0,
                      help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
-    fly.add_argument("--estimator", choices=ESTIMATORS, default="ekf",
+    fly.add_argument("--estimator", choices=sorted(ESTIMATORS), default="ekf",
                      help="state source: the EKF on the simulated sensors, or the simulator's truth")
     _sensor_options(fly)
 
@@ -90,7 +91,7 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--speed", type=_speed, default="1")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--log")
-    sitl.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
+    sitl.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
     sitl.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
@@ -109,8 +110,8 @@ def parser() -> argparse.ArgumentParser:
 
     ap = sub.add_parser("autopilot", help="the autopilot process alone")
     ap.add_argument("--instance", type=int, default=0, help="port offset i: simulator 4560+i, GCS bind 18570+i")
-    ap.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
-    ap.add_argument("--estimator", choices=ESTIMATORS, default="ekf",
+    ap.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
+    ap.add_argument("--estimator", choices=sorted(ESTIMATORS), default="ekf",
                     help="state source for the controller: ekf (autopilot/estimation, from the sensors) or "
                          "truth (the simulator's ground truth, for controller-only experiments)")
     ap.add_argument("--control-rate", type=float, default=100.0, help="Hz")

@@ -16,8 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from autopilot.control import codegen, ocp
-from autopilot.main import BASELINES, CONTROLLERS
+from autopilot import controllers
 from sitl import summary
 from sitl.mission_file import MissionFileError, load_mission
 
@@ -92,8 +91,7 @@ def default_log_path(mission_path: Path, controller: str) -> str:
 
 def build_solver(controller: str) -> None:
     """Compile the NMPC here, with progress, before the children start (they then load the cache)."""
-    if controller not in BASELINES:
-        codegen.build_library(ocp.OcpConfig(variant=CONTROLLERS[controller]))
+    controllers.build_library(controller)
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,

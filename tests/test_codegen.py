@@ -56,7 +56,7 @@ def test_library_loads_and_solves_hover(library):
     for _ in range(2):  # cold start, then warm start from the first solution
         sol = nmpc.solve(x, ref)
         assert sol.status == "ok"
-        np.testing.assert_allclose(sol.u, hover_u, atol=1e-6)
+        np.testing.assert_allclose(CONFIG.airframe.mixer @ sol.thrusts, hover_u, atol=1e-6)
         assert sol.states.shape == (CONFIG.horizon + 1, ocp.NX)
         np.testing.assert_allclose(sol.states, ref, atol=1e-6)
         assert np.isfinite(sol.cost) and sol.cost < 1e-6
@@ -69,10 +69,10 @@ def test_solve_off_reference_is_finite_and_climbs(library):
     ref[:, 2] += 1.0  # one metre above: the first input asks for more than hover thrust
     sol = nmpc.solve(x, ref)
     assert sol.status == "ok"
-    assert np.all(np.isfinite(sol.u))
-    assert sol.u[0] > CONFIG.airframe.hover_thrust_n
+    thrusts = sol.thrusts
+    assert np.all(np.isfinite(thrusts))
+    assert thrusts.sum() > CONFIG.airframe.hover_thrust_n
     # within the per-rotor thrust limits (boxes on the rotor thrusts, U = M t)
-    thrusts = np.linalg.solve(CONFIG.airframe.mixer, sol.u)
     assert np.all(thrusts >= CONFIG.airframe.rotor_thrust_min_n - 1e-6)
     assert np.all(thrusts <= CONFIG.airframe.rotor_thrust_max_n + 1e-6)
 

@@ -126,7 +126,7 @@ def test_hover_converges_and_estimates_the_gyro_bias():
     assert attitude_error_deg(e.q, q) < 0.2
     assert node.arm_check() is None
     assert not seen.get("/estimator/rejected")
-    assert any("converged" in n.text for n in node.drain_notices())
+    assert any("converged" in ev.text for ev in seen["/events"])
     status = seen["/estimator/status"][-1]
     assert status.converged and len(status.covariance_diagonal) == 16
 
@@ -175,27 +175,26 @@ def test_an_outlier_fix_is_rejected_logged_and_leaves_the_estimate_alone():
     assert all(r.test_ratio > 1 and not r.accepted for r in rejected)
     assert np.linalg.norm(node.ekf.p - flight.truth(node.ekf.t)[0]) < 0.05
     assert np.linalg.norm(node.ekf.p - before) < 1.0  # moved with the vehicle, not 8 m
-    texts = [n.text for n in node.drain_notices()]
-    assert any("gnss_pos rejected" in t for t in texts)
+    assert any("gnss_pos rejected" in ev.text for ev in seen["/events"])
     flight.fly(bus, 11.0, t_start=10.25)
-    assert any("gnss_pos accepted again" in n.text for n in node.drain_notices())
+    assert any("gnss_pos accepted again" in ev.text for ev in seen["/events"])
 
 
 def test_a_fix_rejected_for_a_second_resets_the_position_to_it():
     flight = Flight(height=2.0)
-    bus, node, _ = make_node(flight)
+    bus, node, seen = make_node(flight)
     flight.fly(bus, 8.0)
     offset = np.array([6.0, 0.0, 0.0])
     flight.fly(bus, 10.0, t_start=8.0, gnss_offset=offset)
     assert np.linalg.norm(node.ekf.p - (flight.truth(node.ekf.t)[0] + offset)) < 0.1
-    assert any("position reset to gnss_pos" in n.text for n in node.drain_notices())
+    assert any("position reset to gnss_pos" in ev.text for ev in seen["/events"])
 
 
 def test_dead_reckoning_through_a_5_s_dropout_and_recovery_after_it():
     flight = Flight(radius=2.0, period=20.0, height=2.0)
     bus, node, seen = make_node(flight)
     flight.fly(bus, 40.0, gnss=lambda t: not 20.0 <= t < 25.0)
-    texts = [n.text for n in node.drain_notices()]
+    texts = [ev.text for ev in seen["/events"]]
     assert any("dead reckoning" in t for t in texts) and any("position fixes back" in t for t in texts)
     states = seen["/estimator/state"]
     t = np.array([s.t for s in states])

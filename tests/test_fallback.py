@@ -31,7 +31,7 @@ class Injected:
         sol = self.inner.solve(*args)
         self.tick += 1
         if self.tick - 1 in FAILING_TICKS:
-            return dataclasses.replace(sol, status="non_finite", u=np.full(4, np.nan))
+            return dataclasses.replace(sol, status="non_finite", thrusts=np.full(4, np.nan))
         return sol
 
 
@@ -48,13 +48,14 @@ def test_lqr_flies_the_failed_ticks_and_the_nmpc_takes_back_over():
     plant = dynamics.Dynamics(airframe, dt=0.0025)
     sources, changes = [], []
     for k in range(400):
-        d = controller.update(k * 0.01, x[:13], plan)
-        assert np.all(np.isfinite(d.u))  # the failed solution's NaN never reaches the motors
+        d = controller.update(k * 0.01, x[:13], plan.horizon(k * 0.01, controller.preview_steps,
+                                                              controller.preview_dt))
+        assert np.all(np.isfinite(d.thrusts))  # the failed solution's NaN never reaches the motors
         sources.append(d.source)
         if d.change:
             changes.append((k, d.change))
-        mix = mixer.mix(d.u)
-        controller.applied(x[:13], airframe.k_thrust * mix.rotor_speed_rad_s ** 2)
+        mix = mixer.mix(d.thrusts)
+        controller.applied(x[:13], mix.rotor_thrust_n)
         for _ in range(4):
             x = plant.step(x, mix.motor_commands)
     assert [i for i, s in enumerate(sources) if s == "lqr-fallback"] == list(FAILING_TICKS)

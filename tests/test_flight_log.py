@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 
 from autopilot import msgs
 from autopilot.bus import Bus
-from autopilot.logging.flight_log import FlightLog
+from autopilot.logging.flight_log import NOT_LOGGED, FlightLog
 from autopilot.logging.reader import LogError, read_log
 
 REPO = Path(__file__).resolve().parents[1]
@@ -33,6 +33,8 @@ MESSAGE_TYPES = [
 ]
 # Contract topics where DESIGN.md names one; every other message type gets a test topic.
 TOPICS = {
+    msgs.ReferenceHorizon: "/reference/horizon",
+    msgs.ActivePlan: "/navigator/plan",
     msgs.Reference: "/reference",
     msgs.ControlInput: "/control/input",
     msgs.Power: "/power",
@@ -40,6 +42,9 @@ TOPICS = {
     msgs.MissionProgress: "/mission/current",
     msgs.Event: "/events",
 }
+
+
+LOGGED_TYPES = [cls for cls in MESSAGE_TYPES if TOPICS.get(cls) not in NOT_LOGGED]
 
 
 def topics_of(cls: type) -> list[str]:
@@ -63,6 +68,9 @@ def sample_value(tp: typing.Any, i: int) -> typing.Any:
         if len(args) == 2 and args[1] is Ellipsis:  # any length: take five
             args = (args[0],) * 5
         return tuple(sample_value(a, i + k) for k, a in enumerate(args))
+    if dataclasses.is_dataclass(tp):  # a message field that is itself a record (MissionItem)
+        hints = typing.get_type_hints(tp)
+        return tp(**{f.name: sample_value(hints[f.name], i + k) for k, f in enumerate(dataclasses.fields(tp))})
     raise TypeError(f"no sample for {tp!r}")
 
 
@@ -81,6 +89,8 @@ def as_json_values(msg: typing.Any) -> dict[str, typing.Any]:
             return [conv(x) for x in v]
         if isinstance(v, float) and not math.isfinite(v):
             return None
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         return v
 
     return {f.name: conv(getattr(msg, f.name)) for f in dataclasses.fields(msg)}
@@ -93,7 +103,7 @@ def write_flight(path: Path, seconds: float, metadata: dict[str, str] | None = N
     with FlightLog(path, metadata or {"vehicle": "x500"}) as log:
         log.attach(bus)
         for k in range(round(seconds * 100)):
-            for j, cls in enumerate(MESSAGE_TYPES):
+            for j, cls in enumerate(LOGGED_TYPES):
                 for topic in topics_of(cls):
                     msg = sample(cls, k + j, k * 0.01)
                     bus.publish(topic, msg)
@@ -248,7 +258,7 @@ def test_mcap_summary_and_times_for_standard_readers(flight: tuple[Path, dict[st
         assert summary is not None and summary.statistics is not None
         # One schema per message type, although VehicleState is on two topics
         names = sorted(s.name for s in summary.schemas.values())
-        assert names == sorted(c.__name__ for c in MESSAGE_TYPES)
+        assert names == sorted(c.__name__ for c in LOGGED_TYPES)
         assert summary.statistics.message_count == sum(len(v) for v in flight[1].values())
         for _schema, channel, message in reader.iter_messages(topics=["/power"]):
             t = float(message.data.split(b'"t":', 1)[1].split(b",", 1)[0])
@@ -464,7 +474,8 @@ def test_write_cost(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         ("/estimator/state", state(0.0)),
         ("/reference", msgs.Reference(0.0, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), 0.7)),
         ("/control/input",
-         msgs.ControlInput(0.0, 14.7, (0.01, -0.02, 0.003), (812.3, 809.1, 815.9, 811.0), "nmpc")),
+         msgs.ControlInput(0.0, 14.7, (0.01, -0.02, 0.003), (812.3, 809.1, 815.9, 811.0), "nmpc",
+                           (3.3, 3.27, 3.33, 3.29), (3.3, 3.27, 3.33, 3.29), (False,) * 4)),
         ("/power", msgs.Power(0.0, 3012.5, 245.1, 1000.25, 81.3)),
     ]
     imu = msgs.ImuSample(0.0, (0.12, -0.03, 9.79), (0.001, -0.002, 0.0005))
@@ -501,7 +512,7 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection  # noqa: E402
 from autopilot.logging import foxglove  # noqa: E402
 from autopilot.logging.mavlink_log import MavlinkRecorder  # noqa: E402
 from autopilot.logging.recover import recover  # noqa: E402
-from autopilot.navigator import Segment  # noqa: E402
+from autopilot.navigator import Plan, Segment  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -510,15 +521,10 @@ class Prediction:  # what the lead may publish on /nmpc/prediction: a flat posit
     positions: tuple[float, ...]
 
 
-class FakePlan:
-    def __init__(self) -> None:
-        self.segments = [Segment(0.0, 2.0, (0.0, 0.0, 0.0), (0.0, 0.0, 2.0), 0.0, 0, "takeoff"),
-                         Segment(2.0, 4.0, (0.0, 0.0, 2.0), (2.0, 0.0, 2.0), 0.0, 1, "mission")]
-        self.final_position = (2.0, 0.0, 2.0)
-        self.item_times = {0: 2.0, 1: 4.0}
-
-    def reference(self, t: float) -> msgs.Reference:
-        return msgs.Reference(t, (min(max(t - 2.0, 0.0), 2.0), 0.0, min(t, 2.0)), (0.0, 0.0, 0.0), 0.0)
+def two_leg_plan() -> Plan:
+    return Plan([Segment(0.0, 2.0, (0.0, 0.0, 0.0), (0.0, 0.0, 2.0), 0.0, 0, "takeoff"),
+                 Segment(2.0, 4.0, (0.0, 0.0, 2.0), (2.0, 0.0, 2.0), 0.0, 1, "mission")],
+                {0: 2.0, 1: 4.0}, 0.0, (0.0, 0.0, 0.0), 0.0)
 
 
 class FakeMavlink:
@@ -546,14 +552,15 @@ class FakeMavlink:
 def fly_synthetic(path: Path, seconds: float = 3.0) -> None:
     """A bus with the autopilot's topics at their rates, the Foxglove adapter and a MAVLink tap."""
     bus = Bus()
-    plan = FakePlan()
+    plan = two_leg_plan()
     clock = {"t": 0.0}
     with FlightLog(path, {"run": "synthetic"}) as log:
         log.attach(bus)
-        adapter = foxglove.FoxgloveAdapter(log, LocalProjection(*DEFAULT_HOME), plan=lambda: plan)
+        adapter = foxglove.FoxgloveAdapter(log, LocalProjection(*DEFAULT_HOME))
         adapter.attach(bus)
         tap = MavlinkRecorder(log, "sim", lambda: clock["t"], adapter.statustext)
         bus.publish("/mission/current", msgs.MissionProgress(0.0, 0, 2, "takeoff"))
+        bus.publish("/navigator/path", plan.path(0.0))
         for k in range(round(seconds * 400)):
             t = clock["t"] = k * 0.0025
             tap("rx", FakeMavlink("HIL_SENSOR", k % 256), b"\xfd" + bytes(20), ("127.0.0.1", 4560))

@@ -1,4 +1,5 @@
-"""Mixer (autopilot/mixer.py): exact inversion of eq. 2, saturation, and the rotor power of eq. 8."""
+"""Mixer (autopilot/mixer.py): rotor thrusts to speeds and commands, saturation per rotor, idle, and the
+rotor power of eq. 8."""
 
 from dataclasses import replace
 
@@ -14,32 +15,27 @@ W_MAX = AF.rotor_speed_max_rad_s
 F_MAX = AF.rotor_thrust_max_n  # 5e-6 * 1000^2 = 5 N per rotor
 
 
-def random_inputs_inside_limits(seed, n=300, margin=1e-6):
+def random_thrusts_inside_limits(seed, n=300, margin=1e-6):
     rng = np.random.default_rng(seed)
-    thrusts = rng.uniform(AF.rotor_thrust_min_n + margin, F_MAX - margin, size=(n, 4))
-    return thrusts @ AF.mixer.T, thrusts
+    return rng.uniform(AF.rotor_thrust_min_n + margin, F_MAX - margin, size=(n, 4))
 
 
 def test_round_trip_inside_limits():
-    inputs, thrusts = random_inputs_inside_limits(1)
-    for u, f in zip(inputs, thrusts):
-        speeds, saturated = MIXER.rotor_speeds(u)
-        assert not saturated
-        np.testing.assert_allclose(speeds, np.sqrt(f / AF.k_thrust), rtol=1e-9)
-        np.testing.assert_allclose(MIXER.inputs_from_speeds(speeds), u, rtol=1e-9, atol=1e-9)
-        mix = MIXER.mix(u)
-        assert not mix.saturated
-        np.testing.assert_array_equal(mix.rotor_speed_rad_s, speeds)
-        np.testing.assert_allclose(mix.motor_commands, speeds / W_MAX, rtol=1e-15)
+    for f in random_thrusts_inside_limits(1):
+        mix = MIXER.mix(f)
+        assert not mix.saturated.any()
+        np.testing.assert_allclose(mix.rotor_speed_rad_s, np.sqrt(f / AF.k_thrust), rtol=1e-9)
+        np.testing.assert_allclose(mix.rotor_thrust_n, f, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(mix.motor_commands, mix.rotor_speed_rad_s / W_MAX, rtol=1e-15)
         assert np.all((mix.motor_commands >= 0) & (mix.motor_commands <= 1))
 
 
 def test_round_trip_from_speeds():
     rng = np.random.default_rng(2)
     for w in rng.uniform(0.0, W_MAX, size=(100, 4)):
-        speeds, saturated = MIXER.rotor_speeds(MIXER.inputs_from_speeds(w))
-        assert not saturated
-        np.testing.assert_allclose(speeds, w, rtol=1e-9, atol=1e-9)
+        mix = MIXER.mix(AF.rotor_thrust_n(w))
+        assert not mix.saturated.any()
+        np.testing.assert_allclose(mix.rotor_speed_rad_s, w, rtol=1e-9, atol=1e-9)
 
 
 def test_mixer_rows_follow_the_airframe_conventions():
@@ -58,64 +54,65 @@ def test_mixer_rows_follow_the_airframe_conventions():
 
 
 def test_collective_beyond_limits_saturates_and_clips():
-    u = np.array([4 * F_MAX * 1.3, 0.0, 0.0, 0.0])
-    speeds, saturated = MIXER.rotor_speeds(u)
-    assert saturated
-    np.testing.assert_array_equal(speeds, W_MAX)
-    mix = MIXER.mix(u)
-    assert mix.saturated
+    mix = MIXER.mix(np.full(4, F_MAX * 1.3))
+    assert mix.saturated.all()
+    np.testing.assert_array_equal(mix.rotor_speed_rad_s, W_MAX)
     np.testing.assert_array_equal(mix.motor_commands, 1.0)
+    np.testing.assert_allclose(mix.rotor_thrust_n, F_MAX, rtol=1e-15)
 
 
 def test_one_rotor_beyond_limit_clips_only_that_rotor():
-    thrusts = np.array([2.0, 2.0, 2.0, F_MAX * 1.5])
-    speeds, saturated = MIXER.rotor_speeds(AF.mixer @ thrusts)
-    assert saturated
-    assert speeds[3] == W_MAX
-    np.testing.assert_allclose(speeds[:3], np.sqrt(2.0 / AF.k_thrust), rtol=1e-9)
+    mix = MIXER.mix(np.array([2.0, 2.0, 2.0, F_MAX * 1.5]))
+    np.testing.assert_array_equal(mix.saturated, [False, False, False, True])
+    assert mix.rotor_speed_rad_s[3] == W_MAX
+    np.testing.assert_allclose(mix.rotor_speed_rad_s[:3], np.sqrt(2.0 / AF.k_thrust), rtol=1e-9)
 
 
 def test_negative_thrust_request_clipped_to_zero_and_flagged():
-    # Big roll torque at low collective: tau_x = l (-F1 + F2 + F3 - F4) with F1 = F4 = -0.5 N.
-    thrusts = np.array([-0.5, 1.5, 1.5, -0.5])
-    u = AF.mixer @ thrusts
-    speeds, saturated = MIXER.rotor_speeds(u)
-    assert saturated
-    np.testing.assert_array_equal(speeds[[0, 3]], 0.0)
-    np.testing.assert_allclose(speeds[[1, 2]], np.sqrt(1.5 / AF.k_thrust), rtol=1e-9)
-    assert MIXER.mix(u).saturated
-    # A negative collective: every rotor at zero, flagged.
-    speeds, saturated = MIXER.rotor_speeds([-1.0, 0.0, 0.0, 0.0])
-    assert saturated
-    np.testing.assert_array_equal(speeds, 0.0)
+    # Big roll torque at low collective asks rotors 1 and 4 for -0.5 N.
+    mix = MIXER.mix(np.array([-0.5, 1.5, 1.5, -0.5]))
+    np.testing.assert_array_equal(mix.saturated, [True, False, False, True])
+    np.testing.assert_array_equal(mix.rotor_speed_rad_s[[0, 3]], 0.0)
+    np.testing.assert_allclose(mix.rotor_speed_rad_s[[1, 2]], np.sqrt(1.5 / AF.k_thrust), rtol=1e-9)
+    mix = MIXER.mix(np.full(4, -0.25))  # a negative collective: every rotor at zero, flagged
+    assert mix.saturated.all()
+    np.testing.assert_array_equal(mix.rotor_speed_rad_s, 0.0)
 
 
 def test_zero_thrust_is_not_saturation():
-    speeds, saturated = MIXER.rotor_speeds(np.zeros(4))
-    assert not saturated
-    np.testing.assert_array_equal(speeds, 0.0)
+    mix = MIXER.mix(np.zeros(4))
+    assert not mix.saturated.any()
+    np.testing.assert_array_equal(mix.rotor_speed_rad_s, 0.0)
 
 
 def test_minimum_rotor_speed_clips_and_flags():
     af = replace(AF, rotor_speed_min_rad_s=200.0)
     mixer = Mixer(af)
-    w_low = 100.0
-    speeds, saturated = mixer.rotor_speeds(mixer.inputs_from_speeds(np.full(4, w_low)))
-    assert saturated
-    np.testing.assert_allclose(speeds, 200.0)
-    speeds, saturated = mixer.rotor_speeds(mixer.inputs_from_speeds(np.full(4, 500.0)))
-    assert not saturated
-    np.testing.assert_allclose(speeds, 500.0, rtol=1e-9)
+    mix = mixer.mix(af.rotor_thrust_n(np.full(4, 100.0)))
+    assert mix.saturated.all()
+    np.testing.assert_allclose(mix.rotor_speed_rad_s, 200.0)
+    mix = mixer.mix(af.rotor_thrust_n(np.full(4, 500.0)))
+    assert not mix.saturated.any()
+    np.testing.assert_allclose(mix.rotor_speed_rad_s, 500.0, rtol=1e-9)
+
+
+def test_idle_when_armed_stopped_when_not():
+    idle = MIXER.idle(armed=True)
+    np.testing.assert_allclose(idle.motor_commands, 0.1)
+    np.testing.assert_allclose(idle.rotor_thrust_n, AF.k_thrust * (0.1 * W_MAX) ** 2)
+    assert not idle.saturated.any()
+    np.testing.assert_array_equal(MIXER.idle(armed=False).motor_commands, 0.0)
 
 
 def test_hover_speeds_and_power_by_hand():
     # m g = 1 kg * 9.81 = 9.81 N, 2.4525 N per rotor, w_h = sqrt(2.4525 / 5e-6) = sqrt(490500)
     w_h = 700.3570517957252
     assert AF.hover_rotor_speed_rad_s == pytest.approx(w_h, rel=1e-12)
-    speeds, saturated = MIXER.rotor_speeds([9.81, 0.0, 0.0, 0.0])
-    assert not saturated
+    mix = MIXER.mix(np.full(4, 9.81 / 4))
+    speeds = mix.rotor_speed_rad_s
+    assert not mix.saturated.any()
     np.testing.assert_allclose(speeds, w_h, rtol=1e-12)
-    np.testing.assert_allclose(MIXER.mix([9.81, 0, 0, 0]).motor_commands, w_h / 1000.0, rtol=1e-12)
+    np.testing.assert_allclose(mix.motor_commands, w_h / 1000.0, rtol=1e-12)
 
     power_eq8, shaft_w = MIXER.power(speeds)
     # eq. 8: kT * sum w^3 = 5e-6 * 4 * 700.357^3 = 9.81 N * 700.357 rad/s = 6870.50 N·rad/s

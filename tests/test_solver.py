@@ -57,10 +57,11 @@ def test_rti_converges_to_the_ipopt_optimum(rti, ipopt, case):
     a = converge(rti, x, ref, force)
     b = ipopt.solve(x, ref, force)
     assert b.status == "ok"
-    np.testing.assert_allclose(a.u, b.u, atol=2e-3 * np.abs(b.u).max() + 1e-4)
+    mixer = CONFIG.airframe.mixer
+    np.testing.assert_allclose(mixer @ a.thrusts, mixer @ b.thrusts, atol=2e-3 * np.abs(mixer @ b.thrusts).max() + 1e-4)
     np.testing.assert_allclose(a.states[:, :3], b.states[:, :3], atol=1e-3)
     assert a.cost == pytest.approx(b.cost, rel=1e-4)
-    thrusts = np.linalg.solve(CONFIG.airframe.mixer, a.u)
+    thrusts = a.thrusts
     assert thrusts.min() >= -1e-6 and thrusts.max() <= CONFIG.airframe.rotor_thrust_max_n + 1e-6
     if case == "thrust_limits":
         assert thrusts.max() == pytest.approx(CONFIG.airframe.rotor_thrust_max_n, abs=1e-6)

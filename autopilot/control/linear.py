@@ -20,52 +20,23 @@ rotors saturated, and gave nothing a state-feedback design lacks when the whole 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
 
-import casadi as ca
 import control
 import numpy as np
 
-from autopilot.control import model, ocp
-from autopilot.geometry import quat_mul
-from autopilot.control.reference import Decision, reference_states
+from autopilot.control import ocp
+from autopilot.control.contract import Decision
+from autopilot.control.hover import NR, heading_frame_error, hover_model, hover_thrusts, weights
+from autopilot.control.reference import reference_states
+from autopilot.msgs import ReferenceHorizon
 
-REDUCED = [i for i in range(ocp.NX) if i != 6]  # all states but q_w
-NR = len(REDUCED)  # 12
 INTEGRATED = [0, 1, 2, 8]  # reduced indices of p_x, p_y, p_z and q_z
 NA = NR + len(INTEGRATED)  # 16
 INTEGRAL_WEIGHTS = (150.0, 150.0, 150.0, 20.0)
 FORCE_DISTURBANCE_N = 1.0
 TORQUE_DISTURBANCE_NM = 0.05
 GAMMA_MARGIN = 2.0  # below ~2 gamma_min the loop is stiff enough that the unmodelled 40 ms motor lag destabilises it on the helix
-
-
-def hover_model(config: ocp.OcpConfig, dt: float | None = None):
-    """(A, B) of the reduced state with rotor-thrust inputs at hover: continuous if dt is None."""
-    x, t = ca.SX.sym("x", ocp.NX), ca.SX.sym("t", ocp.NU)
-    x_hover = np.zeros(ocp.NX)
-    x_hover[6] = 1.0
-    t_hover = np.full(ocp.NU, config.airframe.hover_thrust_n / ocp.NU)
-    if dt is None:
-        out = model.dynamics_expr(config.airframe, "plain", x, config.airframe.mixer @ t)
-    else:
-        out = ocp.thrust_step(config, dt=dt)(x, t, np.zeros(3))
-    jac = ca.Function("hover_jacobians", [x, t], [ca.jacobian(out, x), ca.jacobian(out, t)])
-    a, b = (np.asarray(m) for m in jac(x_hover, t_hover))
-    return a[np.ix_(REDUCED, REDUCED)], b[REDUCED, :], t_hover
-
-
-def weights(config: ocp.OcpConfig, state_weights, input_weights, integral: bool = True):
-    """The NMPC's H (reduced, plus INTEGRAL_WEIGHTS when `integral`) and its R seen through the mixer,
-    |M t - u_ref|^2_R: the same objective for every linear design."""
-    diag = np.asarray(state_weights, dtype=float)[REDUCED]
-    if integral:
-        diag = np.concatenate([diag, INTEGRAL_WEIGHTS])
-    mixer = config.airframe.mixer
-    r = mixer.T @ np.diag(input_weights) @ mixer
-    return np.diag(diag) + 1e-6 * np.eye(len(diag)), r
 
 
 def augment_continuous(a, b):
@@ -89,7 +60,7 @@ def design_lqi(config: ocp.OcpConfig, dt: float, state_weights=ocp.DEFAULT_STATE
                input_weights=ocp.DEFAULT_INPUT_WEIGHTS) -> np.ndarray:
     a, b, _ = hover_model(config, dt)
     aa, bb = augment_discrete(a, b, dt)
-    q, r = weights(config, state_weights, input_weights)
+    q, r = weights(config, state_weights, input_weights, INTEGRAL_WEIGHTS)
     gain, _, _ = control.dlqr(aa, bb, q, r)
     return np.asarray(gain)
 
@@ -106,7 +77,7 @@ def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
     """
     a, b, _ = hover_model(config)
     aa, b2 = augment_continuous(a, b)
-    q, r = weights(config, state_weights, input_weights)
+    q, r = weights(config, state_weights, input_weights, INTEGRAL_WEIGHTS)
     b1 = np.zeros((NA, 6))
     b1[3:6, 0:3] = np.eye(3) * FORCE_DISTURBANCE_N / config.airframe.mass_kg  # forces on the velocities
     b1[9:12, 3:6] = np.diag(TORQUE_DISTURBANCE_NM / np.array(config.airframe.inertia_kg_m2))
@@ -131,31 +102,18 @@ def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
     return gain(gamma), gamma
 
 
-def heading_frame_error(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """The reduced error state (12) in the reference's heading frame, where the hover model (designed
-    at yaw 0) holds for any heading: positions and velocities rotated by -yaw_ref, and the attitude
-    error q_ref^-1 q (its vector part)."""
-    q_ref = ref[6:10]
-    yaw = 2.0 * np.arctan2(q_ref[3], q_ref[0])
-    c, s = np.cos(yaw), np.sin(yaw)
-    to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    q_err = quat_mul(q_ref * np.array([1.0, -1.0, -1.0, -1.0]), x[6:10])
-    if q_err[0] < 0:
-        q_err = -q_err
-    return np.concatenate([to_heading @ (x[0:3] - ref[0:3]), to_heading @ (x[3:6] - ref[3:6]),
-                           q_err[1:4], x[10:13]])
-
-
 class LinearController:
-    """LQI or H-infinity on the error state; same interface as the NMPC node (update/applied/reset)."""
+    """LQI or H-infinity on the error state, without preview (controller contract, contract.py)."""
+
+    preview_steps = 0
 
     def __init__(self, config: ocp.OcpConfig, kind: str, period_s: float,
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
         self.name = kind
         self.config = config
         self.period = period_s
-        self.mixer = config.airframe.mixer
-        self.t_hover = np.full(ocp.NU, config.airframe.hover_thrust_n / ocp.NU)
+        self.preview_dt = config.dt
+        self.t_hover = hover_thrusts(config)
         self.t_min, self.t_max = ocp.rotor_thrust_bounds(config)
         if kind == "lqi":
             self.gain = design_lqi(config, period_s, state_weights, input_weights)
@@ -168,8 +126,8 @@ class LinearController:
     def reset(self) -> None:
         self.integral = np.zeros(len(INTEGRATED))
 
-    def update(self, t: float, x: np.ndarray, plan) -> Decision:
-        ref = reference_states(plan, t, 1, self.config.dt, x[6:10])[0]
+    def update(self, t: float, x: np.ndarray, reference: ReferenceHorizon) -> Decision:
+        ref = reference_states(reference, x[6:10])[0]
         e = heading_frame_error(np.asarray(x, dtype=float), ref)
         du = -self.gain @ np.concatenate([e, self.integral])
         thrusts = np.clip(self.t_hover + du, self.t_min, self.t_max)
@@ -177,8 +135,7 @@ class LinearController:
         # not while a rotor saturates (anti-windup by conditional integration).
         if np.all(thrusts == self.t_hover + du):
             self.integral += self.period * e[INTEGRATED]
-        return Decision(self.mixer @ thrusts, None, self.name, np.zeros(3), None)
+        return Decision(thrusts, None, self.name, np.zeros(3), None)
 
-    def applied(self, x, rotor_thrusts) -> None:
+    def applied(self, x, rotor_thrusts_n) -> None:
         pass
-

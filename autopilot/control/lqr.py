@@ -2,11 +2,9 @@
 
 Used for the ticks where the NMPC has no usable solution (failed, non-finite, or late in real time):
 it needs no solver, so it always answers, and the NMPC takes over again as soon as it solves. It uses
-the NMPC's own weights, so the two controllers want the same thing and the hand-over is smooth.
-
-The design is the baselines' (linear.py) without their integrators: the hover model of the 12 states
-other than q_w, errors taken in the reference's heading frame, inputs the four rotor thrusts about
-hover, clipped to the rotor limits.
+the NMPC's own weights (hover.py), so the two controllers want the same thing and the hand-over is
+smooth: the hover model of the 12 states other than q_w, errors in the reference's heading frame,
+inputs the four rotor thrusts about hover, clipped to the rotor limits.
 """
 
 from __future__ import annotations
@@ -14,22 +12,18 @@ from __future__ import annotations
 import control
 import numpy as np
 
-from autopilot.control import linear, ocp
+from autopilot.control import hover, ocp
 
 
 class HoverLqr:
     def __init__(self, config: ocp.OcpConfig, period_s: float,
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
-        a, b, self.t_hover = linear.hover_model(config, period_s)
-        q, r = linear.weights(config, state_weights, input_weights, integral=False)
+        a, b, self.t_hover = hover.hover_model(config, period_s)
+        q, r = hover.weights(config, state_weights, input_weights)
         self.gain, _, _ = control.dlqr(a, b, q, r)
-        self.mixer = config.airframe.mixer
         self.t_min, self.t_max = ocp.rotor_thrust_bounds(config)
 
     def rotor_thrusts(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-        err = linear.heading_frame_error(np.asarray(x, dtype=float), np.asarray(x_ref, dtype=float))
+        """Rotor thrusts (N) for state x and reference state x_ref (13 each)."""
+        err = hover.heading_frame_error(np.asarray(x, dtype=float), np.asarray(x_ref, dtype=float))
         return np.clip(self.t_hover - self.gain @ err, self.t_min, self.t_max)
-
-    def input(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-        """U = [F, tau] for state x and reference state x_ref (13 each)."""
-        return self.mixer @ self.rotor_thrusts(x, x_ref)

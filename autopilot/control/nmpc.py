@@ -1,6 +1,7 @@
-"""The NMPC controller node: state + plan in, U = [F, tau] and the solver's report out.
+"""The NMPC controller: state + reference horizon in, rotor thrusts and the solver's report out
+(controller contract, contract.py).
 
-Samples the navigator's plan over the horizon into reference states, estimates the external force
+Turns the reference into reference states over the horizon, estimates the external force
 (disturbance.py) for offset-free tracking, calls the compiled solver, and owns the failure policy:
 a solution that is not "ok" (or that came too late, when running in real time) is not used; the
 hover LQR (lqr.py) flies that tick, and the NMPC takes over again at its next good solution.
@@ -10,12 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.control.reference import Decision, reference_states
+from autopilot.control.contract import Decision
 from autopilot.control.disturbance import DisturbanceObserver
 from autopilot.control.lqr import HoverLqr
-from autopilot.control.solver import Solution
-from autopilot.navigator import Plan
-
+from autopilot.control.reference import reference_states
+from autopilot.msgs import ReferenceHorizon
 
 
 class NmpcController:
@@ -24,6 +24,7 @@ class NmpcController:
         self.solver = solver
         self.name = name
         self.config = solver.config
+        self.preview_steps, self.preview_dt = self.config.horizon, self.config.dt
         self.observer = DisturbanceObserver(self.config, period_s) if disturbance_estimate else None
         self.fallback = HoverLqr(self.config, period_s, solver.state_weights, solver.input_weights)
         self.deadline_ms = deadline_ms  # None in lockstep: simulated time waits for the solver
@@ -36,14 +37,14 @@ class NmpcController:
         if self.observer is not None:
             self.observer.reset()
 
-    def update(self, t: float, x: np.ndarray, plan: Plan) -> Decision:
-        ref = reference_states(plan, t, self.config.horizon, self.config.dt, x[6:10])
+    def update(self, t: float, x: np.ndarray, reference: ReferenceHorizon) -> Decision:
+        ref = reference_states(reference, x[6:10])
         force = self.observer.update(x) if self.observer is not None else np.zeros(3)
         sol = self.solver.solve(x, ref, force)
         late = self.deadline_ms is not None and sol.solve_time_ms > self.deadline_ms
         usable = sol.status == "ok" and not late
         source = "nmpc" if usable else "lqr-fallback"
-        u = sol.u if usable else self.fallback.input(x, ref[0])
+        thrusts = sol.thrusts if usable else self.fallback.rotor_thrusts(x, ref[0])
         change = None
         if source != self.source:
             self.handovers += 1
@@ -52,9 +53,8 @@ class NmpcController:
             self.source = source
         if not usable:
             self.fallback_ticks += 1
-        return Decision(u, sol, source, force, change)
+        return Decision(thrusts, sol, source, force, change)
 
-    def applied(self, x: np.ndarray, rotor_thrusts: np.ndarray) -> None:
-        """What the vehicle flew with after mixing and limits: the observer's model input."""
+    def applied(self, x: np.ndarray, rotor_thrusts_n: np.ndarray) -> None:
         if self.observer is not None:
-            self.observer.applied(x, rotor_thrusts)
+            self.observer.applied(x, rotor_thrusts_n)

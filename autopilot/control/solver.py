@@ -1,4 +1,4 @@
-"""The NMPC solvers behind one interface: `solve(x_hat, x_ref) -> Solution`, warm-started tick to tick.
+"""The NMPC solvers behind one interface: `solve(x_hat, x_ref, force) -> Solution`, warm-started tick to tick.
 
 Pure computation: no bus, no clock of its own. The controller node (nmpc.py) feeds them the state
 estimate and the reference over the horizon and decides what to do when a solution is not "ok".
@@ -28,7 +28,7 @@ HPIPM_TOL = 1e-6
 
 @dataclass(frozen=True)
 class Solution:
-    u: np.ndarray  # first input U = [F, tau_x, tau_y, tau_z] (N, N·m)
+    thrusts: np.ndarray  # first rotor thrusts t_0 (N per rotor); U = M t_0 is the paper's [F, tau]
     status: str  # "ok", or why the solution must not be used
     iterations: int  # QP (interior point) iterations, or SQP iterations for IPOPT
     cost: float
@@ -68,7 +68,7 @@ class _Base:
             self._xs, self._ts = xs, ts
         else:
             self.reset()  # a bad iterate is no warm start: start again from hover next tick
-        return Solution(self.mixer @ ts[0], status, int(iterations), float(cost), elapsed_ms, xs, qp)
+        return Solution(ts[0].copy(), status, int(iterations), float(cost), elapsed_ms, xs, qp)
 
 
 class HpipmRtiSolver(_Base):

@@ -10,7 +10,7 @@ Published besides the state: `/estimator/innovation/<sensor>` for every update (
 variance, the test ratio, accepted or not), `/estimator/rejected` for each refused measurement,
 `/estimator/status` at STATUS_RATE_HZ (covariance diagonal, biases, standard deviations, converged,
 dead reckoning). Notable changes (a sensor rejected and accepted again, a reset, GNSS lost and
-regained, convergence) become notices that main.py turns into /events and STATUSTEXT.
+regained, convergence) are published as `/events` (the GCS link sends them on as STATUSTEXT).
 
 Start: the filter initialises after INIT_S of samples at rest (mean specific force for the level,
 mean field for the heading) once a position source has been heard; height starts from a precise fix
@@ -32,7 +32,7 @@ import numpy as np
 
 from autopilot.estimation.ekf import ErrorStateEkf, EkfConfig, Fusion
 from autopilot.geometry import LocalProjection
-from autopilot.msgs import (BaroSample, EstimatorStatus, ExternalPosition, GnssFix, ImuSample, Innovation,
+from autopilot.msgs import (BaroSample, EstimatorStatus, Event, ExternalPosition, GnssFix, ImuSample, Innovation,
                             MagSample, VehicleState)
 
 SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag")
@@ -41,14 +41,6 @@ INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
 AIDING_LOST_S = 0.5  # no position fix for this long: dead reckoning
 PRECISE_HEIGHT_M = 0.3  # a fix whose vertical accuracy is better starts the height
-
-
-@dataclass(frozen=True)
-class Notice:
-    """Something worth saying: main.py makes it an /events entry and a STATUSTEXT."""
-
-    level: str  # info, warning
-    text: str
 
 
 @dataclass(frozen=True)
@@ -75,7 +67,7 @@ class EstimatorNode:
         self.check = check
         self.initialised = False
         self.t_init = math.nan
-        self.notices: list[Notice] = []
+        self._now = 0.0  # time of the IMU sample being processed: what an event is stamped with
         self._queue: list[tuple[float, int, str, object]] = []
         self._seq = 0
         self._last_imu: ImuSample | None = None
@@ -120,16 +112,13 @@ class EstimatorNode:
             return "estimator has no position fix"
         return None
 
-    def drain_notices(self) -> list[Notice]:
-        out, self.notices = self.notices, []
-        return out
-
     # -- input ----------------------------------------------------------------------------------
     def _enqueue(self, kind: str, msg) -> None:
         self._seq += 1
         self._queue.append((msg.t, self._seq, kind, msg))
 
     def _on_imu(self, imu: ImuSample) -> None:
+        self._now = imu.t
         if not self.initialised:
             self._gather(imu)
             return
@@ -283,7 +272,7 @@ class EstimatorNode:
                 tuple(e.ba.tolist()), tuple(e.bg.tolist()), float(e.bb), float(imu.t - self._last_aiding_t)))
 
     def _say(self, level: str, text: str) -> None:
-        self.notices.append(Notice(level, text))
+        self.bus.publish("/events", Event(self._now, level, text))
 
 
 def _finite(x: float, default: float) -> float:

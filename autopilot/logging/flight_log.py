@@ -14,6 +14,7 @@ fsync'ed, so a power cut may still lose it. `autopilot.logging.reader.read_log` 
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import json
 import os
 import threading
@@ -25,6 +26,11 @@ from mcap.writer import CompressionType, Writer
 from autopilot.logging.schema import json_schema, to_json_bytes
 
 METADATA_NAME = "quadpilot"
+# Topics that are not logged: the navigator's horizon is /reference plus what follows it (and the
+# NMPC's own prediction is /nmpc/prediction), the active plan is an object (drawn as /navigator/path).
+NOT_LOGGED = frozenset({"/reference/horizon", "/navigator/plan"})
+# Topics published every sensor step but logged only when something besides their time changed.
+LOGGED_ON_CHANGE = frozenset({"/vehicle/status"})
 LIBRARY = "quadpilot"
 
 # Sim times outside [0, _MAX_T) s cannot be an MCAP uint64 ns timestamp (or are NaN); such a message
@@ -166,8 +172,21 @@ class FlightLog:
             self._flush_locked()
 
     def attach(self, bus: Any) -> None:
-        """Log every topic published on `bus` (an `autopilot.bus.Bus`) from now on."""
-        bus.subscribe_all(self.write)
+        """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,
+        and LOGGED_ON_CHANGE ones when they change."""
+        last: dict[str, Any] = {}
+
+        def record(topic: str, msg: Any) -> None:
+            if topic in NOT_LOGGED:
+                return
+            if topic in LOGGED_ON_CHANGE:
+                key = dataclasses.replace(msg, t=0.0)
+                if last.get(topic) == key:
+                    return
+                last[topic] = key
+            self.write(topic, msg)
+
+        bus.subscribe_all(record)
 
     def _register(self, topic: str, cls: type) -> _Channel:
         schema_id = self._schemas.get(cls)

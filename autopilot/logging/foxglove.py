@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 # --- schemas -----------------------------------------------------------------------------------------
 
@@ -163,6 +163,11 @@ def _entity(t_ns: int, entity_id: str, lifetime_ns: int, lines=(), spheres=()) -
             "cylinders": [], "lines": list(lines), "triangles": [], "texts": [], "models": []}
 
 
+def _triples(flat: Sequence[float]) -> list[Sequence[float]]:
+    """[x0, y0, z0, x1, ...] as [(x0, y0, z0), ...]."""
+    return [flat[i:i + 3] for i in range(0, len(flat) - 2, 3)]
+
+
 def _points(xyz: Sequence[Sequence[float]]) -> list[dict[str, float]] | None:
     out = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])} for p in xyz]
     if not all(math.isfinite(p["x"] + p["y"] + p["z"]) for p in out):
@@ -177,17 +182,13 @@ class FoxgloveAdapter:
     """Bus subscriber that writes the Foxglove topics above into a `FlightLog`.
 
     `projection` (a `geometry.LocalProjection`) puts the estimate on the map; without it there is
-    no /location. `plan` returns the commander's current plan (anything with `segments` of `p0`,
-    `final_position`, `item_times` and `reference(t)`, i.e. a `navigator.Plan`) or None: it is
-    asked whenever /mission/current changes, which is when a new plan starts, so the path is drawn
-    once per plan rather than looked for every tick.
+    no /location. The mission path is drawn from each `/navigator/path` (a new plan's polyline).
     """
 
-    def __init__(self, flight_log: Any, projection: Any = None, plan: Callable[[], Any] | None = None,
+    def __init__(self, flight_log: Any, projection: Any = None,
                  *, rate_hz: float = 50.0, horizon_rate_hz: float = 10.0, location_rate_hz: float = 5.0):
         self.flight_log = flight_log
         self.projection = projection
-        self.plan = plan
         self._channels: dict[str, Any] = {}
         # Decimation by sim time. The step is a microsecond short of the period so that float
         # round-off in t never pushes a sample one sensor step late.
@@ -197,13 +198,12 @@ class FoxgloveAdapter:
         self._horizon_lifetime_ns = round(3e9 / horizon_rate_hz)  # gone soon after predictions stop
         self._next = {"truth": 0.0, "estimate": 0.0, "horizon": 0.0, "location": 0.0}
         self._static_written = False
-        self._drawn_plan: Any = None
 
     def attach(self, bus: Any) -> None:
         bus.subscribe("/vehicle/truth", self._on_truth)
         bus.subscribe("/estimator/state", self._on_estimate)
         bus.subscribe("/reference", self._on_reference)
-        bus.subscribe("/mission/current", self._on_progress)
+        bus.subscribe("/navigator/path", self._on_path)
         bus.subscribe("/nmpc/prediction", self._on_prediction)
         bus.subscribe("/sensors/gnss", self._on_gnss)
         bus.subscribe("/events", self._on_event)
@@ -269,19 +269,10 @@ class FoxgloveAdapter:
         self._write(topic, t_ns, '{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"%s","pose":%s}'
                     % (sec, nsec, MAP, pose))
 
-    def _on_progress(self, _topic: str, msg: Any) -> None:
-        plan = self.plan() if self.plan is not None else None
-        if plan is None or plan is self._drawn_plan:
-            return
+    def _on_path(self, _topic: str, msg: Any) -> None:
         t_ns = self.flight_log.time_ns(msg.t)
-        if t_ns is None:
-            return
-        self._drawn_plan = plan
-        corners = [s.p0 for s in plan.segments] + [plan.final_position]
-        corners = [p for i, p in enumerate(corners) if i == 0 or tuple(p) != tuple(corners[i - 1])]
-        items = [plan.reference(t_item).position for _, t_item in sorted(plan.item_times.items())]
-        line, balls = _points(corners), _points(items)
-        if line is None or balls is None:
+        line, balls = _points(_triples(msg.corners)), _points(_triples(msg.items))
+        if t_ns is None or line is None or balls is None:
             return
         spheres = [{"pose": {"position": p, "orientation": _IDENTITY_POSE["orientation"]},
                     "size": {"x": 0.15, "y": 0.15, "z": 0.15}, "color": PATH_COLOR} for p in balls]
@@ -292,8 +283,7 @@ class FoxgloveAdapter:
         if not self._due("horizon", msg.t, self._horizon_period):
             return
         t_ns = self.flight_log.time_ns(msg.t)
-        flat = list(msg.positions)
-        points = _points([flat[i:i + 3] for i in range(0, len(flat) - 2, 3)])
+        points = _points(_triples(msg.positions))
         if t_ns is None or not points:
             return
         entity = _entity(t_ns, "nmpc_horizon", self._horizon_lifetime_ns, [_line(points, HORIZON_COLOR, 3.0)])

@@ -64,6 +64,15 @@ def _plain(obj: Any) -> Any:
     return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
 
 
+def attach_missions(flight_log: Any, bus: Any) -> None:
+    """Store each mission accepted in flight (`/mission/uploaded`) as an attachment of the log."""
+    def store(_topic: str, msg: Any) -> None:
+        flight_log.add_attachment(f"mission-{len(msg.items)}-items.json",
+                                  json.dumps([dataclasses.asdict(it) for it in msg.items]).encode(),
+                                  "application/json")
+    bus.subscribe("/mission/uploaded", store)
+
+
 def attach_run_files(flight_log: Any, parameters: Mapping[str, Any], mission_file: str | None = None) -> None:
     """Attach `parameters` (name -> dataclass or JSON-able value) as parameters.json and, if given
     and readable, the mission file under its own name. A mission file that cannot be read is noted

@@ -5,6 +5,7 @@ The field annotations of a message are its log schema (DESIGN.md, "MCAP log (con
     float -> number or null        int -> integer        bool -> boolean        str -> string
     tuple[float, float, float] -> array of 3 numbers-or-null (Vec3; Vec4 has 4)
     tuple[float, ...] / list[float] -> array of numbers-or-null, any length
+    a dataclass (e.g. MissionItem) -> object of its fields, by the same rules
     X | None -> X's schema, also allowing null
 
 JSON has no NaN or infinity, so `to_json_bytes` writes a non-finite float as `null`; the schemas
@@ -54,6 +55,8 @@ def _type_schema(tp: Any, where: str) -> dict[str, Any]:
         return schema
     if origin is list:
         return {"type": "array", "items": _type_schema(args[0], where)}
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        return _object_schema(tp)
     if origin in (typing.Union, types.UnionType):
         rest = [a for a in args if a is not type(None)]
         if len(rest) == 1 and len(args) == 2:
@@ -75,10 +78,13 @@ def json_schema(cls: type) -> dict[str, Any]:
     """
     if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
         raise TypeError(f"{cls!r} is not a dataclass type")
+    return {"$schema": JSON_SCHEMA_DIALECT, **_object_schema(cls)}
+
+
+def _object_schema(cls: type) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     names = _field_names(cls)
     return {
-        "$schema": JSON_SCHEMA_DIALECT,
         "title": cls.__name__,
         "type": "object",
         "properties": {n: _type_schema(hints[n], f"{cls.__name__}.{n}") for n in names},
@@ -91,10 +97,13 @@ def json_schema(cls: type) -> dict[str, Any]:
 
 
 def _default(obj: Any) -> Any:
-    """json fallback for numpy arrays and scalars that slipped into a message (not hot path)."""
+    """json fallback for numpy arrays and scalars that slipped into a message, and nested
+    dataclasses (not hot path)."""
     tolist = getattr(obj, "tolist", None)
     if tolist is not None:
         return tolist()
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
     raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
 
 
@@ -125,6 +134,8 @@ def _finite(obj: Any) -> Any:
     tolist = getattr(obj, "tolist", None)  # numpy array / scalar
     if tolist is not None:
         return _finite(tolist())
+    if dataclasses.is_dataclass(obj):
+        return _finite(dataclasses.asdict(obj))
     return obj
 
 

@@ -3,7 +3,9 @@
 Telemetry (telemetry.py) goes to the configured endpoints (QGC's 14550 and the API port 14540 by
 default) and to every peer that has spoken to us; replies go to the sender. The mission protocol is
 mission_transfer.py, the parameter protocol param_protocol.py; this module routes messages to them
-and answers commands.
+and answers commands. From the bus it takes the state estimate and energy for telemetry, `/events`
+(sent as STATUSTEXT) and `/mission/reached` (MISSION_ITEM_REACHED); an accepted upload is
+published as `/mission/uploaded`.
 
 Commands: every COMMAND_LONG / COMMAND_INT addressed to us (system 1 or 0, component 1 or 0) gets one
 COMMAND_ACK with a true MAV_RESULT: ACCEPTED, DENIED when the vehicle's state forbids it (e.g.
@@ -22,7 +24,7 @@ from autopilot.mavlink.link import Address, UdpLink, mavlink
 from autopilot.mavlink.mission_transfer import MissionServer
 from autopilot.mavlink.param_protocol import ParamServer
 from autopilot.mavlink.telemetry import Rates, Telemetry
-from autopilot.msgs import VehicleState
+from autopilot.msgs import Event, MissionItemReached, MissionUploaded
 
 SYSTEM_ID, COMPONENT_ID = 1, 1
 # MAV_PROTOCOL_CAPABILITY: MISSION_FLOAT | MISSION_INT | COMMAND_INT | PARAM_ENCODE_C_CAST | MAVLINK2 |
@@ -51,8 +53,9 @@ MAV_MODE_FLAG_CUSTOM, MAV_MODE_FLAG_AUTO = 1, 4
 
 
 class GcsLink:
-    def __init__(self, link: UdpLink, targets: list[Address], commander: cmdr.Commander,
-                 projection: LocalProjection, on_mission=None, log=print, clock=time.monotonic):
+    def __init__(self, bus, link: UdpLink, targets: list[Address], commander: cmdr.Commander,
+                 projection: LocalProjection, sim_time=lambda: 0.0, log=print, clock=time.monotonic):
+        self.bus = bus
         self.link = link
         self.targets = list(targets)
         self.peers: list[Address] = []
@@ -60,7 +63,8 @@ class GcsLink:
         self.projection = projection
         self.log = log
         self._clock = clock
-        self.missions = MissionServer(self._reply, clock, on_accepted=on_mission,
+        self._sim_time = sim_time
+        self.missions = MissionServer(self._reply, clock, on_accepted=self._on_mission,
                                       system_id=SYSTEM_ID, component_id=COMPONENT_ID)
         self.params = ParamServer(commander.params, self._reply, self.broadcast,
                                   lambda text: self.statustext("warning", text), SYSTEM_ID, COMPONENT_ID)
@@ -68,10 +72,10 @@ class GcsLink:
         self.rates = Rates()
         self._last_mission_current: tuple | None = None
         self._last_status: tuple | None = None
-        self._announced_reached = 0
-        self._reached_epoch = commander.reached_epoch
         self._last_gcs_heartbeat: float | None = None  # wall time of the last heartbeat from a GCS
         self._after_ack: list = []  # messages a command asked for, sent after its COMMAND_ACK
+        bus.subscribe("/events", self._on_event)
+        bus.subscribe("/mission/reached", self._on_reached)
 
     # -- sending --------------------------------------------------------------------------------
     def _reply(self, msg, addr: Address) -> None:
@@ -84,6 +88,15 @@ class GcsLink:
     def statustext(self, level: str, text: str) -> None:
         severity = {"error": 3, "warning": 4, "info": 6}.get(level, 6)
         self.broadcast(mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
+
+    def _on_event(self, _topic: str, event: Event) -> None:
+        self.statustext(event.level, event.text)
+
+    def _on_reached(self, _topic: str, reached: MissionItemReached) -> None:
+        self.broadcast(mavlink.MAVLink_mission_item_reached_message(reached.seq))
+
+    def _on_mission(self, items) -> None:
+        self.bus.publish("/mission/uploaded", MissionUploaded(self._sim_time(), tuple(items)))
 
     # -- receiving ------------------------------------------------------------------------------
     def poll(self) -> None:
@@ -197,15 +210,13 @@ class GcsLink:
         return self.telemetry.build(entry.msgname)
 
     # -- every loop -----------------------------------------------------------------------------
-    def update(self, sim_time_s: float, state: VehicleState | None, energy_j: float) -> None:
-        self.telemetry.update(sim_time_s, state, energy_j)
+    def update(self) -> None:
+        """Telemetry that is due, and the data-link watch; call every loop (wall-clock driven)."""
+        latest = self.bus.latest
+        power = latest.get("/power")
+        self.telemetry.update(self._sim_time(), latest.get("/estimator/state"),
+                              power.energy_j if power is not None else 0.0)
         c = self.commander
-        reached = c.reached
-        if c.reached_epoch != self._reached_epoch:  # a mission (re)started: the list was cleared
-            self._reached_epoch, self._announced_reached = c.reached_epoch, 0
-        while self._announced_reached < len(reached):
-            self.broadcast(mavlink.MAVLink_mission_item_reached_message(reached[self._announced_reached]))
-            self._announced_reached += 1
         current = (c.mission_seq(), len(c.mission), c.state, c.mission_complete)
         if current != self._last_mission_current:
             self._last_mission_current = current

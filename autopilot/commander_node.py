@@ -1,0 +1,53 @@
+"""The commander on the bus: the vehicle state in, the flight's state and progress out.
+
+On every `/estimator/state` the commander (commander.py, no I/O) updates its flight state machine;
+this node then publishes what changed: `/events` for its notices, `/mission/reached` for each item
+reached (once per pass), `/navigator/plan` and `/navigator/path` when a new plan starts,
+`/mission/current` when the item or phase changes, and `/vehicle/status`, which drives the
+navigator's control tick. Missions arrive as `/mission/uploaded` from the ground-station link.
+"""
+
+from __future__ import annotations
+
+from autopilot.commander import Commander
+from autopilot.msgs import (ActivePlan, Event, MissionItemReached, MissionProgress, MissionUploaded,
+                            VehicleState, VehicleStatus)
+
+
+class CommanderNode:
+    def __init__(self, bus, commander: Commander):
+        self.bus = bus
+        self.commander = commander
+        self._epoch = commander.reached_epoch
+        self._announced = 0  # entries of commander.reached already published
+        self._plan = None
+        self._progress = None
+        bus.subscribe("/estimator/state", self._on_state)
+        bus.subscribe("/mission/uploaded", self._on_mission)
+
+    def _on_mission(self, _topic: str, msg: MissionUploaded) -> None:
+        self.commander.set_mission(list(msg.items))
+        self.bus.publish("/events", Event(msg.t, "info", f"Mission accepted: {len(msg.items)} items"))
+
+    def _on_state(self, _topic: str, state: VehicleState) -> None:
+        c, bus, t = self.commander, self.bus, state.t
+        c.update(t, state)
+        for notice in c.drain_notices():
+            bus.publish("/events", Event(t, notice.level, notice.text))
+        if c.reached_epoch != self._epoch:  # a mission (re)started from its first item: the list was cleared
+            self._epoch, self._announced = c.reached_epoch, 0
+        while self._announced < len(c.reached):
+            seq = c.reached[self._announced]
+            self._announced += 1
+            bus.publish("/mission/reached", MissionItemReached(t, seq))
+            bus.publish("/events", Event(t, "info", f"Mission item {seq} reached"))
+        if c.plan is not self._plan:
+            self._plan = c.plan
+            bus.publish("/navigator/plan", ActivePlan(t, c.plan))
+            if c.plan is not None:
+                bus.publish("/navigator/path", c.plan.path(t))
+        progress = (c.mission_seq(), len(c.mission), c.phase())
+        if progress != self._progress:
+            self._progress = progress
+            bus.publish("/mission/current", MissionProgress(t, *progress))
+        bus.publish("/vehicle/status", VehicleStatus(t, c.armed, c.flying, c.state, c.mode_name))

@@ -1,0 +1,51 @@
+"""The autopilot's loop: one thread serving the simulator link (lockstep, data-driven) and the
+ground-station link (wall clock) in turn.
+
+Each simulator step runs the whole chain inside SimLink.step() (see sim_link.py); the GCS link is
+served between steps. `GroundHold` makes lockstep runs repeatable when a ground station drives them:
+GCS requests are left waiting in the socket buffer until the vehicle has settled for
+HOLD_AFTER_S of simulated time and the estimator converged; from then on, while the vehicle sits on
+the ground with nothing to fly, steps are not answered (simulated time stands still) until a takeoff
+or mission starts. How long the GCS took to upload and arm then cannot change the flight.
+"""
+
+from __future__ import annotations
+
+import select
+from typing import Callable
+
+from autopilot.mavlink.gcs import GcsLink
+from autopilot.mavlink.sim_link import SimLink
+
+ESTIMATOR_WAIT_S = 30.0  # sim time a held run waits for the estimator before it lets the GCS in anyway
+HOLD_AFTER_S = 0.5  # sim time the vehicle settles on the ground before a hold may begin
+
+
+class GroundHold:
+    def __init__(self, sim: SimLink, arm_check: Callable[[], str | None], flying: Callable[[], bool]):
+        self.sim, self.arm_check, self.flying = sim, arm_check, flying
+
+    def settled(self) -> bool:
+        t = self.sim.time_s if self.sim.time_usec >= 0 else -1.0
+        return t >= HOLD_AFTER_S and (self.arm_check() is None or t >= ESTIMATOR_WAIT_S)
+
+    def holding(self) -> bool:
+        return not self.flying() and self.settled()
+
+
+def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[], bool]) -> None:
+    while not stopped():
+        ready, _, _ = select.select([sim, gcs.link], [], [], 0.02)
+        if sim in ready:
+            sim.receive()
+        # Until the hold begins, GCS requests wait in the socket buffer: every command of a held
+        # run then acts at the same simulated instant.
+        settling = hold is not None and not hold.settled()
+        if gcs.link in ready and not settling:
+            gcs.poll()
+        else:
+            gcs.missions.poll()
+        if sim.step_waiting and not (hold is not None and hold.holding()):
+            sim.step()
+        if not settling:  # a held run stays silent till then: `fly` waits for its first heartbeat
+            gcs.update()

@@ -1,0 +1,43 @@
+"""The mixer on the bus: `/control/setpoint` in, `/control/input`, `/actuator/command` and `/power` out.
+
+An active setpoint's rotor thrusts are mixed (mixer.py: rotor limits, saturation, motor commands);
+an inactive one idles the motors when armed (the latest `/vehicle/status`) and stops them when not.
+Power (paper eq. 8 and shaft watts) is integrated here over each control period into the flight's
+energy, which the battery telemetry and the log report.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.mixer import Mixer
+from autopilot.msgs import ActuatorCommand, ControlInput, Power, RotorSetpoint
+
+
+class MixerNode:
+    def __init__(self, bus, mixer: Mixer, period_s: float):
+        self.bus = bus
+        self.mixer = mixer
+        self.period = period_s
+        self.energy_eq8 = 0.0
+        self.energy_j = 0.0
+        bus.subscribe("/control/setpoint", self._on_setpoint)
+
+    def _on_setpoint(self, _topic: str, sp: RotorSetpoint) -> None:
+        bus, t = self.bus, sp.t
+        armed = bus.latest["/vehicle/status"].armed
+        mix = self.mixer.mix(sp.thrust_n) if sp.active else self.mixer.idle(armed)
+        asked = np.array(sp.thrust_n) if sp.active else mix.rotor_thrust_n
+        u = self.mixer.airframe.mixer @ asked
+        bus.publish("/control/input", ControlInput(
+            t, float(u[0]), _vec(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
+            _vec(asked), tuple(bool(s) for s in mix.saturated)))
+        bus.publish("/actuator/command", ActuatorCommand(t, _vec(mix.motor_commands), armed))
+        p_eq8, p_w = self.mixer.power(mix.rotor_speed_rad_s)
+        self.energy_eq8 += p_eq8 * self.period
+        self.energy_j += p_w * self.period
+        bus.publish("/power", Power(t, p_eq8, p_w, self.energy_eq8, self.energy_j))
+
+
+def _vec(a) -> tuple:
+    return tuple(float(v) for v in a)
