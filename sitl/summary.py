@@ -189,8 +189,7 @@ def figures(log: Log) -> dict:
         _estimator(log, out)
     progress = log.topics.get("/mission/current", [])
     out["final_state"] = progress[-1]["state"] if progress else None
-    out["items_reached"] = sorted({int(e["text"].split()[2]) for e in log.topics.get("/events", [])
-                                   if e["text"].startswith("Mission item ") and e["text"].endswith(" reached")})
+    out["items_reached"] = sorted({int(r["seq"]) for r in log.topics.get("/mission/reached", [])})
     out["mavlink"] = mavlink_stats(log)
     meta = log.metadata.get("quadpilot", {})
     out["run"] = {k: meta[k] for k in ("controller", "mission_file", "seed", "git_revision", "quadpilot_version")
