@@ -1,1 +1,2 @@
-"""quadpilot simulated world: vehicle physics, sensors, the SITL launcher and ground-station scripts."""
+"""quadpilot's world around the autopilot: the simulated vehicle, the ground station, the tools, and
+the `quadpilot` command with the launcher that runs them together."""

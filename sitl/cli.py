@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from autopilot.mavlink.ports import API, GCS_BIND, HOST, QGC, SIM, ports
+
 
 def _speed(text: str) -> str:
     if text != "max":
@@ -27,7 +29,7 @@ def _vector3(text: str) -> tuple[float, float, float]:
 
 
 def _fault(text: str):
-    from sitl.sensors import Fault
+    from sitl.vehicle.sensors import Fault
     try:
         return Fault.parse(text)
     except ValueError as exc:
@@ -35,9 +37,9 @@ def _fault(text: str):
 
 
 def _sensor_options(p) -> None:
-    from sitl.sensors import DEFAULT_PROFILE, PROFILES
+    from sitl.vehicle.sensors import DEFAULT_PROFILE, PROFILES
     p.add_argument("--sensors", choices=sorted(PROFILES), default=DEFAULT_PROFILE,
-                   help=f"simulated sensor profile (default {DEFAULT_PROFILE}; sitl/sensors.py)")
+                   help=f"simulated sensor profile (default {DEFAULT_PROFILE}; sitl/vehicle/sensors.py)")
     p.add_argument("--fault", type=_fault, action="append", default=[], metavar="KIND@START[:DUR][=VALUE]",
                    help="scheduled sensor fault, sim time in s, e.g. gnss_dropout@30:5, gnss_bias@20:10=3,0,0 "
                         "(kinds: gnss_dropout gnss_stuck gnss_bias vision_dropout baro_stuck baro_bias "
@@ -45,7 +47,7 @@ def _sensor_options(p) -> None:
 
 
 def _push(text: str):
-    from sitl.sim import Push
+    from sitl.vehicle.sim import Push
     try:
         return Push.parse(text)
     except ValueError as exc:
@@ -56,7 +58,7 @@ def _endpoints(text: str) -> list[tuple[str, int]]:
     out = []
     for part in filter(None, text.split(",")):
         host, _, port = part.rpartition(":")
-        out.append((host or "127.0.0.1", int(port)))
+        out.append((host or HOST, int(port)))
     return out
 
 
@@ -96,7 +98,7 @@ def parser() -> argparse.ArgumentParser:
                       help="parameter file, kept across restarts (default logs/params.json)")
 
     sim = sub.add_parser("sim", help="the simulator process alone")
-    sim.add_argument("--instance", type=int, default=0, help="port offset: sends to the autopilot on 4560+i")
+    sim.add_argument("--instance", type=int, default=0, help=f"port offset i: sends to the autopilot on {SIM}+i")
     sim.add_argument("--speed", type=_speed, default="max")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--rate", type=float, default=400.0, help="physics and IMU rate, Hz")
@@ -108,7 +110,8 @@ def parser() -> argparse.ArgumentParser:
     _sensor_options(sim)
 
     ap = sub.add_parser("autopilot", help="the autopilot process alone")
-    ap.add_argument("--instance", type=int, default=0, help="port offset i: simulator 4560+i, GCS bind 18570+i")
+    ap.add_argument("--instance", type=int, default=0,
+                    help=f"port offset i: simulator {SIM}+i, GCS bind {GCS_BIND}+i")
     ap.add_argument("--controller", choices=sorted(CONTROLLERS), default="nmpc-aero")
     ap.add_argument("--estimator", choices=ESTIMATORS, default="ekf",
                     help="state source for the controller: ekf (autopilot/estimation, from the sensors) or "
@@ -118,7 +121,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--log", help="MCAP log path")
     ap.add_argument("--params", help="parameter file kept across restarts (default params.json next to --log)")
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
-                    "(default 127.0.0.1:14550+i,127.0.0.1:14540+i)")
+                    f"(default {HOST}:{QGC}+i,{HOST}:{API}+i)")
     ap.add_argument("--hold-on-ground", action="store_true",
                     help="freeze simulated time on the ground until a flight starts (repeatable lockstep runs)")
     ap.add_argument("--meta", action="append", default=[], help="key=value recorded in the log's metadata")
@@ -131,8 +134,8 @@ def parser() -> argparse.ArgumentParser:
                          "period hands that tick to the LQR fallback")
 
     _gcs_parser(sub)
-    from sitl.bench import add_bench_parser
-    from sitl.review import add_log_parser, add_review_parser
+    from sitl.tools.bench import add_bench_parser
+    from sitl.tools.review import add_log_parser, add_review_parser
 
     add_review_parser(sub)
     add_log_parser(sub)
@@ -141,7 +144,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _gcs_parser(sub) -> None:
-    from sitl.gcs import DEFAULT_CONNECT, MODES
+    from sitl.ground.station import DEFAULT_CONNECT, MODES
 
     gcs = sub.add_parser("gcs", help="ground-station commands for a running autopilot (ours or PX4)",
                          description="Exit codes: 0 done, 1 refused / no answer, 2 bad argument or file.")
@@ -208,19 +211,18 @@ def main(argv=None) -> int:
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
                     params_path=args.params)
     if args.command == "sim":
-        from sitl.sim import SimConfig, SIM_PORT, main as sim_main
-        return sim_main(SimConfig(autopilot=("127.0.0.1", SIM_PORT + args.instance), rate_hz=args.rate,
+        from sitl.vehicle.sim import SimConfig, main as sim_main
+        return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,
                                   speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
                                   mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind,
                                   pushes=tuple(args.push),
                                   sensors=args.sensors, faults=tuple(args.fault)))
     if args.command == "autopilot":
         from autopilot.main import AutopilotConfig, main as ap_main
-        i = args.instance
-        targets = args.gcs_targets or [("127.0.0.1", 14550 + i), ("127.0.0.1", 14540 + i)]
+        p = ports(args.instance)
         meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
-        return ap_main(AutopilotConfig(sim_bind=("127.0.0.1", 4560 + i), gcs_bind=("127.0.0.1", 18570 + i),
-                                       gcs_targets=tuple(targets), controller=args.controller,
+        return ap_main(AutopilotConfig(sim_bind=p.sim_address, gcs_bind=p.gcs_bind_address,
+                                       gcs_targets=tuple(args.gcs_targets or p.gcs_targets), controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
                                        energy_weight=args.energy_weight,
@@ -228,7 +230,7 @@ def main(argv=None) -> int:
                                        log_path=args.log, params_path=args.params,
                                        hold_on_ground=args.hold_on_ground, metadata=meta))
     if args.command == "gcs":
-        from sitl.gcs import run
+        from sitl.ground.station import run
         return run(args)
     return 2
 

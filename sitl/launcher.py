@@ -1,8 +1,7 @@
 """`quadpilot fly` and `quadpilot sitl`: start the simulator and the autopilot as child processes.
 
-Ports follow PX4 SITL with an instance offset i, picked so that several flights can run side by side:
-the autopilot listens for the simulator on 4560+i and for ground stations on 18570+i, and sends
-telemetry to 14550+i (QGC) and 14540+i (MAVSDK/API). `fly` itself is the ground station on 14540+i.
+Each run takes the first instance i whose ports (autopilot/mavlink/ports.py) are all free, so that
+several flights can run side by side. `fly` itself is the ground station, on the instance's API port.
 """
 
 from __future__ import annotations
@@ -18,10 +17,10 @@ from pathlib import Path
 
 from autopilot.control import codegen, ocp
 from autopilot.main import BASELINES, CONTROLLERS
-from sitl import summary
-from sitl.mission_file import MissionFileError, load_mission
+from autopilot.mavlink.ports import HOST, ports
+from sitl.ground.mission_file import MissionFileError, load_mission
+from sitl.tools import summary
 
-SIM_PORT, GCS_BIND_PORT, QGC_PORT, API_PORT = 4560, 18570, 14550, 14540
 MAX_INSTANCES = 64
 
 
@@ -32,7 +31,7 @@ class FlyError(RuntimeError):
 def _port_free(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((HOST, port))
             return True
         except OSError:
             return False
@@ -40,9 +39,10 @@ def _port_free(port: int) -> bool:
 
 def pick_instance(start: int = 0) -> int:
     for i in range(start, start + MAX_INSTANCES):
-        if all(_port_free(base + i) for base in (SIM_PORT, GCS_BIND_PORT, QGC_PORT, API_PORT)):
+        if all(_port_free(port) for port in ports(i).all):
             return i
-    raise FlyError("no free instance: ports 4560+i, 18570+i, 14540+i, 14550+i are all taken")
+    raise FlyError(f"no free instance from {start} to {start + MAX_INSTANCES - 1}: each has one of its ports "
+                   f"({', '.join(f'{port}+i' for port in ports(0).all)}) taken")
 
 
 @dataclass
@@ -66,10 +66,11 @@ class Children:
 
 
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
-                   hold_on_ground: bool, gcs_targets: list[int], metadata: dict[str, str],
+                   hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
                    sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
     py = [sys.executable, "-m", "sitl.cli"]
-    pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller, "--gcs-targets", ",".join(f"127.0.0.1:{p}" for p in gcs_targets)]
+    pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
+                  "--gcs-targets", ",".join(f"{host}:{port}" for host, port in gcs_targets)]
     if log_path:
         pilot += ["--log", log_path]
     if hold_on_ground:
@@ -98,7 +99,8 @@ def build_solver(controller: str) -> None:
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
         timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
-    from sitl import gcs  # pymavlink's mavutil is slow to import; only the ground station needs it
+    # pymavlink's mavutil is slow to import; only the ground station needs it
+    from sitl.ground.station import GcsError, GroundStation
 
     try:
         mission = load_mission(mission_path)
@@ -108,16 +110,17 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
     log_path = log_path or default_log_path(Path(mission_path), controller)
     build_solver(controller)
     instance = pick_instance()
+    api = ports(instance).api_address
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
-                              gcs_targets=[API_PORT + instance],
+                              gcs_targets=(api,),
                               metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
                                         "sim_args": " ".join(sim_args)},
                               sim_args=sim_args, autopilot_args=autopilot_args)
     wall_start = time.monotonic()
     try:
-        station = gcs.GroundStation(f"udpin:127.0.0.1:{API_PORT + instance}", alive=children.alive)
+        station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive)
         station.fly_mission(mission.items, timeout_s=timeout_s)
-    except gcs.GcsError as exc:
+    except GcsError as exc:
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
@@ -136,14 +139,15 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
          params_path: str | None = None) -> int:
     build_solver(controller)
     instance = pick_instance() if instance is None else instance
+    p = ports(instance)
     # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
-                              gcs_targets=[QGC_PORT + instance, API_PORT + instance],
+                              gcs_targets=p.gcs_targets,
                               metadata={"seed": str(seed), "speed": speed},
                               autopilot_args=("--params", params_path) if params_path else ())
-    print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{QGC_PORT + instance}, "
-          f"MAVSDK udpin://0.0.0.0:{API_PORT + instance}, MAVProxy --master=udpin:0.0.0.0:{QGC_PORT + instance}"
+    print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{p.qgc}, "
+          f"MAVSDK udpin://0.0.0.0:{p.api}, MAVProxy --master=udpin:0.0.0.0:{p.qgc}"
           f"; parameters {params_path or 'not kept'}; Ctrl-C stops", flush=True)
     try:
         while children.alive():

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sitl.launcher import API_PORT, QGC_PORT, pick_instance
+from sitl.launcher import pick_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,4 +43,4 @@ def sitl_output(tmp_path: Path, instance: int) -> str:
     return path.read_text()[-4000:] if path.exists() else ""
 
 
-__all__ = ["API_PORT", "QGC_PORT", "ROOT", "running_sitl", "sitl_output"]
+__all__ = ["ROOT", "running_sitl", "sitl_output"]

@@ -17,9 +17,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from autopilot import mission as m  # noqa: E402
-from autopilot.mavlink.mission_client import MissionTransferError, download_mission, upload_mission  # noqa: E402
+from autopilot.mavlink.ports import ports  # noqa: E402
+from sitl.ground.mission_client import MissionTransferError, download_mission, upload_mission  # noqa: E402
+from sitl.ground.mission_file import load_mission  # noqa: E402
 from sitl.launcher import pick_instance  # noqa: E402
-from sitl.mission_file import load_mission  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,7 +35,7 @@ def same(a, b) -> bool:
 @pytest.fixture(scope="module")
 def autopilot():
     instance = pick_instance(20)
-    gcs_port = 14540 + instance
+    gcs_port = ports(instance).api
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
                              "--controller", "nmpc", "--gcs-targets", f"127.0.0.1:{gcs_port}"],
@@ -86,8 +87,8 @@ def test_garbage_on_both_ports_does_not_stop_the_process(autopilot):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for n in range(500):
             junk = os.urandom(1 + n % 280)
-            s.sendto(junk, ("127.0.0.1", 4560 + instance))
-            s.sendto(b"\xfd" + junk, ("127.0.0.1", 18570 + instance))
+            s.sendto(junk, ports(instance).sim_address)
+            s.sendto(b"\xfd" + junk, ports(instance).gcs_bind_address)
     time.sleep(0.5)
     assert proc.poll() is None
     assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None

@@ -7,8 +7,8 @@ import pytest
 
 from autopilot.control import linear, ocp
 from autopilot.logging.reader import read_log
-from sitl import summary
-from sitl.bench_paper import format_tables, verdict
+from sitl.tools import summary
+from sitl.tools.bench_paper import format_tables, verdict
 from tests.test_sitl import ROOT, fly
 
 CONFIG = ocp.OcpConfig(variant="plain")

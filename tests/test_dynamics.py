@@ -1,4 +1,4 @@
-"""Truth dynamics (sitl/dynamics.py): equilibria, signs, ground contact, integration order."""
+"""Truth dynamics (sitl/vehicle/dynamics.py): equilibria, signs, ground contact, integration order."""
 
 import math
 from dataclasses import replace
@@ -8,7 +8,7 @@ import pytest
 
 from autopilot.airframe import GRAVITY, Airframe
 from autopilot.geometry import quat_from_yaw, quat_to_rot, yaw_of
-from sitl.dynamics import (
+from sitl.vehicle.dynamics import (
     OMEGA, POS, QUAT, ROTOR_SPEED, STATE_SIZE, VEL, Dynamics, Effects, hover_motor_command,
     initial_state, linearised_omega_sum, rigid_body_derivative,
 )

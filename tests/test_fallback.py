@@ -12,7 +12,7 @@ from autopilot.control.nmpc import NmpcController
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mixer import Mixer
 from autopilot.navigator import Plan
-from sitl import dynamics
+from sitl.vehicle import dynamics
 
 CONFIG = ocp.OcpConfig()
 FAILING_TICKS = range(40, 240)  # 2 s on the LQR alone: long enough to show it holds the vehicle

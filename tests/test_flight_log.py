@@ -501,6 +501,7 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection  # noqa: E402
 from autopilot.logging import foxglove  # noqa: E402
 from autopilot.logging.mavlink_log import MavlinkRecorder  # noqa: E402
 from autopilot.logging.recover import recover  # noqa: E402
+from autopilot.mavlink.ports import ports  # noqa: E402
 from autopilot.navigator import Segment  # noqa: E402
 
 
@@ -556,7 +557,7 @@ def fly_synthetic(path: Path, seconds: float = 3.0) -> None:
         bus.publish("/mission/current", msgs.MissionProgress(0.0, 0, 2, "takeoff"))
         for k in range(round(seconds * 400)):
             t = clock["t"] = k * 0.0025
-            tap("rx", FakeMavlink("HIL_SENSOR", k % 256), b"\xfd" + bytes(20), ("127.0.0.1", 4560))
+            tap("rx", FakeMavlink("HIL_SENSOR", k % 256), b"\xfd" + bytes(20), ports(0).sim_address)
             s = state(t) if k != 10 else msgs.VehicleState(t, (math.nan, 0.0, 0.0), (0.0,) * 3,
                                                            (1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
             bus.publish("/vehicle/truth", s)
@@ -688,7 +689,7 @@ def test_adapter_and_tap_cost(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         start = time.perf_counter()
         for k in range(3 * n):
             clock["t"] = k * 0.0025 / 3
-            tap("rx", sensor, frame, ("127.0.0.1", 4560))
+            tap("rx", sensor, frame, ports(0).sim_address)
         raw = time.perf_counter() - start
     written = {t: len(v) for t, v in read_log(tmp_path / "cost.mcap").topics.items()}
     assert written["/mavlink/sim"] == 3 * n and written["/pose/reference"] == n // 8

@@ -9,8 +9,9 @@ import pytest
 
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
-from sitl.mission_file import load_mission, save_plan
-from sitl_process import QGC_PORT, ROOT, running_sitl, sitl_output
+from autopilot.mavlink.ports import ports
+from sitl.ground.mission_file import load_mission, save_plan
+from sitl_process import ROOT, running_sitl, sitl_output
 
 pytestmark = pytest.mark.sitl
 PROJ = LocalProjection(*DEFAULT_HOME)
@@ -27,7 +28,7 @@ def sitl(tmp_path_factory):
     with running_sitl(tmp, 44) as (instance, proc):
         def gcs(*args, timeout=120):
             result = subprocess.run([sys.executable, "-m", "sitl.cli", "gcs", *args,
-                                     "--connect", f"udpin:127.0.0.1:{QGC_PORT + instance}"],
+                                     "--connect", f"udpin:127.0.0.1:{ports(instance).qgc}"],
                                     cwd=ROOT, capture_output=True, text=True, timeout=timeout)
             return result
         first = gcs("status")  # waits for the first heartbeat (the first run compiles the NMPC)

@@ -21,8 +21,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from autopilot import mission as m  # noqa: E402
-from autopilot.mavlink.mission_client import MissionTransferError, download_mission, upload_mission  # noqa: E402
+from autopilot.mavlink.ports import ports  # noqa: E402
 from autopilot.params import PARAMS  # noqa: E402
+from sitl.ground.mission_client import MissionTransferError, download_mission, upload_mission  # noqa: E402
 from sitl.launcher import pick_instance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +35,7 @@ REL = m.FRAME_GLOBAL_RELATIVE_ALT_INT
 @contextlib.contextmanager
 def autopilot_process(params_path: Path, first_instance: int = 50):
     instance = pick_instance(first_instance)
-    port = 14540 + instance
+    port = ports(instance).api
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
                              "--controller", "nmpc", "--gcs-targets", f"127.0.0.1:{port}",

@@ -20,8 +20,9 @@ import pytest
 
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
-from sitl.mission_file import load_mission, save_waypoints
-from sitl_process import QGC_PORT, running_sitl, sitl_output
+from autopilot.mavlink.ports import ports
+from sitl.ground.mission_file import load_mission, save_waypoints
+from sitl_process import running_sitl, sitl_output
 
 pytestmark = pytest.mark.sitl
 MAVPROXY = shutil.which("mavproxy.py")
@@ -96,7 +97,7 @@ def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
     save_waypoints(path, items, DEFAULT_HOME)  # row 0 home, rows 1..3 the items
 
     with running_sitl(tmp_path, 40) as (instance, proc):
-        mp = MavProxy(QGC_PORT + instance, tmp_path)
+        mp = MavProxy(ports(instance).qgc, tmp_path)
         try:
             mp.expect("Detected vehicle 1:1", 120)  # the first run compiles the NMPC
             mp.expect("Received 19 parameters", 30)  # MAVProxy fetches the parameter list on connect

@@ -15,7 +15,8 @@ import math
 import pytest
 
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
-from sitl_process import API_PORT, running_sitl, sitl_output
+from autopilot.mavlink.ports import ports
+from sitl_process import running_sitl, sitl_output
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -113,7 +114,7 @@ async def fly(port: int) -> dict:
 def test_mavsdk_flies_a_mission_from_the_ground_returns_and_lands(tmp_path):
     with running_sitl(tmp_path, 30) as (instance, proc):
         try:
-            result = asyncio.run(asyncio.wait_for(fly(API_PORT + instance), 240))
+            result = asyncio.run(asyncio.wait_for(fly(ports(instance).api), 240))
         except BaseException:
             print(sitl_output(tmp_path, instance))
             raise

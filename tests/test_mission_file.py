@@ -14,8 +14,8 @@ from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mission import MissionItem
 from autopilot.navigator import Plan
-from sitl import make_missions
-from sitl.mission_file import MissionFileError, load_mission, save_plan, save_waypoints
+from sitl.ground.mission_file import MissionFileError, load_mission, save_plan, save_waypoints
+from sitl.tools import make_missions
 
 BUNDLED = Path(__file__).resolve().parents[1] / "mission_files"
 PAPER_DURATION_S = {"square": 65.0, "helical": 50.0, "crop": 65.0}

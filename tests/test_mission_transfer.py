@@ -22,13 +22,13 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # another test module import
     mavutil.set_dialect(mavutil.current_dialect)
 
 from autopilot import mission as m  # noqa: E402
-from autopilot.mavlink.mission_client import (  # noqa: E402
-    MissionTransferError, clear_mission, download_mission, upload_mission,
-)
 from autopilot.mavlink.mission_transfer import (  # noqa: E402
     MissionServer, item_from_msg, item_to_legacy_msg, item_to_msg,
 )
 from autopilot.mission import MissionItem  # noqa: E402
+from sitl.ground.mission_client import (  # noqa: E402
+    MissionTransferError, clear_mission, download_mission, upload_mission,
+)
 
 REL = m.FRAME_GLOBAL_RELATIVE_ALT_INT
 NAN = math.nan

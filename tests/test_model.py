@@ -1,5 +1,5 @@
 """The autopilot's CasADi model (autopilot/control/model.py) against the simulator's independent
-numpy truth dynamics (sitl/dynamics.py): derivatives, one RK4 step, hover equilibrium, signs.
+numpy truth dynamics (sitl/vehicle/dynamics.py): derivatives, one RK4 step, hover equilibrium, signs.
 
 Cross-check pairings:
 - "plain" (rigid body, eqs. 1 and 3) vs the simulator with drag, motor lag, rotor limits and ground
@@ -19,7 +19,7 @@ import pytest
 
 from autopilot.airframe import GRAVITY, Airframe
 from autopilot.control import model
-from sitl.dynamics import (
+from sitl.vehicle.dynamics import (
     OMEGA, QUAT, ROTOR_SPEED, STATE_SIZE, Dynamics, Effects, hover_motor_command,
     rigid_body_derivative,
 )

@@ -8,7 +8,7 @@ import pytest
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
-from sitl.mission_file import save_plan
+from sitl.ground.mission_file import save_plan
 from tests.test_sitl import fly
 
 pytestmark = pytest.mark.sitl

@@ -18,8 +18,8 @@ from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging import foxglove
 from autopilot.logging.reader import read_log
-from sitl import review
-from sitl.mission_file import save_plan
+from sitl.ground.mission_file import save_plan
+from sitl.tools import review
 from test_flight_log import validate
 
 ROOT = Path(__file__).resolve().parents[1]

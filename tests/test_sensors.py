@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
+from sitl.vehicle.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
 
 RATE = 400.0
 FIELD = np.array([0.015, 0.21, -0.43])

@@ -14,8 +14,9 @@ import pytest
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.reader import read_log
-from sitl import summary
-from sitl.mission_file import load_mission, save_plan
+from autopilot.mavlink.ports import ports
+from sitl.ground.mission_file import load_mission, save_plan
+from sitl.tools import summary
 
 ROOT = Path(__file__).resolve().parents[1]
 SQUARE = ROOT / "mission_files" / "square.plan"
@@ -92,13 +93,13 @@ def _short_mission(path: Path) -> Path:
 def _spray_garbage(stop: threading.Event) -> None:
     """Random bytes and half MAVLink frames at every port a flight of low instance number uses."""
     rng = np.random.default_rng(1)
-    ports = [base + i for base in (4560, 18570) for i in range(4)]
+    targets = [address for i in range(4) for address in (ports(i).sim_address, ports(i).gcs_bind_address)]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         while not stop.wait(0.005):
             junk = bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
-            for port in ports:
-                s.sendto(junk, ("127.0.0.1", port))
-                s.sendto(b"\xfd\xff" + junk[:10], ("127.0.0.1", port))
+            for address in targets:
+                s.sendto(junk, address)
+                s.sendto(b"\xfd\xff" + junk[:10], address)
 
 
 def test_lockstep_runs_are_repeatable_even_under_garbage(tmp_path):

@@ -22,8 +22,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from autopilot import mission as m  # noqa: E402
 from autopilot.geometry import DEFAULT_HOME, LocalProjection  # noqa: E402
 from autopilot.logging.reader import read_log  # noqa: E402
-from sitl import summary  # noqa: E402
-from sitl.mission_file import load_mission, save_plan  # noqa: E402
+from sitl.ground.mission_file import load_mission, save_plan  # noqa: E402
+from sitl.tools import summary  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "mission_files"

@@ -47,7 +47,7 @@ HISTORY = 256  # IMU intervals kept for delayed measurements: 0.64 s at 400 Hz
 
 @dataclass(frozen=True)
 class EkfConfig:
-    """Noise model and gates. The IMU densities are those of the simulator's MEMS IMU (sitl/sensors.py,
+    """Noise model and gates. The IMU densities are those of the simulator's MEMS IMU (sitl/vehicle/sensors.py,
     ADIS16448 class) times 2 to 5, a margin for what the model leaves out (coning and sculling within
     an interval, vibration, a worse part)."""
 

@@ -292,7 +292,7 @@ def _e7_str(v: int) -> str:
     return f"{'-' if v < 0 else ''}{q}.{r:07d}"
 
 
-if __name__ == "__main__":  # `python -m sitl.mission_file FILE...`: check files, print a summary
+if __name__ == "__main__":  # `python -m sitl.ground.mission_file FILE...`: check files, print a summary
     import sys
 
     status = 0
@@ -310,7 +310,7 @@ if __name__ == "__main__":  # `python -m sitl.mission_file FILE...`: check files
 def bundled(name: str) -> Path:
     """A mission of mission_files/ by name (e.g. "helical.plan"): from the current directory's
     mission_files/ (a checkout, where the README's commands run) or the source tree's."""
-    for folder in (Path.cwd() / "mission_files", Path(__file__).resolve().parents[1] / "mission_files"):
+    for folder in (Path.cwd() / "mission_files", Path(__file__).resolve().parents[2] / "mission_files"):
         if (folder / name).is_file():
             return folder / name
     raise MissionFileError(Path("mission_files") / name, "not found: run from the quadpilot checkout")

@@ -1,6 +1,6 @@
 """Ground-station side of the MAVLink mission protocol, over a pymavlink mavutil connection.
 
-Blocking helpers for scripts, tests and the `quadpilot fly` launcher: upload, download, clear.
+Blocking helpers for the ground station (`quadpilot gcs`, `fly`) and tests: upload, download, clear.
 The vehicle is `conn.target_system` / `conn.target_component` (0 = whoever answers). Like any GCS, they
 resend their last message every `retry_interval` until the vehicle answers, and give up with
 MissionTransferError after `timeout` seconds without progress.

@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from autopilot.logging.reader import Log  # noqa: E402
-from sitl import summary  # noqa: E402
+from sitl.tools import summary  # noqa: E402
 
 STYLES = [{"color": None, "linestyle": "-"}, {"linestyle": "--"}]
 AXES = "xyz"

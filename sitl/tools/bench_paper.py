@@ -1,7 +1,7 @@
 """`quadpilot bench paper`: García & Rosero's comparison (Tables 1-2, Figs. 2-5), reproduced in SITL.
 
 Every run is a real `quadpilot fly` (simulator and autopilot processes, lockstep, the same sensors
-and seed for every controller), judged from its MCAP log with sitl.summary. By default the
+and seed for every controller), judged from its MCAP log with sitl.tools.summary. By default the
 controllers fly on the simulator's true state (`--estimator truth`), as the paper's simulations
 did: the comparison is of controllers, and estimation error (common to all of them) would blur it;
 `--estimator ekf --sensors PROFILE` runs the same comparison through the EKF. The paper's numbers are
@@ -26,8 +26,8 @@ import numpy as np
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
-from sitl import summary
-from sitl.mission_file import bundled, save_plan
+from sitl.ground.mission_file import bundled, save_plan
+from sitl.tools import summary
 
 TRAJECTORIES = ("square", "helical", "crop")
 CONTROLLERS = ("nmpc", "nmpc-aero", "lqi", "hinf")

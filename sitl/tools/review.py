@@ -1,8 +1,8 @@
 """`quadpilot review LOG [--out DIR] [--compare LOG2]` and `quadpilot log recover IN OUT`.
 
 review prints a summary table and writes into DIR (default: LOG without .mcap, plus "-review"):
-summary.json (every figure of `sitl.summary.figures`; with --compare also the second flight's),
-one PNG per figure of `sitl.review_plots`, and index.html, which embeds the table, the run's
+summary.json (every figure of `sitl.tools.summary.figures`; with --compare also the second flight's),
+one PNG per figure of `sitl.tools.review_plots`, and index.html, which embeds the table, the run's
 metadata and the plots so it can be mailed or archived alone. A log cut short by a crash is
 reviewed for what it holds, and says so; `log recover` rewrites it as a complete MCAP.
 
@@ -20,8 +20,8 @@ from pathlib import Path
 
 from autopilot.logging.reader import Log, LogError, read_log
 from autopilot.logging.recover import recover
-from sitl import review_plots, summary
-from sitl.summary import num
+from sitl.tools import review_plots, summary
+from sitl.tools.summary import num
 
 # Derived Foxglove topics are not needed to review: skipping them saves a fifth of the reading.
 _DERIVED = ("/tf", "/tf_static", "/pose/", "/mission/path", "/nmpc/horizon", "/location", "/gnss", "/log")
@@ -236,7 +236,7 @@ def add_log_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (`python -m sitl.review ...`) until the quadpilot CLI registers these."""
+    """Stand-alone entry (`python -m sitl.tools.review ...`) until the quadpilot CLI registers these."""
     parser = argparse.ArgumentParser(prog="quadpilot")
     sub = parser.add_subparsers(dest="command", required=True)
     add_review_parser(sub)

@@ -2,7 +2,7 @@
 
 Each run flies the same OCP with one solver and one model variant for --ticks control ticks at
 100 Hz: the real controller node (autopilot.control.nmpc) against the simulator's truth dynamics
-(sitl.dynamics, 400 Hz, motor lag and drag on), starting in hover at the helix's first waypoint.
+(sitl.vehicle.dynamics, 400 Hz, motor lag and drag on), starting in hover at the helix's first waypoint.
 All runs happen one after another in this process, so their times compare on equal terms. Times are
 per tick, measured around the controller's call from Python (reference sampling, disturbance
 estimate, the solver and its ctypes/CasADi call): what a tick of the autopilot costs.
@@ -22,8 +22,8 @@ from autopilot.control.nmpc import NmpcController
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mixer import Mixer
 from autopilot.navigator import Plan
-from sitl import dynamics
-from sitl.mission_file import bundled, load_mission
+from sitl.ground.mission_file import bundled, load_mission
+from sitl.vehicle import dynamics
 
 CONTROL_HZ, PHYSICS_HZ = 100, 400
 SOLVERS = ("hpipm-rti", "qrqp-rti", "ipopt")
@@ -114,7 +114,7 @@ def add_bench_parser(subparsers) -> None:
     s.add_argument("--models", default=",".join(MODELS), help="comma-separated subset of plain, aero")
     s.set_defaults(func=lambda a: bench_solver(a.ticks, a.json, _subset(a.solvers, SOLVERS),
                                                _subset(a.models, MODELS)))
-    from sitl.bench_paper import add_paper_parser
+    from sitl.tools.bench_paper import add_paper_parser
 
     add_paper_parser(sub)
 

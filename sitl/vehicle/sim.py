@@ -2,7 +2,7 @@
 
 Each physics step (default 400 Hz) the simulator sends HIL_STATE_QUATERNION (truth) and HIL_SENSOR
 (IMU every step; magnetometer and barometer at their own rates, flagged in fields_updated), and, as
-the sensor profile has them, HIL_GPS and VISION_POSITION_ESTIMATE (sitl/sensors.py: noise, biases,
+the sensor profile has them, HIL_GPS and VISION_POSITION_ESTIMATE (sitl/vehicle/sensors.py: noise, biases,
 latency, faults), to the autopilot's simulator port. HIL_GPS and VISION_POSITION_ESTIMATE carry
 their time of validity, which is earlier than the step that delivers them by the sensor's latency. The autopilot answers every HIL_SENSOR with HIL_ACTUATOR_CONTROLS stamped with the
 same time_usec; in lockstep the simulator does not step until that answer is in, re-sending the
@@ -28,10 +28,10 @@ from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_to_ned, flu_to_frd,
                                 quat_enu_flu_to_ned_frd, quat_to_rot)
 from autopilot.mavlink.link import Address, UdpLink, mavlink
-from sitl import dynamics
-from sitl.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
+from autopilot.mavlink.ports import HOST, ports
+from sitl.vehicle import dynamics
+from sitl.vehicle.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
 
-SIM_PORT = 4560
 RESEND_AFTER_S = 0.2
 # Earth field at PX4's default home (Zurich), NED gauss (WMM: ~21 uT north, 1.5 uT east, 43 uT down).
 MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
@@ -62,7 +62,7 @@ class Push:
 
 @dataclass(frozen=True)
 class SimConfig:
-    autopilot: Address = ("127.0.0.1", SIM_PORT)
+    autopilot: Address = ports(0).sim_address
     rate_hz: float = 400.0
     speed: float | None = None  # None: lockstep as fast as possible; else sim seconds per wall second
     seed: int = 0
@@ -72,7 +72,7 @@ class SimConfig:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # constant wind, m/s ENU (drag acts on airspeed)
     pushes: tuple["Push", ...] = ()  # external force pulses (the paper's disturbance-rejection test)
     duration_s: float | None = None  # stop after this much simulated time (None: until signalled)
-    sensors: str = DEFAULT_PROFILE  # sensor profile, sitl/sensors.py PROFILES
+    sensors: str = DEFAULT_PROFILE  # sensor profile, sitl/vehicle/sensors.py PROFILES
     faults: tuple[Fault, ...] = ()  # scheduled sensor faults
 
 
@@ -94,7 +94,7 @@ class Simulator:
         self.x = dynamics.initial_state(self.dynamics.airframe, yaw=yaw_enu)
         self.motors = np.zeros(4)
         self.step_index = 0
-        self.link = UdpLink(("127.0.0.1", 0))
+        self.link = UdpLink((HOST, 0))
         self._stop = False
 
     @property

@@ -15,7 +15,8 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from autopilot.mavlink.mission_client import (  # noqa: E402
+from autopilot.mavlink.ports import ports  # noqa: E402
+from sitl.ground.mission_client import (  # noqa: E402
     MissionTransferError, clear_mission, download_mission, upload_mission,
 )
 
@@ -33,7 +34,7 @@ MODES = {"takeoff": 2, "hold": 3, "loiter": 3, "mission": 4, "rtl": 5, "land": 6
 LANDED_ON_GROUND = 1
 MISSION_STATE_COMPLETE = 5
 STALL_TIMEOUT_S = 30.0  # no telemetry this long: the autopilot or the simulator is gone
-DEFAULT_CONNECT = "udpin:0.0.0.0:14550"
+DEFAULT_CONNECT = f"udpin:0.0.0.0:{ports(0).qgc}"  # where the autopilot sends QGC's telemetry
 
 
 class GcsError(RuntimeError):
@@ -310,7 +311,7 @@ def _station(connect: str) -> GroundStation:
 
 def run(args) -> int:
     """Dispatch `quadpilot gcs <command>`; returns the exit code."""
-    from sitl.mission_file import MissionFileError, load_mission, save_plan
+    from sitl.ground.mission_file import MissionFileError, load_mission, save_plan
 
     name = f"quadpilot gcs {args.gcs_command}"
     try:

@@ -1,0 +1,1 @@
+"""Offline tools around flights: benches, log review and summary figures, mission generation."""
