@@ -36,6 +36,7 @@ from autopilot.logging.foxglove import FoxgloveAdapter
 from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, UdpLink
+from autopilot.mavlink.ports import ports
 from autopilot.mavlink.sim_link import SimLink
 from autopilot.mixer import Mixer
 from autopilot.mixer_node import MixerNode
@@ -47,9 +48,9 @@ ESTIMATORS = {"ekf": EstimatorNode, "truth": TruthEstimator}  # truth: the simul
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    sim_bind: Address = ("127.0.0.1", 4560)
-    gcs_bind: Address = ("127.0.0.1", 18570)
-    gcs_targets: tuple[Address, ...] = (("127.0.0.1", 14550), ("127.0.0.1", 14540))
+    sim_bind: Address = ports(0).sim_address
+    gcs_bind: Address = ports(0).gcs_bind_address
+    gcs_targets: tuple[Address, ...] = ports(0).gcs_targets
     controller: str = controllers.DEFAULT_CONTROLLER
     estimator: str = "ekf"
     control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core

@@ -4,7 +4,7 @@ State x = [p(3), v(3), q(4), w(3)] (ENU position and velocity, quaternion body F
 rates), input U = [F, tau_x, tau_y, tau_z]. Two variants: "plain" (rigid body, eqs. 1 and 3) and
 "aero" (adds translational drag eq. 4, rotational drag eq. 6 and the gyroscopic torque eq. 5 with
 the section 2.1 rotor-speed linearisation). This is the model the OCP is built from; the
-simulator's truth dynamics are written separately (sitl/dynamics.py) and the two cross-check.
+simulator's truth dynamics are written separately (sitl/vehicle/dynamics.py) and the two cross-check.
 """
 
 from __future__ import annotations
