@@ -2,8 +2,10 @@
 loaded solver. The "plain" OCP is built once per module (~7 s) into a private tmp cache; the
 corrupt-entry test rebuilds once more (the only other build in this file)."""
 
+import ctypes
 import json
 import shutil
+import subprocess
 from dataclasses import replace
 
 import numpy as np
@@ -151,3 +153,65 @@ def test_cache_key_stable_and_sensitive_to_the_config():
     keys = [codegen.cache_key(c) for c in changed]
     assert key not in keys
     assert len(set(keys)) == len(keys)
+
+
+def test_cache_key_covers_the_c_solver(tmp_path, monkeypatch):
+    key = codegen.cache_key(CONFIG)
+    edited = tmp_path / codegen.RTI_SOURCE.name
+    edited.write_text(codegen.RTI_SOURCE.read_text() + "\n/* edited */\n")
+    monkeypatch.setattr(codegen, "RTI_SOURCE", edited)
+    assert codegen.cache_key(CONFIG) != key
+
+
+def test_library_reports_the_sizes_it_was_built_with(library):
+    lib = solver._declare(ctypes.CDLL(str(library.path)))
+    sizes = [ctypes.c_int() for _ in range(4)]
+    lib.rti_dims(*(ctypes.byref(v) for v in sizes))
+    assert [v.value for v in sizes] == [ocp.NX, ocp.NU, CONFIG.horizon, len(ocp.PATH_INDICES)]
+
+
+# Fails the n-th allocation (malloc/calloc, from anywhere) of one rti_create, for every n until it
+# succeeds: each failure must come back as NULL with ENOMEM and its reason, never a crash.
+ALLOC_FAILURE_HARNESS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+void *__libc_malloc(size_t); void *__libc_calloc(size_t, size_t);
+static int countdown = -1;
+static int fail_now(void) { return countdown >= 0 && countdown-- == 0; }
+void *malloc(size_t n) { return fail_now() ? NULL : __libc_malloc(n); }
+void *calloc(size_t n, size_t m) { return fail_now() ? NULL : __libc_calloc(n, m); }
+int rti_dims(int *nx, int *nu, int *n, int *nbx);
+void *rti_create(const double *, const double *, const double *, const double *, double, double,
+                 const double *, const double *, const int *, const double *, const double *, int, double,
+                 int *, char *, int);
+void rti_free(void *);
+int main(void) {
+    int nx, nu, n, nbx;
+    rti_dims(&nx, &nu, &n, &nbx);
+    double *z = __libc_calloc(nx * nx, sizeof(double));
+    int *idx = __libc_calloc(nbx, sizeof(int));
+    for (int k = 0; k < 100; k++) {
+        int err;
+        char msg[128];
+        countdown = k;
+        void *h = rti_create(z, z, z, z, 0.0, 0.0, z, z, idx, z, z, 10, 1e-6, &err, msg, sizeof msg);
+        countdown = -1;
+        if (h) { rti_free(h); printf("created\n"); return 0; }
+        printf("%d %s\n", err, msg);
+    }
+    return 1;
+}
+"""
+
+
+def test_every_allocation_failure_is_reported(library, tmp_path):
+    src = tmp_path / "harness.c"
+    src.write_text(ALLOC_FAILURE_HARNESS)
+    exe = tmp_path / "harness"
+    subprocess.run([codegen.CC, str(src), str(library.path), f"-Wl,-rpath,{library.path.parent}", "-o", str(exe)],
+                   check=True)
+    lines = subprocess.run([str(exe)], capture_output=True, text=True, check=True, timeout=60).stdout.splitlines()
+    assert lines[-1] == "created"
+    failures = lines[:-1]
+    assert len(failures) >= 5  # solver state, HPIPM's dimensions, QP and workspace, qp_stage's work arrays
+    assert all(line.startswith("1 out of memory for ") for line in failures)

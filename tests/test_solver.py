@@ -1,12 +1,17 @@
 """The shipped RTI solver against IPOPT on the same OCP description (ocp.py): repeated real-time
-iterations from one state converge to the NLP's optimum, with and without active constraints."""
+iterations from one state converge to the NLP's optimum, with and without active constraints; the
+numbers the C solver takes are ocp.py's; each solver instance is independent and checked against
+its library."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -80,3 +85,89 @@ def test_bench_solver_runs_and_prints_json():
     for r in results:
         assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
         assert np.isfinite(r["rmse_m"]) and r["failed_ticks"] == 0
+
+
+def step_problem():
+    x = hover()
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    ref[:, 0] = 0.5
+    return x, ref
+
+
+def test_two_solvers_keep_their_own_weights():
+    library = codegen.build_library(CONFIG)
+    x, ref = step_problem()
+    a = solver.load_solver(CONFIG, library)
+    alone = a.solve(x, ref)
+    b = solver.load_solver(CONFIG, library, input_weights=(1.0, 20.0, 20.0, 20.0),
+                           state_weights=np.array(ocp.DEFAULT_STATE_WEIGHTS) * 3)
+    a.reset()
+    again, other = a.solve(x, ref), b.solve(x, ref)
+    np.testing.assert_allclose(again.u, alone.u, rtol=0, atol=1e-12)  # b's weights did not leak into a
+    np.testing.assert_allclose(again.states, alone.states, rtol=0, atol=1e-12)
+    assert np.abs(other.u - alone.u).max() > 1e-3
+
+
+def test_library_built_for_another_horizon_is_refused():
+    library = codegen.build_library(CONFIG)
+    with pytest.raises(ValueError, match=f"horizon {CONFIG.horizon} in the library, 10 in the config"):
+        solver.load_solver(replace(CONFIG, horizon=10), library)
+
+
+def test_wrong_reference_size_is_refused(rti):
+    x, ref = step_problem()
+    with pytest.raises(ValueError, match="x_ref has shape"):
+        rti.solve(x, ref[:-1])
+
+
+def test_close_frees_the_solver():
+    s = solver.load_solver(CONFIG, codegen.build_library(CONFIG))
+    s.close()
+    s.close()  # idempotent
+    with pytest.raises(RuntimeError, match="closed"):
+        s.solve(*step_problem())
+
+
+def test_create_failure_is_reported(monkeypatch):
+    bad = dataclasses.replace(ocp.qp_description(CONFIG, ocp.DEFAULT_STATE_WEIGHTS, ocp.DEFAULT_INPUT_WEIGHTS),
+                              path_indices=np.array([3, 4, 5, 7, ocp.NX]))
+    monkeypatch.setattr(ocp, "qp_description", lambda *args: bad)
+    with pytest.raises(RuntimeError, match="path box index outside the state"):
+        solver.load_solver(CONFIG, codegen.build_library(CONFIG))
+
+
+def test_qp_description_is_the_nlp_cost_and_boxes():
+    """The numbers rti_hpipm.c gets describe the same OCP as ocp.build's formulas."""
+    rng = np.random.default_rng(0)
+    q, r = np.array(ocp.DEFAULT_STATE_WEIGHTS), np.array(ocp.DEFAULT_INPUT_WEIGHTS)
+    qp = ocp.qp_description(CONFIG, q, r, energy_weight=0.3)
+    m, u_ref = CONFIG.airframe.mixer, ocp.hover_input(CONFIG)
+    for _ in range(5):
+        t, e = rng.uniform(0, 8, ocp.NU), rng.normal(size=ocp.NX)
+        eu = m @ t - u_ref
+        assert 0.5 * t @ qp.R @ t + qp.r @ t + qp.c == pytest.approx(eu @ (r * eu), rel=1e-12)
+        assert 0.5 * e @ qp.Q @ e == pytest.approx(e @ (q * e), rel=1e-12)
+        assert 0.5 * e @ qp.Q_N @ e == pytest.approx(CONFIG.terminal_weight_scale * e @ (q * e), rel=1e-12)
+    lbw, ubw = ocp.box_bounds(CONFIG, hover())
+    stride = ocp.NX + ocp.NU
+    np.testing.assert_array_equal(lbw[stride + qp.path_indices], qp.path_min)
+    np.testing.assert_array_equal(ubw[stride + qp.path_indices], qp.path_max)
+    np.testing.assert_array_equal(lbw[ocp.NX:stride], qp.t_min)
+    np.testing.assert_array_equal(ubw[ocp.NX:stride], qp.t_max)
+    assert qp.energy_a == ocp.energy_coefficient(CONFIG, 0.3)
+
+
+def test_energy_model_is_the_energy_terms_expansion():
+    """qp_energy's curvature and linear term are the second-order model of a t^1.5 about t (above
+    the floor), by CasADi's own derivatives."""
+    t, a = ca.SX.sym("t"), 0.7
+    e = a * t ** 1.5
+    derivatives = ca.Function("d", [t], [ca.jacobian(e, t), ca.hessian(e, t)[0]])
+    thrusts = [0.01, 1.0, 3.0, 9.0]  # the first below the floor
+    value, h, lin = (np.asarray(v).ravel() for v in ocp.energy_function()(thrusts, a))
+    for i, ti in enumerate(thrusts):
+        assert value[i] == pytest.approx(a * ti ** 1.5, rel=1e-12)
+        tb = max(ti, ocp.ENERGY_THRUST_FLOOR)
+        slope, curv = (float(v) for v in derivatives(tb))
+        assert h[i] == pytest.approx(curv, rel=1e-12)
+        assert lin[i] == pytest.approx(slope - h[i] * tb, rel=1e-12)

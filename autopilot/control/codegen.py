@@ -3,8 +3,10 @@
 Two generated solvers, both one real-time iteration (RTI) per control tick with a Gauss-Newton
 Hessian, warm-started from the previous solution:
 - "hpipm-rti" (default): CasADi generates C for one shooting interval and its Jacobians
-  (ocp.stage_function); rti_hpipm.c linearises all N intervals with it and solves the structured QP
-  with HPIPM (Riccati-based interior point, shipped with CasADi), as acados does;
+  (ocp.stage_function) and for the energy term's QP model (ocp.energy_function); rti_hpipm.c
+  linearises all N intervals with them and solves the structured QP (Riccati active set, HPIPM's
+  interior point as fallback, shipped with CasADi), as acados does. Its sizes are compiled in
+  (rti_defines), the cost and bounds are numbers from ocp.qp_description passed at rti_create;
 - "qrqp-rti": CasADi's sqpmethod with its qrqp QP solver, the whole solver generated to C.
 (IPOPT, the paper's solver, cannot be generated; the benchmark runs it in-process.)
 
@@ -96,6 +98,13 @@ def sqp_function(config: ocp.OcpConfig) -> ca.Function:
                        ["w0", "p", "lbw", "ubw"], ["w", "cost", "g"])
 
 
+def rti_defines(config: ocp.OcpConfig) -> dict[str, int]:
+    """The sizes and state layout rti_hpipm.c is compiled with (its arrays are fixed-size); it reports
+    the sizes back through rti_dims() so a library is never driven with another config's sizes."""
+    return {"QP_NX": ocp.NX, "QP_NU": ocp.NU, "QP_N": config.horizon, "QP_NBX_PATH": len(ocp.PATH_INDICES),
+            "QP_QUAT": ocp.QUATERNION_START}
+
+
 @dataclass(frozen=True)
 class Library:
     path: Path
@@ -122,9 +131,10 @@ def _generate(config: ocp.OcpConfig, solver: str, tmp: Path) -> list[str]:
     if solver == "hpipm-rti":
         cg = ca.CodeGenerator("qp_stage.c", {"with_header": False, "casadi_int": "long long int"})
         cg.add(ocp.stage_function(config))
+        cg.add(ocp.energy_function())
         cg.generate(str(tmp) + os.sep)
         shutil.copy(RTI_SOURCE, tmp / RTI_SOURCE.name)
-        dims = [f"-DQP_NX={ocp.NX}", f"-DQP_NU={ocp.NU}", f"-DQP_N={config.horizon}"]
+        dims = [f"-D{name}={value}" for name, value in rti_defines(config).items()]
         return [*dims, f"-I{CASADI_DIR / 'include'}", str(tmp / RTI_SOURCE.name), str(tmp / "qp_stage.c"),
                 f"-L{CASADI_DIR}", "-lhpipm", "-lblasfeo", f"-Wl,-rpath,{CASADI_DIR}"]
     cg = ca.CodeGenerator("nmpc.c", {"with_header": False})

@@ -15,9 +15,10 @@ runtime input, so a new mission, retuned weight or new disturbance never regener
 Two views of this one description:
 - `build(config)`: the whole NLP in CasADi symbols (multiple shooting, w = [x_0, t_0, ..., x_N]) for
   CasADi's nlpsol solvers (sqpmethod, IPOPT) — used by the alternative solvers and the benchmark;
-- `stage_function(config)`: F and its Jacobians for one interval, which the HPIPM real-time
-  iteration (rti_hpipm.c) linearises every tick; the cost and boxes there are the same formulas, with
-  `box_bounds` giving the numbers (tests check the two views solve to the same answer).
+- `stage_function(config)`, `energy_function()` and `qp_description(...)`: F and its Jacobians for
+  one interval, the energy term's local quadratic model, and the cost and boxes as numbers in HPIPM's
+  stage-wise form: everything the HPIPM real-time iteration (rti_hpipm.c) takes; the C holds no
+  formula or index of the OCP (tests check the two views solve to the same answer).
 """
 
 from __future__ import annotations
@@ -35,6 +36,10 @@ from autopilot.control import model
 NX, NU = model.NX, model.NU
 VELOCITY_INDICES = (3, 4, 5)
 TILT_INDICES = (7, 8)  # q_x, q_y
+PATH_INDICES = VELOCITY_INDICES + TILT_INDICES  # the states boxed from stage 1 on
+QUATERNION_START = 6  # x[6:10], renormalised in each new linearisation point
+# N: below this rotor thrust the energy term's t^1.5 curvature is capped (it is infinite at 0)
+ENERGY_THRUST_FLOOR = 0.05
 
 # Weights on the state error [p, v, q, w] and on U - u_ref = [F, tau] - [mg, 0]: position dominates,
 # q_x/q_y are nearly free so the vehicle can tilt, yaw (q_z) is held firmly, torques are expensive so
@@ -77,7 +82,7 @@ def stage_function(config: OcpConfig) -> ca.Function:
 
 
 def path_bounds(config: OcpConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds on (v_x, v_y, v_z, q_x, q_y) from stage 1 on."""
+    """Bounds on the states PATH_INDICES = (v_x, v_y, v_z, q_x, q_y) from stage 1 on."""
     s = math.sin(math.radians(config.tilt_max_deg) / 2)
     v = config.velocity_max_m_s
     return np.array([-v, -v, -v, -s, -s]), np.array([v, v, v, s, s])
@@ -95,7 +100,7 @@ def box_bounds(config: OcpConfig, x_hat) -> tuple[np.ndarray, np.ndarray]:
     lbw[:NX] = ubw[:NX] = x_hat
     t_lo, t_hi = rotor_thrust_bounds(config)
     p_lo, p_hi = path_bounds(config)
-    path = np.array(VELOCITY_INDICES + TILT_INDICES)
+    path = np.array(PATH_INDICES)
     for k in range(n + 1):
         if k < n:
             lbw[k * stride + NX:(k + 1) * stride] = t_lo
@@ -126,6 +131,70 @@ def energy_coefficient(config: OcpConfig, energy_weight: float) -> float:
 def hover_input(config: OcpConfig) -> np.ndarray:
     """u_ref = [m g, 0, 0, 0]: the input the cost pulls toward."""
     return np.array([config.airframe.hover_thrust_n, 0.0, 0.0, 0.0])
+
+
+def _energy_shape(t):
+    """E_k / a per rotor (clipped at 0: the interior point solvers may step below the lower box)."""
+    return ca.fmax(t, 0) ** 1.5
+
+
+def energy_function() -> ca.Function:
+    """qp_energy(t, a) -> (value, h, l) per rotor: the energy term a t^1.5 at t, and its second-order
+    model about tb = max(t, ENERGY_THRUST_FLOOR) as 0.5 h t^2 + l t + const, which the real-time
+    iteration adds to its QP (slope g = 1.5 a sqrt(tb), curvature h = 0.75 a / sqrt(tb), l = g - h tb)."""
+    t, a = ca.SX.sym("t", NU), ca.SX.sym("a")
+    tb = ca.fmax(t, ENERGY_THRUST_FLOOR)
+    g, h = 1.5 * a * ca.sqrt(tb), 0.75 * a / ca.sqrt(tb)
+    return ca.Function("qp_energy", [t, a], [a * _energy_shape(t), h, g - h * tb],
+                       ["t", "a"], ["value", "curvature", "linear"])
+
+
+def tracking_cost(config: OcpConfig, state_weights) -> tuple[np.ndarray, np.ndarray]:
+    """Q, Q_N with 0.5 e'Q e = |e|^2_H (stage) and 0.5 e'Q_N e = s_N |e|^2_H (terminal), e = x - x_ref."""
+    q = np.asarray(state_weights, dtype=float)
+    return np.diag(2.0 * q), np.diag(2.0 * config.terminal_weight_scale * q)
+
+
+def thrust_cost(config: OcpConfig, input_weights) -> tuple[np.ndarray, np.ndarray, float]:
+    """R, r, c with 0.5 t'R t + r't + c = (M t - u_ref)' diag(w) (M t - u_ref), w = input_weights, in the
+    rotor thrusts t: R = 2 M' diag(w) M, r = -2 M' diag(w) u_ref, c = u_ref' diag(w) u_ref. Summed rotor
+    by rotor in a fixed order (not BLAS, whose order and FMA use vary) so the numbers are reproducible
+    to the last bit."""
+    m, w, u_ref = config.airframe.mixer, np.asarray(input_weights, dtype=float), hover_input(config)
+    rows = range(NU)
+    quad = 2.0 * sum(np.outer(m[l] * w[l], m[l]) for l in rows)
+    lin = -sum(2.0 * m[l] * w[l] * u_ref[l] for l in rows)
+    const = sum(w[l] * u_ref[l] * u_ref[l] for l in rows)
+    return quad, lin, float(const)
+
+
+@dataclass(frozen=True)
+class QpDescription:
+    """The OCP's cost and boxes in HPIPM's stage-wise form, as numbers (rti_hpipm.c's inputs):
+        stage    0.5 (x - x_ref)'Q (x - x_ref) + 0.5 t'R t + r't + c + a sum_i t_i^1.5
+        terminal 0.5 (x - x_ref)'Q_N (x - x_ref)
+        t_min <= t_k <= t_max;  path_min <= x_k[path_indices] <= path_max for k >= 1."""
+
+    Q: np.ndarray
+    Q_N: np.ndarray
+    R: np.ndarray
+    r: np.ndarray
+    c: float
+    energy_a: float
+    t_min: np.ndarray
+    t_max: np.ndarray
+    path_indices: np.ndarray
+    path_min: np.ndarray
+    path_max: np.ndarray
+
+
+def qp_description(config: OcpConfig, state_weights, input_weights, energy_weight: float = 0.0) -> QpDescription:
+    Q, Q_N = tracking_cost(config, state_weights)
+    R, r, c = thrust_cost(config, input_weights)
+    t_lo, t_hi = rotor_thrust_bounds(config)
+    p_lo, p_hi = path_bounds(config)
+    return QpDescription(Q, Q_N, R, r, c, energy_coefficient(config, energy_weight), np.full(NU, t_lo),
+                         np.full(NU, t_hi), np.array(PATH_INDICES), p_lo, p_hi)
 
 
 @dataclass(frozen=True)
@@ -179,7 +248,7 @@ def build(config: OcpConfig) -> Ocp:
     for k in range(n):
         ex, eu = xs[k] - x_ref[:, k], mixer @ ts[k] - u_ref
         cost += ca.dot(q_diag * ex, ex) + ca.dot(r_diag * eu, eu)
-        cost += energy_a * ca.sum1(ca.fmax(ts[k], 0) ** 1.5)
+        cost += energy_a * ca.sum1(_energy_shape(ts[k]))
         gaps.append(step(xs[k], ts[k], force) - xs[k + 1])
     ex = xs[n] - x_ref[:, n]
     cost += config.terminal_weight_scale * ca.dot(q_diag * ex, ex)

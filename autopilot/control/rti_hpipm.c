@@ -5,19 +5,21 @@
  * warm-started with the previous tick's active set: in flight the boxes are rarely active, so most
  * ticks cost one linearisation and one or two Riccati sweeps (O(N nx^3), no iterations of an
  * interior point method). When the active set does not settle within AS_ITER_MAX sweeps, or the
- * solution leaves a state box (velocity, tilt), the same QP goes to HPIPM's interior point method,
- * which handles every constraint exactly; HPIPM ships with CasADi.
+ * solution leaves a state box, the same QP goes to HPIPM's interior point method, which handles every
+ * constraint exactly; HPIPM ships with CasADi.
  *
- * The OCP (autopilot/control/ocp.py) in HPIPM's stage-wise form, absolute variables:
- *   min  sum_k 0.5 x_k'Q x_k + q_k'x_k + 0.5 t_k'R t_k + r't_k  (+ terminal 0.5 x_N'Q_N x_N + q_N'x_N)
- *   s.t. x_{k+1} = A_k x_k + B_k t_k + b_k      (RK4 step linearised at the previous solution)
- *        x_0 = x_hat;  t_min <= t_k <= t_max    (per-rotor thrusts: the inputs are the rotor thrusts,
- *                                                so the paper's U = M t and its limits are boxes)
- *        state boxes on velocity and on the tilt (q_x, q_y) from stage 1 on
- * Built once per OCP description together with the generated C (codegen.py) into one shared library;
- * the Python wrapper (solver.py) calls it through ctypes. One solver per loaded library.
+ * The QP, in HPIPM's stage-wise form with absolute variables:
+ *   min  sum_k 0.5 e_k'Q e_k + 0.5 t_k'R t_k + r't_k + c + E(t_k)  +  0.5 e_N'Q_N e_N,  e_k = x_k - x_ref,k
+ *   s.t. x_{k+1} = A_k x_k + B_k t_k + b_k      (the step F linearised at the previous solution)
+ *        x_0 = x_hat;  t_min <= t_k <= t_max;  path_min <= x_k[path_idx] <= path_max for k >= 1
+ * with E the energy term, replaced in the QP by its second-order model (qp_energy). Every number of
+ * it (Q, Q_N, R, r, c, the energy coefficient, bounds, boxed state indices) comes from ocp.py through
+ * rti_create, and the dimensions through the -D flags of codegen.py, which rti_dims reports back; this
+ * file holds only the algorithm. Built with the generated C into one shared library, called by
+ * solver.py through ctypes; each rti_create makes an independent solver.
  */
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -26,131 +28,145 @@
 #include "hpipm_d_ocp_qp_ipm.h"
 #include "hpipm_d_ocp_qp_sol.h"
 
-#ifndef QP_NX
-#error "QP_NX, QP_NU, QP_N are defined by codegen.py"
+#if !defined(QP_NX) || !defined(QP_NU) || !defined(QP_N) || !defined(QP_NBX_PATH) || !defined(QP_QUAT)
+#error "QP_NX, QP_NU, QP_N, QP_NBX_PATH and QP_QUAT are defined by codegen.py"
 #endif
 
 typedef long long casadi_int;
 int qp_stage(const double **arg, double **res, casadi_int *iw, double *w, int mem); /* (x, t, d) */
 int qp_stage_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+/* (t, a) -> energy per rotor and its QP model (ocp.energy_function) */
+int qp_energy(const double **arg, double **res, casadi_int *iw, double *w, int mem);
+int qp_energy_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 
 #define AS_ITER_MAX 6
-#define ENERGY_T_FLOOR 0.05 /* N: below this the t^1.5 curvature is capped (it is infinite at 0) */
 
-/* Boxes on states from stage 1: velocity (3) and tilt through q_x, q_y (2). */
-#define NBX_PATH 5
-static int idx_path[NBX_PATH] = {3, 4, 5, 7, 8};
-static int idx_x0[QP_NX];
-static int idx_u[QP_NU];
+/* rti_create's error codes */
+#define RTI_ENOMEM 1
+#define RTI_EINVAL 2
 
-static struct {
-    int ready;
+typedef struct {
     struct d_ocp_qp_dim dim;
     struct d_ocp_qp qp;
     struct d_ocp_qp_sol sol;
     struct d_ocp_qp_ipm_arg arg;
     struct d_ocp_qp_ipm_ws ws;
     void *mem, *dim_mem, *ws_mem;
-    double Q[QP_NX * QP_NX], QN[QP_NX * QP_NX], R[QP_NU * QP_NU], S[QP_NU * QP_NX];
-    double q_diag[QP_NX], r_u[QP_NU], u_ref_cost;
-    /* Energy term a * sum t^1.5 (paper eq. 8 integrated over a shooting interval), expanded to
-     * second order at each tick's linearisation point: per-stage input Hessian and gradient. */
-    double energy_a, Rk[QP_N][QP_NU * QP_NU], rk[QP_N][QP_NU];  /* r_u = -2 M' diag(r) u_ref: the linear input cost */
-    double terminal_scale;
-    double lbu[QP_NU], ubu[QP_NU], lbx_path[NBX_PATH], ubx_path[NBX_PATH];
+    int idx_x0[QP_NX], idx_u[QP_NU], idx_path[QP_NBX_PATH];
+    double Q[QP_NX * QP_NX], QN[QP_NX * QP_NX], R[QP_NU * QP_NU], r_u[QP_NU], c_u, energy_a;
+    double S[QP_NU * QP_NX]; /* HPIPM's cross term t'S x: zero in this OCP */
+    /* Per-stage input Hessian and gradient: R, r plus the energy term's model at this tick's
+     * linearisation point. */
+    double Rk[QP_N][QP_NU * QP_NU], rk[QP_N][QP_NU];
+    double lbu[QP_NU], ubu[QP_NU], lbx_path[QP_NBX_PATH], ubx_path[QP_NBX_PATH];
     double A[QP_N][QP_NX * QP_NX], B[QP_N][QP_NX * QP_NU], b[QP_N][QP_NX], q[QP_N + 1][QP_NX];
     /* Riccati: cost-to-go V_k(x) = 0.5 x'P_k x + p_k'x, policy t_k = K_k x_k + k_k */
     double P[QP_N + 1][QP_NX * QP_NX], p[QP_N + 1][QP_NX], K[QP_N][QP_NU * QP_NX], kff[QP_N][QP_NU];
     signed char active[QP_N][QP_NU]; /* 0 free, -1 at lower bound, +1 at upper bound */
-    casadi_int sz_iw, sz_w;
     casadi_int *iw;
     double *w;
-} S_;
+} rti_t;
 
-/* M: 4x4 mixer (U = M t), column-major; weights diag q (QP_NX), diag r (QP_NU) on U - u_ref. */
-int rti_init(const double *M, const double *q_diag, const double *r_diag, const double *u_ref,
-             double terminal_scale, double t_min, double t_max, double v_max, double tilt_max_rad,
-             int iter_max, double tol, double energy_a) {
+/* The dimensions this library was built for (solver.py checks them against the OcpConfig). */
+int rti_dims(int *nx, int *nu, int *n, int *nbx_path) {
+    *nx = QP_NX;
+    *nu = QP_NU;
+    *n = QP_N;
+    *nbx_path = QP_NBX_PATH;
+    return 0;
+}
+
+void rti_free(void *handle) {
+    rti_t *s = handle;
+    if (!s) return;
+    free(s->mem);
+    free(s->dim_mem);
+    free(s->ws_mem);
+    free(s->iw);
+    free(s->w);
+    free(s);
+}
+
+static void *fail(rti_t *s, int code, const char *what, int *err, char *msg, int msg_size) {
+    *err = code;
+    snprintf(msg, msg_size, "%s", what);
+    rti_free(s);
+    return NULL;
+}
+
+/* A new solver for the QP described in the header (ocp.qp_description), matrices column-major:
+ * Q, QN: QP_NX x QP_NX; R: QP_NU x QP_NU; r, lbu, ubu: QP_NU; idx_path, lbx_path, ubx_path:
+ * QP_NBX_PATH; iter_max, tol: HPIPM's. The arrays are copied. NULL on failure, with *err an RTI_E*
+ * code and msg (msg_size bytes) the reason; free a solver with rti_free. */
+void *rti_create(const double *Q, const double *QN, const double *R, const double *r, double c,
+                 double energy_a, const double *lbu, const double *ubu, const int *idx_path,
+                 const double *lbx_path, const double *ubx_path, int iter_max, double tol,
+                 int *err, char *msg, int msg_size) {
+    *err = 0;
+    for (int i = 0; i < QP_NBX_PATH; i++)
+        if (idx_path[i] < 0 || idx_path[i] >= QP_NX)
+            return fail(NULL, RTI_EINVAL, "path box index outside the state", err, msg, msg_size);
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    qp_energy_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    if (sz_iw > 0 || sz_w > 0) /* energy() calls it without work arrays */
+        return fail(NULL, RTI_EINVAL, "qp_energy needs work arrays", err, msg, msg_size);
+    /* calloc: every pointer NULL (so rti_free can undo a partial create) and no thrust box active */
+    rti_t *s = calloc(1, sizeof *s);
+    if (!s) return fail(NULL, RTI_ENOMEM, "out of memory for the solver state", err, msg, msg_size);
+
     int nx[QP_N + 1], nu[QP_N + 1], nbx[QP_N + 1], nbu[QP_N + 1], ng[QP_N + 1], ns[QP_N + 1];
     for (int k = 0; k <= QP_N; k++) {
         nx[k] = QP_NX;
         nu[k] = k < QP_N ? QP_NU : 0;
-        nbx[k] = k == 0 ? QP_NX : NBX_PATH;
+        nbx[k] = k == 0 ? QP_NX : QP_NBX_PATH;
         nbu[k] = k < QP_N ? QP_NU : 0;
         ng[k] = 0;
         ns[k] = 0;
     }
-    for (int i = 0; i < QP_NX; i++) idx_x0[i] = i;
-    for (int i = 0; i < QP_NU; i++) idx_u[i] = i;
-    if (S_.ready) {
-        free(S_.mem);
-        free(S_.dim_mem);
-        free(S_.ws_mem);
-        free(S_.iw);
-        free(S_.w);
-        S_.ready = 0;
-    }
-    hpipm_size_t dim_size = d_ocp_qp_dim_memsize(QP_N);
-    S_.dim_mem = malloc(dim_size);
-    d_ocp_qp_dim_create(QP_N, &S_.dim, S_.dim_mem);
-    d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &S_.dim);
+    s->dim_mem = malloc(d_ocp_qp_dim_memsize(QP_N));
+    if (!s->dim_mem) return fail(s, RTI_ENOMEM, "out of memory for HPIPM's dimensions", err, msg, msg_size);
+    d_ocp_qp_dim_create(QP_N, &s->dim, s->dim_mem);
+    d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &s->dim);
 
-    hpipm_size_t qp_size = d_ocp_qp_memsize(&S_.dim), sol_size = d_ocp_qp_sol_memsize(&S_.dim);
-    hpipm_size_t arg_size = d_ocp_qp_ipm_arg_memsize(&S_.dim);
+    hpipm_size_t qp_size = d_ocp_qp_memsize(&s->dim), sol_size = d_ocp_qp_sol_memsize(&s->dim);
+    hpipm_size_t arg_size = d_ocp_qp_ipm_arg_memsize(&s->dim);
     char *mem = malloc(qp_size + sol_size + arg_size);
-    d_ocp_qp_create(&S_.dim, &S_.qp, mem);
-    d_ocp_qp_sol_create(&S_.dim, &S_.sol, mem + qp_size);
-    d_ocp_qp_ipm_arg_create(&S_.dim, &S_.arg, mem + qp_size + sol_size);
-    d_ocp_qp_ipm_arg_set_default(SPEED, &S_.arg);
-    d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &S_.arg);
-    d_ocp_qp_ipm_arg_set_tol_stat(&tol, &S_.arg);
-    d_ocp_qp_ipm_arg_set_tol_eq(&tol, &S_.arg);
-    d_ocp_qp_ipm_arg_set_tol_ineq(&tol, &S_.arg);
-    d_ocp_qp_ipm_arg_set_tol_comp(&tol, &S_.arg);
-    hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&S_.dim, &S_.arg);
-    S_.ws_mem = malloc(ws_size);
-    d_ocp_qp_ipm_ws_create(&S_.dim, &S_.arg, &S_.ws, S_.ws_mem);
-    /* dim, qp, arg and workspace live until the next rti_init: no per-call malloc */
-    S_.mem = mem;
+    if (!mem) return fail(s, RTI_ENOMEM, "out of memory for HPIPM's QP", err, msg, msg_size);
+    s->mem = mem;
+    d_ocp_qp_create(&s->dim, &s->qp, mem);
+    d_ocp_qp_sol_create(&s->dim, &s->sol, mem + qp_size);
+    d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, mem + qp_size + sol_size);
+    d_ocp_qp_ipm_arg_set_default(SPEED, &s->arg);
+    d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &s->arg);
+    d_ocp_qp_ipm_arg_set_tol_stat(&tol, &s->arg);
+    d_ocp_qp_ipm_arg_set_tol_eq(&tol, &s->arg);
+    d_ocp_qp_ipm_arg_set_tol_ineq(&tol, &s->arg);
+    d_ocp_qp_ipm_arg_set_tol_comp(&tol, &s->arg);
+    s->ws_mem = malloc(d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg));
+    if (!s->ws_mem) return fail(s, RTI_ENOMEM, "out of memory for HPIPM's workspace", err, msg, msg_size);
+    d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, s->ws_mem);
+    /* everything lives until rti_free: no per-call malloc */
 
-    /* Quadratic costs: HPIPM's 0.5 x'Qx convention, so the weights enter doubled. */
-    memset(S_.Q, 0, sizeof S_.Q);
-    memset(S_.QN, 0, sizeof S_.QN);
-    memset(S_.S, 0, sizeof S_.S);
-    for (int i = 0; i < QP_NX; i++) {
-        S_.q_diag[i] = q_diag[i];
-        S_.Q[i * QP_NX + i] = 2.0 * q_diag[i];
-        S_.QN[i * QP_NX + i] = 2.0 * terminal_scale * q_diag[i];
-    }
-    S_.terminal_scale = terminal_scale;
-    /* (M t - u_ref)' diag(r) (M t - u_ref): R = 2 M' diag(r) M, r = -2 M' diag(r) u_ref. */
-    for (int i = 0; i < QP_NU; i++) {
-        S_.r_u[i] = 0.0;
-        for (int j = 0; j < QP_NU; j++) {
-            double acc = 0.0;
-            for (int l = 0; l < QP_NU; l++) acc += M[i * QP_NU + l] * r_diag[l] * M[j * QP_NU + l];
-            S_.R[j * QP_NU + i] = 2.0 * acc;
-        }
-        for (int l = 0; l < QP_NU; l++) S_.r_u[i] -= 2.0 * M[i * QP_NU + l] * r_diag[l] * u_ref[l];
-        S_.lbu[i] = t_min;
-        S_.ubu[i] = t_max;
-    }
-    S_.energy_a = energy_a;
-    S_.u_ref_cost = 0.0;
-    for (int l = 0; l < QP_NU; l++) S_.u_ref_cost += r_diag[l] * u_ref[l] * u_ref[l];
-    double s = sin(0.5 * tilt_max_rad);
-    double lb[NBX_PATH] = {-v_max, -v_max, -v_max, -s, -s}, ub[NBX_PATH] = {v_max, v_max, v_max, s, s};
-    memcpy(S_.lbx_path, lb, sizeof lb);
-    memcpy(S_.ubx_path, ub, sizeof ub);
+    qp_stage_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    s->iw = malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+    s->w = malloc(sizeof(double) * (sz_w > 0 ? sz_w : 1));
+    if (!s->iw || !s->w) return fail(s, RTI_ENOMEM, "out of memory for qp_stage's work arrays", err, msg, msg_size);
 
-    casadi_int sz_arg, sz_res;
-    qp_stage_work(&sz_arg, &sz_res, &S_.sz_iw, &S_.sz_w);
-    S_.iw = malloc(sizeof(casadi_int) * (S_.sz_iw > 0 ? S_.sz_iw : 1));
-    S_.w = malloc(sizeof(double) * (S_.sz_w > 0 ? S_.sz_w : 1));
-    S_.ready = 1;
-    return 0;
+    for (int i = 0; i < QP_NX; i++) s->idx_x0[i] = i;
+    for (int i = 0; i < QP_NU; i++) s->idx_u[i] = i;
+    memcpy(s->idx_path, idx_path, sizeof s->idx_path);
+    memcpy(s->Q, Q, sizeof s->Q);
+    memcpy(s->QN, QN, sizeof s->QN);
+    memcpy(s->R, R, sizeof s->R);
+    memcpy(s->r_u, r, sizeof s->r_u);
+    s->c_u = c;
+    s->energy_a = energy_a;
+    memcpy(s->lbu, lbu, sizeof s->lbu);
+    memcpy(s->ubu, ubu, sizeof s->ubu);
+    memcpy(s->lbx_path, lbx_path, sizeof s->lbx_path);
+    memcpy(s->ubx_path, ubx_path, sizeof s->ubx_path);
+    return s;
 }
-
 
 /* Solve H_FF y = rhs on the free index set (H symmetric positive definite, at most QP_NU). */
 static void solve_free(const double *H, const signed char *act, double *rhs_cols, int ncols) {
@@ -185,12 +201,12 @@ static void solve_free(const double *H, const signed char *act, double *rhs_cols
  * minimises over the free thrusts with the active ones held at their bounds; the cost-to-go then
  * simplifies to P = Q + A'PA + G'K and p = q + A'(P b + p) + G'k (the optimality of the free part
  * cancels the other terms). */
-static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
+static void riccati_sweep(rti_t *s, const double *x_hat, double *xs, double *ts) {
     const int nx = QP_NX, nu = QP_NU;
-    memcpy(S_.P[QP_N], S_.QN, sizeof S_.QN);
-    memcpy(S_.p[QP_N], S_.q[QP_N], sizeof S_.q[QP_N]);
+    memcpy(s->P[QP_N], s->QN, sizeof s->QN);
+    memcpy(s->p[QP_N], s->q[QP_N], sizeof s->q[QP_N]);
     for (int k = QP_N - 1; k >= 0; k--) {
-        const double *A = S_.A[k], *B = S_.B[k], *P1 = S_.P[k + 1], *p1 = S_.p[k + 1];
+        const double *A = s->A[k], *B = s->B[k], *P1 = s->P[k + 1], *p1 = s->p[k + 1];
         double PA[QP_NX * QP_NX], PB[QP_NX * QP_NU], H[QP_NU * QP_NU], G[QP_NU * QP_NX], g[QP_NU], Pbp[QP_NX];
         for (int j = 0; j < nx; j++)
             for (int i = 0; i < nx; i++) {
@@ -206,16 +222,16 @@ static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
             }
         for (int i = 0; i < nx; i++) {
             double v = p1[i];
-            for (int l = 0; l < nx; l++) v += P1[l * nx + i] * S_.b[k][l];
+            for (int l = 0; l < nx; l++) v += P1[l * nx + i] * s->b[k][l];
             Pbp[i] = v;
         }
         for (int j = 0; j < nu; j++) {
             for (int i = 0; i < nu; i++) {
-                double v = S_.Rk[k][j * nu + i];
+                double v = s->Rk[k][j * nu + i];
                 for (int l = 0; l < nx; l++) v += B[i * nx + l] * PB[j * nx + l];
                 H[j * nu + i] = v;
             }
-            double v = S_.rk[k][j];
+            double v = s->rk[k][j];
             for (int l = 0; l < nx; l++) v += B[j * nx + l] * Pbp[l];
             g[j] = v;
         }
@@ -226,9 +242,9 @@ static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
                 G[j * nu + i] = v;
             }
         /* Policy: K_F = -H_FF^-1 G_F, k_F = -H_FF^-1 (g_F + H_FC c_C); K_C = 0, k_C = c_C. */
-        const signed char *act = S_.active[k];
-        double *K = S_.K[k], *kk = S_.kff[k], c[QP_NU];
-        for (int i = 0; i < nu; i++) c[i] = act[i] < 0 ? S_.lbu[i] : act[i] > 0 ? S_.ubu[i] : 0.0;
+        const signed char *act = s->active[k];
+        double *K = s->K[k], *kk = s->kff[k], c[QP_NU];
+        for (int i = 0; i < nu; i++) c[i] = act[i] < 0 ? s->lbu[i] : act[i] > 0 ? s->ubu[i] : 0.0;
         for (int j = 0; j < nx; j++)
             for (int i = 0; i < nu; i++) K[j * nu + i] = -G[j * nu + i];
         for (int i = 0; i < nu; i++) {
@@ -242,16 +258,16 @@ static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
         for (int i = 0; i < nu; i++)
             if (act[i]) kk[i] = c[i];
         /* P = Q + A'PA + G'K (symmetric: fill the upper triangle and mirror) */
-        double *P = S_.P[k], *p = S_.p[k];
+        double *P = s->P[k], *p = s->p[k];
         for (int j = 0; j < nx; j++)
             for (int i = 0; i <= j; i++) {
-                double v = S_.Q[j * nx + i];
+                double v = s->Q[j * nx + i];
                 for (int l = 0; l < nx; l++) v += A[i * nx + l] * PA[j * nx + l];
                 for (int l = 0; l < nu; l++) v += G[i * nu + l] * K[j * nu + l];
                 P[j * nx + i] = P[i * nx + j] = v;
             }
         for (int i = 0; i < nx; i++) {
-            double v = S_.q[k][i];
+            double v = s->q[k][i];
             for (int l = 0; l < nx; l++) v += A[i * nx + l] * Pbp[l];
             for (int l = 0; l < nu; l++) v += G[i * nu + l] * kk[l];
             p[i] = v;
@@ -262,14 +278,14 @@ static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
         const double *x = xs + k * nx;
         double *t = ts + k * nu, *xn = xs + (k + 1) * nx;
         for (int i = 0; i < nu; i++) {
-            double v = S_.kff[k][i];
-            for (int l = 0; l < nx; l++) v += S_.K[k][l * nu + i] * x[l];
+            double v = s->kff[k][i];
+            for (int l = 0; l < nx; l++) v += s->K[k][l * nu + i] * x[l];
             t[i] = v;
         }
         for (int i = 0; i < nx; i++) {
-            double v = S_.b[k][i];
-            for (int l = 0; l < nx; l++) v += S_.A[k][l * nx + i] * x[l];
-            for (int l = 0; l < nu; l++) v += S_.B[k][l * nx + i] * t[l];
+            double v = s->b[k][i];
+            for (int l = 0; l < nx; l++) v += s->A[k][l * nx + i] * x[l];
+            for (int l = 0; l < nu; l++) v += s->B[k][l * nx + i] * t[l];
             xn[i] = v;
         }
     }
@@ -277,13 +293,13 @@ static void riccati_sweep(const double *x_hat, double *xs, double *ts) {
 
 /* Update the active set from a sweep's solution: free thrusts past a bound join it, held ones whose
  * multiplier has the wrong sign leave. Returns the number of changes (0: KKT point of the QP). */
-static int update_active_set(const double *xs, const double *ts) {
+static int update_active_set(rti_t *s, const double *xs, const double *ts) {
     const int nx = QP_NX, nu = QP_NU;
     int changes = 0;
     const double eps = 1e-9;
     for (int k = 0; k < QP_N; k++) {
         const double *t = ts + k * nu, *xn = xs + (k + 1) * nx;
-        signed char *act = S_.active[k];
+        signed char *act = s->active[k];
         int any_active = 0;
         for (int i = 0; i < nu; i++) any_active |= act[i];
         double grad[QP_NU] = {0};
@@ -291,20 +307,20 @@ static int update_active_set(const double *xs, const double *ts) {
             /* dL/dt = R t + r + B' lambda_{k+1}, lambda = P x + p (the cost-to-go gradient) */
             double lam[QP_NX];
             for (int i = 0; i < nx; i++) {
-                double v = S_.p[k + 1][i];
-                for (int l = 0; l < nx; l++) v += S_.P[k + 1][l * nx + i] * xn[l];
+                double v = s->p[k + 1][i];
+                for (int l = 0; l < nx; l++) v += s->P[k + 1][l * nx + i] * xn[l];
                 lam[i] = v;
             }
             for (int i = 0; i < nu; i++) {
-                double v = S_.rk[k][i];
-                for (int l = 0; l < nu; l++) v += S_.Rk[k][l * nu + i] * t[l];
-                for (int l = 0; l < nx; l++) v += S_.B[k][i * nx + l] * lam[l];
+                double v = s->rk[k][i];
+                for (int l = 0; l < nu; l++) v += s->Rk[k][l * nu + i] * t[l];
+                for (int l = 0; l < nx; l++) v += s->B[k][i * nx + l] * lam[l];
                 grad[i] = v;
             }
         }
         for (int i = 0; i < nu; i++) {
-            if (!act[i] && t[i] < S_.lbu[i] - eps) { act[i] = -1; changes++; }
-            else if (!act[i] && t[i] > S_.ubu[i] + eps) { act[i] = 1; changes++; }
+            if (!act[i] && t[i] < s->lbu[i] - eps) { act[i] = -1; changes++; }
+            else if (!act[i] && t[i] > s->ubu[i] + eps) { act[i] = 1; changes++; }
             else if (act[i] < 0 && grad[i] < -eps) { act[i] = 0; changes++; }
             else if (act[i] > 0 && grad[i] > eps) { act[i] = 0; changes++; }
         }
@@ -312,68 +328,81 @@ static int update_active_set(const double *xs, const double *ts) {
     return changes;
 }
 
-static int state_boxes_hold(const double *xs) {
+static int state_boxes_hold(const rti_t *s, const double *xs) {
     for (int k = 1; k <= QP_N; k++)
-        for (int i = 0; i < NBX_PATH; i++) {
-            double v = xs[k * QP_NX + idx_path[i]];
-            if (v < S_.lbx_path[i] - 1e-9 || v > S_.ubx_path[i] + 1e-9) return 0;
+        for (int i = 0; i < QP_NBX_PATH; i++) {
+            double v = xs[k * QP_NX + s->idx_path[i]];
+            if (v < s->lbx_path[i] - 1e-9 || v > s->ubx_path[i] + 1e-9) return 0;
         }
     return 1;
 }
 
-static int hpipm_solve(const double *x_hat, double *xs, double *ts, int *iter);
+static int hpipm_solve(rti_t *s, const double *x_hat, double *xs, double *ts, int *iter);
+
+/* The energy term at rotor thrusts t (QP_NU) per rotor, and its QP model 0.5 h t^2 + l t. */
+static void energy(const rti_t *s, const double *t, double *value, double *h, double *l) {
+    const double *arg[2] = {t, &s->energy_a};
+    double *res[3] = {value, h, l};
+    qp_energy(arg, res, NULL, NULL, 0);
+}
 
 /* traj: in/out, [x_0..x_N (QP_NX each), t_0..t_{N-1} (QP_NU each)]: the linearisation point in, the
  * new solution out. x_ref: (N+1) x QP_NX. force: the external world force (3) the model predicts
  * with. info out: [status, iterations, cost, 1 if HPIPM solved the QP]. */
-int rti_solve(const double *x_hat, const double *x_ref, const double *force, double *traj, double *info) {
-    if (!S_.ready) return -1;
+int rti_solve(void *handle, const double *x_hat, const double *x_ref, const double *force, double *traj,
+              double *info) {
+    rti_t *s = handle;
     double *xs = traj, *ts = traj + (QP_N + 1) * QP_NX;
     double xnext[QP_NX];
     for (int k = 0; k < QP_N; k++) {
         const double *arg[3] = {xs + k * QP_NX, ts + k * QP_NU, force};
-        double *res[3] = {xnext, S_.A[k], S_.B[k]};
-        qp_stage(arg, res, S_.iw, S_.w, 0);
+        double *res[3] = {xnext, s->A[k], s->B[k]};
+        qp_stage(arg, res, s->iw, s->w, 0);
         /* b = F(xbar, tbar) - A xbar - B tbar: the affine part of the linearised step */
         for (int i = 0; i < QP_NX; i++) {
             double acc = xnext[i];
-            for (int j = 0; j < QP_NX; j++) acc -= S_.A[k][j * QP_NX + i] * xs[k * QP_NX + j];
-            for (int j = 0; j < QP_NU; j++) acc -= S_.B[k][j * QP_NX + i] * ts[k * QP_NU + j];
-            S_.b[k][i] = acc;
+            for (int j = 0; j < QP_NX; j++) acc -= s->A[k][j * QP_NX + i] * xs[k * QP_NX + j];
+            for (int j = 0; j < QP_NU; j++) acc -= s->B[k][j * QP_NX + i] * ts[k * QP_NU + j];
+            s->b[k][i] = acc;
         }
     }
-    for (int k = 0; k <= QP_N; k++) {
-        double scale = k < QP_N ? 1.0 : S_.terminal_scale;
-        for (int i = 0; i < QP_NX; i++) S_.q[k][i] = -2.0 * scale * S_.q_diag[i] * x_ref[k * QP_NX + i];
+    for (int k = 0; k <= QP_N; k++) { /* the tracking cost's gradient at x = 0: q = -Q x_ref */
+        const double *Qk = k < QP_N ? s->Q : s->QN, *xr = x_ref + k * QP_NX;
+        for (int i = 0; i < QP_NX; i++) {
+            double v = 0.0;
+            for (int j = 0; j < QP_NX; j++) v += Qk[j * QP_NX + i] * xr[j];
+            s->q[k][i] = -v;
+        }
     }
     for (int k = 0; k < QP_N; k++) {
-        memcpy(S_.Rk[k], S_.R, sizeof S_.R);
-        memcpy(S_.rk[k], S_.r_u, sizeof S_.r_u);
-        if (S_.energy_a > 0.0)
-            for (int i = 0; i < QP_NU; i++) { /* a t^1.5 ~ value + g (t - tb) + h/2 (t - tb)^2 */
-                double tb = fmax(ts[k * QP_NU + i], ENERGY_T_FLOOR);
-                double g = 1.5 * S_.energy_a * sqrt(tb), h = 0.75 * S_.energy_a / sqrt(tb);
-                S_.Rk[k][i * QP_NU + i] += h;
-                S_.rk[k][i] += g - h * tb;
+        memcpy(s->Rk[k], s->R, sizeof s->R);
+        memcpy(s->rk[k], s->r_u, sizeof s->r_u);
+        if (s->energy_a > 0.0) { /* E's second-order model about the linearisation point */
+            double value[QP_NU], h[QP_NU], l[QP_NU];
+            energy(s, ts + k * QP_NU, value, h, l);
+            for (int i = 0; i < QP_NU; i++) {
+                s->Rk[k][i * QP_NU + i] += h[i];
+                s->rk[k][i] += l[i];
             }
+        }
     }
     int status = 0, iter = 0, settled = 0;
     for (iter = 1; iter <= AS_ITER_MAX; iter++) {
-        riccati_sweep(x_hat, xs, ts);
-        if (update_active_set(xs, ts) == 0) {
+        riccati_sweep(s, x_hat, xs, ts);
+        if (update_active_set(s, xs, ts) == 0) {
             settled = 1;
             break;
         }
     }
-    int used_hpipm = !settled || !state_boxes_hold(xs);
+    int used_hpipm = !settled || !state_boxes_hold(s, xs);
     if (used_hpipm) {
-        memset(S_.active, 0, sizeof S_.active); /* the next tick starts its active set afresh */
-        status = hpipm_solve(x_hat, xs, ts, &iter);
+        memset(s->active, 0, sizeof s->active); /* the next tick starts its active set afresh */
+        status = hpipm_solve(s, x_hat, xs, ts, &iter);
     }
     /* Keep unit quaternions in the new linearisation point (the model preserves the norm only
      * to first order, and the QP step is linear). */
     for (int k = 0; k <= QP_N; k++) {
-        double *qk = xs + k * QP_NX + 6;
+        double *qk = xs + k * QP_NX + QP_QUAT;
         double n = sqrt(qk[0] * qk[0] + qk[1] * qk[1] + qk[2] * qk[2] + qk[3] * qk[3]);
         if (n > 1e-9)
             for (int i = 0; i < 4; i++) qk[i] /= n;
@@ -381,18 +410,20 @@ int rti_solve(const double *x_hat, const double *x_ref, const double *force, dou
     /* The OCP's cost of the new iterate (the QP's objective at its solution). */
     double cost = 0.0;
     for (int k = 0; k <= QP_N; k++) {
-        double scale = k < QP_N ? 1.0 : S_.terminal_scale;
-        for (int i = 0; i < QP_NX; i++) {
-            double e = xs[k * QP_NX + i] - x_ref[k * QP_NX + i];
-            cost += scale * S_.q_diag[i] * e * e;
-        }
-        if (k < QP_N) { /* |M t - u_ref|^2_r = 0.5 t'R t + r_u't + u_ref'diag(r)u_ref */
+        const double *Qk = k < QP_N ? s->Q : s->QN;
+        double e[QP_NX];
+        for (int i = 0; i < QP_NX; i++) e[i] = xs[k * QP_NX + i] - x_ref[k * QP_NX + i];
+        for (int i = 0; i < QP_NX; i++)
+            for (int j = 0; j < QP_NX; j++) cost += 0.5 * Qk[j * QP_NX + i] * e[i] * e[j];
+        if (k < QP_N) { /* 0.5 t'R t + r't + c + E(t) */
             const double *t = ts + k * QP_NU;
-            cost += S_.u_ref_cost;
-            for (int i = 0; i < QP_NU; i++) cost += S_.energy_a * pow(fmax(t[i], 0.0), 1.5);
+            double value[QP_NU], h[QP_NU], l[QP_NU];
+            cost += s->c_u;
+            energy(s, t, value, h, l);
+            for (int i = 0; i < QP_NU; i++) cost += value[i];
             for (int i = 0; i < QP_NU; i++) {
-                double v = S_.r_u[i];
-                for (int l = 0; l < QP_NU; l++) v += 0.5 * S_.R[l * QP_NU + i] * t[l];
+                double v = s->r_u[i];
+                for (int l = 0; l < QP_NU; l++) v += 0.5 * s->R[l * QP_NU + i] * t[l];
                 cost += v * t[i];
             }
         }
@@ -404,38 +435,38 @@ int rti_solve(const double *x_hat, const double *x_ref, const double *force, dou
     return status;
 }
 
-static int hpipm_solve(const double *x_hat, double *xs, double *ts, int *iter) {
+static int hpipm_solve(rti_t *s, const double *x_hat, double *xs, double *ts, int *iter) {
     for (int k = 0; k < QP_N; k++) {
-        d_ocp_qp_set("A", k, S_.A[k], &S_.qp);
-        d_ocp_qp_set("B", k, S_.B[k], &S_.qp);
-        d_ocp_qp_set("b", k, S_.b[k], &S_.qp);
+        d_ocp_qp_set("A", k, s->A[k], &s->qp);
+        d_ocp_qp_set("B", k, s->B[k], &s->qp);
+        d_ocp_qp_set("b", k, s->b[k], &s->qp);
     }
     for (int k = 0; k <= QP_N; k++) {
-        d_ocp_qp_set("Q", k, k < QP_N ? S_.Q : S_.QN, &S_.qp);
-        d_ocp_qp_set("q", k, S_.q[k], &S_.qp);
+        d_ocp_qp_set("Q", k, k < QP_N ? s->Q : s->QN, &s->qp);
+        d_ocp_qp_set("q", k, s->q[k], &s->qp);
         if (k < QP_N) {
-            d_ocp_qp_set("R", k, S_.Rk[k], &S_.qp);
-            d_ocp_qp_set("S", k, S_.S, &S_.qp);
-            d_ocp_qp_set("r", k, S_.rk[k], &S_.qp);
-            d_ocp_qp_set("idxbu", k, idx_u, &S_.qp);
-            d_ocp_qp_set("lbu", k, S_.lbu, &S_.qp);
-            d_ocp_qp_set("ubu", k, S_.ubu, &S_.qp);
+            d_ocp_qp_set("R", k, s->Rk[k], &s->qp);
+            d_ocp_qp_set("S", k, s->S, &s->qp);
+            d_ocp_qp_set("r", k, s->rk[k], &s->qp);
+            d_ocp_qp_set("idxbu", k, s->idx_u, &s->qp);
+            d_ocp_qp_set("lbu", k, s->lbu, &s->qp);
+            d_ocp_qp_set("ubu", k, s->ubu, &s->qp);
         }
         if (k == 0) {
-            d_ocp_qp_set("idxbx", 0, idx_x0, &S_.qp);
-            d_ocp_qp_set("lbx", 0, (void *)x_hat, &S_.qp);
-            d_ocp_qp_set("ubx", 0, (void *)x_hat, &S_.qp);
+            d_ocp_qp_set("idxbx", 0, s->idx_x0, &s->qp);
+            d_ocp_qp_set("lbx", 0, (void *)x_hat, &s->qp);
+            d_ocp_qp_set("ubx", 0, (void *)x_hat, &s->qp);
         } else {
-            d_ocp_qp_set("idxbx", k, idx_path, &S_.qp);
-            d_ocp_qp_set("lbx", k, S_.lbx_path, &S_.qp);
-            d_ocp_qp_set("ubx", k, S_.ubx_path, &S_.qp);
+            d_ocp_qp_set("idxbx", k, s->idx_path, &s->qp);
+            d_ocp_qp_set("lbx", k, s->lbx_path, &s->qp);
+            d_ocp_qp_set("ubx", k, s->ubx_path, &s->qp);
         }
     }
-    d_ocp_qp_ipm_solve(&S_.qp, &S_.sol, &S_.arg, &S_.ws);
+    d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
     int status;
-    d_ocp_qp_ipm_get_status(&S_.ws, &status);
-    d_ocp_qp_ipm_get_iter(&S_.ws, iter);
-    for (int k = 0; k <= QP_N; k++) d_ocp_qp_sol_get_x(k, &S_.sol, xs + k * QP_NX);
-    for (int k = 0; k < QP_N; k++) d_ocp_qp_sol_get_u(k, &S_.sol, ts + k * QP_NU);
+    d_ocp_qp_ipm_get_status(&s->ws, &status);
+    d_ocp_qp_ipm_get_iter(&s->ws, iter);
+    for (int k = 0; k <= QP_N; k++) d_ocp_qp_sol_get_x(k, &s->sol, xs + k * QP_NX);
+    for (int k = 0; k < QP_N; k++) d_ocp_qp_sol_get_u(k, &s->sol, ts + k * QP_NU);
     return status;
 }

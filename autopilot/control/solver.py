@@ -71,44 +71,100 @@ class _Base:
         return Solution(self.mixer @ ts[0], status, int(iterations), float(cost), elapsed_ms, xs, qp)
 
 
+def _colmajor(a) -> np.ndarray:
+    """Contiguous doubles, matrices column-major: how rti_hpipm.c (and HPIPM) read them."""
+    return np.ascontiguousarray(np.asarray(a, dtype=float).T)
+
+
+def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
+    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    lib.rti_dims.argtypes = [ip] * 4
+    lib.rti_dims.restype = ctypes.c_int
+    lib.rti_create.argtypes = ([dp] * 4 + [ctypes.c_double] * 2 + [dp, dp, ip, dp, dp]
+                               + [ctypes.c_int, ctypes.c_double, ip, ctypes.c_char_p, ctypes.c_int])
+    lib.rti_create.restype = ctypes.c_void_p
+    lib.rti_solve.argtypes = [ctypes.c_void_p] + [dp] * 5
+    lib.rti_solve.restype = ctypes.c_int
+    lib.rti_free.argtypes = [ctypes.c_void_p]
+    lib.rti_free.restype = None
+    return lib
+
+
+def check_dims(lib: ctypes.CDLL, config: ocp.OcpConfig, path) -> None:
+    """Raise if the library was built for other sizes than `config` (its buffers would not fit)."""
+    got = [ctypes.c_int() for _ in range(4)]
+    lib.rti_dims(*(ctypes.byref(v) for v in got))
+    want = codegen.rti_defines(config)
+    names = {"nx": "QP_NX", "nu": "QP_NU", "horizon": "QP_N", "path boxes": "QP_NBX_PATH"}
+    wrong = [f"{name} {v.value} in the library, {want[key]} in the config"
+             for (name, key), v in zip(names.items(), got) if v.value != want[key]]
+    if wrong:
+        raise ValueError(f"solver library {path} does not match the OCP config: {'; '.join(wrong)}")
+
+
 class HpipmRtiSolver(_Base):
+    """One independent solver in the compiled library (rti_create); close() or garbage collection
+    frees it."""
+
     HPIPM_STATUS = {0: "ok", 1: "max_iter", 2: "min_step", 3: "nan"}
+    RTI_ENOMEM = 1  # rti_create's code for a failed allocation
 
     def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS,
                  energy_weight: float = 0.0):
         super().__init__(config, state_weights, input_weights, energy_weight)
-        self._lib = ctypes.CDLL(str(library.path))
-        dp = ctypes.POINTER(ctypes.c_double)
-        self._lib.rti_init.argtypes = ([dp, dp, dp, dp] + [ctypes.c_double] * 5
-                                       + [ctypes.c_int, ctypes.c_double, ctypes.c_double])
-        self._lib.rti_solve.argtypes = [dp, dp, dp, dp, dp]
-        self._lib.rti_solve.restype = ctypes.c_int
-        t_lo, t_hi = ocp.rotor_thrust_bounds(config)
-        # Row-major M[i, j] is what rti_init indexes as M[i*NU + j] = M^T column-major: pass M^T's data.
-        mixer_cols = np.ascontiguousarray(self.mixer.T)
-        self._keep = [mixer_cols, np.ascontiguousarray(self.state_weights),
-                      np.ascontiguousarray(self.input_weights), ocp.hover_input(config)]
-        self._lib.rti_init(*(a.ctypes.data_as(dp) for a in self._keep), config.terminal_weight_scale,
-                           t_lo, t_hi, config.velocity_max_m_s, np.radians(config.tilt_max_deg),
-                           HPIPM_ITER_MAX, HPIPM_TOL, ocp.energy_coefficient(config, self.energy_weight))
+        self._handle = None
+        self._lib = _declare(ctypes.CDLL(str(library.path)))
+        check_dims(self._lib, config, library.path)
+        qp = ocp.qp_description(config, self.state_weights, self.input_weights, self.energy_weight)
+        dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+        doubles = [_colmajor(qp.Q), _colmajor(qp.Q_N), _colmajor(qp.R), _colmajor(qp.r)]
+        bounds = [_colmajor(qp.t_min), _colmajor(qp.t_max)]
+        idx = np.ascontiguousarray(qp.path_indices, dtype=np.intc)
+        path = [_colmajor(qp.path_min), _colmajor(qp.path_max)]
+        err, msg = ctypes.c_int(), ctypes.create_string_buffer(256)
+        handle = self._lib.rti_create(*(a.ctypes.data_as(dp) for a in doubles), qp.c, qp.energy_a,
+                                      *(a.ctypes.data_as(dp) for a in bounds), idx.ctypes.data_as(ip),
+                                      *(a.ctypes.data_as(dp) for a in path), HPIPM_ITER_MAX, HPIPM_TOL,
+                                      ctypes.byref(err), msg, len(msg))
+        if not handle:
+            reason = f"rti_create failed: {msg.value.decode()} (code {err.value})"
+            raise MemoryError(reason) if err.value == self.RTI_ENOMEM else RuntimeError(reason)
+        self._handle = handle
         self._traj = np.zeros((self.horizon + 1) * NX + self.horizon * NU)
         self._info = np.zeros(4)  # status, iterations, cost, 1 if HPIPM solved it
         self._dp = dp
+
+    def close(self) -> None:
+        if self._handle:
+            self._lib.rti_free(self._handle)
+            self._handle = None
+
+    def __del__(self):
+        # __init__ may have failed before the library was loaded
+        if getattr(self, "_handle", None):
+            self.close()
 
     def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
         x_hat = np.ascontiguousarray(x_hat, dtype=float)
         x_ref = np.ascontiguousarray(x_ref, dtype=float)
         force = np.ascontiguousarray(force, dtype=float)
         n = self.horizon
+        if not self._handle:
+            raise RuntimeError("solve() on a closed HpipmRtiSolver")
+        # the C reads exactly these sizes
+        for name, a, shape in (("x_hat", x_hat, (NX,)), ("x_ref", x_ref, (n + 1, NX)), ("force", force, (3,))):
+            if a.shape != shape:
+                raise ValueError(f"{name} has shape {a.shape}, expected {shape}")
         xs, ts = self._guess(x_hat)
         split = (n + 1) * NX
         self._traj[:split] = xs.ravel()
         self._traj[split:] = ts.ravel()
         dp = self._dp
         start = time.perf_counter()
-        code = self._lib.rti_solve(x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp), force.ctypes.data_as(dp),
-                                   self._traj.ctypes.data_as(dp), self._info.ctypes.data_as(dp))
+        code = self._lib.rti_solve(self._handle, x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp),
+                                   force.ctypes.data_as(dp), self._traj.ctypes.data_as(dp),
+                                   self._info.ctypes.data_as(dp))
         elapsed_ms = (time.perf_counter() - start) * 1e3
         xs = self._traj[:split].reshape(n + 1, NX).copy()
         ts = self._traj[split:].reshape(n, NU).copy()
