@@ -104,9 +104,9 @@ def test_two_solvers_keep_their_own_weights():
                            state_weights=np.array(ocp.DEFAULT_STATE_WEIGHTS) * 3)
     a.reset()
     again, other = a.solve(x, ref), b.solve(x, ref)
-    np.testing.assert_allclose(again.u, alone.u, rtol=0, atol=1e-12)  # b's weights did not leak into a
+    np.testing.assert_allclose(again.thrusts, alone.thrusts, rtol=0, atol=1e-12)  # b's weights did not leak into a
     np.testing.assert_allclose(again.states, alone.states, rtol=0, atol=1e-12)
-    assert np.abs(other.u - alone.u).max() > 1e-3
+    assert np.abs(other.thrusts - alone.thrusts).max() > 1e-3
 
 
 def test_library_built_for_another_horizon_is_refused():
