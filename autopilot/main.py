@@ -7,10 +7,8 @@ Data flows one way, each stage a bus node publishing typed messages (autopilot/m
   CommanderNode                   /vehicle/status, /mission/*, /events  arming, modes, mission progress
   NavigatorNode                   /reference/horizon, /reference        the control tick
   ControlNode (control/node.py)   /control/setpoint, /nmpc/*            the controller from the registry
-  MixerNode                       /control/input, /actuator/command, /power
-  SimLink                         HIL_ACTUATOR_CONTROLS                 the step's answer
-  GcsLink (mavlink/gcs.py)        MAVLink to ground stations; commands to the commander
-  FlightLog (logging/)            every topic to MCAP
+  MixerNode                       /control/input, /actuator/command, /power   -> SimLink answers the step
+  GcsLink (mavlink/gcs.py) serves ground stations; FlightLog (logging/) records every topic to MCAP.
 """
 
 from __future__ import annotations
@@ -31,8 +29,6 @@ from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging import run_info
-from autopilot.logging.flight_log import FlightLog
-from autopilot.logging.foxglove import FoxgloveAdapter
 from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, UdpLink
@@ -65,60 +61,60 @@ class AutopilotConfig:
     metadata: dict = field(default_factory=dict)
 
 
+def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection, params: ParamStore,
+                 library: codegen.Library | None):
+    """The nodes from the estimator to the mixer on `bus`: everything but the links and the log.
+    Returns (commander, estimator, control node)."""
+    spec, period = controllers.spec(config.controller), 1.0 / config.control_rate_hz
+
+    def build():
+        return spec.build(config.controller, controllers.Build(
+            controllers.ocp_config(config.controller), period, **nmpc_weights(params), library=library,
+            disturbance_estimate=config.disturbance_estimate, energy_weight=config.energy_weight,
+            deadline_ms=1e3 * period if config.realtime else None))
+
+    commander = Commander(projection, params)
+    estimator = ESTIMATORS[config.estimator](bus, projection)
+    commander.arm_check = estimator.arm_check
+    CommanderNode(bus, commander)
+    control = ControlNode(bus, build, NMPC_PARAMS, params)
+    NavigatorNode(bus, period, control.controller.preview_steps, control.controller.preview_dt)
+    MixerNode(bus, Mixer(af.QUADX_1KG), period)
+    return commander, estimator, control
+
+
 class Autopilot:
     def __init__(self, config: AutopilotConfig, log=print):
         spec = controllers.spec(config.controller)
         if config.estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {config.estimator!r}; choose from {sorted(ESTIMATORS)}")
         self.config, self.log, self._stop = config, log, False
-        airframe, bus, period = af.QUADX_1KG, Bus(), 1.0 / config.control_rate_hz
+        self.bus = bus = Bus()
         projection = LocalProjection(*config.home)
         ocp_config = controllers.ocp_config(config.controller)
         library = codegen.build_library(ocp_config, config.solver, log=log) if spec.solver else None
         params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
                                              if config.log_path else None)
         self.params = params = ParamStore(path=params_path, warn=log)
-
-        def build():
-            return spec.build(config.controller, controllers.Build(
-                ocp_config, period, **nmpc_weights(params), library=library,
-                disturbance_estimate=config.disturbance_estimate, energy_weight=config.energy_weight,
-                deadline_ms=1e3 * period if config.realtime else None))
-
-        self.bus = bus
-        self.commander = commander = Commander(projection, params)
-        self.estimator = estimator = ESTIMATORS[config.estimator](bus, projection)
-        commander.arm_check = estimator.arm_check
+        self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library)
         self.sim = SimLink(bus, UdpLink(config.sim_bind), projection)
-        self.flight_log = self._start_log(ocp_config, library, projection) if config.log_path else None
-        CommanderNode(bus, commander)
-        self.control = ControlNode(bus, build, NMPC_PARAMS, params)
-        NavigatorNode(bus, period, self.control.controller.preview_steps, self.control.controller.preview_dt)
-        MixerNode(bus, Mixer(airframe), period)
-        self.gcs = GcsLink(bus, UdpLink(config.gcs_bind), list(config.gcs_targets), commander, projection,
+        self.flight_log = None
+        if config.log_path:
+            meta = {"controller": config.controller, "estimator": config.estimator, "solver": config.solver,
+                    "control_rate_hz": str(config.control_rate_hz), "solver_cache_key": library.key if library else "",
+                    "ocp": json.dumps(ocp_config.describe(), default=str),
+                    **{k: str(v) for k, v in config.metadata.items()}}
+            files = {"autopilot": config, "ocp": ocp_config.describe(), "navigator": self.commander.nav_config,
+                     "params": params.values()}
+            self.flight_log, self._foxglove = run_info.start_log(config.log_path, bus, projection, meta, files,
+                                                                 config.metadata.get("mission_file"))
+        self.gcs = GcsLink(bus, UdpLink(config.gcs_bind), list(config.gcs_targets), self.commander, projection,
                            sim_time=lambda: self.sim.time_s, log=log)
         if self.flight_log is not None:  # raw MAVLink of both links, stamped with sim time
             for name, link in (("sim", self.sim.link), ("gcs", self.gcs.link)):
                 link.tap = MavlinkRecorder(self.flight_log, name, lambda: self.sim.time_s, self._foxglove.statustext)
-        self.hold = (loop.GroundHold(self.sim, estimator.arm_check, lambda: commander.flying)
+        self.hold = (loop.GroundHold(self.sim, self.estimator.arm_check, lambda: self.commander.flying)
                      if config.hold_on_ground else None)
-
-    def _start_log(self, ocp_config, library, projection) -> FlightLog:
-        cfg = self.config
-        meta = {"controller": cfg.controller, "estimator": cfg.estimator,
-                "control_rate_hz": str(cfg.control_rate_hz), "solver": cfg.solver,
-                "solver_cache_key": library.key if library else "",
-                "ocp": json.dumps(ocp_config.describe(), default=str),
-                **run_info.run_metadata(), **{k: str(v) for k, v in cfg.metadata.items()}}
-        flight_log = FlightLog(cfg.log_path, meta)
-        flight_log.attach(self.bus)
-        self._foxglove = FoxgloveAdapter(flight_log, projection)
-        self._foxglove.attach(self.bus)
-        run_info.attach_missions(flight_log, self.bus)
-        run_info.attach_run_files(flight_log, {"autopilot": cfg, "ocp": ocp_config.describe(),
-                                  "navigator": self.commander.nav_config, "params": self.params.values()},
-                                  cfg.metadata.get("mission_file"))
-        return flight_log
 
     def stop(self, *_):
         self._stop = True

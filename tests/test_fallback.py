@@ -9,10 +9,8 @@ import numpy as np
 
 from autopilot.control import codegen, ocp, solver
 from autopilot.control.nmpc import NmpcController
-from autopilot.geometry import DEFAULT_HOME, LocalProjection
-from autopilot.mixer import Mixer
 from autopilot.navigator import Plan
-from sitl.vehicle import dynamics
+from sitl.tools import closed_loop
 
 CONFIG = ocp.OcpConfig()
 FAILING_TICKS = range(40, 240)  # 2 s on the LQR alone: long enough to show it holds the vehicle
@@ -38,27 +36,16 @@ class Injected:
 def test_lqr_flies_the_failed_ticks_and_the_nmpc_takes_back_over():
     inner = solver.load_solver(CONFIG, codegen.build_library(CONFIG))
     controller = NmpcController(Injected(inner), "nmpc-aero", 0.01)
-    airframe = CONFIG.airframe
-    start = np.array([0.0, 0.0, 2.0])
     # Facing north, as every flight starts: the LQR is designed at yaw 0 and must hold at any heading.
     plan = Plan([], {}, 0.0, (1.0, 0.0, 2.0), np.pi / 2)  # hold 1 m east of where the vehicle hovers
-    x = dynamics.initial_state(airframe, position=start, yaw=np.pi / 2)
-    mixer = Mixer(airframe)
-    x[dynamics.ROTOR_SPEED] = airframe.hover_rotor_speed_rad_s
-    plant = dynamics.Dynamics(airframe, dt=0.0025)
     sources, changes = [], []
-    for k in range(400):
-        d = controller.update(k * 0.01, x[:13], plan.horizon(k * 0.01, controller.preview_steps,
-                                                              controller.preview_dt))
+    for k, tick in enumerate(closed_loop.fly(controller, plan, CONFIG.airframe, (0.0, 0.0, 2.0), np.pi / 2, 400)):
+        d = tick.decision
         assert np.all(np.isfinite(d.thrusts))  # the failed solution's NaN never reaches the motors
         sources.append(d.source)
         if d.change:
             changes.append((k, d.change))
-        mix = mixer.mix(d.thrusts)
-        controller.applied(x[:13], mix.rotor_thrust_n)
-        for _ in range(4):
-            x = plant.step(x, mix.motor_commands)
     assert [i for i, s in enumerate(sources) if s == "lqr-fallback"] == list(FAILING_TICKS)
     assert changes == [(40, "NMPC non_finite: LQR fallback engaged"), (240, "NMPC back in control")]
     assert controller.fallback_ticks == len(FAILING_TICKS) and controller.handovers == 2
-    assert np.linalg.norm(x[:3] - [1.0, 0.0, 2.0]) < 0.02  # and it got there
+    assert np.linalg.norm(tick.x[:3] - [1.0, 0.0, 2.0]) < 0.02  # and it got there (by the last tick)

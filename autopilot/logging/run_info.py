@@ -89,3 +89,20 @@ def attach_run_files(flight_log: Any, parameters: Mapping[str, Any], mission_fil
     if mission is not None:
         name = os.path.basename(mission_file)
         flight_log.add_attachment(name, mission, MEDIA_TYPES.get(Path(name).suffix, "application/octet-stream"))
+
+
+def start_log(path: str, bus: Any, projection: Any, metadata: Mapping[str, str], run_files: Mapping[str, Any],
+              mission_file: str | None = None):
+    """Open the flight's MCAP log and record `bus` into it: every topic, the Foxglove topics, the
+    missions flown, this run's metadata (with run_metadata()) and files. Returns (log, Foxglove adapter)."""
+    from autopilot.logging.flight_log import FlightLog
+    from autopilot.logging.foxglove import FoxgloveAdapter
+
+    flight_log = FlightLog(path, {**run_metadata(), **metadata})
+    flight_log.attach(bus)
+    adapter = FoxgloveAdapter(flight_log, projection)
+    adapter.attach(bus)
+    attach_missions(flight_log, bus)
+    attach_run_files(flight_log, run_files, mission_file)
+    return flight_log, adapter
+

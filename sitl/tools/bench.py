@@ -20,12 +20,11 @@ from autopilot import mission as m
 from autopilot.control import codegen, ocp, solver
 from autopilot.control.nmpc import NmpcController
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
-from autopilot.mixer import Mixer
 from autopilot.navigator import Plan
 from sitl.ground.mission_file import bundled, load_mission
-from sitl.vehicle import dynamics
+from sitl.tools import closed_loop
 
-CONTROL_HZ, PHYSICS_HZ = 100, 400
+CONTROL_HZ = closed_loop.CONTROL_HZ
 SOLVERS = ("hpipm-rti", "qrqp-rti", "ipopt")
 MODELS = ("plain", "aero")
 
@@ -49,28 +48,12 @@ def make_solver(name: str, config: ocp.OcpConfig, log):
 def run(name: str, variant: str, ticks: int, log=lambda *_: None) -> dict:
     config = ocp.OcpConfig(variant=variant)
     controller = NmpcController(make_solver(name, config, log), f"nmpc-{variant}", 1.0 / CONTROL_HZ)
-    projection = LocalProjection(*DEFAULT_HOME)
-    plan, start = helix_plan(projection)
-    plant = dynamics.Dynamics(config.airframe, dt=1.0 / PHYSICS_HZ)
-    x = dynamics.initial_state(config.airframe, position=start, yaw=np.pi / 2)
-    mixer = Mixer(config.airframe)
-    hover = mixer.mix(np.full(4, config.airframe.hover_thrust_n / 4)).motor_commands
-    x[dynamics.ROTOR_SPEED] = hover * config.airframe.rotor_speed_max_rad_s
+    plan, start = helix_plan(LocalProjection(*DEFAULT_HOME))
     times, errors, statuses = [], [], []
-    steps = PHYSICS_HZ // CONTROL_HZ
-    for k in range(ticks):
-        t = k / CONTROL_HZ
-        x13 = x[:13]
-        begin = time.perf_counter()
-        reference = plan.horizon(t, controller.preview_steps, controller.preview_dt)
-        decision = controller.update(t, x13, reference)
-        times.append((time.perf_counter() - begin) * 1e3)
-        statuses.append(decision.solution.status)
-        errors.append(np.linalg.norm(x13[:3] - reference.position[0]))
-        mix = mixer.mix(decision.thrusts)
-        controller.applied(x13, mix.rotor_thrust_n)
-        for _ in range(steps):
-            x = plant.step(x, mix.motor_commands)
+    for tick in closed_loop.fly(controller, plan, config.airframe, start, np.pi / 2, ticks):
+        times.append(tick.tick_ms)
+        statuses.append(tick.decision.solution.status)
+        errors.append(np.linalg.norm(tick.x[:3] - tick.reference.position[0]))
     times = np.array(times)
     return {"solver": name, "model": variant, "default": name == codegen.DEFAULT_SOLVER,
             "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
