@@ -82,3 +82,11 @@ def actuator_message(cmd: ActuatorCommand, time_usec: int):
     mode = MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
     return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)
 
+
+# Sensor messages the simulator sends beside HIL_SENSOR, each with its time of validity: the topic it
+# is published on and its converter. A new sensor of this kind is one entry here.
+SENSOR_MESSAGES = {
+    "HIL_GPS": ("/sensors/gnss", gnss_from_hil_gps),
+    "VISION_POSITION_ESTIMATE": ("/sensors/vision", external_position_from_vision),
+}
+

@@ -30,7 +30,7 @@ class SimLink:
         self._pending = None  # the next step's HIL_SENSOR
         self._truth: VehicleState | None = None
         self._precise_truth = False
-        self._queue: list = []  # (topic, msg) from HIL_GPS / VISION_POSITION_ESTIMATE, for the next step
+        self._queue: list = []  # (topic, msg) of hil_bridge.SENSOR_MESSAGES, for the next step
         self._last_t: dict[str, float] = {}
         self._reply = None
         self._command = ActuatorCommand(0.0, (0.0, 0.0, 0.0, 0.0), False)
@@ -82,10 +82,9 @@ class SimLink:
             self._precise_truth = True
         elif kind == "HIL_STATE_QUATERNION" and not self._precise_truth:
             self._truth = hil_bridge.truth_from_hil_state(msg, self.projection)
-        elif kind == "HIL_GPS":
-            self._queue.append(("/sensors/gnss", hil_bridge.gnss_from_hil_gps(msg)))
-        elif kind == "VISION_POSITION_ESTIMATE":
-            self._queue.append(("/sensors/vision", hil_bridge.external_position_from_vision(msg)))
+        elif kind in hil_bridge.SENSOR_MESSAGES:
+            topic, convert = hil_bridge.SENSOR_MESSAGES[kind]
+            self._queue.append((topic, convert(msg)))
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self.time_usec and self._reply is not None:
                 self.link.send(self._reply, self.peer)  # our answer was lost: say it again
