@@ -6,33 +6,41 @@ PX4. The flight state follows the vehicle:
     idle --arm+takeoff/mission--> takeoff/mission --land item/LAND--> land --touchdown--> landed
     (disarms automatically)                     +--plan ends without landing--> hold
 
+Every request (a command, a mode change, the data-link failsafe, the plan's end, touchdown) is an
+event of one table, TRANSITIONS: for each event, rows by the state it starts from, each with its
+guards (a refusal gives its MAV_RESULT and the STATUSTEXT that says why), the flight states it leads
+to and what it does. `set_mode` dispatches through the same table ("mode HOLD", ...).
+
 Each transition that flies builds a new time-parameterised Plan (navigator.py) from the stored
 mission or from the command; the controller only ever follows `commander.plan`.
 
 The mission has a current item (PX4's): it advances as items are reached, HOLD pauses the mission
 and keeps it, MISSION resumes from it (from the current position), DO_SET_MISSION_CURRENT moves it,
 and it returns to 0 once the mission has been flown to the end. Navigation settings come from the
-parameter store (autopilot/params.py) each time a plan is built, so a PARAM_SET acts on the next
-plan. Failsafe: a lost GCS data link in flight triggers NAV_DLL_ACT (none by default, as PX4).
+parameter store each time a plan is built, so a PARAM_SET acts on the next plan. Failsafe: a lost
+GCS data link in flight triggers NAV_DLL_ACT (none by default, as PX4).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import mission as m
+from autopilot import navigator
 from autopilot.geometry import LocalProjection, yaw_of
 from autopilot.msgs import VehicleState
-from autopilot.navigator import TRAJECTORIES, NavigatorConfig, Plan
-from autopilot.params import ParamStore
+from autopilot.navigator import NavigatorConfig, Plan
+from autopilot.param_store import FLOAT, INT, ParamSpec, ParamStore
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_RESULT, what every request answers (pymavlink's values; the dialect module is data).
+ACCEPTED, DENIED, FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_FAILED
 
-# PX4 custom modes: main mode in bits 16-23, AUTO sub mode in bits 24-31.
+# PX4 custom modes (not in MAVLink's common dialect): main mode in bits 16-23, AUTO sub mode in 24-31.
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO = 1, 2, 3, 4
 AUTO_READY, AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_RTL, AUTO_LAND = 1, 2, 3, 4, 5, 6
 MODE_NAMES = {AUTO_READY: "READY", AUTO_TAKEOFF: "TAKEOFF", AUTO_LOITER: "HOLD", AUTO_MISSION: "MISSION",
@@ -42,7 +50,16 @@ FLYING_STATES = ("takeoff", "mission", "hold", "land")
 TOUCHDOWN_HEIGHT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.2
 TOUCHDOWN_TIME_S = 0.5
-DATALINK_ACTIONS = {1: "hold", 2: "rtl", 3: "land"}  # NAV_DLL_ACT
+ARM_MAX_HEIGHT_M = 0.3  # arming is refused above this: the vehicle is not on the ground
+DATALINK_ACTIONS = ("none", "hold", "rtl", "land")  # NAV_DLL_ACT values, PX4's
+
+PARAMS = (
+    ParamSpec("NAV_DLL_ACT", 0, 0, len(DATALINK_ACTIONS) - 1, INT, "", "commander",
+              "action when the ground station is silent for COM_DL_LOSS_T in flight: "
+              "0 none, 1 hold, 2 return to launch, 3 land", choices=DATALINK_ACTIONS),
+    ParamSpec("COM_DL_LOSS_T", 10.0, 1.0, 300.0, FLOAT, "s", "commander",
+              "ground-station silence (wall clock) that counts as a lost data link"),
+)
 
 
 def custom_mode(main: int, sub: int = 0) -> int:
@@ -51,6 +68,10 @@ def custom_mode(main: int, sub: int = 0) -> int:
 
 def split_custom_mode(mode: int) -> tuple[int, int]:
     return (mode >> 16) & 0xFF, (mode >> 24) & 0xFF
+
+
+def mode_supported(main: int, sub: int) -> bool:
+    return main == MAIN_AUTO and sub in MODE_NAMES
 
 
 @dataclass
@@ -64,7 +85,8 @@ class Notice:
 class Commander:
     def __init__(self, projection: LocalProjection, params: ParamStore | None = None):
         self.projection = projection
-        self.params = params if params is not None else ParamStore()
+        # On its own (tests), a commander keeps just the parameters it and the navigator read.
+        self.params = params if params is not None else ParamStore(navigator.PARAMS + PARAMS)
         self.armed = False
         self.sub_mode = AUTO_READY
         self.state = "idle"
@@ -87,12 +109,7 @@ class Commander:
     # -- queries --------------------------------------------------------------------------------
     @property
     def nav_config(self) -> NavigatorConfig:
-        p = self.params
-        cruise = self.speed_override if self.speed_override is not None else p["MPC_XY_CRUISE"]
-        return NavigatorConfig(takeoff_altitude_m=p["MIS_TAKEOFF_ALT"], climb_speed_m_s=p["MPC_Z_VEL_MAX_UP"],
-                               land_speed_m_s=p["MPC_LAND_SPEED"], cruise_speed_m_s=cruise,
-                               trajectory=TRAJECTORIES[int(p["QP_TRAJ_TYPE"])],
-                               max_accel_m_s2=p["MPC_ACC_HOR"], acceptance_radius_m=p["NAV_ACC_RAD"])
+        return navigator.config_from_params(self.params, self.speed_override)
 
     @property
     def custom_mode(self) -> int:
@@ -117,7 +134,7 @@ class Commander:
             return self.plan.phase(self.t)
         return self.state
 
-    # -- commands (each returns a MAV_RESULT) ---------------------------------------------------
+    # -- requests: each goes through TRANSITIONS and returns a MAV_RESULT ------------------------
     def set_mission(self, items: list[m.MissionItem]) -> None:
         self.mission = list(items)
         self.reached.clear()
@@ -129,18 +146,59 @@ class Commander:
             self.hold()
 
     def arm(self) -> int:
-        if self.armed:
-            return ACCEPTED
-        if self.vehicle is None:
-            self._say("warning", "Arming denied: no state estimate yet")
+        return self._request("arm")
+
+    def disarm(self, force: bool = False) -> int:
+        return self._request("disarm", force)
+
+    def takeoff(self, altitude_m: float) -> int:
+        return self._request("takeoff", altitude_m)
+
+    def land(self) -> int:
+        return self._request("land")
+
+    def return_to_launch(self) -> int:
+        return self._request("rtl")
+
+    def hold(self) -> int:
+        return self._request("hold")
+
+    def start_mission(self, from_seq: int | None = None) -> int:
+        """Fly the mission from `from_seq` (default: the current item; 0 after a completed mission)."""
+        return self._request("mission", from_seq)
+
+    def set_current(self, seq: int) -> int:
+        """DO_SET_MISSION_CURRENT / MISSION_SET_CURRENT: fly to `seq` next (now, if in a mission)."""
+        return self._request("set_current", seq)
+
+    def change_speed(self, speed_m_s: float) -> int:
+        """DO_CHANGE_SPEED as a command: the cruise speed from now on (a mission in flight is re-planned)."""
+        return self._request("change_speed", speed_m_s)
+
+    def datalink_lost(self) -> None:
+        """The GCS link went silent: apply NAV_DLL_ACT once per flight."""
+        self._request("datalink_lost")
+
+    def set_mode(self, main: int, sub: int) -> int:
+        if not mode_supported(main, sub):
+            self._say("warning", f"Mode {main}.{sub} is not supported (AUTO modes only)")
             return DENIED
-        reason = self.arm_check()
-        if reason:
-            self._say("warning", f"Arming denied: {reason}")
-            return DENIED
-        if self.vehicle.position[2] > 0.3:
-            self._say("warning", "Arming denied: not on the ground")
-            return DENIED
+        if sub == self.sub_mode and (self.flying or not self.armed):
+            return ACCEPTED  # already in it: clients resend a mode change until they see it
+        return self._request(MODE_EVENTS[sub])
+
+    def _request(self, event: str, *args) -> int:
+        row = next(r for r in _ROWS[event] if SOURCES[r.source](self))
+        for guard in row.guards:
+            refusal = guard.refusal(self, *args)
+            if refusal is not None:
+                if refusal:
+                    self._say("warning", refusal)
+                return guard.result
+        return row.then if isinstance(row.then, int) else row.then(self, *args)
+
+    # -- what the transitions do (TRANSITIONS' `then`; guards have passed) ----------------------
+    def _arm(self) -> int:
         self.armed = True
         self._say("info", "Armed")
         if self.sub_mode == AUTO_MISSION:
@@ -149,12 +207,7 @@ class Commander:
             return self.takeoff(math.nan)
         return ACCEPTED
 
-    def disarm(self, force: bool = False) -> int:
-        if not self.armed:
-            return ACCEPTED
-        if self.flying and not force:
-            self._say("warning", "Disarming denied: in flight (use force)")
-            return DENIED
+    def _disarm(self, _force: bool) -> int:  # the guard has read `force`
         self.armed = False
         self.plan = None
         self.state = "landed" if self.state in ("land", "landed") else "idle"
@@ -162,48 +215,33 @@ class Commander:
         self._say("info", "Disarmed")
         return ACCEPTED
 
-    def takeoff(self, altitude_m: float) -> int:
-        if not self.armed:
-            self._say("warning", "Takeoff denied: disarmed")
-            return DENIED
+    def _select(self, sub_mode: int) -> int:
+        """On the ground: the mode to fly once armed."""
+        self.sub_mode = sub_mode
+        return ACCEPTED
+
+    def _fly_takeoff(self, altitude_m: float) -> int:
         alt = altitude_m if math.isfinite(altitude_m) and altitude_m > 0 else self.nav_config.takeoff_altitude_m
         item = m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_TAKEOFF, z=alt)
         self._fly(Plan.from_mission([item], *self._plan_args()), AUTO_TAKEOFF, "takeoff")
         return ACCEPTED
 
-    def land(self) -> int:
-        if not self.flying:
-            return ACCEPTED if self.state in ("idle", "landed") else DENIED
+    def _fly_land(self) -> int:
         item = m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_LAND)
         self._fly(Plan.from_mission([item], *self._plan_args()), AUTO_LAND, "land")
         return ACCEPTED
 
-    def return_to_launch(self) -> int:
-        if not self.flying:
-            return DENIED
+    def _fly_rtl(self) -> int:
         item = m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_RETURN_TO_LAUNCH)
         self._fly(Plan.from_mission([item], *self._plan_args()), AUTO_RTL, "land")
         return ACCEPTED
 
-    def hold(self) -> int:
-        if not self.flying:
-            self.sub_mode = AUTO_LOITER
-            return ACCEPTED
+    def _fly_hold(self) -> int:
         v = self.vehicle
         self._fly(Plan([], {}, self.t, v.position, yaw_of(np.array(v.quaternion))), AUTO_LOITER, "hold")
         return ACCEPTED
 
-    def start_mission(self, from_seq: int | None = None) -> int:
-        """Fly the mission from `from_seq` (default: the current item; 0 after a completed mission)."""
-        if not self.mission:
-            self._say("warning", "Mission start denied: no mission uploaded")
-            return DENIED
-        if not self.armed:
-            self._say("warning", "Mission start denied: disarmed")
-            return DENIED
-        if self.state == "land":
-            self._say("warning", "Mission start denied: landing")
-            return DENIED
+    def _fly_mission(self, from_seq: int | None) -> int:
         seq = self.current_seq if from_seq is None else from_seq
         if self.mission_complete and from_seq is None:
             seq = 0
@@ -225,67 +263,48 @@ class Commander:
         self._say("info", f"Mission {verb}: {len(self.mission)} items, {plan.end_time - plan.start_time:.1f} s")
         return ACCEPTED
 
-    def set_current(self, seq: int) -> int:
-        """DO_SET_MISSION_CURRENT / MISSION_SET_CURRENT: fly to `seq` next (now, if in a mission)."""
-        if not 0 <= seq < len(self.mission):
-            self._say("warning", f"Mission item {seq} does not exist (0..{len(self.mission) - 1})")
-            return DENIED
+    def _set_current(self, seq: int) -> int:
         self.current_seq = seq
         self.mission_complete = False
         if self.state == "mission":
             return self.start_mission(seq)
         return ACCEPTED
 
-    def change_speed(self, speed_m_s: float) -> int:
-        """DO_CHANGE_SPEED as a command: the cruise speed from now on (a mission in flight is re-planned)."""
-        if not (math.isfinite(speed_m_s) and speed_m_s > 0):
-            return DENIED
-        try:
-            self.params.check("MPC_XY_CRUISE", speed_m_s)
-        except ValueError as exc:
-            self._say("warning", f"Speed change denied: {exc}")
-            return DENIED
+    def _change_speed(self, speed_m_s: float) -> int:
         self.speed_override = float(speed_m_s)
         if self.state == "mission":
             return self.start_mission(self.mission_seq())
         return ACCEPTED
 
-    def datalink_lost(self) -> None:
-        """The GCS link went silent: apply NAV_DLL_ACT once per flight."""
-        action = DATALINK_ACTIONS.get(int(self.params["NAV_DLL_ACT"]))
-        if action is None or not self.flying or self._failsafe_done or self.state == "land":
-            return
+    def _failsafe(self) -> int:
         self._failsafe_done = True
+        action = self._datalink_action()
         self._say("warning", f"Data link lost: failsafe {action.upper()}")
-        {"hold": self.hold, "rtl": self.return_to_launch, "land": self.land}[action]()
+        return {"hold": self.hold, "rtl": self.return_to_launch, "land": self.land}[action]()
 
-    def set_mode(self, main: int, sub: int) -> int:
-        if main != MAIN_AUTO or sub not in MODE_NAMES:
-            self._say("warning", f"Mode {main}.{sub} is not supported (AUTO modes only)")
-            return DENIED
-        if sub == self.sub_mode and (self.flying or not self.armed):
-            return ACCEPTED
-        if sub == AUTO_MISSION:
-            if self.armed:
-                return self.start_mission()
-            if not self.mission:
-                self._say("warning", "Mission mode denied: no mission uploaded")
-                return DENIED
-            self.sub_mode = AUTO_MISSION
-            return ACCEPTED
-        if sub == AUTO_LOITER:
-            return self.hold()
-        if sub == AUTO_LAND:
-            return self.land()
-        if sub == AUTO_RTL:
-            return self.return_to_launch()
-        if sub == AUTO_TAKEOFF:
-            if self.armed:
-                return self.takeoff(math.nan)
-            self.sub_mode = AUTO_TAKEOFF
-            return ACCEPTED
-        self.sub_mode = sub
+    def _plan_done(self) -> int:
+        finished = self.state == "mission"
+        if finished:
+            self._mark_reached(len(self.plan.visits) - 1)
+        self.hold()
+        if finished:
+            self._mission_done()
+        self._say("info", "Plan complete: holding position")
         return ACCEPTED
+
+    def _landed(self) -> int:
+        if self.state == "mission" and self.mission:
+            self._mark_reached(len(self.plan.visits) - 1)
+            self._mission_done()
+        self.state = "landed"
+        self.plan = None
+        self.armed = False
+        self._failsafe_done = False
+        self._say("info", "Landed: disarmed")
+        return ACCEPTED
+
+    def _datalink_action(self) -> str:
+        return DATALINK_ACTIONS[int(self.params["NAV_DLL_ACT"])]
 
     # -- every tick -----------------------------------------------------------------------------
     def update(self, t: float, vehicle: VehicleState) -> None:
@@ -295,23 +314,10 @@ class Commander:
         if self.state == "mission":
             self._check_reached(t, vehicle)
         if self.t >= self.plan.end_time and self.state in ("takeoff", "mission") and self.phase() != "land":
-            finished = self.state == "mission"
-            if finished:
-                self._mark_reached(len(self.plan.visits) - 1)
-            self.hold()
-            if finished:
-                self._mission_done()
-            self._say("info", "Plan complete: holding position")
+            self._request("plan_done")
             return
         if self.phase() == "land" and self._touched_down(t, vehicle):
-            if self.state == "mission" and self.mission:
-                self._mark_reached(len(self.plan.visits) - 1)
-                self._mission_done()
-            self.state = "landed"
-            self.plan = None
-            self.armed = False
-            self._failsafe_done = False
-            self._say("info", "Landed: disarmed")
+            self._request("touchdown")
 
     def drain_notices(self) -> list[Notice]:
         out, self.notices = self.notices, []
@@ -372,3 +378,104 @@ class Commander:
 
     def _say(self, level: str, text: str) -> None:
         self.notices.append(Notice(level, text))
+
+
+# -- the transition table -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Guard:
+    """A condition of a transition: refusal(commander, *args) is None when it holds, else the
+    STATUSTEXT that says why not ("" refuses silently); the request is then answered `result`."""
+
+    refusal: Callable[..., str | None]
+    result: int = DENIED
+
+
+def need(ok: Callable[..., bool], text: str | Callable[..., str] = "") -> Guard:
+    """A Guard from a predicate ok(commander, *args) and the text (or text(commander, *args)) of a refusal."""
+    return Guard(lambda c, *a: None if ok(c, *a) else (text(c, *a) if callable(text) else text))
+
+
+def _prearm_refusal(c: Commander) -> str | None:
+    reason = c.arm_check()
+    return f"Arming denied: {reason}" if reason else None
+
+
+def _speed_refusal(c: Commander, speed_m_s: float) -> str | None:
+    try:
+        c.params.check("MPC_XY_CRUISE", speed_m_s)
+    except ValueError as exc:
+        return f"Speed change denied: {exc}"
+    return None
+
+
+@dataclass(frozen=True)
+class Transition:
+    event: str
+    source: str  # a key of SOURCES: the states this row applies in (the first matching row is taken)
+    to: tuple[str, ...]  # flight states an accepted request leads to, besides staying in the one it came from
+    guards: tuple[Guard, ...]
+    then: Callable[..., int] | int  # does it (commander, *args) -> MAV_RESULT, or the result of a no-op
+
+
+SOURCES: dict[str, Callable[[Commander], bool]] = {
+    "any": lambda c: True,
+    "armed": lambda c: c.armed,
+    "disarmed": lambda c: not c.armed,
+    "flying": lambda c: c.flying,
+    "grounded": lambda c: not c.flying,
+}
+T = Transition
+TRANSITIONS: tuple[Transition, ...] = (
+    # event, from, to, guards (in order), then
+    T("arm", "armed", (), (), ACCEPTED),
+    T("arm", "disarmed", ("mission", "takeoff"),  # flies at once if MISSION or TAKEOFF is selected
+      (need(lambda c: c.vehicle is not None, "Arming denied: no state estimate yet"),
+       Guard(_prearm_refusal),
+       need(lambda c: c.vehicle.position[2] <= ARM_MAX_HEIGHT_M, "Arming denied: not on the ground")),
+      Commander._arm),
+    T("disarm", "disarmed", (), (), ACCEPTED),
+    T("disarm", "armed", ("idle", "landed"),
+      (need(lambda c, force: force or not c.flying, "Disarming denied: in flight (use force)"),),
+      Commander._disarm),
+    T("takeoff", "any", ("takeoff",), (need(lambda c, alt: c.armed, "Takeoff denied: disarmed"),),
+      Commander._fly_takeoff),
+    T("land", "grounded", (), (), ACCEPTED),
+    T("land", "flying", ("land",), (), Commander._fly_land),
+    T("rtl", "grounded", (), (), DENIED),
+    T("rtl", "flying", ("land",), (), Commander._fly_rtl),
+    T("hold", "grounded", (), (), lambda c: c._select(AUTO_LOITER)),
+    T("hold", "flying", ("hold",), (), Commander._fly_hold),
+    T("mission", "any", ("mission",),  # FAILED if the navigator cannot plan it
+      (need(lambda c, seq: bool(c.mission), "Mission start denied: no mission uploaded"),
+       need(lambda c, seq: c.armed, "Mission start denied: disarmed"),
+       need(lambda c, seq: c.state != "land", "Mission start denied: landing")),
+      Commander._fly_mission),
+    T("set_current", "any", (),  # a mission in flight is re-planned from there
+      (need(lambda c, seq: 0 <= seq < len(c.mission),
+            lambda c, seq: f"Mission item {seq} does not exist (0..{len(c.mission) - 1})"),),
+      Commander._set_current),
+    T("change_speed", "any", (), (need(lambda c, v: math.isfinite(v) and v > 0), Guard(_speed_refusal)),
+      Commander._change_speed),
+    T("datalink_lost", "grounded", (), (), DENIED),
+    T("datalink_lost", "flying", ("hold", "land"),  # NAV_DLL_ACT, once per flight
+      (need(lambda c: c._datalink_action() != "none"),
+       need(lambda c: not c._failsafe_done),
+       need(lambda c: c.state != "land")),
+      Commander._failsafe),
+    # the vehicle's own events (update)
+    T("plan_done", "flying", ("hold",), (), Commander._plan_done),  # a takeoff or mission ended in the air
+    T("touchdown", "flying", ("landed",), (), Commander._landed),
+    # mode changes (set_mode) other than HOLD, LAND, RTL, once the mode is supported and not the current one
+    T("mode MISSION", "disarmed", (), (need(lambda c: bool(c.mission), "Mission mode denied: no mission uploaded"),),
+      lambda c: c._select(AUTO_MISSION)),
+    T("mode MISSION", "armed", ("mission",), (), lambda c: c.start_mission()),
+    T("mode TAKEOFF", "disarmed", (), (), lambda c: c._select(AUTO_TAKEOFF)),
+    T("mode TAKEOFF", "armed", ("takeoff",), (), lambda c: c.takeoff(math.nan)),
+    T("mode READY", "any", (), (), lambda c: c._select(AUTO_READY)),
+)
+del T
+_ROWS = {event: tuple(r for r in TRANSITIONS if r.event == event) for event in {r.event for r in TRANSITIONS}}
+# What selecting each AUTO sub mode asks for: in the air HOLD, LAND and RTL are the commands of the same name.
+MODE_EVENTS = {AUTO_READY: "mode READY", AUTO_TAKEOFF: "mode TAKEOFF", AUTO_LOITER: "hold",
+               AUTO_MISSION: "mode MISSION", AUTO_RTL: "rtl", AUTO_LAND: "land"}

@@ -43,6 +43,14 @@ def yaw_of(q: np.ndarray) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def euler_of(q) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (rad, z-y-x) of a unit quaternion, in whatever frames it is given."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    return roll, pitch, yaw_of((w, x, y, z))
+
+
 def tilt_of(q: np.ndarray) -> float:
     """Angle between body z and world z, rad."""
     w, x, y, z = q

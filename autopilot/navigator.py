@@ -2,7 +2,7 @@
 
 When a mission starts, `Plan.from_mission` turns the stored `MissionItem`s into a chain of straight
 segments flown at constant velocity (a piecewise-linear reference, as García & Rosero, JAMRIS 2022),
-each with a constant yaw. The NMPC then samples the plan over its horizon with `Plan.sample`, which is
+each with a constant yaw, one handler per mission command (HANDLERS, at the end of this module). The NMPC then samples the plan over its horizon with `Plan.sample`, which is
 vectorised (one `np.searchsorted` per call) because it runs every control tick.
 
 Frames and units (DESIGN.md): ENU metres from home, z up; yaw in rad ENU (0 = east, CCW positive);
@@ -47,6 +47,7 @@ import numpy as np
 
 from autopilot import mission as m
 from autopilot.msgs import Reference, Vec3
+from autopilot.param_store import FLOAT, INT, ParamSpec
 
 GROUND_Z_M = 0.5  # below this the start counts as "on the ground" (implicit takeoff)
 LAND_HORIZONTAL_TOLERANCE_M = 0.05
@@ -65,6 +66,39 @@ class NavigatorConfig:
 
 
 TRAJECTORIES = ("linear", "minimum_jerk")
+# The settings as parameters (PX4's names), defaults from NavigatorConfig's. A PARAM_SET acts on the
+# next plan: the commander builds each plan's config with config_from_params.
+_DEFAULT = NavigatorConfig()
+PARAMS = (
+    ParamSpec("MIS_TAKEOFF_ALT", _DEFAULT.takeoff_altitude_m, 0.3, 100.0, FLOAT, "m", "navigator",
+              "takeoff altitude above home when a takeoff gives none"),
+    ParamSpec("MPC_XY_CRUISE", _DEFAULT.cruise_speed_m_s, 0.1, 10.0, FLOAT, "m/s", "navigator",
+              "horizontal speed until a DO_CHANGE_SPEED says otherwise, and of RTL"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", _DEFAULT.climb_speed_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
+              "climb speed of takeoffs"),
+    ParamSpec("MPC_LAND_SPEED", _DEFAULT.land_speed_m_s, 0.1, 2.0, FLOAT, "m/s", "navigator",
+              "descent speed of landings"),
+    ParamSpec("MPC_ACC_HOR", _DEFAULT.max_accel_m_s2, 0.2, 10.0, FLOAT, "m/s^2", "navigator",
+              "acceleration limit of the minimum-jerk reference"),
+    # The commander reads it too: a waypoint is reached within this distance.
+    ParamSpec("NAV_ACC_RAD", _DEFAULT.acceptance_radius_m, 0.05, 20.0, FLOAT, "m", "navigator",
+              "acceptance radius of a waypoint whose param2 is not set"),
+    ParamSpec("QP_TRAJ_TYPE", TRAJECTORIES.index(_DEFAULT.trajectory), 0, len(TRAJECTORIES) - 1, INT, "",
+              "navigator", "reference between waypoints: 0 piecewise-linear (the paper's), 1 minimum-jerk per leg",
+              choices=TRAJECTORIES),
+)
+
+
+def config_from_params(params, cruise_speed_m_s: float | None = None) -> NavigatorConfig:
+    """The config the parameters give; `cruise_speed_m_s` (a DO_CHANGE_SPEED command) overrides MPC_XY_CRUISE."""
+    p = params
+    cruise = cruise_speed_m_s if cruise_speed_m_s is not None else p["MPC_XY_CRUISE"]
+    return NavigatorConfig(takeoff_altitude_m=p["MIS_TAKEOFF_ALT"], climb_speed_m_s=p["MPC_Z_VEL_MAX_UP"],
+                           land_speed_m_s=p["MPC_LAND_SPEED"], cruise_speed_m_s=cruise,
+                           trajectory=TRAJECTORIES[int(p["QP_TRAJ_TYPE"])],
+                           max_accel_m_s2=p["MPC_ACC_HOR"], acceptance_radius_m=p["NAV_ACC_RAD"])
+
+
 # Peak speed and acceleration of the rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5,
 # as multiples of L/T and L/T^2.
 MIN_JERK_PEAK_SPEED = 1.875
@@ -179,111 +213,34 @@ class Plan:
             raise ValueError(f"unknown trajectory {config.trajectory!r}; choose from {TRAJECTORIES}")
         b = _Builder(start_position, start_yaw, start_time, smooth=config.trajectory == "minimum_jerk",
                      max_accel=config.max_accel_m_s2)
-        speed = config.cruise_speed_m_s
+        w = _Walk(items, projection, home_alt_amsl, config, b)
         for item in items[:start_seq]:  # a resumed mission keeps the speed it had reached
-            if item.command == m.DO_CHANGE_SPEED and _finite(item.param2) and item.param2 > 0.0:
-                speed = float(item.param2)
-        item_times: dict[int, float] = {}
-        visits: list[tuple[int, float]] = []
+            if item.command == m.DO_CHANGE_SPEED:
+                _do_change_speed(w, item)
 
-        def horizontal(item):
-            """ENU (east, north) of the item, or None for "here" (lat/lon both 0, or NaN)."""
-            lat, lon = item.lat_deg, item.lon_deg
-            if not (_finite(lat) and _finite(lon)) or (item.x == 0 and item.y == 0):
-                return None
-            return projection.to_enu(lat, lon, home_alt_amsl)[:2]
+        w.pc = max(0, int(start_seq))
+        while w.pc < len(items) and w.already_there(items[w.pc]):
+            w.visit(items[w.pc].seq)
+            w.pc += 1
 
-        def altitude(item):
-            """Altitude relative to home, m (NaN if not given)."""
-            if not _finite(item.z):
-                return math.nan
-            if item.frame in m.GLOBAL_FRAMES:
-                return float(item.z) - home_alt_amsl
-            if item.frame in m.RELATIVE_FRAMES:
-                return float(item.z)
-            raise m.MissionError(m.UNSUPPORTED_FRAME, item.seq, f"frame {item.frame} is not a global frame")
-
-        def takeoff_altitude(alt):
-            return alt if _finite(alt) and alt > 0.0 else config.takeoff_altitude_m
-
-        def set_yaw(item):
-            if _finite(item.param4):
-                b.yaw = mavlink_yaw_to_enu(item.param4)
-
-        def land_here(seq):
-            b.go((b.p[0], b.p[1], -config.land_sink_m), config.land_speed_m_s, seq, "land")
-
-        def already_there(item) -> bool:
-            if item.command != m.NAV_WAYPOINT or b.p[2] >= GROUND_Z_M:
-                return False
-            alt, xy = altitude(item), horizontal(item)
-            near = xy is None or math.hypot(xy[0] - b.p[0], xy[1] - b.p[1]) <= config.acceptance_radius_m
-            return near and _finite(alt) and alt < GROUND_Z_M
-
-        pc = max(0, int(start_seq))
-        while pc < len(items) and already_there(items[pc]):
-            item_times.setdefault(items[pc].seq, b.t)
-            visits.append((items[pc].seq, b.t))
-            pc += 1
-
-        first_nav = next((it for it in items[pc:] if it.command in m.NAV_COMMANDS), None)
+        first_nav = next((it for it in items[w.pc:] if it.command in m.NAV_COMMANDS), None)
         if (first_nav is not None and first_nav.command != m.NAV_TAKEOFF and b.p[2] < GROUND_Z_M):
-            alt = altitude(first_nav) if first_nav.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) else math.nan
-            alt = max(takeoff_altitude(alt), b.p[2])
+            alt = w.altitude(first_nav) if first_nav.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) else math.nan
+            alt = max(w.takeoff_altitude(alt), b.p[2])
             b.go((b.p[0], b.p[1], alt), config.climb_speed_m_s, first_nav.seq, "takeoff")
 
-        jumps_left: dict[int, int] = {}
-        while pc < len(items):
-            if len(visits) >= MAX_VISITS:
-                raise m.MissionError(m.INVALID_PARAM2, items[pc].seq,
+        while w.pc < len(items) and not w.on_ground:
+            if len(w.visits) >= MAX_VISITS:
+                raise m.MissionError(m.INVALID_PARAM2, items[w.pc].seq,
                                      f"DO_JUMP loops unroll to more than {MAX_VISITS} items")
-            item = items[pc]
-            cmd, seq = item.command, item.seq
-            pc += 1
-            if cmd == m.DO_JUMP:
-                left = jumps_left.setdefault(seq, int(item.param2))
-                if left > 0:
-                    jumps_left[seq] = left - 1
-                    pc = int(item.param1)
-                item_times.setdefault(seq, b.t)
-                visits.append((seq, b.t))
-                continue
-            if cmd == m.DO_CHANGE_SPEED:
-                if _finite(item.param2) and item.param2 > 0.0:
-                    speed = float(item.param2)
-            elif cmd == m.NAV_TAKEOFF:
-                alt = max(takeoff_altitude(altitude(item)), b.p[2])
-                set_yaw(item)
-                b.go((b.p[0], b.p[1], alt), config.climb_speed_m_s, seq, "takeoff")
-                xy = horizontal(item)
-                if xy is not None:
-                    b.go((xy[0], xy[1], alt), speed, seq, "takeoff")
-            elif cmd in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME):
-                xy = horizontal(item)
-                alt = altitude(item)
-                target = (b.p[0] if xy is None else xy[0], b.p[1] if xy is None else xy[1],
-                          alt if _finite(alt) else b.p[2])
-                set_yaw(item)
-                b.go(target, speed, seq, "mission")
-                if _finite(item.param1):
-                    b.hold(float(item.param1), seq, "mission")
-            elif cmd == m.NAV_LAND:
-                xy = horizontal(item)
-                set_yaw(item)
-                if xy is not None and math.hypot(xy[0] - b.p[0], xy[1] - b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
-                    b.go((xy[0], xy[1], b.p[2]), speed, seq, "land")
-                land_here(seq)
-            elif cmd == m.NAV_RETURN_TO_LAUNCH:
-                if math.hypot(b.p[0], b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
-                    b.go((0.0, 0.0, b.p[2]), config.cruise_speed_m_s, seq, "land")
-                land_here(seq)
-            else:
-                raise m.MissionError(m.UNSUPPORTED, seq, f"command {cmd} is not supported")
-            item_times.setdefault(seq, b.t)
-            visits.append((seq, b.t))
-            if cmd in (m.NAV_LAND, m.NAV_RETURN_TO_LAUNCH):
-                break  # the flight ends on the ground
-        return Plan(b.segments, item_times, start_time, start_position, start_yaw, visits)
+            item = items[w.pc]
+            w.pc += 1
+            handler = HANDLERS.get(item.command)
+            if handler is None:
+                raise m.MissionError(m.UNSUPPORTED, item.seq, f"command {item.command} is not supported")
+            handler(w, item)
+            w.visit(item.seq)
+        return Plan(b.segments, w.item_times, start_time, start_position, start_yaw, w.visits)
 
     # ---- sampling (hot path) --------------------------------------------------------------------
 
@@ -336,3 +293,124 @@ class Plan:
     def __repr__(self) -> str:
         return (f"Plan({len(self.segments)} segments, t {self.start_time:.3f}..{self.end_time:.3f} s, "
                 f"items {sorted(self.item_times)})")
+
+
+class _Walk:
+    """One pass over the mission while a plan is built: the handlers' shared state."""
+
+    def __init__(self, items, projection, home_alt_amsl: float, config: NavigatorConfig, builder: _Builder):
+        self.items, self.projection, self.home_alt, self.config = items, projection, home_alt_amsl, config
+        self.b = builder
+        self.speed = config.cruise_speed_m_s  # horizontal speed of the next segments
+        self.pc = 0  # index of the next item to fly
+        self.item_times: dict[int, float] = {}
+        self.visits: list[tuple[int, float]] = []
+        self.jumps_left: dict[int, int] = {}  # DO_JUMP seq -> repeats still to do
+        self.on_ground = False  # a land/RTL item brought the flight down: the plan ends there
+
+    def visit(self, seq: int) -> None:
+        self.item_times.setdefault(seq, self.b.t)
+        self.visits.append((seq, self.b.t))
+
+    def horizontal(self, item):
+        """ENU (east, north) of the item, or None for "here" (lat/lon both 0, or NaN)."""
+        lat, lon = item.lat_deg, item.lon_deg
+        if not (_finite(lat) and _finite(lon)) or (item.x == 0 and item.y == 0):
+            return None
+        return self.projection.to_enu(lat, lon, self.home_alt)[:2]
+
+    def altitude(self, item) -> float:
+        """Altitude relative to home, m (NaN if not given)."""
+        if not _finite(item.z):
+            return math.nan
+        if item.frame in m.GLOBAL_FRAMES:
+            return float(item.z) - self.home_alt
+        if item.frame in m.RELATIVE_FRAMES:
+            return float(item.z)
+        raise m.MissionError(m.UNSUPPORTED_FRAME, item.seq, f"frame {item.frame} is not a global frame")
+
+    def takeoff_altitude(self, alt: float) -> float:
+        return alt if _finite(alt) and alt > 0.0 else self.config.takeoff_altitude_m
+
+    def set_yaw(self, item) -> None:
+        if _finite(item.param4):
+            self.b.yaw = mavlink_yaw_to_enu(item.param4)
+
+    def land_here(self, seq: int) -> None:
+        b = self.b
+        b.go((b.p[0], b.p[1], -self.config.land_sink_m), self.config.land_speed_m_s, seq, "land")
+        self.on_ground = True
+
+    def already_there(self, item) -> bool:
+        b = self.b
+        if item.command != m.NAV_WAYPOINT or b.p[2] >= GROUND_Z_M:
+            return False
+        alt, xy = self.altitude(item), self.horizontal(item)
+        near = xy is None or math.hypot(xy[0] - b.p[0], xy[1] - b.p[1]) <= self.config.acceptance_radius_m
+        return near and _finite(alt) and alt < GROUND_Z_M
+
+
+# ---- one handler per mission command: handler(walk, item) adds the item's segments ---------------
+
+def _nav_takeoff(w: _Walk, item) -> None:
+    b = w.b
+    alt = max(w.takeoff_altitude(w.altitude(item)), b.p[2])
+    w.set_yaw(item)
+    b.go((b.p[0], b.p[1], alt), w.config.climb_speed_m_s, item.seq, "takeoff")
+    xy = w.horizontal(item)
+    if xy is not None:
+        b.go((xy[0], xy[1], alt), w.speed, item.seq, "takeoff")
+
+
+def _nav_waypoint(w: _Walk, item) -> None:
+    """NAV_WAYPOINT, and NAV_LOITER_TIME (the same with a hold that check_item makes compulsory)."""
+    b = w.b
+    xy = w.horizontal(item)
+    alt = w.altitude(item)
+    target = (b.p[0] if xy is None else xy[0], b.p[1] if xy is None else xy[1],
+              alt if _finite(alt) else b.p[2])
+    w.set_yaw(item)
+    b.go(target, w.speed, item.seq, "mission")
+    if _finite(item.param1):
+        b.hold(float(item.param1), item.seq, "mission")
+
+
+def _nav_land(w: _Walk, item) -> None:
+    b = w.b
+    xy = w.horizontal(item)
+    w.set_yaw(item)
+    if xy is not None and math.hypot(xy[0] - b.p[0], xy[1] - b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
+        b.go((xy[0], xy[1], b.p[2]), w.speed, item.seq, "land")
+    w.land_here(item.seq)
+
+
+def _nav_return_to_launch(w: _Walk, item) -> None:
+    b = w.b
+    if math.hypot(b.p[0], b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
+        b.go((0.0, 0.0, b.p[2]), w.config.cruise_speed_m_s, item.seq, "land")
+    w.land_here(item.seq)
+
+
+def _do_change_speed(w: _Walk, item) -> None:
+    if _finite(item.param2) and item.param2 > 0.0:
+        w.speed = float(item.param2)
+
+
+def _do_jump(w: _Walk, item) -> None:
+    left = w.jumps_left.setdefault(item.seq, int(item.param2))
+    if left > 0:
+        w.jumps_left[item.seq] = left - 1
+        w.pc = int(item.param1)
+
+
+# MAV_CMD -> handler. A new mission command is a handler above, a line here, and its number in
+# mission.SUPPORTED_COMMANDS (the upload check, which cannot import the navigator).
+HANDLERS = {
+    m.NAV_WAYPOINT: _nav_waypoint,
+    m.NAV_LOITER_TIME: _nav_waypoint,
+    m.NAV_TAKEOFF: _nav_takeoff,
+    m.NAV_LAND: _nav_land,
+    m.NAV_RETURN_TO_LAUNCH: _nav_return_to_launch,
+    m.DO_CHANGE_SPEED: _do_change_speed,
+    m.DO_JUMP: _do_jump,
+}

@@ -12,7 +12,7 @@ from autopilot import mission as m
 from autopilot.geometry import LocalProjection
 from autopilot.mission import MissionItem
 from autopilot.msgs import Reference
-from autopilot.navigator import NavigatorConfig, Plan, mavlink_yaw_to_enu
+from autopilot.navigator import HANDLERS, NavigatorConfig, Plan, mavlink_yaw_to_enu
 
 HOME = (47.397742, 8.545594, 488.0)
 PROJ = LocalProjection(*HOME)
@@ -366,3 +366,7 @@ def test_sample_speed():
     us = (time.perf_counter() - t) / n * 1e6
     print(f"Plan.sample with 21 times: {us:.1f} us per call")
     assert us < 300.0  # generous: the target is < 30 us, this only catches a non-vectorised regression
+
+
+def test_one_handler_for_each_command_an_upload_accepts():
+    assert set(HANDLERS) == set(m.SUPPORTED_COMMANDS)

@@ -31,6 +31,7 @@ import numpy as np
 
 from autopilot.airframe import Airframe
 from autopilot.control import model
+from autopilot.param_store import FLOAT, ParamSpec
 
 NX, NU = model.NX, model.NU
 VELOCITY_INDICES = (3, 4, 5)
@@ -184,3 +185,28 @@ def build(config: OcpConfig) -> Ocp:
     ex = xs[n] - x_ref[:, n]
     cost += config.terminal_weight_scale * ca.dot(q_diag * ex, ex)
     return Ocp(config, w, p, cost, ca.vertcat(*gaps))
+
+
+# The weights as parameters: each QP_W_* / QP_R_* sets these entries of the state (H) or input (R)
+# diagonal; defaults are the weights above, so the parameter table and the solver cannot disagree.
+_STATE_WEIGHT_PARAMS = (
+    ("QP_W_XY", (0, 1), "horizontal position error"), ("QP_W_Z", (2,), "vertical position error"),
+    ("QP_W_VXY", (3, 4), "horizontal velocity error"), ("QP_W_VZ", (5,), "vertical velocity error"),
+    ("QP_W_Q0", (6,), "the quaternion's w error"), ("QP_W_TILT", (7, 8), "the quaternion's x, y error"),
+    ("QP_W_YAW", (9,), "the quaternion's z error"), ("QP_W_RATE", (10, 11, 12), "body rate error"))
+_INPUT_WEIGHT_PARAMS = (("QP_R_THRUST", (0,), "thrust error from hover"), ("QP_R_TORQUE", (1, 2, 3), "each torque"))
+PARAMS = (tuple(ParamSpec(name, DEFAULT_STATE_WEIGHTS[entries[0]], 0.0, 1e5, FLOAT, "", "nmpc", f"weight on {what}")
+                for name, entries, what in _STATE_WEIGHT_PARAMS)
+          + tuple(ParamSpec(name, DEFAULT_INPUT_WEIGHTS[entries[0]], 1e-6, 1e5, FLOAT, "", "nmpc", f"weight on {what}")
+                  for name, entries, what in _INPUT_WEIGHT_PARAMS))
+
+
+def nmpc_weights(params) -> dict[str, tuple[float, ...]]:
+    """The diagonal weights from a parameter store (QP_W_* / QP_R_*), as the solvers' keyword arguments."""
+    def diagonal(groups, size):
+        w = [0.0] * size
+        for name, entries, _ in groups:
+            for i in entries:
+                w[i] = float(params[name])
+        return tuple(w)
+    return {"state_weights": diagonal(_STATE_WEIGHT_PARAMS, NX), "input_weights": diagonal(_INPUT_WEIGHT_PARAMS, NU)}

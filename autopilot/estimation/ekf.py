@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.geometry import quat_to_rot
+
 N_ERR = 16
 P, V, TH, BA, BG, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "thx", "thy", "thz",
@@ -98,12 +100,6 @@ class Fusion:
 
 def _skew(a) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
-def _rot(w, x, y, z) -> np.ndarray:
-    return np.array(((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-                     (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-                     (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))))
 
 
 def _quat_mul(a, b) -> tuple[float, float, float, float]:
@@ -171,10 +167,10 @@ class ErrorStateEkf:
         pitch = math.atan2(-f[0], math.hypot(f[1], f[2]))
         q_tilt = _quat_mul((math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0),
                            (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0))
-        m_w = _rot(*q_tilt) @ np.asarray(mag_mean, dtype=float)  # field levelled, heading still unknown
+        m_w = quat_to_rot(q_tilt) @ np.asarray(mag_mean, dtype=float)  # field levelled, heading still unknown
         yaw = wrap_pi(self.mag_ref_heading - math.atan2(m_w[1], m_w[0]))
         self.q = _normalised(_quat_mul((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), q_tilt))
-        self.R = _rot(*self.q)
+        self.R = quat_to_rot(self.q)
         self.p = np.array(position, dtype=float)
         self.v = np.zeros(3)
         self.ba = np.zeros(3)
@@ -200,7 +196,7 @@ class ErrorStateEkf:
         self.v += a * dt
         self.q = _normalised(_quat_mul(self.q, _quat_exp((gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt,
                                                          (gyro[2] - bg[2]) * dt)))
-        self.R = _rot(*self.q)
+        self.R = quat_to_rot(self.q)
         F = self._F
         if dt != self._q_dt:
             self._q_dt, self._Qd = dt, self._q_density * dt
@@ -251,7 +247,7 @@ class ErrorStateEkf:
         self._hist_p += dx[P]
         self._hist_v += dx[V]
         self.q = _normalised(_quat_mul(_quat_exp(*dx[TH]), self.q))
-        self.R = _rot(*self.q)
+        self.R = quat_to_rot(self.q)
         self.ba += dx[BA]
         self.bg += dx[BG]
         self.bb += dx[BB]

@@ -31,23 +31,10 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0xFF  # 0.1.0 release, PX4's encoding
+SEVERITY = {"error": mavlink.MAV_SEVERITY_ERROR, "warning": mavlink.MAV_SEVERITY_WARNING,
+            "info": mavlink.MAV_SEVERITY_INFO}
 
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_DO_CHANGE_SPEED = 178
-MAV_CMD_DO_PAUSE_CONTINUE = 193
-MAV_CMD_DO_SET_MISSION_CURRENT = 224
-MAV_CMD_MISSION_START = 300
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_GET_HOME_POSITION = 410
-MAV_CMD_GET_MESSAGE_INTERVAL = 510
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-FORCE_DISARM_MAGIC = 21196
-MAV_MODE_FLAG_CUSTOM, MAV_MODE_FLAG_AUTO = 1, 4
+FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that disarms in flight (not in the dialect)
 
 
 class GcsLink:
@@ -82,7 +69,7 @@ class GcsLink:
             self.link.send(msg, addr)
 
     def statustext(self, level: str, text: str) -> None:
-        severity = {"error": 3, "warning": 4, "info": 6}.get(level, 6)
+        severity = SEVERITY.get(level, mavlink.MAV_SEVERITY_INFO)
         self.broadcast(mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
 
     # -- receiving ------------------------------------------------------------------------------
@@ -118,10 +105,10 @@ class GcsLink:
                 self.link.send(reply, addr)
         elif kind == "SET_MODE" and msg.target_system in (0, SYSTEM_ID):
             # No ACK exists for this message: clients (QGC) confirm with the next heartbeat.
-            if msg.base_mode & MAV_MODE_FLAG_CUSTOM:
+            if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 self.commander.set_mode(*cmdr.split_custom_mode(msg.custom_mode))
         elif kind == "MISSION_SET_CURRENT" and self._for_us(msg):
-            if self.commander.set_current(msg.seq) == cmdr.ACCEPTED:
+            if self.commander.set_current(msg.seq) == mavlink.MAV_RESULT_ACCEPTED:
                 self.rates.send_now("MISSION_CURRENT")  # the spec's answer to MISSION_SET_CURRENT
         elif kind == "FILE_TRANSFER_PROTOCOL" and self._for_us(msg):
             self.link.send(_ftp_nak(msg), addr)
@@ -134,57 +121,77 @@ class GcsLink:
         return msg.target_system in (0, SYSTEM_ID) and msg.target_component in (0, COMPONENT_ID)
 
     def _command(self, command: int, p: list[float], addr: Address) -> int:
+        handler = _COMMANDS.get(command)
+        return mavlink.MAV_RESULT_UNSUPPORTED if handler is None else handler(self, p)
+
+    # -- one handler per MAV_CMD (the table _COMMANDS below); each returns a MAV_RESULT ----------
+    def _arm_disarm(self, p: list[float]) -> int:
         c = self.commander
-        if command == MAV_CMD_COMPONENT_ARM_DISARM:
-            return c.arm() if p[0] >= 0.5 else c.disarm(force=int(_or(p[1], 0)) == FORCE_DISARM_MAGIC)
-        if command == MAV_CMD_NAV_TAKEOFF:
-            return c.takeoff(p[6])
-        if command == MAV_CMD_NAV_LAND:
-            return c.land()
-        if command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return c.return_to_launch()
-        if command == MAV_CMD_MISSION_START:
-            # p1 first item (0 = from the current one, as PX4 treats an unset start); p2 last is ignored.
-            first = int(_or(p[0], 0))
-            return c.start_mission(first if first > 0 else None)
-        if command == MAV_CMD_DO_SET_MODE:
-            base = int(_or(p[0], 0))
-            if not base & MAV_MODE_FLAG_CUSTOM:
-                # A plain base mode, as PX4 reads it: AUTO_ENABLED means the mission (pymavlink's and
-                # MAVProxy's `mode 4` send this); anything else has no mode here.
-                return c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION) if base & MAV_MODE_FLAG_AUTO else \
-                    cmdr.UNSUPPORTED
-            main, sub = int(_or(p[1], 0)), int(_or(p[2], 0))
-            if main != cmdr.MAIN_AUTO or sub not in cmdr.MODE_NAMES:
-                return cmdr.UNSUPPORTED
-            return c.set_mode(main, sub)
-        if command == MAV_CMD_DO_PAUSE_CONTINUE:
-            return c.hold() if int(_or(p[0], 0)) == 0 else c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION)
-        if command == MAV_CMD_DO_CHANGE_SPEED:
-            return c.change_speed(p[1])
-        if command == MAV_CMD_DO_SET_MISSION_CURRENT:
-            result = c.set_current(int(_or(p[0], -1)))
-            self.rates.send_now("MISSION_CURRENT")
-            return result
-        if command == MAV_CMD_GET_HOME_POSITION:
-            self._after_ack.append(self.telemetry.build("HOME_POSITION"))
-            return cmdr.ACCEPTED
-        if command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._after_ack.append(self._autopilot_version())
-            return cmdr.ACCEPTED
-        if command == MAV_CMD_REQUEST_MESSAGE:
-            msg = self._message_by_id(int(_or(p[0], -1)))
-            if msg is None:
-                return cmdr.UNSUPPORTED
-            self._after_ack.append(msg)
-            return cmdr.ACCEPTED
-        if command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            return cmdr.ACCEPTED if self.rates.set_interval(int(_or(p[0], -1)), _or(p[1], 0)) else cmdr.UNSUPPORTED
-        if command == MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = int(_or(p[0], -1))
-            self._after_ack.append(mavlink.MAVLink_message_interval_message(msg_id, self.rates.interval_us(msg_id)))
-            return cmdr.ACCEPTED
-        return cmdr.UNSUPPORTED
+        return c.arm() if p[0] >= 0.5 else c.disarm(force=int(_or(p[1], 0)) == FORCE_DISARM_MAGIC)
+
+    def _takeoff(self, p: list[float]) -> int:
+        return self.commander.takeoff(p[6])
+
+    def _land(self, p: list[float]) -> int:
+        return self.commander.land()
+
+    def _return_to_launch(self, p: list[float]) -> int:
+        return self.commander.return_to_launch()
+
+    def _mission_start(self, p: list[float]) -> int:
+        # p1 first item (0 = from the current one, as PX4 treats an unset start); p2 last is ignored.
+        first = int(_or(p[0], 0))
+        return self.commander.start_mission(first if first > 0 else None)
+
+    def _set_mode(self, p: list[float]) -> int:
+        base = int(_or(p[0], 0))
+        if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            # A plain base mode, as PX4 reads it: AUTO_ENABLED means the mission (pymavlink's and
+            # MAVProxy's `mode 4` send this); anything else has no mode here.
+            if not base & mavlink.MAV_MODE_FLAG_AUTO_ENABLED:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+            return self.commander.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION)
+        main, sub = int(_or(p[1], 0)), int(_or(p[2], 0))
+        if not cmdr.mode_supported(main, sub):
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        return self.commander.set_mode(main, sub)
+
+    def _pause_continue(self, p: list[float]) -> int:
+        c = self.commander
+        return c.hold() if int(_or(p[0], 0)) == 0 else c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION)
+
+    def _change_speed(self, p: list[float]) -> int:
+        return self.commander.change_speed(p[1])
+
+    def _set_mission_current(self, p: list[float]) -> int:
+        result = self.commander.set_current(int(_or(p[0], -1)))
+        self.rates.send_now("MISSION_CURRENT")
+        return result
+
+    def _get_home_position(self, p: list[float]) -> int:
+        self._after_ack.append(self.telemetry.build("HOME_POSITION"))
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _request_capabilities(self, p: list[float]) -> int:
+        self._after_ack.append(self._autopilot_version())
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _request_message(self, p: list[float]) -> int:
+        msg = self._message_by_id(int(_or(p[0], -1)))
+        if msg is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        self._after_ack.append(msg)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _set_message_interval(self, p: list[float]) -> int:
+        if self.rates.set_interval(int(_or(p[0], -1)), _or(p[1], 0)):
+            return mavlink.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _get_message_interval(self, p: list[float]) -> int:
+        msg_id = int(_or(p[0], -1))
+        self._after_ack.append(mavlink.MAVLink_message_interval_message(msg_id, self.rates.interval_us(msg_id)))
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _message_by_id(self, msg_id: int):
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -231,6 +238,24 @@ class GcsLink:
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18)
 
 
+_COMMANDS = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: GcsLink._arm_disarm,
+    mavlink.MAV_CMD_NAV_TAKEOFF: GcsLink._takeoff,
+    mavlink.MAV_CMD_NAV_LAND: GcsLink._land,
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: GcsLink._return_to_launch,
+    mavlink.MAV_CMD_MISSION_START: GcsLink._mission_start,
+    mavlink.MAV_CMD_DO_SET_MODE: GcsLink._set_mode,
+    mavlink.MAV_CMD_DO_PAUSE_CONTINUE: GcsLink._pause_continue,
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: GcsLink._change_speed,
+    mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: GcsLink._set_mission_current,
+    mavlink.MAV_CMD_GET_HOME_POSITION: GcsLink._get_home_position,
+    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: GcsLink._request_capabilities,
+    mavlink.MAV_CMD_REQUEST_MESSAGE: GcsLink._request_message,
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: GcsLink._set_message_interval,
+    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: GcsLink._get_message_interval,
+}
+
+
 def _or(value: float, default: float) -> float:
     """A command parameter, or `default` where the client left it unset (NaN)."""
     return default if value is None or not math.isfinite(value) else value
@@ -238,15 +263,14 @@ def _or(value: float, default: float) -> float:
 
 # MAVLink FTP: there is no file system to serve. Saying so at once (a NAK) spares clients their
 # timeout: MAVProxy tries FTP for the parameter list first and waits 12 s for an answer otherwise.
-FTP_OPEN_FILE_RO, FTP_NAK, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 4, 129, 7, 10
-
-
 def _ftp_nak(msg):
     request = bytes(msg.payload)
     seq = int.from_bytes(request[0:2], "little")
     opcode = request[3]
-    error = FTP_ERR_FILE_NOT_FOUND if opcode == FTP_OPEN_FILE_RO else FTP_ERR_UNKNOWN_COMMAND
-    header = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes([request[2], FTP_NAK, 1, opcode, 0, 0]) + bytes(4)
+    error = mavlink.MAV_FTP_ERR_FILENOTFOUND if opcode == mavlink.MAV_FTP_OPCODE_OPENFILERO \
+        else mavlink.MAV_FTP_ERR_UNKNOWNCOMMAND
+    fields = bytes([request[2], mavlink.MAV_FTP_OPCODE_NAK, 1, opcode, 0, 0])  # session, opcode, size, req, burst
+    header = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + fields + bytes(4)
     payload = header + bytes([error]) + bytes(251 - len(header) - 1)
     return mavlink.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
                                                           list(payload))

@@ -11,9 +11,7 @@ from autopilot.geometry import LocalProjection, frd_to_flu, ned_to_enu, quat_ned
 from autopilot.mavlink.link import mavlink
 from autopilot.msgs import ActuatorCommand, BaroSample, ExternalPosition, GnssFix, ImuSample, MagSample, VehicleState
 
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-HIL_SENSOR_MAG = 0x1C0  # fields_updated bits of xmag, ymag, zmag
-HIL_SENSOR_PRESSURE = 0x200  # abs_pressure
+HIL_SENSOR_MAG = mavlink.HIL_SENSOR_UPDATED_XMAG | mavlink.HIL_SENSOR_UPDATED_YMAG | mavlink.HIL_SENSOR_UPDATED_ZMAG
 
 
 def _tuple(v) -> tuple:
@@ -54,7 +52,7 @@ def mag_from_hil_sensor(msg) -> MagSample | None:
 
 
 def baro_from_hil_sensor(msg) -> BaroSample | None:
-    if not msg.fields_updated & HIL_SENSOR_PRESSURE:
+    if not msg.fields_updated & mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE:
         return None
     return BaroSample(msg.time_usec * 1e-6, float(msg.abs_pressure), float(msg.pressure_alt))
 
@@ -79,6 +77,6 @@ def external_position_from_vision(msg) -> ExternalPosition:
 
 def actuator_message(cmd: ActuatorCommand, time_usec: int):
     controls = [float(u) for u in cmd.motors] + [0.0] * 12
-    mode = MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
+    mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
     return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)
 

@@ -88,8 +88,8 @@ def item_from_msg(msg: mavlink.MAVLink_message) -> MissionItem:
     if kind == "MISSION_ITEM_INT":
         x, y = int(msg.x), int(msg.y)
     elif kind == "MISSION_ITEM":
-        x = _float_to_int(msg.x, msg.frame, msg.seq, m.INVALID_PARAM5_X, "latitude")
-        y = _float_to_int(msg.y, msg.frame, msg.seq, m.INVALID_PARAM6_Y, "longitude")
+        x = _float_to_int(msg.x, msg.frame, msg.seq, mavlink.MAV_MISSION_INVALID_PARAM5_X, "latitude")
+        y = _float_to_int(msg.y, msg.frame, msg.seq, mavlink.MAV_MISSION_INVALID_PARAM6_Y, "longitude")
     else:
         raise ValueError(f"{kind} is not a mission item")
     return MissionItem(
@@ -211,7 +211,7 @@ class MissionServer:
         clear_all_types = kind == "MISSION_CLEAR_ALL" and mission_type == MISSION_TYPE_ALL
         if mission_type != MISSION_TYPE_MISSION and not clear_all_types:
             if kind != "MISSION_ACK":  # an ACK is never answered
-                self._ack(peer, m.UNSUPPORTED, mission_type)
+                self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return True
         handler(msg, peer)
         return True
@@ -233,14 +233,14 @@ class MissionServer:
 
     def _on_count(self, msg, peer: _Peer) -> None:
         if self._upload is not None and self._upload.peer != peer:
-            return self._ack(peer, m.DENIED)
+            return self._ack(peer, mavlink.MAV_MISSION_DENIED)
         self._upload = None  # a COUNT from the partner restarts its upload (e.g. our first request was lost)
         self._downloads.pop(peer, None)
         if msg.count > m.MAX_ITEMS:
-            return self._ack(peer, m.NO_SPACE)
+            return self._ack(peer, mavlink.MAV_MISSION_NO_SPACE)
         if msg.count == 0:  # the spec's other way to clear
             self._replace([])
-            return self._ack(peer, m.ACCEPTED)
+            return self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
         self._upload = _Upload(peer, msg.count)
         self._request(self._upload)
 
@@ -252,7 +252,7 @@ class MissionServer:
                     and self._now() - ended.t < self._session_timeout):
                 # The partner missed the ACK that ended its upload and repeats the item: say it again.
                 return self._ack(peer, ended.result)
-            return self._ack(peer, m.DENIED if up is not None else m.ERROR)
+            return self._ack(peer, mavlink.MAV_MISSION_DENIED if up is not None else mavlink.MAV_MISSION_ERROR)
         if msg.get_type() == "MISSION_ITEM":
             up.legacy = True
         if msg.seq != up.expected:
@@ -270,7 +270,7 @@ class MissionServer:
             check_mission(up.received)
         except MissionError as e:
             return self._end_upload(up, e.result, msg.seq)
-        self._end_upload(up, m.ACCEPTED, msg.seq, accepted=up.received)
+        self._end_upload(up, mavlink.MAV_MISSION_ACCEPTED, msg.seq, accepted=up.received)
 
     def _on_wrong_item(self, up: _Upload) -> None:
         # A duplicate or out-of-order item means the partner has not seen our latest request, unless that
@@ -299,14 +299,14 @@ class MissionServer:
         items = session.items if session is not None else tuple(self.items)
         if not 0 <= msg.seq < len(items):
             self._downloads.pop(peer, None)
-            return self._ack(peer, m.INVALID_SEQUENCE)
+            return self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
         to_msg = item_to_msg if msg.get_type() == "MISSION_REQUEST_INT" else item_to_legacy_msg
         self._send(to_msg(items[msg.seq], peer.sysid, peer.compid), peer.addr)
 
     def _on_ack(self, msg, peer: _Peer) -> None:
         up = self._upload
         if up is not None and up.peer == peer:
-            if msg.type == m.UNSUPPORTED and not up.legacy:
+            if msg.type == mavlink.MAV_MISSION_UNSUPPORTED and not up.legacy:
                 up.legacy = True  # the partner does not know MISSION_REQUEST_INT; ask the old way
                 self._request(up)
             else:
@@ -317,10 +317,10 @@ class MissionServer:
     def _on_clear_all(self, msg, peer: _Peer) -> None:
         mission_type = mission_type_of(msg)  # MISSION or ALL: fence and rally are always empty here
         if self._upload is not None and self._upload.peer != peer:
-            return self._ack(peer, m.DENIED, mission_type)
+            return self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)
         self._upload = None
         self._replace([])
-        self._ack(peer, m.ACCEPTED, mission_type)
+        self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)
 
     # -- outgoing --
 
@@ -331,7 +331,7 @@ class MissionServer:
 
     def _retry(self, up: _Upload) -> None:
         if up.retries >= self._max_retries:
-            return self._end_upload(up, m.OPERATION_CANCELLED, up.expected)
+            return self._end_upload(up, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.expected)
         up.retries += 1
         self._request(up)
 

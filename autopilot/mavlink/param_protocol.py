@@ -17,9 +17,9 @@ from typing import Any, Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.params import INT, ParamError, ParamStore
+from autopilot.param_store import FLOAT, INT, ParamError, ParamStore
 
-PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, "float": mavlink.MAV_PARAM_TYPE_REAL32}
+PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, FLOAT: mavlink.MAV_PARAM_TYPE_REAL32}
 
 
 def _param_id(raw) -> str:

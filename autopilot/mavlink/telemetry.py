@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from autopilot.geometry import enu_to_ned, quat_enu_flu_to_ned_frd, yaw_of
+from autopilot.geometry import enu_to_ned, euler_of, quat_enu_flu_to_ned_frd, yaw_of
 from autopilot.mavlink.link import mavlink
 
 DEFAULT_RATES_HZ = {
@@ -37,13 +37,16 @@ BATTERY_CAPACITY_J = 5.0 * 14.8 * 3600.0
 BATTERY_FULL_V, BATTERY_EMPTY_V, BATTERY_CELLS = 16.8, 14.0, 4
 
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, pre-arm check (MAVSDK's "armable").
-SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20
+SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-MAV_LANDED_STATE = {"idle": 1, "landed": 1, "takeoff": 3, "mission": 2, "hold": 2, "land": 4}
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
-MODE_FLAGS = {"custom": 1, "auto": 4, "guided": 8, "stabilize": 16, "armed": 128}
-# MISSION_CURRENT.mission_state
-NO_MISSION, NOT_STARTED, ACTIVE, PAUSED, COMPLETE = 1, 2, 3, 4, 5
+MAV_LANDED_STATE = {"idle": mavlink.MAV_LANDED_STATE_ON_GROUND, "landed": mavlink.MAV_LANDED_STATE_ON_GROUND,
+                    "takeoff": mavlink.MAV_LANDED_STATE_TAKEOFF, "mission": mavlink.MAV_LANDED_STATE_IN_AIR,
+                    "hold": mavlink.MAV_LANDED_STATE_IN_AIR, "land": mavlink.MAV_LANDED_STATE_LANDING}
+# HEARTBEAT.base_mode: PX4 reports custom, auto, guided and stabilize in every AUTO mode.
+BASE_MODE = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+             | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
 
 
 class Rates:
@@ -119,9 +122,8 @@ class Telemetry:
     # -- status --
     def _heartbeat(self):
         c = self.commander
-        base = MODE_FLAGS["custom"] | MODE_FLAGS["auto"] | MODE_FLAGS["guided"] | MODE_FLAGS["stabilize"] | \
-            (MODE_FLAGS["armed"] if c.armed else 0)
-        status = MAV_STATE_ACTIVE if c.armed else MAV_STATE_STANDBY
+        base = BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0)
+        status = mavlink.MAV_STATE_ACTIVE if c.armed else mavlink.MAV_STATE_STANDBY
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
                                                  c.custom_mode, status, 3)
 
@@ -155,15 +157,15 @@ class Telemetry:
         c = self.commander
         total = len(c.mission)
         if not total:
-            state = NO_MISSION
+            state = mavlink.MISSION_STATE_NO_MISSION
         elif c.state == "mission":
-            state = ACTIVE
+            state = mavlink.MISSION_STATE_ACTIVE
         elif c.mission_complete:
-            state = COMPLETE
+            state = mavlink.MISSION_STATE_COMPLETE
         elif c.current_seq > 0 or c.reached:
-            state = PAUSED
+            state = mavlink.MISSION_STATE_PAUSED
         else:
-            state = NOT_STARTED
+            state = mavlink.MISSION_STATE_NOT_STARTED
         mode = 1 if c.state == "mission" else 2
         return mavlink.MAVLink_mission_current_message(c.mission_seq(), total, state, mode if total else 0)
 
@@ -227,10 +229,7 @@ class Telemetry:
         s = self.state
         if s is None:
             return None
-        w, x, y, z = (float(v) for v in quat_enu_flu_to_ned_frd(s.quaternion))
-        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        roll, pitch, yaw = euler_of(quat_enu_flu_to_ned_frd(s.quaternion))  # MAVLink's: NED/FRD
         r = s.angular_velocity
         return mavlink.MAVLink_attitude_message(self._boot_ms, roll, pitch, yaw, float(r[0]), float(-r[1]),
                                                 float(-r[2]))
