@@ -213,7 +213,7 @@ class Plan:
             raise ValueError(f"unknown trajectory {config.trajectory!r}; choose from {TRAJECTORIES}")
         b = _Builder(start_position, start_yaw, start_time, smooth=config.trajectory == "minimum_jerk",
                      max_accel=config.max_accel_m_s2)
-        w = _Walk(items, projection, home_alt_amsl, config, b)
+        w = _Walk(projection, home_alt_amsl, config, b)
         for item in items[:start_seq]:  # a resumed mission keeps the speed it had reached
             if item.command == m.DO_CHANGE_SPEED:
                 _do_change_speed(w, item)
@@ -298,8 +298,8 @@ class Plan:
 class _Walk:
     """One pass over the mission while a plan is built: the handlers' shared state."""
 
-    def __init__(self, items, projection, home_alt_amsl: float, config: NavigatorConfig, builder: _Builder):
-        self.items, self.projection, self.home_alt, self.config = items, projection, home_alt_amsl, config
+    def __init__(self, projection, home_alt_amsl: float, config: NavigatorConfig, builder: _Builder):
+        self.projection, self.home_alt, self.config = projection, home_alt_amsl, config
         self.b = builder
         self.speed = config.cruise_speed_m_s  # horizontal speed of the next segments
         self.pc = 0  # index of the next item to fly
