@@ -181,6 +181,7 @@ def figures(log: Log) -> dict:
         return out
     _tracking(log, out)
     ref_t = log.array("/reference", "t")
+    out["control_ticks"] = int(len(ref_t))  # one /reference per tick flown, whatever the controller
     if "/power" in log.topics:
         _power(log, out, (ref_t[0], ref_t[-1]))
     if "/nmpc/status" in log.topics:
@@ -215,7 +216,7 @@ def format_summary(s: dict) -> str:
     if "error" in s:
         return f"{s['log']}: {s['error']}"
     return "\n".join([
-        f"flight time      {num(s['flight_time_s'], '8.1f')} s   ({s.get('solver_ticks', 0)} control ticks)",
+        f"flight time      {num(s['flight_time_s'], '8.1f')} s   ({s.get('control_ticks', 0)} control ticks)",
         f"tracking RMSE    {num(s['rmse_m'], '8.3f')} m   over the mission (max {num(s['max_error_m'])} m; "
         f"whole flight {num(s['rmse_flight_m'])} m)",
         f"mean power       {num(s.get('power_eq8_mean'), '8.1f')} N·rad/s (paper eq. 8)   "
