@@ -31,7 +31,12 @@ def sitl(tmp_path_factory):
                                      "--connect", f"udpin:127.0.0.1:{ports(instance).qgc}"],
                                     cwd=ROOT, capture_output=True, text=True, timeout=timeout)
             return result
-        first = gcs("status")  # waits for the first heartbeat (the first run compiles the NMPC)
+        # `status` waits 10 s for a heartbeat; on a loaded machine the first start (which may compile the
+        # NMPC) takes longer, so the fixture waits for the link to come up before the tests use it.
+        for _ in range(6):
+            first = gcs("status")
+            if first.returncode == 0 or proc.poll() is not None:
+                break
         assert first.returncode == 0, first.stderr + sitl_output(tmp, instance)
         yield gcs, tmp
         assert proc.poll() is None, sitl_output(tmp, instance)
