@@ -68,7 +68,7 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_review_of_a_flown_mission_produces_every_file(flown: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "review"
-    assert cli("review", str(flown), "--out", str(out)) == 0
+    assert cli("review", str(flown), "--out", str(out), "--png") == 0
     table = capsys.readouterr().out
     for label in ("RMSE 3D", "solve time p99", "deadline misses", "fallback events", "mean shaft power",
                   "path length", "sim rx lost"):
@@ -77,8 +77,7 @@ def test_review_of_a_flown_mission_produces_every_file(flown: Path, tmp_path: Pa
     for name in PNGS:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     page = (out / "index.html").read_text()
-    assert page.count("src='data:image/png;base64,") == len(PNGS)
-    assert "src='http" not in page and "<link" not in page  # self-contained
+    assert "Bokeh" in page and "completed: 3/3 items, landed" in page
     s = json.loads((out / "summary.json").read_text())
     assert s["final_state"] == "landed" and s["items_reached"] == [0, 1, 2] and not s["truncated"]
     assert 0 < s["rmse_m"] < 0.1 and s["path_length_m"] > 2.0 and 100 < s["shaft_power_w_mean"] < 200
@@ -95,7 +94,7 @@ def test_compare_overlays_a_second_flight(flown: Path, tmp_path: Path, capsys) -
     out = tmp_path / "cmp"
     assert cli("review", str(flown), "--out", str(out), "--compare", str(flown)) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["compare"]["rmse_m"] == s["rmse_m"]  # the same flight twice: the same figures
+    assert s["compare"][0]["rmse_m"] == s["rmse_m"]  # the same flight twice: the same figures
     assert "short (2)" in capsys.readouterr().out
 
 
@@ -150,7 +149,7 @@ def test_sigkilled_flight_is_reviewed_and_recovered(tmp_path: Path, capsys) -> N
     assert cut.truncated and len(cut.topics["/reference"]) > 150
 
     out = tmp_path / "review"
-    assert cli("review", str(log), "--out", str(out)) == 0
+    assert cli("review", str(log), "--out", str(out), "--png") == 0
     printed = capsys.readouterr().out
     assert "cut short" in printed and "log recover" in printed
     assert {p.name for p in out.iterdir()} == PNGS | {"summary.json", "index.html"}
@@ -166,3 +165,72 @@ def test_sigkilled_flight_is_reviewed_and_recovered(tmp_path: Path, capsys) -> N
     with open(fixed, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary.statistics.message_count == sum(len(v) for v in cut.topics.values())
+
+
+# --- the interactive page in a real browser ------------------------------------------------------
+
+# Every plot of the page, and the glyphs each draws for a flight (named "<glyph>:<flight index>")
+PLOTS = {"events": "events", "path_xy": "path_xy", "altitude": "altitude", "tracking_error": "tracking_error",
+         "attitude": "attitude", "rates": "rates", "thrusts": "thrusts", "power": "power", "energy": "energy",
+         "solver": "solver", "innovations": "innovations", "estimator_error": "estimator_error"}
+# The Bokeh models of the page by name, and how many plot canvases were drawn.
+PAGE_CHECK = """(() => {
+  const names = [];
+  for (const m of Bokeh.documents[0].all_models) { if (m.name) names.push(m.name); }
+  let canvases = 0;
+  const walk = (root) => { for (const el of root.querySelectorAll('*')) {
+    if (el.tagName === 'CANVAS' && el.width > 0) canvases++; if (el.shadowRoot) walk(el.shadowRoot); } };
+  walk(document);
+  return {names, canvases};
+})()"""
+
+
+def _browser():
+    from chromium import find_chromium, render
+    if find_chromium() is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/run does it)")
+    return render
+
+
+@pytest.fixture(scope="session")
+def flown_on_truth(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same mission as `flown`, on the true state with ideal sensors: a second, different flight."""
+    d = tmp_path_factory.mktemp("truth")
+    log = d / "truth.mcap"
+    cmd = fly_command(short_mission(d / "short.plan"), log) + ["--estimator", "truth", "--sensors", "ideal"]
+    result = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    return log
+
+
+def test_report_renders_in_chromium_with_every_plot(flown: Path, tmp_path: Path) -> None:
+    render = _browser()
+    out = tmp_path / "page"
+    assert cli("review", str(flown), "--out", str(out)) == 0
+    assert {p.name for p in out.iterdir()} == {"summary.json", "index.html"}  # PNGs only with --png
+    page = (out / "index.html").read_text()
+    for card in ("tracking RMSE", "max error", "energy", "solve time p99", "failsafes", "estimator error",
+                 "completed: 3/3 items, landed"):
+        assert card in page, card
+    shown = render(out / "index.html", PAGE_CHECK)
+    assert shown.errors == [] and shown.requests == []  # offline: BokehJS is inlined
+    names = set(shown.value["names"])
+    for plot, glyph in PLOTS.items():
+        assert plot in names and f"{glyph}:0" in names, plot
+    assert shown.value["canvases"] >= len(PLOTS)
+    assert shown.screenshot[:8] == b"\x89PNG\r\n\x1a\n" and len(shown.screenshot) > 100_000  # drawn, not blank
+
+
+def test_report_compares_two_flights(flown: Path, flown_on_truth: Path, tmp_path: Path) -> None:
+    render = _browser()
+    out = tmp_path / "cmp"
+    assert cli("review", str(flown), "--out", str(out), "--compare", str(flown_on_truth)) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["compare"][0]["estimator"] == "truth" and s["estimator"] == "ekf"
+    page = (out / "index.html").read_text()
+    assert page.count("completed: 3/3 items, landed") == 2
+    shown = render(out / "index.html", PAGE_CHECK)
+    assert shown.errors == []
+    names = set(shown.value["names"])
+    for glyph in ("path_xy", "altitude", "tracking_error", "thrusts", "power", "solver", "events"):
+        assert {f"{glyph}:0", f"{glyph}:1"} <= names, glyph  # both flights drawn

@@ -1,10 +1,12 @@
-"""`quadpilot review LOG [--out DIR] [--compare LOG2]` and `quadpilot log recover IN OUT`.
+"""`quadpilot review LOG [--out DIR] [--compare LOG2 ...] [--png] [--foxglove-layout FILE]` and
+`quadpilot log recover IN OUT`, `quadpilot log export LOG --ulog OUT.ulg`.
 
 review prints a summary table and writes into DIR (default: LOG without .mcap, plus "-review"):
-summary.json (every figure of `sitl.tools.summary.figures`; with --compare also the second flight's),
-one PNG per figure of `sitl.tools.review_plots`, and index.html, which embeds the table, the run's
-metadata and the plots so it can be mailed or archived alone. A log cut short by a crash is
-reviewed for what it holds, and says so; `log recover` rewrites it as a complete MCAP.
+summary.json (every figure of `sitl.tools.summary.figures`; with --compare a list of the other
+flights' under "compare"), the interactive index.html of `sitl.tools.review_report` (self-contained:
+it can be mailed or archived alone) and, with --png, one PNG per figure of `sitl.tools.review_plots`.
+A log cut short by a crash is reviewed for what it holds, and says so; `log recover` rewrites it as
+a complete MCAP. --foxglove-layout writes the Foxglove layout shipped with the package.
 
 The CLI registers these through `add_review_parser(subparsers)` and `add_log_parser(subparsers)`;
 each sets `func`, called with the parsed arguments, returning the exit status.
@@ -13,18 +15,20 @@ each sets `func`, called with the parsed arguments, returning the exit status.
 from __future__ import annotations
 
 import argparse
-import base64
 import html
 import sys
+from importlib.resources import files
 from pathlib import Path
 
 from autopilot.logging.reader import Log, LogError, read_log
 from autopilot.logging.recover import recover
-from sitl.tools import review_plots, summary
+from sitl.tools import summary
+from sitl.tools.flight_events import flight_events
 from sitl.tools.summary import num
 
-# Derived Foxglove topics are not needed to review: skipping them saves a fifth of the reading.
-_DERIVED = ("/tf", "/tf_static", "/pose/", "/mission/path", "/nmpc/horizon", "/location", "/gnss", "/log")
+# Derived Foxglove topics are not needed to review (but /log, the events and STATUSTEXT): skipping
+# them saves a fifth of the reading.
+_DERIVED = ("/tf", "/tf_static", "/pose/", "/mission/path", "/nmpc/horizon", "/location", "/gnss")
 
 # (label, unit, key, format) rows of the summary table; a None key starts a section
 ROWS = [
@@ -122,29 +126,20 @@ def _truncation_note(log: Log) -> str:
             f"`quadpilot log recover {log.path} OUT` rewrites it as a complete MCAP.")
 
 
-def _html(flights: list[dict], logs: list[Log], labels: list[str], images: list[tuple[str, str]],
-          out: Path) -> str:
+def _table_html(flights: list[dict], labels: list[str]) -> str:
     e = html.escape
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>quadpilot review: "
-             f"{e(Path(logs[0].path).name)}</title><style>"
-             "body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse}"
-             "td,th{padding:2px 10px;border-bottom:1px solid #ddd;text-align:left;vertical-align:top}"
-             "th.section{background:#eef;padding-top:8px}.warn{background:#fee;padding:8px;border:1px solid #c00}"
-             "img{max-width:100%;border:1px solid #ccc;margin:6px 0}code{background:#f4f4f4}"
-             "</style></head><body>", f"<h1>Flight review: {e(labels[0])}</h1>"]
-    for log in logs:
-        if log.truncated:
-            parts.append(f"<p class='warn'>{e(_truncation_note(log))}</p>")
-    parts.append("<h2>Summary</h2><table><tr><th></th>" + "".join(f"<th>{e(lab)}</th>" for lab in labels) + "</tr>")
+    parts = ["<table><tr><th></th>" + "".join(f"<th>{e(lab)}</th>" for lab in labels) + "</tr>"]
     for label, values in table_rows(flights):
         if values is None:
             parts.append(f"<tr><th class='section' colspan='{len(labels) + 1}'>{e(label)}</th></tr>")
         else:
             parts.append(f"<tr><td>{e(label)}</td>" + "".join(f"<td>{e(v)}</td>" for v in values) + "</tr>")
-    parts.append("</table><h2>Plots</h2>")
-    for title, name in images:
-        data = base64.b64encode((out / name).read_bytes()).decode()
-        parts.append(f"<h3>{e(title)}</h3><img alt='{e(title)}' src='data:image/png;base64,{data}'>")
+    return "".join(parts) + "</table>"
+
+
+def _run_html(logs: list[Log], labels: list[str]) -> str:
+    e = html.escape
+    parts = []
     for label, log in zip(labels, logs):
         parts.append(f"<h2>Run: {e(label)}</h2><table>")
         for name, record in log.metadata.items():
@@ -153,8 +148,7 @@ def _html(flights: list[dict], logs: list[Log], labels: list[str], images: list[
         for a in log.attachments:
             parts.append(f"<tr><td>attachment</td><td>{e(a.name)} ({e(a.media_type)}, {len(a.data)} bytes)</td></tr>")
         parts.append("</table>")
-    parts.append("</body></html>")
-    return "\n".join(parts)
+    return "".join(parts)
 
 
 def _read(path: str) -> Log:
@@ -166,18 +160,25 @@ def default_out_dir(log_path: str) -> Path:
     return p.with_name((p.stem if p.suffix == ".mcap" else p.name) + "-review")
 
 
-def review(log_path: str, out_dir: str | None = None, compare: str | None = None, echo=print) -> int:
-    """Review one flight (and overlay `compare`); returns the exit status (0 ok, 1 nothing flown,
-    2 unreadable log)."""
-    paths = [log_path] + ([compare] if compare else [])
+def review(log_path: str, out_dir: str | None = None, compare: list[str] | None = None, png: bool = False,
+           echo=print) -> int:
+    """Review one flight (and overlay those in `compare`); returns the exit status (0 ok, 1 nothing
+    flown, 2 unreadable log or the review extra missing)."""
+    try:
+        from sitl.tools import review_plots, review_report
+    except ImportError as exc:
+        print(f"quadpilot review: {exc}; install the review tools with pip install 'quadpilot[review]'",
+              file=sys.stderr)
+        return 2
+    paths = [log_path] + list(compare or [])
     try:
         logs = [_read(p) for p in paths]
     except (LogError, OSError) as exc:
         print(f"quadpilot review: {exc}", file=sys.stderr)
         return 2
-    for log in logs:
-        if log.truncated:
-            echo(_truncation_note(log))
+    notes = [_truncation_note(log) for log in logs if log.truncated]
+    for note in notes:
+        echo(note)
     figures = [summary.figures(log) for log in logs]
     labels = [Path(p).stem for p in paths]
     if len(set(labels)) < len(labels):
@@ -186,21 +187,45 @@ def review(log_path: str, out_dir: str | None = None, compare: str | None = None
     out.mkdir(parents=True, exist_ok=True)
     doc = dict(figures[0])
     if compare:
-        doc["compare"] = figures[1]
+        doc["compare"] = figures[1:]
     (out / "summary.json").write_text(summary.to_json(doc) + "\n")
-    if "error" in figures[0]:
-        echo(f"{log_path}: {figures[0]['error']}")
-        return 1
+    for path, fig in zip(paths, figures):
+        if "error" in fig:
+            echo(f"{path}: {fig['error']}")
+            return 1
     echo(format_table(figures, labels))
-    flights = [review_plots.Flight(lab, log) for lab, log in zip(labels, logs)]
-    images = []
-    for title, draw in review_plots.FIGURES:
-        name = draw(flights, out)
-        if name is not None:
-            images.append((title, name))
-    (out / "index.html").write_text(_html(figures, logs, labels, images, out), encoding="utf-8")
-    echo(f"review: {out / 'index.html'} ({len(images)} plots, summary.json)")
+    flights = [review_report.ReportFlight(lab, log, fig, flight_events(log, fig))
+               for lab, log, fig in zip(labels, logs, figures)]
+    page = review_report.write(flights, out, Path(log_path).name, notes, _table_html(figures, labels),
+                               _run_html(logs, labels))
+    pngs = []
+    if png:
+        plotted = [review_plots.Flight(lab, log) for lab, log in zip(labels, logs)]
+        pngs = [name for _, draw in review_plots.FIGURES if (name := draw(plotted, out)) is not None]
+    echo(f"review: {page} (interactive, self-contained), summary.json" + (f", {len(pngs)} PNGs" if png else ""))
     return 0
+
+
+def write_foxglove_layout(path: str, echo=print) -> int:
+    """Write the Foxglove layout shipped with quadpilot (`foxglove_layout.json`) to `path`."""
+    try:
+        Path(path).write_bytes(files("sitl.tools").joinpath("foxglove_layout.json").read_bytes())
+    except OSError as exc:
+        print(f"quadpilot review: {exc}", file=sys.stderr)
+        return 2
+    echo(f"review: wrote the Foxglove layout {path}: in Foxglove, Layouts > Import from file")
+    return 0
+
+
+def _review_command(a: argparse.Namespace) -> int:
+    if a.foxglove_layout:
+        status = write_foxglove_layout(a.foxglove_layout)
+        if status or a.log is None:
+            return status
+    if a.log is None:
+        print("quadpilot review: a LOG to review (or --foxglove-layout FILE) is needed", file=sys.stderr)
+        return 2
+    return review(a.log, a.out, a.compare, a.png)
 
 
 def recover_command(src: str, dst: str, echo=print) -> int:
@@ -217,11 +242,14 @@ def recover_command(src: str, dst: str, echo=print) -> int:
 
 
 def add_review_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser("review", help="summarise and plot a flight log (summary.json, PNGs, index.html)")
-    p.add_argument("log", help="MCAP flight log (a log cut short by a crash is read as far as it goes)")
+    p = subparsers.add_parser("review", help="summarise a flight log in an interactive index.html (and summary.json)")
+    p.add_argument("log", nargs="?", help="MCAP flight log (a log cut short by a crash is read as far as it goes)")
     p.add_argument("--out", help="output directory (default: LOG without .mcap, plus -review)")
-    p.add_argument("--compare", metavar="LOG2", help="a second flight to overlay and tabulate beside the first")
-    p.set_defaults(func=lambda a: review(a.log, a.out, a.compare))
+    p.add_argument("--compare", nargs="+", metavar="LOG2", help="more flights to overlay and tabulate beside the first")
+    p.add_argument("--png", action="store_true", help="also write a PNG per plot (matplotlib, for papers)")
+    p.add_argument("--foxglove-layout", metavar="FILE",
+                   help="write quadpilot's Foxglove layout (3D, tracking error, power, solve time, log) to FILE")
+    p.set_defaults(func=_review_command)
     return p
 
 

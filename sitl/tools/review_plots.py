@@ -42,7 +42,7 @@ def _save(fig, out: Path, name: str) -> str:
     return name
 
 
-def _airframe(log: Log) -> dict:
+def airframe(log: Log) -> dict:
     try:
         return json.loads(log.metadata.get("quadpilot", {}).get("ocp", "{}")).get("airframe", {})
     except ValueError:
@@ -161,7 +161,7 @@ def inputs(flights: list[Flight], out: Path) -> str | None:
         w = f.log.array("/control/input", "rotor_speed_rad_s")
         for k in range(4):
             axes[2].plot(t, w[:, k], linestyle=ls, linewidth=0.8, label=f"{f.label} rotor {k + 1}")
-        af = _airframe(f.log)
+        af = airframe(f.log)
         lo, hi = af.get("rotor_speed_min_rad_s"), af.get("rotor_speed_max_rad_s")
         if hi is not None:
             if i == 0:
