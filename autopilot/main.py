@@ -28,7 +28,7 @@ from autopilot.control.node import ControlNode
 from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
-from autopilot.logging import run_info
+from autopilot.logging import live, run_info
 from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, UdpLink
@@ -59,6 +59,7 @@ class AutopilotConfig:
     hold_on_ground: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
     metadata: dict = field(default_factory=dict)
+    foxglove_port: int | None = None  # the live view's port (logging/live.py); None: no live view
 
 
 def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection, params: ParamStore,
@@ -98,6 +99,7 @@ class Autopilot:
         self.params = params = ParamStore(path=params_path, warn=log)
         self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library)
         self.sim = SimLink(bus, UdpLink(config.sim_bind), projection)
+        self.live = None if config.foxglove_port is None else live.serve(bus, projection, config.foxglove_port, log)
         self.flight_log = None
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator, "solver": config.solver,
@@ -131,6 +133,8 @@ class Autopilot:
                 self.flight_log.close()
             self.sim.link.close()
             self.gcs.link.close()
+            if self.live is not None:
+                self.live.close()
             self.log("autopilot: stopped" + (f", log {cfg.log_path}" if cfg.log_path else ""))
         return 0
 

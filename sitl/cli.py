@@ -62,6 +62,12 @@ def _endpoints(text: str) -> list[tuple[str, int]]:
     return out
 
 
+def _foxglove_option(p) -> None:
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
+                   help="serve the flight live to Foxglove on ws://localhost:PORT (default 8765; needs the "
+                        "live extra: pip install 'quadpilot[live]')")
+
+
 def parser() -> argparse.ArgumentParser:
     from autopilot.control.codegen import DEFAULT_SOLVER, SOLVERS
     from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
@@ -88,6 +94,7 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--estimator", choices=sorted(ESTIMATORS), default="ekf",
                      help="state source: the EKF on the simulated sensors, or the simulator's truth")
     _sensor_options(fly)
+    _foxglove_option(fly)
 
     sitl = sub.add_parser("sitl", help="run simulator and autopilot for outside ground stations until Ctrl-C")
     sitl.add_argument("--speed", type=_speed, default="1")
@@ -97,6 +104,7 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
+    _foxglove_option(sitl)
 
     sim = sub.add_parser("sim", help="the simulator process alone")
     sim.add_argument("--instance", type=int, default=0, help=f"port offset i: sends to the autopilot on {SIM}+i")
@@ -126,6 +134,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--hold-on-ground", action="store_true",
                     help="freeze simulated time on the ground until a flight starts (repeatable lockstep runs)")
     ap.add_argument("--meta", action="append", default=[], help="key=value recorded in the log's metadata")
+    ap.add_argument("--foxglove", type=int, metavar="PORT", help="serve the live view to Foxglove on this port")
     ap.add_argument("--no-disturbance-estimate", action="store_true",
                     help="NMPC without its offset-free disturbance estimate")
     ap.add_argument("--energy-weight", type=float, default=0.0,
@@ -205,12 +214,13 @@ def main(argv=None) -> int:
         ap_args += ("--energy-weight", str(args.energy_weight))
         sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
         ap_args += ("--estimator", args.estimator)
+        ap_args += ("--foxglove", str(args.foxglove)) if args.foxglove is not None else ()
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
                    sim_args=sim_args, autopilot_args=ap_args)
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
-                    params_path=args.params)
+                    params_path=args.params, foxglove_port=args.foxglove)
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,
@@ -229,7 +239,8 @@ def main(argv=None) -> int:
                                        energy_weight=args.energy_weight,
                                        realtime=args.realtime,
                                        log_path=args.log, params_path=args.params,
-                                       hold_on_ground=args.hold_on_ground, metadata=meta))
+                                       hold_on_ground=args.hold_on_ground, metadata=meta,
+                                       foxglove_port=args.foxglove))
     if args.command == "gcs":
         from sitl.ground.station import run
         return run(args)

@@ -36,6 +36,23 @@ def _port_free(port: int) -> bool:
             return False
 
 
+def _tcp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((HOST, port))
+            return True
+        except OSError:
+            return False
+
+
+def foxglove_port_error(autopilot_args: tuple[str, ...]) -> str | None:
+    """Why the live view asked for in `autopilot_args` (--foxglove PORT) cannot be served, if it cannot."""
+    if "--foxglove" not in autopilot_args:
+        return None
+    port = int(autopilot_args[autopilot_args.index("--foxglove") + 1])
+    return None if _tcp_port_free(port) else f"the Foxglove live view's port {port} is taken; pick another"
+
+
 def pick_instance(start: int = 0) -> int:
     for i in range(start, start + MAX_INSTANCES):
         if all(_port_free(port) for port in ports(i).all):
@@ -105,6 +122,9 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
     except MissionFileError as exc:
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 2
+    if (error := foxglove_port_error(autopilot_args)) is not None:
+        print(f"quadpilot fly: {error}", file=sys.stderr)
+        return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
     build_solver(controller)
     instance = pick_instance()
@@ -134,7 +154,12 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
 
 
 def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
-         params_path: str | None = None) -> int:
+         params_path: str | None = None, foxglove_port: int | None = None) -> int:
+    autopilot_args = ("--params", params_path) if params_path else ()
+    autopilot_args += ("--foxglove", str(foxglove_port)) if foxglove_port is not None else ()
+    if (error := foxglove_port_error(autopilot_args)) is not None:
+        print(f"quadpilot sitl: {error}", file=sys.stderr)
+        return 2
     build_solver(controller)
     instance = pick_instance() if instance is None else instance
     p = ports(instance)
@@ -143,10 +168,12 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
                               gcs_targets=p.gcs_targets,
                               metadata={"seed": str(seed), "speed": speed},
-                              autopilot_args=("--params", params_path) if params_path else ())
+                              autopilot_args=autopilot_args)
     print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{p.qgc}, "
           f"MAVSDK udpin://0.0.0.0:{p.api}, MAVProxy --master=udpin:0.0.0.0:{p.qgc}"
-          f"; parameters {params_path or 'not kept'}; Ctrl-C stops", flush=True)
+          f"; parameters {params_path or 'not kept'}"
+          + (f"; Foxglove ws://localhost:{foxglove_port}" if foxglove_port is not None else "")
+          + "; Ctrl-C stops", flush=True)
     try:
         while children.alive():
             time.sleep(0.2)
