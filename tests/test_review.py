@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -20,6 +21,7 @@ from autopilot.logging import foxglove
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import save_plan
 from sitl.tools import review
+from sitl.tools.review_plots import euler_deg
 from test_flight_log import validate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -234,3 +236,48 @@ def test_report_compares_two_flights(flown: Path, flown_on_truth: Path, tmp_path
     names = set(shown.value["names"])
     for glyph in ("path_xy", "altitude", "tracking_error", "thrusts", "power", "solver", "events"):
         assert {f"{glyph}:0", f"{glyph}:1"} <= names, glyph  # both flights drawn
+
+
+# --- ULog export, read back by PX4's own parser ---------------------------------------------------
+
+ULOG_TOPICS = {"vehicle_local_position", "vehicle_attitude", "vehicle_angular_velocity",
+               "vehicle_local_position_groundtruth", "vehicle_attitude_groundtruth",
+               "vehicle_local_position_setpoint", "actuator_motors", "actuator_outputs", "battery_status",
+               "vehicle_status"}
+
+
+def test_ulog_export_reads_back_in_pyulog(flown: Path, tmp_path: Path, capsys) -> None:
+    from pyulog import ULog
+
+    out = tmp_path / "short.ulg"
+    assert cli("log", "export", str(flown), "--ulog", str(out)) == 0
+    assert "vehicle_local_position" in capsys.readouterr().out
+    ulog = ULog(str(out))
+    assert {d.name for d in ulog.data_list} == ULOG_TOPICS
+    log = read_log(flown)
+    data = {d.name: d.data for d in ulog.data_list}
+
+    truth = data["vehicle_local_position_groundtruth"]
+    t = log.array("/vehicle/truth", "t")
+    assert np.array_equal(truth["timestamp"], np.round(t * 1e6).astype(np.uint64))  # sim time in µs
+    p = log.array("/vehicle/truth", "position")
+    assert np.allclose(truth["x"], p[:, 1], atol=1e-6) and np.allclose(truth["z"], -p[:, 2], atol=1e-6)  # NED
+    assert truth["z"].min() < -1.4  # flew up to 1.5 m: negative down
+    est = data["vehicle_local_position"]
+    assert len(est["timestamp"]) == len(log.topics["/estimator/state"])
+    assert abs(est["ref_lat"][0] - DEFAULT_HOME[0]) < 1e-9
+    # Level and heading east in ENU is heading 90 deg in NED: q = [cos 45, 0, 0, sin 45]
+    q = np.column_stack([data["vehicle_attitude_groundtruth"][f"q[{k}]"] for k in range(4)])
+    yaw_ned = np.degrees(np.arctan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2)))
+    yaw_enu = euler_deg(log.array("/vehicle/truth", "quaternion"))[:, 2]
+    assert np.allclose(np.mod(yaw_ned + yaw_enu - 90 + 180, 360) - 180, 0, atol=1e-3)
+    motors = data["actuator_motors"]
+    flying = ~np.isnan(motors["control[0]"])
+    assert flying.any() and 0.2 < np.nanmean(motors["control[0]"]) < 0.9 and np.isnan(motors["control[5]"]).all()
+    battery = data["battery_status"]
+    assert battery["remaining"][0] > battery["remaining"][-1] and battery["voltage_v"].max() <= 16.8
+    assert 3 in set(data["vehicle_status"]["nav_state"])  # AUTO_MISSION
+    assert len(ulog.logged_messages) == len(log.topics["/log"]) > 0
+    assert ulog.msg_info_dict["sys_name"] == "quadpilot"
+    assert ulog.initial_parameters["MIS_TAKEOFF_ALT"] == pytest.approx(
+        json.loads(next(a for a in log.attachments if a.name == "parameters.json").data)["params"]["MIS_TAKEOFF_ALT"])

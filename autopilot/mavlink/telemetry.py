@@ -36,6 +36,15 @@ NAMES_BY_ID = {i: name for name, i in MESSAGE_IDS.items()}
 BATTERY_CAPACITY_J = 5.0 * 14.8 * 3600.0
 BATTERY_FULL_V, BATTERY_EMPTY_V, BATTERY_CELLS = 16.8, 14.0, 4
 
+
+def battery_state(energy_j, power_w):
+    """(voltage V, remaining fraction, current A) of the nominal pack after `energy_j` at `power_w`
+    (numbers or numpy arrays alike: the ULog export computes a whole flight at once)."""
+    remaining = np.maximum(0.0, 1.0 - np.asarray(energy_j) / BATTERY_CAPACITY_J)
+    volts = BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * remaining
+    return volts, remaining, np.maximum(power_w, 0.0) / volts
+
+
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, pre-arm check (MAVSDK's "armable").
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -129,9 +138,8 @@ class Telemetry:
 
     def _battery(self) -> tuple[float, int, float]:
         """(voltage V, remaining %, current A)."""
-        remaining = max(0.0, 1.0 - self.energy_j / BATTERY_CAPACITY_J)
-        volts = BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * remaining
-        return volts, int(round(100 * remaining)), max(self._power_w, 0.0) / volts
+        volts, remaining, amps = battery_state(self.energy_j, self._power_w)
+        return float(volts), int(round(100 * float(remaining))), float(amps)
 
     def _sys_status(self):
         c = self.commander

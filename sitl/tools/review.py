@@ -22,7 +22,7 @@ from pathlib import Path
 
 from autopilot.logging.reader import Log, LogError, read_log
 from autopilot.logging.recover import recover
-from sitl.tools import summary
+from sitl.tools import summary, ulog_export
 from sitl.tools.flight_events import flight_events
 from sitl.tools.summary import num
 
@@ -260,6 +260,10 @@ def add_log_parser(subparsers) -> argparse.ArgumentParser:
     rec.add_argument("input")
     rec.add_argument("output")
     rec.set_defaults(func=lambda a: recover_command(a.input, a.output))
+    exp = sub.add_parser("export", help="write a log as PX4's ULog (Flight Review, PlotJuggler, pyulog)")
+    exp.add_argument("log")
+    exp.add_argument("--ulog", required=True, metavar="OUT.ulg", help="the ULog file to write")
+    exp.set_defaults(func=lambda a: ulog_export.export_command(a.log, a.ulog))
     return p
 
 
