@@ -281,3 +281,40 @@ def test_ulog_export_reads_back_in_pyulog(flown: Path, tmp_path: Path, capsys) -
     assert ulog.msg_info_dict["sys_name"] == "quadpilot"
     assert ulog.initial_parameters["MIS_TAKEOFF_ALT"] == pytest.approx(
         json.loads(next(a for a in log.attachments if a.name == "parameters.json").data)["params"]["MIS_TAKEOFF_ALT"])
+
+
+# --- the Foxglove layout ----------------------------------------------------------------------------
+
+
+def _mosaic_panels(node) -> list[str]:
+    return [node] if isinstance(node, str) else _mosaic_panels(node["first"]) + _mosaic_panels(node["second"])
+
+
+def test_foxglove_layout_draws_what_a_flown_log_carries(flown: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "quadpilot.json"
+    assert cli("review", "--foxglove-layout", str(out)) == 0
+    assert "Import from file" in capsys.readouterr().out
+    layout = json.loads(out.read_text())
+    panels = _mosaic_panels(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])
+    assert {p.split("!")[0] for p in panels} == {"3D", "Plot", "RosOut"}  # 3D, plots, the log panel
+    log = read_log(flown)
+    script = next(iter(layout["userNodes"].values()))["sourceCode"]
+    script_output = "/studio_script/tracking_error"
+    assert f'output = "{script_output}"' in script
+    for topic in ("/vehicle/truth", "/reference"):  # the script's inputs, and the fields it reads
+        assert f'"{topic}"' in script and "position" in log.topics[topic][0]
+    config = layout["configById"]
+    three_d = config["3D!quadpilot"]
+    assert three_d["followTf"] == "base_link" and log.topics["/tf"][0]["child_frame_id"] == "base_link"
+    for topic in three_d["topics"]:
+        assert log.topics.get(topic), topic
+    assert config["RosOut!log"]["topicToRender"] == "/log" and log.topics["/log"]
+    plotted = [p["value"] for name, c in config.items() if name.startswith("Plot!") for p in c["paths"]]
+    assert len(plotted) >= 6
+    for path in plotted:
+        topic, field = path.rsplit(".", 1)
+        if topic == script_output:
+            assert field in {"x", "y", "z", "norm"}
+        else:
+            assert isinstance(log.topics[topic][0][field], float), path
