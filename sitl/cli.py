@@ -141,6 +141,9 @@ def parser() -> argparse.ArgumentParser:
     add_review_parser(sub)
     add_log_parser(sub)
     add_bench_parser(sub)
+    from sitl.tools.campaign import add_campaign_parser
+
+    add_campaign_parser(sub)
     return p
 
 
@@ -192,6 +195,18 @@ def _gcs_only_parser() -> argparse.ArgumentParser:
     return p
 
 
+def fly_child_args(args) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The simulator's and the autopilot's arguments for parsed `fly` options (also `campaign`'s flights)."""
+    # --option=value, as a value may begin with "-" (a wind of -1,0,0)
+    sim_args = (f"--mass-scale={args.mass_scale}", f"--wind={','.join(map(str, args.wind))}",
+                *(f"--push={p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}" for p in args.push))
+    ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
+    ap_args += ("--energy-weight", str(args.energy_weight))
+    sim_args += ("--sensors", args.sensors, *(f"--fault={f.spec}" for f in args.fault))
+    ap_args += ("--estimator", args.estimator)
+    return sim_args, ap_args
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = (_gcs_only_parser() if argv[:1] == ["gcs"] else parser()).parse_args(argv)
@@ -199,14 +214,8 @@ def main(argv=None) -> int:
         return args.func(args)
     if args.command == "fly":
         from sitl.launcher import fly
-        sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)),
-                    *(a for p in args.push for a in ("--push", f"{p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}")))
-        ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
-        ap_args += ("--energy-weight", str(args.energy_weight))
-        sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
-        ap_args += ("--estimator", args.estimator)
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
-                   sim_args=sim_args, autopilot_args=ap_args)
+                   *fly_child_args(args))
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,

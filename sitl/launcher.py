@@ -6,6 +6,7 @@ several flights can run side by side. `fly` itself is the ground station, on the
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import socket
@@ -64,6 +65,16 @@ class Children:
                 p.wait()
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent() -> None:
+    """In a child, before exec: SIGTERM this process when its parent dies, so that a launcher killed
+    outright (a campaign worker lost, kill -9) leaves no simulator or autopilot holding its ports."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
                    hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
                    sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
@@ -81,7 +92,8 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
     pilot += list(autopilot_args)
     sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return Children([subprocess.Popen(pilot, env=env), subprocess.Popen(sim, env=env)])
+    return Children([subprocess.Popen(pilot, env=env, preexec_fn=_die_with_parent),
+                     subprocess.Popen(sim, env=env, preexec_fn=_die_with_parent)])
 
 
 def default_log_path(mission_path: Path, controller: str) -> str:
@@ -95,19 +107,18 @@ def build_solver(controller: str) -> None:
     controllers.build_library(controller)
 
 
-def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
-        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
+def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, seed: int, timeout_s: float,
+                sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (), instance_start: int = 0,
+                out=sys.stdout) -> dict:
+    """Fly one mission file on a fresh simulator/autopilot pair at the first free instance from
+    `instance_start`; the flight's figures (sitl.tools.summary) plus wall_s and instance.
+    Raises MissionFileError for a bad file and FlyError when the flight fails."""
     # pymavlink's mavutil is slow to import; only the ground station needs it
     from sitl.ground.station import GcsError, GroundStation
 
-    try:
-        mission = load_mission(mission_path)
-    except MissionFileError as exc:
-        print(f"quadpilot fly: {exc}", file=sys.stderr)
-        return 2
-    log_path = log_path or default_log_path(Path(mission_path), controller)
+    mission = load_mission(mission_path)
     build_solver(controller)
-    instance = pick_instance()
+    instance = pick_instance(instance_start)
     api = ports(instance).api_address
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
                               gcs_targets=(api,),
@@ -115,21 +126,35 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
                                         "sim_args": " ".join(sim_args)},
                               sim_args=sim_args, autopilot_args=autopilot_args)
     wall_start = time.monotonic()
+    station = None
     try:
-        station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive)
+        station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive, out=out)
         station.fly_mission(mission.items, timeout_s=timeout_s)
     except GcsError as exc:
+        raise FlyError(str(exc)) from exc
+    finally:
+        children.stop()
+        if station is not None:  # frees the API port for the next flight of a long-lived caller
+            station.conn.close()
+    return summary.summarize(log_path) | {"wall_s": time.monotonic() - wall_start, "instance": instance}
+
+
+def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
+        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
+    log_path = log_path or default_log_path(Path(mission_path), controller)
+    try:
+        figures = fly_mission(mission_path, log_path, controller, speed, seed, timeout_s, sim_args, autopilot_args)
+    except MissionFileError as exc:
+        print(f"quadpilot fly: {exc}", file=sys.stderr)
+        return 2
+    except FlyError as exc:
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("quadpilot fly: interrupted", file=sys.stderr)
         return 130
-    finally:
-        children.stop()
-    wall = time.monotonic() - wall_start
-    figures = summary.summarize(log_path)
     print(summary.format_summary(figures))
-    print(f"wall time        {wall:8.1f} s")
+    print(f"wall time        {figures['wall_s']:8.1f} s")
     return 0
 
 

@@ -1,0 +1,181 @@
+"""`quadpilot campaign`: specs refused before any flight, and campaigns of real SITL flights on a
+local Ray (a worker killed mid-run, --resume, the same rows from the same seed), judged from the
+result rows and the MCAP logs they point to."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl.cli import main
+from sitl.tools import campaign, campaign_report, campaign_spec, summary
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "mission_files" / "campaigns" / "smoke.toml"
+
+GOOD = """\
+[campaign]
+name = "t"
+seed = 3
+
+[fixed]
+mission = "square"
+estimator = "truth"
+
+[grid]
+controller = ["nmpc-aero", "lqi"]
+
+[montecarlo]
+samples = 2
+mass_scale = { uniform = [0.9, 1.1] }
+wind = [{ normal = [0, 1] }, { normal = [0, 1] }, 0]
+"""
+
+
+def spec(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "spec.toml"
+    path.write_text(text)
+    return path
+
+
+def test_spec_expands_to_seeded_rows_shared_by_controllers(tmp_path):
+    c = campaign_spec.load(spec(tmp_path, GOOD))
+    assert len(c.rows) == 4 and c.sampled == ("mass_scale", "wind")
+    by_sample = [[r for r in c.rows if r["sample"] == k] for k in (0, 1)]
+    for pair in by_sample:  # both controllers meet the same draw and the same sensor seed
+        assert {r["controller"] for r in pair} == {"nmpc-aero", "lqi"}
+        assert pair[0]["seed"] == pair[1]["seed"] and pair[0]["wind"] == pair[1]["wind"]
+    assert by_sample[0][0]["seed"] != by_sample[1][0]["seed"]
+    assert by_sample[0][0]["mass_scale"] != by_sample[1][0]["mass_scale"]
+    assert len({r["id"] for r in c.rows}) == 4
+    assert [r["id"] for r in campaign_spec.load(spec(tmp_path, GOOD)).rows] == [r["id"] for r in c.rows]
+    other = campaign_spec.load(spec(tmp_path, GOOD.replace("seed = 3", "seed = 4")))
+    assert other.rows[0]["seed"] != c.rows[0]["seed"]
+    argv = campaign_spec.fly_argv(c.rows[0])
+    assert f"--mass-scale={c.rows[0]['mass_scale']}" in argv and "--estimator=truth" in argv
+
+
+@pytest.mark.parametrize("change, line, words", [
+    (("estimator = \"truth\"", "estimator = \"truth\"\nwindd = [1, 0, 0]"), 8, "unknown field 'windd'"),
+    (("mission = \"square\"", "mission = \"nowhere.plan\""), 6, "mission 'nowhere.plan'"),
+    (("\"lqi\"]", "\"pid\"]"), 10, "invalid choice: 'pid'"),
+    (("controller = [\"nmpc-aero\", \"lqi\"]", "controller = []"), 10, "non-empty list"),
+    (("samples = 2", "samples = 2\nsensors = { gaussian = [1, 2] }"), 14, "a distribution is one of"),
+    (("mass_scale = { uniform = [0.9, 1.1] }", "mass_scale = { uniform = [1.1, 0.9] }"), 14, "low above high"),
+    (("estimator = \"truth\"", "estimator = \"truth\"\nsensors = \"perfect\""), 8, "invalid choice: 'perfect'"),
+    (("seed = 3", "seed = 3\nworkers = 4"), 4, "unknown key 'workers'"),
+    (("[fixed]", "[fixd]"), 5, "unknown table or key 'fixd'"),
+    (("estimator = \"truth\"", "estimator = \"truth\"\nseed = 5"), 8, "derived from [campaign] seed"),
+])
+def test_a_broken_spec_exits_2_with_its_line_before_any_flight(tmp_path, capsys, change, line, words):
+    path = spec(tmp_path, GOOD.replace(*change))
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}:{line}:" in err and words in err, err
+    assert not out.exists()  # nothing flown, nothing written
+
+
+def test_a_spec_that_is_not_toml_exits_2(tmp_path, capsys):
+    path = spec(tmp_path, "[campaign\nseed = 1\n")
+    assert main(["campaign", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "not TOML" in capsys.readouterr().err
+
+
+def test_out_with_results_needs_resume(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / campaign.JOURNAL).write_text(json.dumps({"id": "x", "outcome": "ok"}) + "\n")
+    assert main(["campaign", str(spec(tmp_path, GOOD)), "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (out / campaign.JOURNAL).read_text().count("\n") == 1  # kept
+
+
+def test_summary_statistics():
+    lo, hi = campaign_report.wilson(0, 20)
+    assert lo == 0.0 and 0.15 < hi < 0.18  # Wilson's 0/20: [0, 0.161]
+    d = campaign_report.describe(__import__("numpy").array([1.0, 2.0, 3.0, 4.0]))
+    assert d["mean"] == 2.5 and d["worst"] == 4.0
+    assert math.isclose(d["mean_hi"] - d["mean"], 3.182446 * 1.290994 / 2, rel_tol=1e-5)  # t(3) * s / sqrt(n)
+    assert d["median_lo"] <= d["median"] <= d["median_hi"]
+
+
+def _ray_worker_flying() -> int | None:
+    """The pid of a Ray worker with a simulator child of ours (instance >= campaign.INSTANCE_BASE)."""
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+            if b"sitl.cli" not in argv or b"sim" not in argv:
+                continue
+            instance = int(argv[argv.index(b"--instance") + 1])
+            parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            title = Path(f"/proc/{parent}/cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if instance >= campaign.INSTANCE_BASE and title.startswith(b"ray::"):
+            return parent
+    return None
+
+
+def run_campaign(out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "sitl.cli", "campaign", str(SMOKE), "--out", str(out),
+                             "--workers", "2", *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def rows(out: Path) -> list[dict]:
+    import pyarrow.parquet as pq
+
+    return pq.read_table(out / "flights.parquet").to_pylist()
+
+
+@pytest.mark.sitl
+def test_smoke_campaign_survives_a_killed_worker_resumes_and_repeats(tmp_path):
+    first = tmp_path / "first"
+    proc = run_campaign(first)
+    deadline = time.monotonic() + 300
+    killed = None
+    while killed is None and time.monotonic() < deadline and proc.poll() is None:
+        worker = _ray_worker_flying()
+        if worker is not None:
+            time.sleep(3.0)  # mid-flight
+            os.kill(worker, signal.SIGKILL)
+            killed = worker
+        time.sleep(0.5)
+    out, err = proc.communicate(timeout=900)
+    assert killed is not None, "no flight was seen in the air"
+    assert proc.returncode == 0, err[-3000:]
+    first_rows = rows(first)
+    assert len(first_rows) == 6 and all(r["outcome"] == "ok" for r in first_rows)
+    assert max(r["attempts"] for r in first_rows) == 2  # the killed worker's flight, flown again
+    assert "retried" in err
+    for r in first_rows:  # the rows are the logs' figures, and every flight flew its hop
+        figures = summary.summarize(first / r["log"])
+        assert figures["rmse_m"] == r["rmse_m"] and figures["final_state"] == "landed"
+        assert 0.0 < r["rmse_m"] < 0.5 and r["flight_time_s"] > 5.0
+    assert (first / "index.html").read_text().count("<img") >= 4
+    assert {s["controller"] for s in campaign_report.aggregate(first_rows, ())} == {"nmpc-aero", "lqi"}
+
+    journal = (first / campaign.JOURNAL).read_text()
+    resumed = run_campaign(first, "--resume")
+    _, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0 and "nothing to fly" in err
+    assert (first / campaign.JOURNAL).read_text() == journal
+
+    second = tmp_path / "second"
+    again = run_campaign(second)
+    _, err = again.communicate(timeout=900)
+    assert again.returncode == 0, err[-3000:]
+    ignore = set(campaign.WALL_CLOCK_FIELDS)
+    same = [{k: v for k, v in r.items() if k not in ignore} for r in rows(second)]
+    assert same == [{k: v for k, v in r.items() if k not in ignore} for r in first_rows]
