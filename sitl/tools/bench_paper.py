@@ -1,7 +1,8 @@
 """`quadpilot bench paper`: García & Rosero's comparison (Tables 1-2, Figs. 2-5), reproduced in SITL.
 
 Every run is a real `quadpilot fly` (simulator and autopilot processes, lockstep, the same sensors
-and seed for every controller), judged from its MCAP log with sitl.tools.summary. By default the
+and seed for every controller), flown on the campaign runner (sitl/tools/campaign.py: local Ray, a
+flight per core) and judged from its MCAP log with sitl.tools.summary. By default the
 controllers fly on the simulator's true state (`--estimator truth`), as the paper's simulations
 did: the comparison is of controllers, and estimation error (common to all of them) would blur it;
 `--estimator ekf --sensors PROFILE` runs the same comparison through the EKF. The paper's numbers are
@@ -17,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -28,13 +28,14 @@ from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import bundled, save_plan
-from sitl.tools import summary
+from sitl.tools import campaign, summary
+from sitl.tools.campaign_spec import flight
 
 TRAJECTORIES = ("square", "helical", "crop")
 CONTROLLERS = tuple(controllers.CONTROLLERS)
 PUSH = (6.0, (3.0, 0.0, 0.0), 0.5)  # t (s, after mission start), force (N, ENU), duration (s)
 RECOVERED_M = 0.05
-FLY_OPTIONS: list[str] = []  # estimator and sensor options, set from the command line
+FLY_OPTIONS: dict = {}  # estimator and sensor fields of every flight (campaign_spec), from the command line
 
 # The paper's Table 1 (t_ev mean, sigma in ms, RMSE m) and Table 2 (RMSE m, P "kW", E "kJ").
 PAPER_TABLE1 = {("plain", "square"): (42.29, 10.94, 0.09), ("plain", "helical"): (59.47, 31.82, 0.49),
@@ -47,13 +48,17 @@ PAPER_TABLE2 = {("square", "nmpc-aero"): (0.04, 9.91, 647.52), ("square", "hinf"
                 ("crop", "lqi"): (0.40, 9.73, 633.01)}
 
 
-def fly(mission: Path, log: Path, controller: str, seed: int, extra=()) -> None:
-    cmd = [sys.executable, "-m", "sitl.cli", "fly", str(mission), "--log", str(log), "--controller", controller,
-           "--seed", str(seed), *FLY_OPTIONS, *extra]
-    result = subprocess.run(cmd, capture_output=True, text=True)
-    if result.returncode != 0:
-        tail = (result.stderr or result.stdout).strip().splitlines()[-1:] or ["no output"]
-        raise RuntimeError(f"{' '.join(cmd[2:])} failed: {tail[0]}")
+def fly_all(rows: list[dict], out_dir: Path, names: list[str], log=print) -> list[Path]:
+    """Fly campaign rows on the campaign runner (local Ray, a flight per core); their logs as out_dir/NAME.mcap."""
+    results = campaign.run_flights(rows, out_dir, progress=campaign.ProgressBar("bench paper", log))
+    failed = [(row, r) for row, r in zip(rows, results) if r["outcome"] != "ok"]
+    if failed:
+        row, r = failed[0]
+        raise RuntimeError(f"{row['mission']} with {row['controller']} failed: {r['reason']}")
+    paths = [out_dir / f"{name}.mcap" for name in names]
+    for r, path in zip(results, paths):
+        (out_dir / r["log"]).replace(path)
+    return paths
 
 
 def hover_mission(path: Path) -> Path:
@@ -82,25 +87,15 @@ def disturbance_figures(log_path: Path) -> dict:
 
 def run(out_dir: Path, seed: int, trajectories=TRAJECTORIES, controllers=CONTROLLERS, log=print) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
-    flights: dict[tuple[str, str], dict] = {}
-    total = len(trajectories) * len(controllers) + len(controllers)
-    done = 0
-    for traj in trajectories:
-        for ctrl in controllers:
-            done += 1
-            log(f"bench paper: [{done}/{total}] {traj} with {ctrl} ...")
-            path = out_dir / f"{traj}-{ctrl}.mcap"
-            fly(bundled(f"{traj}.plan"), path, ctrl, seed)
-            flights[traj, ctrl] = summary.summarize(path) | {"log": str(path)}
     hover = hover_mission(out_dir / "hover.plan")
     push = f"{PUSH[0] + 2.0}:{','.join(map(str, PUSH[1]))}:{PUSH[2]}"  # + the 2 s climb
-    disturbance = {}
-    for ctrl in controllers:
-        done += 1
-        log(f"bench paper: [{done}/{total}] disturbance rejection with {ctrl} ...")
-        path = out_dir / f"disturbance-{ctrl}.mcap"
-        fly(hover, path, ctrl, seed, ("--push", push))
-        disturbance[ctrl] = disturbance_figures(path)
+    tracking = [(traj, ctrl) for traj in trajectories for ctrl in controllers]
+    rows = [flight(bundled(f"{traj}.plan"), ctrl, seed, **FLY_OPTIONS) for traj, ctrl in tracking]
+    rows += [flight(hover, ctrl, seed, mission="disturbance", push=[push], **FLY_OPTIONS) for ctrl in controllers]
+    names = [f"{traj}-{ctrl}" for traj, ctrl in tracking] + [f"disturbance-{ctrl}" for ctrl in controllers]
+    paths = fly_all(rows, out_dir, names, log)
+    flights = {key: summary.summarize(path) | {"log": str(path)} for key, path in zip(tracking, paths)}
+    disturbance = {ctrl: disturbance_figures(path) for ctrl, path in zip(controllers, paths[len(tracking):])}
 
     table1 = []
     for ctrl, variant in (("nmpc", "plain"), ("nmpc-aero", "aero")):
@@ -223,10 +218,11 @@ def _write_outputs(out_dir: Path, result, flights, disturbance, trajectories, co
 
 def bench_paper(out: str | None, as_json: bool, seed: int, estimator: str, sensors: str | None) -> int:
     out_dir = Path(out or "logs/bench-paper")
-    FLY_OPTIONS[:] = ["--estimator", estimator] + (["--sensors", sensors] if sensors else [])
+    FLY_OPTIONS.clear()
+    FLY_OPTIONS.update({"estimator": estimator} | ({"sensors": sensors} if sensors else {}))
     try:
         result = run(out_dir, seed, log=lambda text: print(text, file=sys.stderr, flush=True))
-    except RuntimeError as exc:
+    except RuntimeError as exc:  # a flight failed, or fly refused one (campaign.CampaignError)
         print(f"quadpilot bench paper: {exc}", file=sys.stderr)
         return 1
     print(json.dumps(result, indent=2) if as_json else format_tables(result) + f"\n\nfigures and tables in {out_dir}")

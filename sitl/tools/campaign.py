@@ -85,6 +85,12 @@ def run_flights(rows: list[dict], out_dir: str | Path, *, workers: int | None = 
     `progress(text, final)` receives the progress line; default: a bar on stderr."""
     import ray
 
+    fly = campaign_spec._fly_parser()
+    for row in rows:  # a row fly would refuse fails here, before anything flies
+        try:
+            fly.parse_args(campaign_spec.fly_argv(row))
+        except campaign_spec._ArgumentError as exc:
+            raise CampaignError(f"{row['mission']} with {row['controller']}: fly refuses {exc}") from None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     journal = out_dir / JOURNAL
@@ -177,19 +183,22 @@ def _progress_line(done, total, running, failed, retried, eta_s) -> str:
 
 
 class ProgressBar:
-    """One line on stderr, redrawn in place on a terminal; a line per change elsewhere (CI logs)."""
+    """One line on stderr, redrawn in place on a terminal; elsewhere (CI logs, `write` given) a line
+    per change of the counts."""
 
-    def __init__(self, label: str, stream=sys.stderr):
+    def __init__(self, label: str, write=None, stream=sys.stderr):
         self.label, self.stream, self.last = label, stream, None
-        self.tty = stream.isatty()
+        self.tty = write is None and stream.isatty()
+        self.write = write or (lambda text: print(text, file=stream, flush=True))
 
     def __call__(self, text: str, final: bool) -> None:
+        counts = text.split(", ETA")[0]
         if self.tty:
             self.stream.write(f"\r{self.label}: {text}\033[K" + ("\n" if final else ""))
-        elif text.split(", ETA")[0] != self.last or final:
-            self.stream.write(f"{self.label}: {text}\n")
-        self.last = text.split(", ETA")[0]
-        self.stream.flush()
+            self.stream.flush()
+        elif counts != self.last or final:
+            self.write(f"{self.label}: {text}")
+        self.last = counts
 
 
 def read_journal(path: Path) -> dict[str, dict]:

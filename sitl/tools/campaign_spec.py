@@ -228,7 +228,7 @@ def _draw(value, rng: np.random.Generator):
 
 
 class _ArgumentError(Exception):
-    pass
+    """What fly's parser would have exited with."""
 
 
 def _fly_parser() -> argparse.ArgumentParser:
