@@ -179,3 +179,27 @@ def test_smoke_campaign_survives_a_killed_worker_resumes_and_repeats(tmp_path):
     ignore = set(campaign.WALL_CLOCK_FIELDS)
     same = [{k: v for k, v in r.items() if k not in ignore} for r in rows(second)]
     assert same == [{k: v for k, v in r.items() if k not in ignore} for r in first_rows]
+
+
+@pytest.mark.sitl
+def test_a_flight_over_its_timeout_is_retried_then_failed_with_its_reason(tmp_path):
+    path = spec(tmp_path, f'[campaign]\nretries = 1\ntimeout_s = 3\n\n[fixed]\nmission = "{SMOKE.parent / "hop.plan"}"\n')
+    (row,) = campaign_spec.load(path).rows
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, "-m", "sitl.cli", "campaign", str(path), "--out", str(out),
+                             "--workers", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1, result.stderr[-2000:]
+    (r,) = rows(out)
+    assert r["outcome"] == "failed" and r["attempts"] == 2
+    assert r["reason"] == "timed out after 3 s (after 2 attempts)"
+    time.sleep(2.0)  # the cancelled workers' children get SIGTERM as their parent dies
+    marks = (row["id"], f"--seed\0{row['seed']}\0")  # the autopilot's log path, the simulator's seed
+    leftovers = [p for p in Path("/proc").iterdir() if p.name.isdigit() and any(_cmdline_has(p, m) for m in marks)]
+    assert not leftovers, "a cancelled flight left its simulator or autopilot running"
+
+
+def _cmdline_has(proc: Path, text: str) -> bool:
+    try:
+        return text.encode() in (proc / "cmdline").read_bytes()
+    except OSError:
+        return False

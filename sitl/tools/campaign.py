@@ -6,7 +6,7 @@ sitl.launcher.fly_mission (simulator and autopilot processes, lockstep) on the f
 from INSTANCE_BASE + its slot's stride, so flights side by side on one node never share ports.
 
 Failures: a worker that dies (killed, out of memory, its node lost) or a flight that overruns
-timeout_s of wall time (the task is cancelled, which kills its worker and with it the flight's
+timeout_s of wall time (the runner cancels the task, which kills its worker and with it the flight's
 processes) is flown again, up to `retries` times, then recorded as failed with the reason. A flight
 that fails on its own (a child process crashes, the ground station gives up) is recorded failed at
 once: in lockstep it would fail the same way again.
@@ -31,7 +31,7 @@ from sitl.tools import campaign_spec
 INSTANCE_BASE = 200  # above the instances people start by hand (quadpilot sitl / fly take the first free from 0)
 INSTANCE_STRIDE = 4  # a slot's instances: room for a few left by flights still shutting down
 JOURNAL = "results.jsonl"
-CANCEL_GRACE_S = 30.0  # past timeout_s before a task is cancelled: the ground station gives up first
+GCS_GRACE_S = 30.0  # the ground station's own timeout, past timeout_s: a backstop should a cancel not land
 FIGURES = ("rmse_m", "max_error_m", "rmse_flight_m", "max_error_flight_m", "flight_time_s", "path_length_m",
            "energy_j", "energy_eq8", "power_eq8_mean", "shaft_power_w_mean", "solve_ms_mean", "solve_ms_p95",
            "solve_ms_p99", "solve_ms_max", "deadline_misses", "solver_failures", "fallback_events",
@@ -62,7 +62,7 @@ def fly_one(row: dict, mission_bytes: bytes, timeout_s: float, instance_start: i
         with open(local_log.with_suffix(".txt"), "w") as transcript:
             try:
                 figures = launcher.fly_mission(str(mission), str(local_log), args.controller, args.speed,
-                                               args.seed, timeout_s, *fly_child_args(args),
+                                               args.seed, timeout_s + GCS_GRACE_S, *fly_child_args(args),
                                                instance_start=instance_start, out=transcript)
             except (launcher.FlyError, MissionFileError) as exc:
                 figures = {"wall_s": None}
@@ -131,6 +131,7 @@ def _schedule(ray, task, todo, concurrency, retries, timeout_s, keep_logs, log_d
     attempts = {r["id"]: 0 for r in todo}
     free_slots = list(reversed(range(concurrency)))
     running: dict = {}  # ref -> (row, slot, started)
+    cancelled: set = set()  # refs the runner cancelled for overrunning timeout_s
     failed = retried = finished = 0
     start = time.monotonic()
     mission_refs = {}
@@ -155,7 +156,7 @@ def _schedule(ray, task, todo, concurrency, retries, timeout_s, keep_logs, log_d
             except ray.exceptions.RayTaskError as exc:  # a bug in the task, not a lost worker: no retry
                 result = {"outcome": "failed", "reason": f"task error: {str(exc).strip().splitlines()[-1]}"}
             except ray.exceptions.RayError as exc:  # the worker died, or we cancelled it for overrunning
-                reason = (f"timed out after {timeout_s:.0f} s" if isinstance(exc, ray.exceptions.TaskCancelledError)
+                reason = (f"timed out after {timeout_s:g} s" if ref in cancelled
                           else f"worker lost: {type(exc).__name__}")
                 if attempts[row["id"]] <= retries:
                     retried += 1
@@ -165,10 +166,10 @@ def _schedule(ray, task, todo, concurrency, retries, timeout_s, keep_logs, log_d
             finished += 1
             failed += result["outcome"] != "ok"
             yield row | {"attempts": attempts[row["id"]]} | result
-        for ref, (row, _, started) in list(running.items()):
-            if now - started > timeout_s + CANCEL_GRACE_S:
+        for ref, (_, _, started) in running.items():
+            if now - started > timeout_s and ref not in cancelled:
                 ray.cancel(ref, force=True)  # kills the worker; its flight's processes die with it
-                running[ref] = (row, running[ref][1], float("inf"))  # cancelled once
+                cancelled.add(ref)
         eta = (now - start) / finished * (total - finished) if finished else None
         progress(_progress_line(already + finished, already + total, len(running), failed, retried, eta),
                  not pending and not running)
