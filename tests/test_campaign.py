@@ -203,3 +203,23 @@ def _cmdline_has(proc: Path, text: str) -> bool:
         return text.encode() in (proc / "cmdline").read_bytes()
     except OSError:
         return False
+
+
+@pytest.mark.sitl
+def test_ctrl_c_keeps_the_flown_rows_reports_them_and_resume_flies_the_rest(tmp_path):
+    out = tmp_path / "out"
+    proc = run_campaign(out)
+    deadline = time.monotonic() + 600
+    while not campaign.read_journal(out / campaign.JOURNAL) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    flown = campaign.read_journal(out / campaign.JOURNAL)
+    assert 1 <= len(flown) < 6 and "--resume flies the rest" in err
+    assert "partial" in (out / "index.html").read_text()
+    resumed = run_campaign(out, "--resume")
+    _, err = resumed.communicate(timeout=900)
+    assert resumed.returncode == 0, err[-2000:]
+    assert len(rows(out)) == 6 and {r["id"]: r for r in rows(out) if r["id"] in flown}.keys() == flown.keys()
+    assert all(campaign.read_journal(out / campaign.JOURNAL)[k] == v for k, v in flown.items())  # not reflown

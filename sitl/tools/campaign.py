@@ -253,8 +253,13 @@ def campaign(spec_path: str, out: str | None, address: str | None, workers: int 
                               timeout_s=spec.timeout_s, keep_logs=spec.keep_logs and not no_logs,
                               log_dir=log_dir, resume=resume, label=spec.name)
     except KeyboardInterrupt:
-        print(f"\nquadpilot campaign: interrupted; the results so far are in {out_dir / JOURNAL}, "
-              "--resume flies the rest", file=sys.stderr)
+        journal = read_journal(out_dir / JOURNAL)
+        results = [journal[r["id"]] for r in spec.rows if r["id"] in journal]
+        print(f"\nquadpilot campaign: interrupted after {len(results)} of {len(spec.rows)} flights; "
+              f"the report covers those, --resume flies the rest", file=sys.stderr)
+        if results:
+            campaign_report.write(results, out_dir, f"Campaign {spec.name} (seed {spec.seed}), partial: "
+                                  f"{len(results)} of {len(spec.rows)} flights", spec.conditions, spec.sampled)
         return 130
     summary = campaign_report.write(results, out_dir, f"Campaign {spec.name} (seed {spec.seed})",
                                     spec.conditions, spec.sampled)
