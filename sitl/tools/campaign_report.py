@@ -150,11 +150,11 @@ def _plots(rows, out_dir: Path, conditions, sampled) -> list[tuple[str, str]]:
                 for g in groups]
         if not any(data):
             continue
-        fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(groups) + 2), 4))
+        fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(groups) + 2), 4))
         ax.boxplot(data, showmeans=True)
         ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20, ha="right", fontsize=8)
         ax.set_ylabel(name)
-        ax.set_title(f"{name} per controller and condition (n = {sum(map(len, data))})")
+        ax.set_title(f"{name}, {sum(map(len, data))} flights")
         fig.tight_layout()
         file = f"box_{metric}.png"
         fig.savefig(out_dir / file, dpi=100)
