@@ -21,7 +21,7 @@ from bokeh.layouts import column, row
 from bokeh.models import ColumnDataSource, CrosshairTool, FactorRange, HoverTool, Range1d, Span
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
-from bokeh.resources import INLINE
+from bokeh.resources import Resources
 
 from autopilot.logging.reader import Log
 from sitl.tools import summary
@@ -33,6 +33,8 @@ WIDTH = 1150
 EVENT_COLORS = {"mode": "#1f77b4", "failsafe": "#d62728", "fallback": "#ff7f0e", "rejected": "#9467bd",
                 "message": "#7f7f7f"}
 DASHES = ("solid", "dashed", "dotted", "dotdash")
+# BokehJS alone: the page uses no widgets, tables, WebGL or MathJax (2.9 MB of the 4.1 MB INLINE bundle).
+RESOURCES = Resources(mode="inline", components=["bokeh"])
 
 
 @dataclass
@@ -357,7 +359,7 @@ def page_html(flights: list[ReportFlight], title: str, notes: list[str], table_h
     e = html.escape
     return "\n".join([
         "<!doctype html><html><head><meta charset='utf-8'>", f"<title>quadpilot review: {e(title)}</title>",
-        f"<style>{STYLE}</style>", INLINE.render(), script, "</head><body>",
+        f"<style>{STYLE}</style>", RESOURCES.render(), script, "</head><body>",
         f"<h1>Flight review: {e(', '.join(f.label for f in flights))}</h1>",
         *(f"<p class='warn'>{e(n)}</p>" for n in notes),
         cards_html(flights),
