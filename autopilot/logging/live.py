@@ -4,9 +4,10 @@ on the same topics and schemas as its MCAP log, so a layout made for a log works
 `LiveView` is the sink a `FoxgloveAdapter` writes to (json_channel, write_encoded, time_ns: the
 FlightLog interface the adapter uses), so the Foxglove topics (/tf, /pose/*, /mission/path,
 /nmpc/horizon, /location, /log) are encoded once, by the adapter; the plain bus topics (/power,
-/nmpc/status, /reference, ...) are encoded as FlightLog encodes them. A message is encoded only
-while a client subscribes to its channel: with no viewer the server costs the flight next to
-nothing. Messages are stamped with sim time, as in the log. The mission path and the static
+/nmpc/status, /reference, ...) are encoded as FlightLog encodes them, and only while a client
+subscribes to their channel (the truth alone is 400 Hz); the adapter's topics, decimated to 50 Hz
+and less, are encoded either way and dropped by the SDK when nobody listens. Messages are stamped
+with sim time, as in the log. The mission path and the static
 transform are published once per plan: they are sent again to each client that subscribes later.
 
 Bound to 127.0.0.1 only; `quadpilot sitl --foxglove [PORT]` and `quadpilot fly --foxglove [PORT]`
