@@ -100,3 +100,34 @@ def test_live_view_serves_the_flight_to_a_websocket_client(tmp_path: Path) -> No
     assert max(m["translation"]["z"] for _, m in tf) > 1.2
     path = received["/mission/path"][-1][1]["entities"][0]
     assert len(path["spheres"]) == 3  # one per mission item
+
+
+@pytest.mark.benchmark
+def test_live_view_cost_without_a_client() -> None:
+    """Prints what the live view adds to a 400 Hz sensor step (truth and estimate published) when
+    no client is connected, beside the bare bus, in one run: `pytest -m benchmark tests/test_live.py -s`."""
+    import statistics
+
+    from autopilot.bus import Bus
+    from autopilot.geometry import DEFAULT_HOME, LocalProjection
+    from autopilot.logging.live import LiveView
+    from autopilot.msgs import VehicleState
+
+    def per_step_us(bus: Bus, n: int = 8000) -> float:
+        t0 = time.perf_counter()
+        for i in range(n):
+            m = VehicleState(i * 0.0025, (0.1, 0.2, 1.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            bus.publish("/vehicle/truth", m)
+            bus.publish("/estimator/state", m)
+        return (time.perf_counter() - t0) / n * 1e6
+
+    bare, watched = Bus(), Bus()
+    view = LiveView(free_tcp_port())
+    view.attach(watched, LocalProjection(*DEFAULT_HOME))
+    try:
+        runs = [(per_step_us(bare), per_step_us(watched)) for _ in range(7)]
+    finally:
+        view.close()
+    a, b = statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+    print(f"\nper 400 Hz step: bare bus {a:.2f} us, with the live view and no client {b:.2f} us "
+          f"(+{b - a:.2f} us, {100 * (b - a) / 2500:.2f}% of the 2.5 ms step; medians of 7)")
