@@ -10,13 +10,15 @@ one line here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 from autopilot.control import codegen, ocp
 from autopilot.control.contract import Controller
 from autopilot.control.linear import LinearController
 from autopilot.control.nmpc import NmpcController
+from autopilot.control.px4 import Px4Cascade
+from autopilot.control.se3 import Se3Controller
 from autopilot.control.solver import load_solver
 
 
@@ -32,6 +34,7 @@ class Build:
     disturbance_estimate: bool = True
     energy_weight: float = 0.0
     deadline_ms: float | None = None  # a later solution is not used (real-time runs); None in lockstep
+    params: dict = field(default_factory=dict)  # the parameter table's values (a controller's gains by name)
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,10 @@ CONTROLLERS: dict[str, ControllerSpec] = {
     "nmpc-aero": ControllerSpec("aero", True, _nmpc, "the paper's NMPC with drag and gyroscopic torque (eqs. 1-6)"),
     "lqi": ControllerSpec("plain", False, _linear, "the paper's LQI baseline, hover-linearised"),
     "hinf": ControllerSpec("plain", False, _linear, "the paper's H-infinity baseline, hover-linearised"),
+    "px4": ControllerSpec("plain", False, lambda n, b: Px4Cascade(b.ocp_config, n, b.period_s, b.params),
+                          "PX4's position/attitude/rate cascade with PX4's default gains (MPC_*, MC_*)"),
+    "se3": ControllerSpec("plain", False, lambda n, b: Se3Controller(b.ocp_config, n, b.period_s),
+                          "geometric SE(3) tracking with flatness feedforward (Lee 2010, Mellinger 2011)"),
 }
 DEFAULT_CONTROLLER = "nmpc-aero"
 

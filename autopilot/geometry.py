@@ -34,6 +34,23 @@ def quat_to_rot(q: np.ndarray) -> np.ndarray:
     ])
 
 
+def quat_from_rot(r: np.ndarray) -> np.ndarray:
+    """The unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (Shepperd's method: the largest
+    of the four squared components is taken first, so it stays accurate near 180 degrees)."""
+    t = np.trace(r)
+    k = int(np.argmax([t, r[0, 0], r[1, 1], r[2, 2]]))
+    if k == 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = np.array([s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s])
+    else:
+        i, j, m = (k - 1, k % 3, (k + 1) % 3)
+        s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[m, m])
+        q = np.zeros(4)
+        q[0] = (r[m, j] - r[j, m]) / s
+        q[1 + i], q[1 + j], q[1 + m] = s / 4, (r[j, i] + r[i, j]) / s, (r[m, i] + r[i, m]) / s
+    return q if q[0] >= 0 else -q
+
+
 def quat_from_yaw(yaw: float) -> np.ndarray:
     return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 

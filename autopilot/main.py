@@ -37,7 +37,7 @@ from autopilot.mavlink.sim_link import SimLink
 from autopilot.mixer import Mixer
 from autopilot.mixer_node import MixerNode
 from autopilot.navigator_node import NavigatorNode
-from autopilot.params import NMPC_PARAMS, ParamStore, nmpc_weights
+from autopilot.params import CONTROLLER_PARAMS, ParamStore, nmpc_weights
 
 ESTIMATORS = {"ekf": EstimatorNode, "truth": TruthEstimator}  # truth: the simulator's, for controller-only work
 
@@ -71,13 +71,13 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
         return spec.build(config.controller, controllers.Build(
             controllers.ocp_config(config.controller), period, **nmpc_weights(params), library=library,
             disturbance_estimate=config.disturbance_estimate, energy_weight=config.energy_weight,
-            deadline_ms=1e3 * period if config.realtime else None))
+            deadline_ms=1e3 * period if config.realtime else None, params=params.values()))
 
     commander = Commander(projection, params)
     estimator = ESTIMATORS[config.estimator](bus, projection)
     commander.arm_check = estimator.arm_check
     CommanderNode(bus, commander)
-    control = ControlNode(bus, build, NMPC_PARAMS, params)
+    control = ControlNode(bus, build, CONTROLLER_PARAMS, params)
     NavigatorNode(bus, period, control.controller.preview_steps, control.controller.preview_dt)
     MixerNode(bus, Mixer(af.QUADX_1KG), period)
     return commander, estimator, control

@@ -2,7 +2,7 @@
 
 The MAVLink parameter protocol needs a stable set: the same count and the same index for a name for
 the whole life of the process, so the table is a tuple and a value is changed, never added. Each
-owner declares its own (navigator.PARAMS, commander.PARAMS, control/ocp.PARAMS) with defaults taken
+owner declares its own (navigator.PARAMS, commander.PARAMS, control/ocp.PARAMS, control/px4.PARAMS) with defaults taken
 from the constants they replace, so a run with the defaults flies exactly as one without parameters
 (the lockstep repeatability tests depend on it). Indices follow the owners in the order below.
 """
@@ -13,12 +13,13 @@ import os
 from typing import Callable
 
 from autopilot import commander, navigator, param_store
-from autopilot.control import ocp
+from autopilot.control import ocp, px4
 from autopilot.control.ocp import nmpc_weights  # noqa: F401  (the NMPC's weights from a store)
 from autopilot.param_store import FLOAT, INT, ParamError, ParamSpec  # noqa: F401  (this module's API)
 
-PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS
+PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS + px4.PARAMS
 NMPC_PARAMS = tuple(p.name for p in ocp.PARAMS)
+CONTROLLER_PARAMS = NMPC_PARAMS + px4.PARAM_NAMES  # a change rebuilds the controller at the next takeoff
 
 
 class ParamStore(param_store.ParamStore):

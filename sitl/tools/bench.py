@@ -98,9 +98,11 @@ def add_bench_parser(subparsers) -> None:
     s.add_argument("--models", default=",".join(MODELS), help="comma-separated subset of plain, aero")
     s.set_defaults(func=lambda a: bench_solver(a.ticks, a.json, _subset(a.solvers, SOLVERS),
                                                _subset(a.models, MODELS)))
+    from sitl.tools.bench_agile import add_agile_parser
     from sitl.tools.bench_paper import add_paper_parser
 
     add_paper_parser(sub)
+    add_agile_parser(sub)
 
 
 def _subset(text: str, allowed) -> tuple[str, ...]:

@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot import controllers
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
@@ -31,7 +30,7 @@ from sitl.ground.mission_file import bundled, save_plan
 from sitl.tools import summary
 
 TRAJECTORIES = ("square", "helical", "crop")
-CONTROLLERS = tuple(controllers.CONTROLLERS)
+CONTROLLERS = ("nmpc", "nmpc-aero", "lqi", "hinf")  # the paper's; bench agile flies the others
 PUSH = (6.0, (3.0, 0.0, 0.0), 0.5)  # t (s, after mission start), force (N, ENU), duration (s)
 RECOVERED_M = 0.05
 FLY_OPTIONS: list[str] = []  # estimator and sensor options, set from the command line
