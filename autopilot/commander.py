@@ -50,6 +50,7 @@ FLYING_STATES = ("takeoff", "mission", "hold", "land")
 TOUCHDOWN_HEIGHT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.2
 TOUCHDOWN_TIME_S = 0.5
+REACH_GRACE_S = 1.0  # an item may be reached this long after the plan has moved on to the next
 ARM_MAX_HEIGHT_M = 0.3  # arming is refused above this: the vehicle is not on the ground
 DATALINK_ACTIONS = ("none", "hold", "rtl", "land")  # NAV_DLL_ACT values, PX4's
 
@@ -95,6 +96,8 @@ class Commander:
         self.reached: list[int] = []  # seqs reached, in order, for MISSION_ITEM_REACHED
         self.reached_epoch = 0  # +1 each time `reached` is cleared (a mission restarts from item 0)
         self._reached_set: set[int] = set()
+        self.missed: list[int] = []  # seqs missed (not within their acceptance radius in time), in order
+        self._inside_since: dict[int, float] = {}  # visit -> since when the vehicle is within its radius
         self._touchdown_since: float | None = None
         self.notices: list[Notice] = []
         self.t = 0.0
@@ -138,6 +141,7 @@ class Commander:
     def set_mission(self, items: list[m.MissionItem]) -> None:
         self.mission = list(items)
         self.reached.clear()
+        self.missed.clear()
         self._reached_set.clear()
         self.reached_epoch += 1
         self.current_seq = 0
@@ -254,10 +258,12 @@ class Commander:
             return FAILED
         if seq == 0:
             self.reached.clear()
+            self.missed.clear()
             self._reached_set.clear()
             self.reached_epoch += 1
         self.mission_complete = False
         self._next_visit = 0
+        self._inside_since.clear()
         self._fly(plan, AUTO_MISSION, "mission")
         verb = "started" if seq == 0 else f"resumed at item {seq}"
         self._say("info", f"Mission {verb}: {len(self.mission)} items, {plan.end_time - plan.start_time:.1f} s")
@@ -284,8 +290,9 @@ class Commander:
 
     def _plan_done(self) -> int:
         finished = self.state == "mission"
-        if finished:
-            self._mark_reached(len(self.plan.visits) - 1)
+        if finished:  # what the timed plan did not reach by its end was missed
+            for k in range(self._next_visit, len(self.plan.visits)):
+                self._miss(k)
         self.hold()
         if finished:
             self._mission_done()
@@ -336,30 +343,48 @@ class Commander:
         self._touchdown_since = None
 
     def _check_reached(self, t: float, vehicle: VehicleState) -> None:
+        """An item is reached once the vehicle has been within its acceptance radius for its hold time
+        (0 for most); one still not reached REACH_GRACE_S after the plan moved on to the next is
+        missed, reported and skipped (the plan is timed: it does not wait for the vehicle as PX4 does)."""
         p = np.array(vehicle.position)
         visits = self.plan.visits
-        default_radius = self.params["NAV_ACC_RAD"]
-        for k in range(self._next_visit, len(visits)):
-            seq, t_item = visits[k]
-            if t < t_item:
-                break
+        k = self._next_visit
+        while k < len(visits):
+            seq, t_item = visits[k]  # the plan's time of the item: the end of its hold
             item = self.mission[seq]
-            if item.command in (m.NAV_LAND, m.NAV_RETURN_TO_LAUNCH):
-                continue  # reached on touchdown
-            radius = item.param2 if item.command == m.NAV_WAYPOINT and item.param2 > 0 else default_radius
-            target = np.array(self.plan.reference(t_item).position)
-            if item.command not in m.NAV_COMMANDS or np.linalg.norm(p - target) <= radius:
-                self._mark_reached(k)
+            hold = float(item.param1) if item.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) and item.param1 > 0 else 0.0
+            if t < t_item - hold or item.command in (m.NAV_LAND, m.NAV_RETURN_TO_LAUNCH):
+                return  # not yet due; a landing is reached on touchdown
+            if item.command not in m.NAV_COMMANDS:
+                inside = True
+            else:
+                radius = item.param2 if item.command == m.NAV_WAYPOINT and item.param2 > 0 else self.params["NAV_ACC_RAD"]
+                inside = np.linalg.norm(p - np.array(self.plan.reference(t_item).position)) <= radius
+            since = self._inside_since.setdefault(k, t) if inside else self._inside_since.pop(k, None)
+            if inside and t - since >= hold - 1e-9:
+                self._mark_reached(k)  # and any earlier one still open is missed
+                k = self._next_visit
+                continue
+            next_t = visits[k + 1][1] if k + 1 < len(visits) else self.plan.end_time
+            if k == self._next_visit and t > max(next_t, t_item) + REACH_GRACE_S:
+                self._miss(k)
+            k += 1  # a later item may be reached while this one is still open
 
     def _mark_reached(self, visit: int) -> None:
-        # Visits are reached in order: an earlier one not yet marked is marked first. A DO_JUMP loop
-        # reports an item once per pass, as PX4 does.
-        visits = self.plan.visits
-        for k in range(self._next_visit, min(visit + 1, len(visits))):
-            seq = visits[k][0]
-            self._reached_set.add(seq)
-            self.reached.append(seq)
-        self._next_visit = max(self._next_visit, visit + 1)
+        """Visit `visit` reached; any earlier one not yet reached was missed. A DO_JUMP loop reports
+        an item once per pass, as PX4 does."""
+        for k in range(self._next_visit, min(visit, len(self.plan.visits))):
+            self._miss(k)
+        seq = self.plan.visits[visit][0]
+        self._reached_set.add(seq)
+        self.reached.append(seq)
+        self._forget_until(visit)
+
+    def _miss(self, visit: int) -> None:
+        seq = self.plan.visits[visit][0]
+        self.missed.append(seq)
+        self._say("warning", f"Mission item {seq} missed: not within its acceptance radius in time")
+        self._forget_until(visit)
 
     def _mission_done(self) -> None:
         self.mission_complete = True

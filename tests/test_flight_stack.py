@@ -52,7 +52,7 @@ def item(seq, command, east=0.0, z=2.0, **params):
                          z=z, **params)
 
 
-@pytest.mark.parametrize("controller", ["nmpc-aero", "lqi"])
+@pytest.mark.parametrize("controller", ["nmpc-aero", "lqi", "px4", "se3"])
 def test_the_stack_flies_a_mission_and_lands(controller):
     loop = Loop(controller)
     mission = (item(0, m.NAV_TAKEOFF), item(1, m.NAV_WAYPOINT, east=2.0), item(2, m.NAV_LAND, east=2.0))
@@ -63,7 +63,8 @@ def test_the_stack_flies_a_mission_and_lands(controller):
     seen = loop.seen
     assert [r.seq for r in seen["/mission/reached"]] == [0, 1, 2]
     assert seen["/vehicle/status"][-1].state == "landed" and not loop.commander.armed
-    assert abs(loop.x[0] - 2.0) < 0.05 and loop.x[2] < 0.05  # landed at the waypoint
+    # landed at the waypoint (PX4's soft position loop, MPC_XY_P 0.95/s, is still closing in on it)
+    assert abs(loop.x[0] - 2.0) < (0.15 if controller == "px4" else 0.05) and loop.x[2] < 0.05
     inputs = seen["/control/input"]
     assert {i.controller for i in inputs} == {controller}
     for i in inputs:  # a thrust the mixer changed is reported saturated, and only then
@@ -76,3 +77,20 @@ def test_the_stack_flies_a_mission_and_lands(controller):
     horizons = [h for h in seen["/reference/horizon"] if h.active]
     assert all(len(h.yaw) == loop.control.controller.preview_steps + 1 for h in horizons)
     assert seen["/power"][-1].energy_j > 0
+
+
+def test_an_item_the_vehicle_cannot_reach_in_time_is_reported_missed_and_landing_does_not_mark_it():
+    # 12 m/s asked for a 30 m leg: the reference arrives in 2.5 s, the NMPC (5 m/s velocity box) more
+    # than 3 s later, after the landing has begun: item 3 is missed, the landing item 4 is reached. Item
+    # 1 holds 2 s within 2 m (the NMPC's preview of the fast leg sets off before the hold ends).
+    loop = Loop("nmpc-aero")
+    mission = (item(0, m.NAV_TAKEOFF), item(1, m.NAV_WAYPOINT, param1=2.0, param2=2.0), item(2, m.DO_CHANGE_SPEED, param2=12.0),
+               item(3, m.NAV_WAYPOINT, east=30.0), item(4, m.NAV_LAND, east=30.0))
+    loop.bus.publish("/mission/uploaded", MissionUploaded(0.0, mission))
+    loop.run(0.5)
+    assert loop.commander.arm() == 0 and loop.commander.start_mission() == 0
+    loop.run(20.0)
+    assert [r.seq for r in loop.seen["/mission/reached"]] == [0, 1, 2, 4]
+    assert loop.commander.missed == [3]
+    assert any("Mission item 3 missed" in e.text for e in loop.seen["/events"])
+    assert loop.seen["/vehicle/status"][-1].state == "landed"

@@ -168,3 +168,24 @@ def test_datalink_loss_failsafe_is_off_by_default_and_lands_when_asked():
     fly_along(c, 2.5)
     c.datalink_lost()
     assert c.state == "land" and c.mode_name == "LAND"
+
+
+def test_a_waypoint_is_reached_only_if_the_vehicle_stays_within_its_radius_for_its_hold():
+    items = [takeoff(0, 2.0), wp(1, 3, 0, 2.0, hold=2.0), wp(2, 3, 3, 2.0)]
+    c = flying_commander(items)
+    t_end_of_hold = c.plan.item_times[1]
+    fly_along(c, t_end_of_hold - 1.0)  # there for the first half of the hold ...
+    while c.t < t_end_of_hold + 0.5:  # ... then 1 m off for the rest
+        c.update(c.t + 0.05, state(np.array(c.plan.reference(c.t + 0.05).position) + (0.0, 1.0, 0.0)))
+    fly_along(c, 60.0)
+    assert c.reached == [0, 2] and c.missed == [1]
+    assert c.mission_complete
+
+
+def test_a_waypoint_held_within_its_radius_is_reached_at_the_end_of_its_hold():
+    items = [takeoff(0, 2.0), wp(1, 3, 0, 2.0, hold=2.0), wp(2, 3, 3, 2.0)]
+    c = flying_commander(items)
+    fly_along(c, c.plan.item_times[1] - 0.1)
+    assert c.reached == [0]
+    fly_along(c, 60.0)
+    assert c.reached == [0, 1, 2] and c.missed == []
