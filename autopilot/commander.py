@@ -386,6 +386,10 @@ class Commander:
         self._say("warning", f"Mission item {seq} missed: not within its acceptance radius in time")
         self._forget_until(visit)
 
+    def _forget_until(self, visit: int) -> None:
+        self._next_visit = visit + 1
+        self._inside_since = {k: since for k, since in self._inside_since.items() if k > visit}
+
     def _mission_done(self) -> None:
         self.mission_complete = True
         self.current_seq = 0
