@@ -167,8 +167,29 @@ def test_energy_model_is_the_energy_terms_expansion():
     thrusts = [0.01, 1.0, 3.0, 9.0]  # the first below the floor
     value, h, lin = (np.asarray(v).ravel() for v in ocp.energy_function()(thrusts, a))
     for i, ti in enumerate(thrusts):
-        assert value[i] == pytest.approx(a * ti ** 1.5, rel=1e-12)
         tb = max(ti, ocp.ENERGY_THRUST_FLOOR)
+        assert value[i] == pytest.approx(a * tb ** 1.5 + (lin[i] + h[i] * tb) * (ti - tb) + 0.5 * h[i] * (ti - tb) ** 2,
+                                         rel=1e-12)  # t^1.5 above the floor, its model below
         slope, curv = (float(v) for v in derivatives(tb))
         assert h[i] == pytest.approx(curv, rel=1e-12)
         assert lin[i] == pytest.approx(slope - h[i] * tb, rel=1e-12)
+
+
+@pytest.mark.parametrize("energy_weight", [0.0, 0.1])
+def test_ipopt_solves_a_descent_with_the_rotors_at_zero_thrust(energy_weight):
+    # The energy term's t^1.5 has infinite curvature at t = 0: its exact Hessian was NaN there.
+    x = hover(3.0)
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    ref[:, 2] = -2.0
+    sol = solver.IpoptSolver(CONFIG, energy_weight=energy_weight).solve(x, ref)
+    assert sol.status == "ok"
+    assert np.all(sol.thrusts < 1e-3) and np.isfinite(sol.states).all()  # the rotors at their lower box
+
+
+def test_energy_shape_is_t_to_the_1_5_above_the_floor_with_finite_curvature_below():
+    t = ca.SX.sym("t")
+    shape = ca.Function("s", [t], [ocp._energy_shape(t), ca.hessian(ocp._energy_shape(t), t)[0]])
+    for value in (0.5, 2.45, 5.0):
+        assert float(shape(value)[0]) == pytest.approx(value ** 1.5, rel=1e-12)
+    assert np.isfinite(float(shape(0.0)[1]))
+    assert abs(float(shape(0.0)[0])) < 0.13 * ocp.ENERGY_THRUST_FLOOR ** 1.5  # the model's -F^1.5/8 at 0

@@ -135,8 +135,12 @@ def hover_input(config: OcpConfig) -> np.ndarray:
 
 
 def _energy_shape(t):
-    """E_k / a per rotor (clipped at 0: the interior point solvers may step below the lower box)."""
-    return ca.fmax(t, 0) ** 1.5
+    """E_k / a per rotor: t^1.5 above ENERGY_THRUST_FLOOR, below it that point's second-order
+    expansion, the model the real-time iteration uses, so the exact Hessian stays finite at zero
+    thrust (t^1.5 has infinite curvature there: IPOPT stopped on a NaN Hessian in a descent)."""
+    floor = ENERGY_THRUST_FLOOR
+    below = ca.fmin(t - floor, 0)
+    return ca.fmax(t, floor) ** 1.5 + 1.5 * math.sqrt(floor) * below + 0.375 / math.sqrt(floor) * below ** 2
 
 
 def energy_function() -> ca.Function:
