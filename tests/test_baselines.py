@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from autopilot.control import linear, ocp
-from autopilot.logging.reader import read_log
+from autopilot.logging.reader import Log, read_log
 from sitl.tools import summary
-from sitl.tools.bench_paper import format_tables, verdict
+from sitl.tools.bench_paper import PUSH, disturbance_figures, format_tables, verdict
 from tests.test_sitl import ROOT, fly
 
 CONFIG = ocp.OcpConfig(variant="plain")
@@ -71,3 +71,22 @@ def test_paper_tables_and_verdict_format():
                   "energy_target_met": True}]
     text = format_tables({"table1": [], "table2": table2, "disturbance": [], "verdict": v})
     assert "square" in text and "met" in text
+
+
+def test_disturbance_figures_are_taken_where_the_push_really_was():
+    t = np.arange(0.5, 16.0, 0.01)  # the mission started at 0.5 s of simulation time, not at 0
+    t0, t1 = PUSH[0], PUSH[0] + PUSH[2]
+    bump = np.where(t < t0, 0.0, np.where(t < t1, 0.3 * (t - t0) / (t1 - t0), 0.3 * np.exp(-(t - t1) / 0.2)))
+    ref = [{"t": float(ti), "position": [0.0, 0.0, 2.0]} for ti in t]
+    truth = [{"t": float(ti), "position": [float(b), 0.0, 2.0]} for ti, b in zip(t, bump)]
+    phases = [{"t": 0.5, "state": "takeoff"}, {"t": 2.5, "state": "mission"}, {"t": 15.0, "state": "land"}]
+    log = Log("synthetic", {"/reference": ref, "/vehicle/truth": truth, "/mission/current": phases})
+    d = disturbance_figures(log)
+    # exp(-dt / 0.2) * 0.3 < 0.05 after 0.36 s: the recovery from the push's real end
+    assert d["peak_error_m"] == pytest.approx(0.3, abs=0.01)
+    assert d["recovery_s"] == pytest.approx(0.2 * np.log(0.3 / 0.05), abs=0.02)
+    assert d["push_after_mission_start_s"] == pytest.approx(t0 - 0.5)
+    late = Log("late", {"/reference": ref, "/vehicle/truth": truth,
+                        "/mission/current": [{"t": 0.5, "state": "takeoff"}, {"t": 9.0, "state": "mission"}]})
+    with pytest.raises(RuntimeError, match="did not fall within the logged hover"):
+        disturbance_figures(late)

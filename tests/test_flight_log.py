@@ -240,7 +240,7 @@ def test_validator_rejects_what_it_should() -> None:
 
 
 def test_schemas_are_valid_draft_2020_12_per_jsonschema(flight: tuple[Path, dict[str, list]]) -> None:
-    jsonschema = pytest.importorskip("jsonschema")  # cross-check of the validator above when present
+    import jsonschema  # in the test extra: the cross-check of the validator above always runs
     log = read_log(flight[0])
     for topic, messages in log.topics.items():
         validator = jsonschema.Draft202012Validator(log.channels[topic].schema)

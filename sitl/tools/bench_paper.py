@@ -31,8 +31,11 @@ from sitl.tools import summary
 
 TRAJECTORIES = ("square", "helical", "crop")
 CONTROLLERS = ("nmpc", "nmpc-aero", "lqi", "hinf")  # the paper's; bench agile flies the others
-PUSH = (6.0, (3.0, 0.0, 0.0), 0.5)  # t (s, after mission start), force (N, ENU), duration (s)
+# t (s of simulation time, the clock the log is stamped with), force (N, ENU), duration (s). The
+# figures are taken at this time, checked against the logged hover, not at an assumed mission start.
+PUSH = (8.0, (3.0, 0.0, 0.0), 0.5)
 RECOVERED_M = 0.05
+RECOVERY_WINDOW_S = 4.0  # after the push, within the hover (the landing after it is not recovery)
 FLY_OPTIONS: list[str] = []  # estimator and sensor options, set from the command line
 
 # The paper's Table 1 (t_ev mean, sigma in ms, RMSE m) and Table 2 (RMSE m, P "kW", E "kJ").
@@ -58,24 +61,25 @@ def fly(mission: Path, log: Path, controller: str, seed: int, extra=()) -> None:
 def hover_mission(path: Path) -> Path:
     lat, lon = (int(round(v * 1e7)) for v in DEFAULT_HOME[:2])
     items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_TAKEOFF, z=2.0, x=lat, y=lon),
-             m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_WAYPOINT, param1=10.0, x=lat, y=lon, z=2.0),
+             m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_WAYPOINT, param1=14.0, x=lat, y=lon, z=2.0),
              m.MissionItem(2, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_LAND, x=lat, y=lon)]
     save_plan(path, items, DEFAULT_HOME)
     return path
 
 
-def disturbance_figures(log_path: Path) -> dict:
-    log = read_log(log_path)
+def disturbance_figures(log) -> dict:
+    """Peak error and recovery time of the push in a hover flight's log (reader.Log)."""
     ref_t, err = summary.tracking_error(log)
     norm = np.linalg.norm(err, axis=1)
-    start = log.array("/reference", "t")[0]
     t_push, _, duration = PUSH
-    t0, t1 = start + t_push, start + t_push + duration
-    after = ref_t >= t1
-    window = (ref_t >= t0) & (ref_t <= t1 + 4.0)
-    out_of_band = np.nonzero(after & window & (norm > RECOVERED_M))[0]  # the hover, not the landing after it
+    t0, t1 = t_push, t_push + duration
+    if not np.all(summary.phase_at(log, np.array([t0 - 1.0, t1 + RECOVERY_WINDOW_S])) == "mission"):
+        raise RuntimeError(f"{log.path}: the push at t={t0:.1f} s did not fall within the logged hover")
+    window = (ref_t >= t0) & (ref_t <= t1 + RECOVERY_WINDOW_S)
+    out_of_band = np.nonzero(window & (ref_t >= t1) & (norm > RECOVERED_M))[0]
     recovered_at = ref_t[out_of_band[-1]] if len(out_of_band) else t1
     return {"peak_error_m": float(norm[window].max()), "recovery_s": float(recovered_at - t1),
+            "push_after_mission_start_s": float(t0 - log.array("/reference", "t")[0]),
             "t": (ref_t[window] - t0).tolist(), "error_m": norm[window].tolist()}
 
 
@@ -92,14 +96,14 @@ def run(out_dir: Path, seed: int, trajectories=TRAJECTORIES, controllers=CONTROL
             fly(bundled(f"{traj}.plan"), path, ctrl, seed)
             flights[traj, ctrl] = summary.summarize(path) | {"log": str(path)}
     hover = hover_mission(out_dir / "hover.plan")
-    push = f"{PUSH[0] + 2.0}:{','.join(map(str, PUSH[1]))}:{PUSH[2]}"  # + the 2 s climb
+    push = f"{PUSH[0]}:{','.join(map(str, PUSH[1]))}:{PUSH[2]}"
     disturbance = {}
     for ctrl in controllers:
         done += 1
         log(f"bench paper: [{done}/{total}] disturbance rejection with {ctrl} ...")
         path = out_dir / f"disturbance-{ctrl}.mcap"
         fly(hover, path, ctrl, seed, ("--push", push))
-        disturbance[ctrl] = disturbance_figures(path)
+        disturbance[ctrl] = disturbance_figures(read_log(path))
 
     table1 = []
     for ctrl, variant in (("nmpc", "plain"), ("nmpc-aero", "aero")):
