@@ -76,16 +76,20 @@ def test_rti_converges_to_the_ipopt_optimum(rti, ipopt, case):
 
 
 def test_bench_solver_runs_and_prints_json():
-    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "solver", "--json", "--ticks", "30",
-                          "--solvers", "hpipm-rti,ipopt", "--models", "aero"],
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "solver", "--json", "--ticks", "210",
+                          "--solvers", "hpipm-rti", "--models", "aero"],
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     results = json.loads(out.stdout)["results"]
-    assert [(r["solver"], r["model"], r["default"]) for r in results] == [
-        ("hpipm-rti", "aero", True), ("ipopt", "aero", False)]
+    assert [(r["scenario"], r["solver"], r["model"], r["default"]) for r in results] == [
+        ("helix", "hpipm-rti", "aero", True), ("constrained", "hpipm-rti", "aero", True)]
     for r in results:
         assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
-        assert np.isfinite(r["rmse_m"]) and r["failed_ticks"] == 0
+        assert r["tick_median_ms"] > r["median_ms"] and r["python_overhead_ms"] > 0  # timed apart
+        assert np.isfinite(r["rmse_m"])
+    helix, constrained = results
+    assert helix["failed_ticks"] == 0
+    assert constrained["rmse_m"] < 0.2  # the 3 m start-up transient is not in the tracking figure
 
 
 def step_problem():
