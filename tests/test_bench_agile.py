@@ -1,0 +1,52 @@
+"""`quadpilot bench agile`: its bad input, its figures and its verdict, without flying (fast lane).
+The flights themselves are real `quadpilot fly` runs, tested in test_sitl.py."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from autopilot.logging.reader import Log
+from sitl.tools import bench_agile
+
+
+@pytest.mark.parametrize("args, valid", [(["--missions", "helical,nope"], "helical"),
+                                         (["--missions", "helical", "--controllers", "px4,pid"], "se3")])
+def test_an_unknown_mission_or_controller_exits_2_with_the_valid_choices(args, valid):
+    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "agile", *args], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2
+    assert "unknown" in out.stderr and "choose from" in out.stderr and valid in out.stderr
+
+
+def test_input_rate_is_the_rms_change_of_rotor_thrust_per_second_over_the_mission():
+    ticks = [{"t": 0.01 * k, "rotor_thrust_n": [2.45 + (0.01 if k % 2 else 0.0)] * 4} for k in range(100)]
+    phases = [{"t": 0.0, "state": "takeoff"}, {"t": 0.2, "state": "mission"}, {"t": 0.8, "state": "land"}]
+    log = Log("synthetic", {"/control/input": ticks, "/mission/current": phases})
+    # 0.01 N up or down every 0.01 s: 1 N/s on every rotor
+    assert bench_agile.input_rate_rms(log) == pytest.approx(1.0, rel=1e-9)
+
+
+def row(controller, rmse, energy, completed=True, mission="helical"):
+    return {"mission": mission, "world": "realistic", "controller": controller, "seed": 0, "completed": completed,
+            "failure": None if completed else "fly exited 1: timeout", "rmse_m": rmse, "energy_j": energy}
+
+
+def test_verdict_compares_with_the_better_baseline_and_px4s_energy():
+    rows = [row("nmpc-aero", 0.01, 1030.0), row("px4", 0.05, 1000.0), row("se3", 0.02, 1010.0)]
+    (v,) = bench_agile.verdict(rows)
+    assert v["rmse_ratio_to_best_baseline"] == pytest.approx(0.5) and v["rmse_target_met"]
+    assert v["energy_ratio_to_px4"] == pytest.approx(1.03) and v["energy_target_met"]
+    (v,) = bench_agile.verdict([row("nmpc-aero", 0.011, 1031.0), *rows[1:]])
+    assert not v["rmse_target_met"] and not v["energy_target_met"]
+
+
+def test_a_mission_a_controller_did_not_complete_is_not_compared_and_says_why():
+    rows = [row("nmpc-aero", 0.01, 1000.0), row("px4", None, None, completed=False), row("se3", 0.02, 1010.0)]
+    (v,) = bench_agile.verdict(rows)
+    assert not v["compared"] and "px4" in v["reason"]
+    assert "not compared" in bench_agile.format_table({"rows": [r | {"max_error_m": None, "power_eq8_mean": None,
+                                                                     "input_rate_rms": None, "solve_ms_median": None}
+                                                                for r in rows], "verdict": [v]})
