@@ -197,3 +197,30 @@ def test_energy_shape_is_t_to_the_1_5_above_the_floor_with_finite_curvature_belo
         assert float(shape(value)[0]) == pytest.approx(value ** 1.5, rel=1e-12)
     assert np.isfinite(float(shape(0.0)[1]))
     assert abs(float(shape(0.0)[0])) < 0.13 * ocp.ENERGY_THRUST_FLOOR ** 1.5  # the model's -F^1.5/8 at 0
+
+
+def test_rotor_bounds_active_on_the_riccati_path_reach_the_ipopt_optimum(rti, ipopt):
+    x = hover()
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    ref[:, 2] = 3.0  # climb 1 m: the rotors at their upper box, no state box near
+    a = converge(rti, x, ref)
+    b = ipopt.solve(x, ref)
+    assert a.qp == "riccati" and a.thrusts.max() == pytest.approx(CONFIG.airframe.rotor_thrust_max_n, abs=1e-6)
+    np.testing.assert_allclose(a.states[:, :3], b.states[:, :3], atol=1e-3)
+    np.testing.assert_allclose(a.thrusts, b.thrusts, atol=1e-2)
+
+
+def test_the_divergence_guard_rejects_a_riccati_step_that_leaves_the_dynamics(rti, monkeypatch):
+    # Spinning at 8 rad/s in yaw from the hover guess: the one Gauss-Newton step (Riccati, the rotors
+    # at their boxes) leaves a defect |F(x_k, t_k) - x_{k+1}| of ~0.4; under a tolerance below that
+    # the step is refused, as a divergent one would be.
+    x = hover()
+    x[12] = 8.0
+    ref = np.tile(hover(), (CONFIG.horizon + 1, 1))
+    rti.reset()
+    sol = rti.solve(x, ref)
+    assert sol.status == "ok" and sol.qp == "riccati"
+    monkeypatch.setattr(solver, "GAP_TOLERANCE", 0.1)
+    rti.reset()
+    sol = rti.solve(x, ref)
+    assert sol.status == "diverged" and sol.qp == "riccati"

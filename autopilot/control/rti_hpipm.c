@@ -348,7 +348,9 @@ static void energy(const rti_t *s, const double *t, double *value, double *h, do
 
 /* traj: in/out, [x_0..x_N (QP_NX each), t_0..t_{N-1} (QP_NU each)]: the linearisation point in, the
  * new solution out. x_ref: (N+1) x QP_NX. force: the external world force (3) the model predicts
- * with. info out: [status, iterations, cost, 1 if HPIPM solved the QP]. */
+ * with. info out: [status, iterations, cost, 1 if HPIPM solved the QP, the new iterate's nonlinear
+ * defect max |F(x_k, t_k) - x_{k+1}|: the QP step is only as good as the linearisation it was taken on,
+ * and a large defect says the step left it (the caller's divergence guard)]. */
 int rti_solve(void *handle, const double *x_hat, const double *x_ref, const double *force, double *traj,
               double *info) {
     rti_t *s = handle;
@@ -407,6 +409,17 @@ int rti_solve(void *handle, const double *x_hat, const double *x_ref, const doub
         if (n > 1e-9)
             for (int i = 0; i < 4; i++) qk[i] /= n;
     }
+    /* The nonlinear defect of the new iterate (F only: its Jacobian outputs are not asked for). */
+    double defect = 0.0;
+    for (int k = 0; k < QP_N; k++) {
+        const double *arg[3] = {xs + k * QP_NX, ts + k * QP_NU, force};
+        double *res[3] = {xnext, NULL, NULL};
+        qp_stage(arg, res, s->iw, s->w, 0);
+        for (int i = 0; i < QP_NX; i++) {
+            double d = fabs(xnext[i] - xs[(k + 1) * QP_NX + i]);
+            defect = d > defect || d != d ? d : defect; /* a NaN is kept: it is a defect too */
+        }
+    }
     /* The OCP's cost of the new iterate (the QP's objective at its solution). */
     double cost = 0.0;
     for (int k = 0; k <= QP_N; k++) {
@@ -432,6 +445,7 @@ int rti_solve(void *handle, const double *x_hat, const double *x_ref, const doub
     info[1] = iter;
     info[2] = cost;
     info[3] = used_hpipm;
+    info[4] = defect;
     return status;
 }
 

@@ -62,7 +62,7 @@ class _Base:
     def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp) -> Solution:
         if status == "ok" and not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ts)) and np.isfinite(cost)):
             status = "non_finite"
-        elif status == "ok" and gap > GAP_TOLERANCE:
+        elif status == "ok" and not gap <= GAP_TOLERANCE:  # NaN too
             status = "diverged"
         if status == "ok":
             self._xs, self._ts = xs, ts
@@ -132,7 +132,7 @@ class HpipmRtiSolver(_Base):
             raise MemoryError(reason) if err.value == self.RTI_ENOMEM else RuntimeError(reason)
         self._handle = handle
         self._traj = np.zeros((self.horizon + 1) * NX + self.horizon * NU)
-        self._info = np.zeros(4)  # status, iterations, cost, 1 if HPIPM solved it
+        self._info = np.zeros(5)  # status, iterations, cost, 1 if HPIPM solved it, the new iterate's defect
         self._dp = dp
 
     def close(self) -> None:
@@ -169,9 +169,10 @@ class HpipmRtiSolver(_Base):
         xs = self._traj[:split].reshape(n + 1, NX).copy()
         ts = self._traj[split:].reshape(n, NU).copy()
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
-        # HPIPM's equality residual is inside its tolerance: the gap check is for the non-finite case.
         qp = "hpipm" if self._info[3] else "riccati"
-        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, 0.0, qp)
+        # The divergence guard: the QP solved the linearised problem, the defect says how far the new
+        # iterate is from the nonlinear dynamics.
+        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, float(self._info[4]), qp)
 
 
 class _NlpSolver(_Base):
