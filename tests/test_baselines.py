@@ -90,3 +90,29 @@ def test_disturbance_figures_are_taken_where_the_push_really_was():
                         "/mission/current": [{"t": 0.5, "state": "takeoff"}, {"t": 9.0, "state": "mission"}]})
     with pytest.raises(RuntimeError, match="did not fall within the logged hover"):
         disturbance_figures(late)
+
+
+# The README's headline figures (on the true state, seed 0): the square's RMSE 0.002 m, and on the helix
+# the NMPC at 0.11 of the better of LQI's and H-infinity's RMSE. Guarded within a factor of 2.
+README_SQUARE_TRUTH_RMSE_M = 0.002
+README_HELIX_RATIO = 0.11
+
+
+@pytest.mark.sitl
+def test_headline_square_rmse_on_the_true_state_is_within_2x_of_the_readme(tmp_path):
+    log = tmp_path / "square.mcap"
+    result = fly(ROOT / "mission_files" / "square.plan", log, "--estimator", "truth", "--sensors", "ideal")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert summary.summarize(log)["rmse_m"] <= 2 * README_SQUARE_TRUTH_RMSE_M
+
+
+@pytest.mark.sitl
+def test_headline_nmpc_beats_lqi_and_hinf_on_the_helix_by_the_readmes_ratio(tmp_path):
+    rmse = {}
+    for controller in ("nmpc-aero", "lqi", "hinf"):
+        log = tmp_path / f"{controller}.mcap"
+        result = fly(ROOT / "mission_files" / "helical.plan", log, "--controller", controller, "--estimator", "truth",
+                     "--sensors", "ideal")
+        assert result.returncode == 0, result.stderr[-2000:]
+        rmse[controller] = summary.summarize(log)["rmse_m"]
+    assert rmse["nmpc-aero"] <= 2 * README_HELIX_RATIO * min(rmse["lqi"], rmse["hinf"]), rmse
