@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from autopilot.control import linear, ocp
-from autopilot.logging.reader import read_log
+from autopilot.logging.reader import Log, read_log
 from sitl.tools import summary
-from sitl.tools.bench_paper import format_tables, verdict
+from sitl.tools.bench_paper import PUSH, disturbance_figures, format_tables, verdict
 from tests.test_sitl import ROOT, fly
 
 CONFIG = ocp.OcpConfig(variant="plain")
@@ -71,3 +71,48 @@ def test_paper_tables_and_verdict_format():
                   "energy_target_met": True}]
     text = format_tables({"table1": [], "table2": table2, "disturbance": [], "verdict": v})
     assert "square" in text and "met" in text
+
+
+def test_disturbance_figures_are_taken_where_the_push_really_was():
+    t = np.arange(0.5, 16.0, 0.01)  # the mission started at 0.5 s of simulation time, not at 0
+    t0, t1 = PUSH[0], PUSH[0] + PUSH[2]
+    bump = np.where(t < t0, 0.0, np.where(t < t1, 0.3 * (t - t0) / (t1 - t0), 0.3 * np.exp(-(t - t1) / 0.2)))
+    ref = [{"t": float(ti), "position": [0.0, 0.0, 2.0]} for ti in t]
+    truth = [{"t": float(ti), "position": [float(b), 0.0, 2.0]} for ti, b in zip(t, bump)]
+    phases = [{"t": 0.5, "state": "takeoff"}, {"t": 2.5, "state": "mission"}, {"t": 15.0, "state": "land"}]
+    log = Log("synthetic", {"/reference": ref, "/vehicle/truth": truth, "/mission/current": phases})
+    d = disturbance_figures(log)
+    # exp(-dt / 0.2) * 0.3 < 0.05 after 0.36 s: the recovery from the push's real end
+    assert d["peak_error_m"] == pytest.approx(0.3, abs=0.01)
+    assert d["recovery_s"] == pytest.approx(0.2 * np.log(0.3 / 0.05), abs=0.02)
+    assert d["push_after_mission_start_s"] == pytest.approx(t0 - 0.5)
+    late = Log("late", {"/reference": ref, "/vehicle/truth": truth,
+                        "/mission/current": [{"t": 0.5, "state": "takeoff"}, {"t": 9.0, "state": "mission"}]})
+    with pytest.raises(RuntimeError, match="did not fall within the logged hover"):
+        disturbance_figures(late)
+
+
+# The README's headline figures (on the true state, seed 0): the square's RMSE 0.002 m, and on the helix
+# the NMPC at 0.11 of the better of LQI's and H-infinity's RMSE. Guarded within a factor of 2.
+README_SQUARE_TRUTH_RMSE_M = 0.002
+README_HELIX_RATIO = 0.11
+
+
+@pytest.mark.sitl
+def test_headline_square_rmse_on_the_true_state_is_within_2x_of_the_readme(tmp_path):
+    log = tmp_path / "square.mcap"
+    result = fly(ROOT / "mission_files" / "square.plan", log, "--estimator", "truth", "--sensors", "ideal")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert summary.summarize(log)["rmse_m"] <= 2 * README_SQUARE_TRUTH_RMSE_M
+
+
+@pytest.mark.sitl
+def test_headline_nmpc_beats_lqi_and_hinf_on_the_helix_by_the_readmes_ratio(tmp_path):
+    rmse = {}
+    for controller in ("nmpc-aero", "lqi", "hinf"):
+        log = tmp_path / f"{controller}.mcap"
+        result = fly(ROOT / "mission_files" / "helical.plan", log, "--controller", controller, "--estimator", "truth",
+                     "--sensors", "ideal")
+        assert result.returncode == 0, result.stderr[-2000:]
+        rmse[controller] = summary.summarize(log)["rmse_m"]
+    assert rmse["nmpc-aero"] <= 2 * README_HELIX_RATIO * min(rmse["lqi"], rmse["hinf"]), rmse

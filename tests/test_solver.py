@@ -76,16 +76,20 @@ def test_rti_converges_to_the_ipopt_optimum(rti, ipopt, case):
 
 
 def test_bench_solver_runs_and_prints_json():
-    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "solver", "--json", "--ticks", "30",
-                          "--solvers", "hpipm-rti,ipopt", "--models", "aero"],
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "solver", "--json", "--ticks", "210",
+                          "--solvers", "hpipm-rti", "--models", "aero"],
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     results = json.loads(out.stdout)["results"]
-    assert [(r["solver"], r["model"], r["default"]) for r in results] == [
-        ("hpipm-rti", "aero", True), ("ipopt", "aero", False)]
+    assert [(r["scenario"], r["solver"], r["model"], r["default"]) for r in results] == [
+        ("helix", "hpipm-rti", "aero", True), ("constrained", "hpipm-rti", "aero", True)]
     for r in results:
         assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
-        assert np.isfinite(r["rmse_m"]) and r["failed_ticks"] == 0
+        assert r["tick_median_ms"] > r["median_ms"] and r["python_overhead_ms"] > 0  # timed apart
+        assert np.isfinite(r["rmse_m"])
+    helix, constrained = results
+    assert helix["failed_ticks"] == 0
+    assert constrained["rmse_m"] < 0.2  # the 3 m start-up transient is not in the tracking figure
 
 
 def step_problem():
@@ -167,8 +171,56 @@ def test_energy_model_is_the_energy_terms_expansion():
     thrusts = [0.01, 1.0, 3.0, 9.0]  # the first below the floor
     value, h, lin = (np.asarray(v).ravel() for v in ocp.energy_function()(thrusts, a))
     for i, ti in enumerate(thrusts):
-        assert value[i] == pytest.approx(a * ti ** 1.5, rel=1e-12)
         tb = max(ti, ocp.ENERGY_THRUST_FLOOR)
+        assert value[i] == pytest.approx(a * tb ** 1.5 + (lin[i] + h[i] * tb) * (ti - tb) + 0.5 * h[i] * (ti - tb) ** 2,
+                                         rel=1e-12)  # t^1.5 above the floor, its model below
         slope, curv = (float(v) for v in derivatives(tb))
         assert h[i] == pytest.approx(curv, rel=1e-12)
         assert lin[i] == pytest.approx(slope - h[i] * tb, rel=1e-12)
+
+
+@pytest.mark.parametrize("energy_weight", [0.0, 0.1])
+def test_ipopt_solves_a_descent_with_the_rotors_at_zero_thrust(energy_weight):
+    # The energy term's t^1.5 has infinite curvature at t = 0: its exact Hessian was NaN there.
+    x = hover(3.0)
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    ref[:, 2] = -2.0
+    sol = solver.IpoptSolver(CONFIG, energy_weight=energy_weight).solve(x, ref)
+    assert sol.status == "ok"
+    assert np.all(sol.thrusts < 1e-3) and np.isfinite(sol.states).all()  # the rotors at their lower box
+
+
+def test_energy_shape_is_t_to_the_1_5_above_the_floor_with_finite_curvature_below():
+    t = ca.SX.sym("t")
+    shape = ca.Function("s", [t], [ocp._energy_shape(t), ca.hessian(ocp._energy_shape(t), t)[0]])
+    for value in (0.5, 2.45, 5.0):
+        assert float(shape(value)[0]) == pytest.approx(value ** 1.5, rel=1e-12)
+    assert np.isfinite(float(shape(0.0)[1]))
+    assert abs(float(shape(0.0)[0])) < 0.13 * ocp.ENERGY_THRUST_FLOOR ** 1.5  # the model's -F^1.5/8 at 0
+
+
+def test_rotor_bounds_active_on_the_riccati_path_reach_the_ipopt_optimum(rti, ipopt):
+    x = hover()
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    ref[:, 2] = 3.0  # climb 1 m: the rotors at their upper box, no state box near
+    a = converge(rti, x, ref)
+    b = ipopt.solve(x, ref)
+    assert a.qp == "riccati" and a.thrusts.max() == pytest.approx(CONFIG.airframe.rotor_thrust_max_n, abs=1e-6)
+    np.testing.assert_allclose(a.states[:, :3], b.states[:, :3], atol=1e-3)
+    np.testing.assert_allclose(a.thrusts, b.thrusts, atol=1e-2)
+
+
+def test_the_divergence_guard_rejects_a_riccati_step_that_leaves_the_dynamics(rti, monkeypatch):
+    # Spinning at 8 rad/s in yaw from the hover guess: the one Gauss-Newton step (Riccati, the rotors
+    # at their boxes) leaves a defect |F(x_k, t_k) - x_{k+1}| of ~0.4; under a tolerance below that
+    # the step is refused, as a divergent one would be.
+    x = hover()
+    x[12] = 8.0
+    ref = np.tile(hover(), (CONFIG.horizon + 1, 1))
+    rti.reset()
+    sol = rti.solve(x, ref)
+    assert sol.status == "ok" and sol.qp == "riccati"
+    monkeypatch.setattr(solver, "GAP_TOLERANCE", 0.1)
+    rti.reset()
+    sol = rti.solve(x, ref)
+    assert sol.status == "diverged" and sol.qp == "riccati"
