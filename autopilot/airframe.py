@@ -92,3 +92,42 @@ class Airframe:
 
 
 QUADX_1KG = Airframe()
+
+
+@dataclass(frozen=True)
+class RealisticParameters:
+    """What the realistic world adds to the airframe (sitl/vehicle/aero.py, battery.py): a separate
+    table, so the OCP's description (and its solver cache key) stays the airframe's alone.
+
+    Sources:
+    - Rotor drag k_d, k_z (the "H force", -w_i diag(k_d, k_d, k_z) v_air,i at each hub), translational
+      lift k_h (T_i += k_h (u_x^2 + u_y^2)) and blade flapping k_flap: RotorPy's AscTec Hummingbird
+      (rotorpy/vehicles/hummingbird_params.py; Folk et al. 2023, after Faessler et al., RA-L 2018),
+      whose 0.17 m arm and 0.1 m rotors are ours. At our hover speed (700 rad/s) k_d gives a linear
+      drag of 4 w_h k_d = 0.33 N per m/s, about Faessler's measured 0.3-0.4 s^-1 times our 1 kg mass.
+    - Ground effect: Cheeseman & Bennett, "The effect of the ground on a helicopter rotor in forward
+      flight", ARC R&M 3021, 1955: T_IGE / T_OGE = 1 / (1 - (R / 4 z)^2), z the rotor's height.
+    - Motor spread: a few percent, as Bauersfeld & Scaramuzza (RA-L 2022) find between motors of one type.
+    - Battery: the 4S 5 Ah pack BATTERY_STATUS reports (autopilot/mavlink/telemetry.py: 4.2 to 3.5 V a
+      cell, linear in state of charge), with PX4's load compensation model V = V_oc - I R
+      (BAT1_R_INTERNAL) and a rotor speed cap proportional to the voltage (a motor's speed is
+      Kv x voltage; full speed at 16.8 V).
+    """
+
+    rotor_drag_xy: float = 1.19e-4  # k_d, N/(rad/s * m/s)
+    rotor_drag_z: float = 2.32e-4  # k_z, N/(rad/s * m/s)
+    translational_lift: float = 3.39e-3  # k_h, N/(m/s)^2
+    flapping: float = 0.0  # k_flap, N m/(rad/s * m/s) (RotorPy's Hummingbird value)
+    rotor_radius_m: float = 0.10
+    rotor_height_m: float = 0.10  # rotor plane above the centre of mass (ground contact is at z = 0)
+    thrust_spread: float = 0.03  # 1 sigma of each rotor's kT relative to the airframe's
+    time_constant_spread: float = 0.05  # 1 sigma of each motor's time constant
+    battery_cells: int = 4
+    battery_capacity_ah: float = 5.0
+    cell_full_v: float = 4.2
+    cell_empty_v: float = 3.5
+    battery_resistance_ohm: float = 0.03  # the pack's internal resistance
+    powertrain_efficiency: float = 0.75  # shaft power / electrical power (motor and ESC)
+
+
+REALISTIC = RealisticParameters()

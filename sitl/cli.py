@@ -46,6 +46,32 @@ def _sensor_options(p) -> None:
                         "mag_stuck mag_bias); repeatable")
 
 
+def _world_options(p) -> None:
+    """--world, --wind, --turbulence: the simulated world (sitl/vehicle/world.py), for fly, sitl and sim."""
+    from sitl.vehicle.wind import TURBULENCE
+    from sitl.vehicle.world import DEFAULT_WORLD, WORLDS
+    p.add_argument("--world", choices=sorted(WORLDS), default=DEFAULT_WORLD,
+                   help=f"truth physics (default {DEFAULT_WORLD}): ideal = the NMPC's model exactly; realistic "
+                        "adds rotor drag, ground effect, motor spread, battery sag and turbulence")
+    p.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="mean wind E,N,U in m/s")
+    p.add_argument("--turbulence", choices=TURBULENCE,
+                   help="Dryden turbulence (MIL-F-8785C) about the mean wind (default: light in the realistic "
+                        "world, none in the ideal)")
+
+
+def _world_args(args) -> tuple[str, ...]:
+    """The world options as `quadpilot sim` arguments."""
+    out = ("--world", args.world, "--wind", ",".join(map(str, args.wind)))
+    return out + (("--turbulence", args.turbulence) if args.turbulence else ())
+
+
+def _world_metadata(args) -> dict[str, str]:
+    """What the log records of the world (the flight summary prints it)."""
+    from sitl.vehicle.world import WORLDS
+    return {"world": args.world, "wind": ",".join(f"{v:g}" for v in args.wind),
+            "turbulence": args.turbulence or WORLDS[args.world].turbulence}
+
+
 def _push(text: str):
     from sitl.vehicle.sim import Push
     try:
@@ -78,7 +104,7 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--seed", type=int, default=0)
     fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
     fly.add_argument("--mass-scale", type=float, default=1.0, help="simulated vehicle's mass / the model's (model error)")
-    fly.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    _world_options(fly)
     fly.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse on the simulated vehicle (s, N ENU, s); repeatable")
     fly.add_argument("--no-disturbance-estimate", action="store_true",
@@ -97,6 +123,7 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
+    _world_options(sitl)
 
     sim = sub.add_parser("sim", help="the simulator process alone")
     sim.add_argument("--instance", type=int, default=0, help=f"port offset i: sends to the autopilot on {SIM}+i")
@@ -105,7 +132,7 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--rate", type=float, default=400.0, help="physics and IMU rate, Hz")
     sim.add_argument("--mass-scale", type=float, default=1.0, help="truth mass / model mass")
     sim.add_argument("--duration", type=float, help="stop after this much simulated time, s")
-    sim.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    _world_options(sim)
     sim.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse (s, N ENU, s); repeatable")
     _sensor_options(sim)
@@ -199,23 +226,24 @@ def main(argv=None) -> int:
         return args.func(args)
     if args.command == "fly":
         from sitl.launcher import fly
-        sim_args = ("--mass-scale", str(args.mass_scale), "--wind", ",".join(map(str, args.wind)),
+        sim_args = ("--mass-scale", str(args.mass_scale), *_world_args(args),
                     *(a for p in args.push for a in ("--push", f"{p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}")))
         ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
         ap_args += ("--energy-weight", str(args.energy_weight))
         sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
         ap_args += ("--estimator", args.estimator)
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
-                   sim_args=sim_args, autopilot_args=ap_args)
+                   sim_args=sim_args, autopilot_args=ap_args, metadata=_world_metadata(args))
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
-                    params_path=args.params)
+                    params_path=args.params, sim_args=_world_args(args))
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,
                                   speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
                                   mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind,
+                                  world=args.world, turbulence=args.turbulence,
                                   pushes=tuple(args.push),
                                   sensors=args.sensors, faults=tuple(args.fault)))
     if args.command == "autopilot":

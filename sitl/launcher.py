@@ -96,7 +96,8 @@ def build_solver(controller: str) -> None:
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
-        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
+        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
+        metadata: dict[str, str] | None = None) -> int:
     # pymavlink's mavutil is slow to import; only the ground station needs it
     from sitl.ground.station import GcsError, GroundStation
 
@@ -112,7 +113,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
                               gcs_targets=(api,),
                               metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
-                                        "sim_args": " ".join(sim_args)},
+                                        "sim_args": " ".join(sim_args), **(metadata or {})},
                               sim_args=sim_args, autopilot_args=autopilot_args)
     wall_start = time.monotonic()
     try:
@@ -134,7 +135,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
 
 
 def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
-         params_path: str | None = None) -> int:
+         params_path: str | None = None, sim_args: tuple[str, ...] = ()) -> int:
     build_solver(controller)
     instance = pick_instance() if instance is None else instance
     p = ports(instance)
@@ -142,8 +143,8 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
                               gcs_targets=p.gcs_targets,
-                              metadata={"seed": str(seed), "speed": speed},
-                              autopilot_args=("--params", params_path) if params_path else ())
+                              metadata={"seed": str(seed), "speed": speed, "sim_args": " ".join(sim_args)},
+                              sim_args=sim_args, autopilot_args=("--params", params_path) if params_path else ())
     print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{p.qgc}, "
           f"MAVSDK udpin://0.0.0.0:{p.api}, MAVProxy --master=udpin:0.0.0.0:{p.qgc}"
           f"; parameters {params_path or 'not kept'}; Ctrl-C stops", flush=True)

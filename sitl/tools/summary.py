@@ -192,7 +192,8 @@ def figures(log: Log) -> dict:
     out["items_reached"] = sorted({int(r["seq"]) for r in log.topics.get("/mission/reached", [])})
     out["mavlink"] = mavlink_stats(log)
     meta = log.metadata.get("quadpilot", {})
-    out["run"] = {k: meta[k] for k in ("controller", "mission_file", "seed", "git_revision", "quadpilot_version")
+    out["run"] = {k: meta[k] for k in ("controller", "mission_file", "seed", "git_revision", "quadpilot_version",
+                                       "world", "wind", "turbulence", "model")
                   if k in meta}
     return out
 
@@ -224,8 +225,17 @@ def format_summary(s: dict) -> str:
         f"NMPC solve       {num(s.get('solve_ms_mean'), '8.2f')} ms mean   p99 {num(s.get('solve_ms_p99'), '.2f')} ms   "
         f"max {num(s.get('solve_ms_max'), '.2f')} ms   failures {s.get('solver_failures', 'n/a')}",
         *_estimator_line(s),
+        *_world_line(s),
         f"log              {s['log']}" + ("  (truncated)" if s["truncated"] else ""),
     ])
+
+
+def _world_line(s: dict) -> list[str]:
+    run = s.get("run", {})
+    if "world" not in run:
+        return []
+    return [f"world            {run['world']} (wind {run.get('wind', '0,0,0')} m/s, turbulence {run.get('turbulence')}, "
+            f"seed {run.get('seed')}); model {run.get('model') or 'the airframe'}"]
 
 
 def _estimator_line(s: dict) -> list[str]:

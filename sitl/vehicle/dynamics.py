@@ -33,6 +33,10 @@ airframe.rotor_spin as its signs. Yaw: tau_z = kM sum spin_i F_i, so faster CW r
 a counter-clockwise (positive, ENU/FLU) yaw acceleration. Pitch: tau_y = -sum x_i F_i, so more thrust
 on the rear rotors gives tau_y > 0, which tilts the body x axis toward -z (nose down).
 
+The realistic world's rotor aerodynamics, ground effect and motor spread (Effects.rotor_aero,
+ground_effect, drag_form = "norm", a MotorSpread) are aero.py's derivative; with all of them off the
+derivative here is the ideal world's, the OCP's model, unchanged to the bit.
+
 Ground contact (z = 0 is home ground level), a simple hard contact applied after each RK4 step:
 if the new z is below 0, the vehicle is on the ground: z = 0, v = 0 (vertical stop and full static
 friction), omega = 0 and the attitude is levelled to its yaw only (it stands on its legs; a vehicle
@@ -51,7 +55,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from autopilot.airframe import GRAVITY, Airframe
+from autopilot.airframe import GRAVITY, REALISTIC, Airframe, RealisticParameters
+from sitl.vehicle import aero
 
 STATE_SIZE = 17
 POS = slice(0, 3)
@@ -73,11 +78,25 @@ class Effects:
     ground: bool = True  # hard ground contact at z = 0
     drag: bool = True  # translational (eq. 4) and rotational (eq. 6) drag
     gyro_rotor_speeds: str = "actual"  # Omega for eq. 5: "actual" rotor states or "linearised" (2.1)
+    # The realistic world's (aero.py), off here: the ideal world is the OCP's model.
+    rotor_aero: bool = False  # rotor drag, translational lift, blade flapping
+    ground_effect: bool = False  # Cheeseman-Bennett thrust gain near the ground
+    drag_form: str = "axis"  # parasitic drag per body axis v|v| (eq. 4) or RotorPy's |v| v ("norm")
 
     def __post_init__(self):
         if self.gyro_rotor_speeds not in GYRO_ROTOR_SPEED_MODES:
             raise ValueError(f"gyro_rotor_speeds must be one of {GYRO_ROTOR_SPEED_MODES}, "
                              f"not {self.gyro_rotor_speeds!r}")
+        if self.drag_form not in aero.DRAG_FORMS:
+            raise ValueError(f"drag_form must be one of {aero.DRAG_FORMS}, not {self.drag_form!r}")
+
+    @property
+    def realistic(self) -> bool:
+        return self.rotor_aero or self.ground_effect or self.drag_form != "axis"
+
+
+IDEAL_EFFECTS = Effects()
+REALISTIC_EFFECTS = Effects(rotor_aero=True, ground_effect=True, drag_form="norm")
 
 
 def initial_state(airframe: Airframe, position=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
@@ -223,15 +242,21 @@ def rigid_body_derivative(airframe: Airframe, x13, U, drag: bool = True, wind=(0
 class Dynamics:
     """The truth vehicle: an airframe, the effects switched on, and the integration step dt (s)."""
 
-    def __init__(self, airframe: Airframe, effects: Effects = Effects(), dt: float = 0.002):
+    def __init__(self, airframe: Airframe, effects: Effects = Effects(), dt: float = 0.002,
+                 params: RealisticParameters = REALISTIC, spread: aero.MotorSpread = aero.MotorSpread()):
         if not dt > 0:
             raise ValueError("dt must be positive")
         self.airframe = airframe
         self.effects = effects
         self.dt = float(dt)
         self._rigid, self._mix, self._full, self._lin_gain = _make_rhs(airframe)
+        if effects.realistic or spread != aero.MotorSpread():
+            self._full = aero.make_full(airframe, params, spread, effects.rotor_aero, effects.ground_effect,
+                                        effects.drag_form, self._rigid)
         self._wmax = float(airframe.rotor_speed_max_rad_s)
         self._wmin = float(airframe.rotor_speed_min_rad_s)
+        # The highest rotor speed the power supply allows (battery.py lowers it as the voltage sags).
+        self.rotor_speed_cap = self._wmax
 
     # -- helpers -------------------------------------------------------------------------------
     def rotor_speed_command(self, motor_cmd_normalised) -> tuple[float, float, float, float]:
@@ -243,7 +268,7 @@ class Dynamics:
         if len(wc) != 4:
             raise ValueError("motor command must have 4 entries")
         if self.effects.rotor_limits:
-            lo, hi = self._wmin, wmax
+            lo, hi = self._wmin, self.rotor_speed_cap
             wc = [lo if w < lo else hi if w > hi else w for w in wc]
         return tuple(wc)
 
@@ -281,7 +306,7 @@ class Dynamics:
         inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         n[6:10] = qw * inv, qx * inv, qy * inv, qz * inv
         if eff.rotor_limits:
-            lo, hi = self._wmin, self._wmax
+            lo, hi = self._wmin, self.rotor_speed_cap
             n[13:17] = [lo if w < lo else hi if w > hi else w for w in n[13:17]]
         if eff.ground and n[2] < 0.0:
             n[2] = 0.0

@@ -30,6 +30,10 @@ from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_to_ned, flu_t
 from autopilot.mavlink.link import Address, UdpLink, mavlink
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
+from sitl.vehicle.aero import MotorSpread
+from sitl.vehicle.battery import Battery
+from sitl.vehicle.wind import Wind
+from sitl.vehicle.world import DEFAULT_WORLD, SPREAD_STREAM, WIND_STREAM, WORLDS
 from sitl.vehicle.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
 
 RESEND_AFTER_S = 0.2
@@ -69,7 +73,9 @@ class SimConfig:
     home: tuple[float, float, float] = DEFAULT_HOME
     start_yaw_deg: float = 0.0  # MAVLink heading: 0 = north
     mass_scale: float = 1.0  # the truth vehicle's mass relative to the autopilot's airframe
-    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # constant wind, m/s ENU (drag acts on airspeed)
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # mean wind, m/s ENU (drag acts on airspeed)
+    world: str = DEFAULT_WORLD  # world.WORLDS: the truth physics
+    turbulence: str | None = None  # Dryden level (wind.TURBULENCE); None: the world's default
     pushes: tuple["Push", ...] = ()  # external force pulses (the paper's disturbance-rejection test)
     duration_s: float | None = None  # stop after this much simulated time (None: until signalled)
     sensors: str = DEFAULT_PROFILE  # sensor profile, sitl/vehicle/sensors.py PROFILES
@@ -80,7 +86,18 @@ class Simulator:
     def __init__(self, config: SimConfig, airframe: Airframe = QUADX_1KG, log=print):
         self.config = config
         self.log = log
-        self.dynamics = dynamics.Dynamics(airframe.scaled(config.mass_scale), dt=1.0 / config.rate_hz)
+        if config.world not in WORLDS:
+            raise ValueError(f"unknown world {config.world!r}; choose from {sorted(WORLDS)}")
+        world = WORLDS[config.world]
+        truth = airframe.scaled(config.mass_scale)
+        spread = (MotorSpread.draw(np.random.default_rng([config.seed, SPREAD_STREAM])) if world.motor_spread
+                  else MotorSpread())
+        self.dynamics = dynamics.Dynamics(truth, world.effects, dt=1.0 / config.rate_hz, spread=spread)
+        self.battery = Battery(truth) if world.battery else None
+        self.turbulence = config.turbulence or world.turbulence
+        self.wind = Wind(config.wind, self.turbulence, np.random.default_rng([config.seed, WIND_STREAM]),
+                         1.0 / config.rate_hz)
+        self._wind = tuple(float(v) for v in config.wind)  # over the next step
         if config.sensors not in PROFILES:
             raise ValueError(f"unknown sensor profile {config.sensors!r}; choose from {sorted(PROFILES)}")
         self.rng = np.random.default_rng(config.seed)  # the only source of noise, drawn in step order
@@ -113,6 +130,15 @@ class Simulator:
     def stop(self, *_):
         self._stop = True
 
+    def _advance_world(self) -> None:
+        """The wind and the battery's rotor speed cap over the coming step, from the state now."""
+        x = self.x
+        if self.wind.w20 > 0.0:
+            airspeed = float(np.linalg.norm(x[dynamics.VEL] - self.wind.mean))
+            self._wind = self.wind.step(float(x[2]), airspeed)
+        if self.battery is not None:
+            self.dynamics.rotor_speed_cap = self.battery.step(x[dynamics.ROTOR_SPEED].tolist(), self.dynamics.dt)
+
     # -- messages ------------------------------------------------------------------------------
     def _messages(self) -> list:
         """This step's messages, made once: a resend repeats them (and draws no new noise)."""
@@ -126,7 +152,7 @@ class Simulator:
         rates_frd = flu_to_frd(x[dynamics.OMEGA])
         accel_flu = self._mean_specific_force
         if accel_flu is None:  # before the first step
-            accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self.config.wind,
+            accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
                                                           f_ext=self._push_force())
         accel_frd = flu_to_frd(accel_flu)
         lat, lon, alt = self.projection.to_global(x[dynamics.POS])
@@ -203,7 +229,8 @@ class Simulator:
     def run(self) -> int:
         cfg = self.config
         faults = "".join(f", fault {f.spec}" for f in cfg.faults)
-        self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}{faults}, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
+        self.log(f"sim: world {cfg.world} (wind {','.join(f'{v:g}' for v in cfg.wind)} m/s, turbulence "
+                 f"{self.turbulence}, seed {cfg.seed}), {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}{faults}, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
                  f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}")
         wall_start = time.monotonic()
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
@@ -212,7 +239,8 @@ class Simulator:
             if not self._await_actuators():
                 break
             v_before = self.x[dynamics.VEL].copy()
-            self.x = self.dynamics.step(self.x, self.motors, wind=cfg.wind, f_ext=self._push_force())
+            self._advance_world()
+            self.x = self.dynamics.step(self.x, self.motors, wind=self._wind, f_ext=self._push_force())
             self.step_index += 1
             # The accelerometer reads the step's mean specific force, R^T (dv/dt - g), as a delta-velocity
             # IMU does: it then also feels the ground's impulse at touchdown, which the instantaneous
