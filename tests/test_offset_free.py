@@ -44,10 +44,12 @@ def steady_state_error(log_path) -> tuple[float, np.ndarray]:
 
 
 def test_mass_error_leaves_no_steady_state_offset(hover_plan, tmp_path):
-    # On the true state: this tests the controller (the EKF has its own tests).
-    with_estimate = fly(hover_plan, tmp_path / "on.mcap", "--mass-scale", "1.15", "--estimator", "truth")
+    # On the true state in the ideal world: this tests the controller against the one model error it
+    # is given (the EKF and the realistic world have their own tests).
+    with_estimate = fly(hover_plan, tmp_path / "on.mcap", "--mass-scale", "1.15", "--estimator", "truth",
+                        "--world", "ideal")
     without = fly(hover_plan, tmp_path / "off.mcap", "--mass-scale", "1.15", "--no-disturbance-estimate",
-                  "--estimator", "truth")
+                  "--estimator", "truth", "--world", "ideal")
     assert with_estimate.returncode == 0 and without.returncode == 0, with_estimate.stderr + without.stderr
     error_on, force = steady_state_error(tmp_path / "on.mcap")
     error_off, _ = steady_state_error(tmp_path / "off.mcap")

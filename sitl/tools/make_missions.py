@@ -1,4 +1,4 @@
-"""Write the bundled missions: mission_files/{square,helical,crop}.{plan,waypoints} and their README.
+"""Write the bundled missions: mission_files/*.{plan,waypoints} and their README.
 
     python -m sitl.tools.make_missions [--out mission_files]
 
@@ -10,6 +10,14 @@ The geometry is the paper's (García & Rosero, JAMRIS 2022), given in local ENU 
            turn, starting (and ending) above (2,0); land below the end.
 - crop:    boustrophedon rows along x (0 -> 7.5 m) at y = 5, 4, ..., 0 and 2 m height, covering the
            field between corners (0,5) and (7.5,0); the last row ends at home, where it lands.
+
+The agile missions, for the realistic world (rotor drag grows with speed) and the minimum-snap reference:
+
+- lemniscate:  a figure-8 (lemniscate of Gerono, x = 4 sin s, y = 2 sin 2s), 8 m x 4 m at 2.5 m, through
+               home, two laps of 32 waypoints each, at 5 m/s.
+- circle_fast: a circle of radius 3 m about home at 2 m, two laps of 24 waypoints from (3, 0), at 5 m/s
+               (8.3 m/s^2 centripetal: a 40 degree tilt).
+- square_3x, helical_3x, crop_3x: the paper's three at three times their speed.
 
 Every mission is NAV_TAKEOFF (straight up at home), DO_CHANGE_SPEED, the waypoints, NAV_LAND. The
 speed is not a round number on purpose: it is solved so that the whole flight, as the navigator times
@@ -45,9 +53,10 @@ HELIX_RADIUS_M, HELIX_Z0_M, HELIX_Z1_M, HELIX_TURNS, HELIX_POINTS_PER_TURN = 2.0
 class MissionSpec:
     name: str
     description: str
-    target_duration_s: float  # the paper's flight time
+    target_duration_s: float | None  # the paper's flight time, which sets the speed (solve_speed)
     takeoff_alt_m: float
     waypoints: list[tuple[float, float, float]]  # ENU m from home; the vehicle lands below the last
+    speed_m_s: float | None = None  # a set speed instead of one solved from target_duration_s
 
 
 def square() -> MissionSpec:
@@ -79,7 +88,44 @@ def crop() -> MissionSpec:
                        "alternating direction (field between corners (0,5) and (7.5,0))", 65.0, 2.0, pts)
 
 
-SPECS = (square, helical, crop)
+LEMNISCATE_HALF_LENGTH_M, LEMNISCATE_HALF_WIDTH_M, LEMNISCATE_Z_M = 4.0, 2.0, 2.5
+AGILE_LAPS, AGILE_SPEED_M_S = 2, 5.0
+CIRCLE_RADIUS_M, CIRCLE_Z_M, CIRCLE_POINTS = 3.0, 2.0, 24
+LEMNISCATE_POINTS = 32
+
+
+def lemniscate() -> MissionSpec:
+    pts = []
+    for i in range(AGILE_LAPS * LEMNISCATE_POINTS + 1):
+        a = 2 * math.pi * i / LEMNISCATE_POINTS
+        pts.append((round(LEMNISCATE_HALF_LENGTH_M * math.sin(a), 9),
+                    round(LEMNISCATE_HALF_WIDTH_M * math.sin(2 * a), 9), LEMNISCATE_Z_M))
+    return MissionSpec("lemniscate", f"figure-8 (lemniscate of Gerono) {2 * LEMNISCATE_HALF_LENGTH_M:g} m x "
+                       f"{2 * LEMNISCATE_HALF_WIDTH_M:g} m at {LEMNISCATE_Z_M:g} m through home, {AGILE_LAPS} laps "
+                       f"of {LEMNISCATE_POINTS} waypoints", None, LEMNISCATE_Z_M, pts, AGILE_SPEED_M_S)
+
+
+def circle_fast() -> MissionSpec:
+    pts = []
+    for i in range(AGILE_LAPS * CIRCLE_POINTS + 1):
+        a = 2 * math.pi * i / CIRCLE_POINTS
+        pts.append((round(CIRCLE_RADIUS_M * math.cos(a), 9), round(CIRCLE_RADIUS_M * math.sin(a), 9), CIRCLE_Z_M))
+    return MissionSpec("circle_fast", f"circle of radius {CIRCLE_RADIUS_M:g} m about home at {CIRCLE_Z_M:g} m, "
+                       f"{AGILE_LAPS} laps of {CIRCLE_POINTS} waypoints from ({CIRCLE_RADIUS_M:g}, 0)", None,
+                       CIRCLE_Z_M, pts, AGILE_SPEED_M_S)
+
+
+def three_times(make):
+    """The paper's mission at three times the speed that makes it last as long as the paper's run."""
+    def spec() -> MissionSpec:
+        base = make()
+        return replace(base, name=f"{base.name}_3x", description=f"{base.name} at three times its speed",
+                       target_duration_s=None, speed_m_s=round(3 * solve_speed(base), 6))
+    return spec
+
+
+SPECS = (square, helical, crop, lemniscate, circle_fast, three_times(square), three_times(helical),
+         three_times(crop))
 
 
 # ---- items ---------------------------------------------------------------------------------------
@@ -137,7 +183,7 @@ def write_all(out: Path) -> list[tuple[MissionSpec, float, float]]:
     rows = []
     for make in SPECS:
         spec = make()
-        speed = solve_speed(spec)
+        speed = spec.speed_m_s or solve_speed(spec)
         items = build_items(spec, speed)
         save_plan(out / f"{spec.name}.plan", items, DEFAULT_HOME)
         relative = [replace(it, frame=m.FRAME_GLOBAL_RELATIVE_ALT) if it.frame in m.RELATIVE_FRAMES else it
@@ -152,8 +198,10 @@ def _readme(rows) -> str:
     cfg = NavigatorConfig()
     lat, lon, alt = DEFAULT_HOME
     table = "\n".join(
-        f"| `{s.name}` | {s.description} | {len(s.waypoints) + 3} | {v:g} | {d:.1f} | {s.target_duration_s:g} |"
+        f"| `{s.name}` | {s.description} | {len(s.waypoints) + 3} | {v:g} | {d:.1f} | "
+        f"{'-' if s.target_duration_s is None else format(s.target_duration_s, 'g')} |"
         for s, v, d in rows)
+    files = ", ".join(f"`{s.name}.plan`, `{s.name}.waypoints`" for s, _, _ in rows)
     return f"""# Bundled missions
 
 Generated by `python -m sitl.tools.make_missions` (edit `sitl/tools/make_missions.py`, not these
@@ -167,16 +215,20 @@ heading". Altitudes are relative to home: frame 6 (GLOBAL_RELATIVE_ALT_INT) in `
 (GLOBAL_RELATIVE_ALT) in `.waypoints`; otherwise the two files of a mission hold the same items.
 In `.waypoints` (QGC WPL 110) row 0 is the home position, not a mission item.
 
-The speed is chosen so that the flight, as the navigator times it (`Plan.from_mission`), lasts
-about as long as the paper's run: climb at {cfg.climb_speed_m_s:g} m/s, cruise at the speed, descend
-at {cfg.land_speed_m_s:g} m/s to {cfg.land_sink_m:g} m below ground (NavigatorConfig defaults).
+The paper's three (square, helical, crop) fly at the speed that makes the flight, as the navigator
+times it (`Plan.from_mission`), last about as long as the paper's run: climb at {cfg.climb_speed_m_s:g} m/s,
+cruise at the speed, descend at {cfg.land_speed_m_s:g} m/s to {cfg.land_sink_m:g} m below ground
+(NavigatorConfig defaults). The agile ones fly where rotor drag and tilt matter: `lemniscate` and
+`circle_fast` at {AGILE_SPEED_M_S:g} m/s, the `_3x` ones at three times the paper's speed. Fly them with the
+minimum-snap reference (`quadpilot gcs param set QP_TRAJ_TYPE 2`, and QP_TILT_MAX up to 60 deg) for
+continuous velocity through the corners; with the default piecewise-linear reference every corner is
+a step in velocity.
 
 | mission | geometry | items | speed (m/s) | duration (s) | paper (s) |
 |---|---|---|---|---|---|
 {table}
 
-Files: `square.plan`, `square.waypoints`, `helical.plan`, `helical.waypoints`, `crop.plan`,
-`crop.waypoints` (QGroundControl opens both formats; MAVProxy and Mission Planner read `.waypoints`).
+Files: {files} (QGroundControl opens both formats; MAVProxy and Mission Planner read `.waypoints`).
 """
 
 
@@ -185,7 +237,8 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     args = parser.parse_args(argv)
     for spec, speed, duration in write_all(args.out):
-        print(f"{spec.name:8s} speed {speed:g} m/s  duration {duration:5.1f} s  (paper ~{spec.target_duration_s:g} s)")
+        paper = "" if spec.target_duration_s is None else f"  (paper ~{spec.target_duration_s:g} s)"
+        print(f"{spec.name:11s} speed {speed:g} m/s  duration {duration:5.1f} s{paper}")
     print(f"wrote {args.out}")
 
 
