@@ -86,7 +86,7 @@ class Commander:
     def __init__(self, projection: LocalProjection, params: ParamStore | None = None):
         self.projection = projection
         # On its own (tests), a commander keeps just the parameters it and the navigator read.
-        self.params = params if params is not None else ParamStore(navigator.PARAMS + PARAMS)
+        self.params = params if params is not None else ParamStore(navigator.PARAMS + PARAMS + navigator.ADDED_PARAMS)
         self.armed = False
         self.sub_mode = AUTO_READY
         self.state = "idle"

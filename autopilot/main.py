@@ -23,7 +23,7 @@ from autopilot import controllers, loop
 from autopilot.bus import Bus
 from autopilot.commander import Commander
 from autopilot.commander_node import CommanderNode
-from autopilot.control import codegen
+from autopilot.control import codegen, ocp
 from autopilot.control.node import ControlNode
 from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
@@ -69,7 +69,7 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
 
     def build():
         return spec.build(config.controller, controllers.Build(
-            controllers.ocp_config(config.controller), period, **nmpc_weights(params), library=library,
+            ocp.with_params(controllers.ocp_config(config.controller), params), period, **nmpc_weights(params), library=library,
             disturbance_estimate=config.disturbance_estimate, energy_weight=config.energy_weight,
             deadline_ms=1e3 * period if config.realtime else None))
 

@@ -31,6 +31,14 @@ Rules:
 - `config.trajectory` "minimum_jerk" replaces each constant-velocity leg with a rest-to-rest
   minimum-jerk (quintic) leg through the same points, as slow as needed to keep both the peak speed
   (1.875 L/T) within the leg's speed and the peak acceleration (5.77 L/T^2) within max_accel_m_s2.
+- `config.trajectory` "minimum_snap" replaces each run of consecutive waypoint legs (between holds,
+  takeoff and landing) with one minimum-snap spline through the same waypoints (Mellinger & Kumar,
+  ICRA 2011: 7th-order pieces, at rest at both ends of the run, continuous to the 6th derivative at
+  every waypoint, which makes it the minimum of the integrated squared snap). Time allocation: each
+  leg starts at length / speed, is stretched where its own peak speed, acceleration (max_accel_m_s2)
+  or jerk (max_jerk_m_s3) is over, and the run is then scaled as a whole into all three; later
+  segments and item times move with it. Position, velocity, acceleration and jerk come from the
+  polynomials.
 - NAV_LAND: fly to its lat/lon at the current altitude (if given and > 5 cm away), then descend at
   land speed to z = -land_sink_m. NAV_RETURN_TO_LAUNCH: fly above home at the current altitude at
   config.cruise_speed_m_s, then descend the same way. Every segment of both is phase "land", and
@@ -41,9 +49,11 @@ Rules:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
 
 from autopilot import mission as m
 from autopilot.msgs import PlanPath, Reference, ReferenceHorizon, Vec3
@@ -61,11 +71,12 @@ class NavigatorConfig:
     cruise_speed_m_s: float = 1.0  # until a DO_CHANGE_SPEED says otherwise
     land_sink_m: float = 0.3  # the landing reference goes this far below ground so the vehicle settles
     trajectory: str = "linear"  # or "minimum_jerk"
-    max_accel_m_s2: float = 2.0  # minimum-jerk legs only
+    max_accel_m_s2: float = 2.0  # minimum-jerk legs and minimum-snap runs
     acceptance_radius_m: float = 0.5  # for "already there" at the start
+    max_jerk_m_s3: float = 4.0  # minimum-snap runs only (PX4's MPC_JERK_AUTO default)
 
 
-TRAJECTORIES = ("linear", "minimum_jerk")
+TRAJECTORIES = ("linear", "minimum_jerk", "minimum_snap")
 # The settings as parameters (PX4's names), defaults from NavigatorConfig's. A PARAM_SET acts on the
 # next plan: the commander builds each plan's config with config_from_params.
 _DEFAULT = NavigatorConfig()
@@ -84,8 +95,14 @@ PARAMS = (
     ParamSpec("NAV_ACC_RAD", _DEFAULT.acceptance_radius_m, 0.05, 20.0, FLOAT, "m", "navigator",
               "acceptance radius of a waypoint whose param2 is not set"),
     ParamSpec("QP_TRAJ_TYPE", TRAJECTORIES.index(_DEFAULT.trajectory), 0, len(TRAJECTORIES) - 1, INT, "",
-              "navigator", "reference between waypoints: 0 piecewise-linear (the paper's), 1 minimum-jerk per leg",
-              choices=TRAJECTORIES),
+              "navigator", "reference between waypoints: 0 piecewise-linear (the paper's), 1 minimum-jerk per leg, "
+              "2 minimum-snap through the waypoints", choices=TRAJECTORIES),
+)
+# Declared after the first table was served: the parameter table appends these (params.py), so the
+# indices clients have seen stay.
+ADDED_PARAMS = (
+    ParamSpec("MPC_JERK_AUTO", _DEFAULT.max_jerk_m_s3, 0.5, 500.0, FLOAT, "m/s^3", "navigator",
+              "jerk limit of the minimum-snap reference"),
 )
 
 
@@ -96,7 +113,8 @@ def config_from_params(params, cruise_speed_m_s: float | None = None) -> Navigat
     return NavigatorConfig(takeoff_altitude_m=p["MIS_TAKEOFF_ALT"], climb_speed_m_s=p["MPC_Z_VEL_MAX_UP"],
                            land_speed_m_s=p["MPC_LAND_SPEED"], cruise_speed_m_s=cruise,
                            trajectory=TRAJECTORIES[int(p["QP_TRAJ_TYPE"])],
-                           max_accel_m_s2=p["MPC_ACC_HOR"], acceptance_radius_m=p["NAV_ACC_RAD"])
+                           max_accel_m_s2=p["MPC_ACC_HOR"], acceptance_radius_m=p["NAV_ACC_RAD"],
+                           max_jerk_m_s3=p["MPC_JERK_AUTO"])
 
 
 # Peak speed and acceleration of the rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5,
@@ -118,6 +136,7 @@ class Segment:
     seq: int  # the mission item this segment flies toward
     phase: str  # "takeoff" | "mission" | "land"
     smooth: bool = False  # minimum-jerk profile along p0 -> p1 instead of constant velocity
+    poly: tuple[float, ...] | None = None  # minimum-snap piece: 3 x 8 coefficients in tau = (t - t0) / duration
 
     @property
     def duration(self) -> float:
@@ -212,6 +231,10 @@ class Plan:
         self._any_smooth = bool(self._smooth.any())
         self._dp = np.array([s.p1 for s in self.segments]) - self._p0
         self._dur = np.array([s.duration for s in self.segments])
+        self._poly = np.array([s.poly is not None for s in self.segments])
+        self._any_poly = bool(self._poly.any())
+        self._coef = np.array([np.reshape(s.poly, (3, SNAP_ORDER + 1)) if s.poly is not None
+                               else np.zeros((3, SNAP_ORDER + 1)) for s in self.segments])
 
     # ---- building -------------------------------------------------------------------------------
 
@@ -251,6 +274,10 @@ class Plan:
                 raise m.MissionError(m.UNSUPPORTED, item.seq, f"command {item.command} is not supported")
             handler(w, item)
             w.visit(item.seq)
+        if config.trajectory == "minimum_snap":
+            segments, when = _minimum_snap(b.segments, config)
+            return Plan(segments, {seq: when(t) for seq, t in w.item_times.items()}, start_time, start_position,
+                        start_yaw, [(seq, when(t)) for seq, t in w.visits])
         return Plan(b.segments, w.item_times, start_time, start_position, start_yaw, w.visits)
 
     # ---- sampling (hot path) --------------------------------------------------------------------
@@ -276,9 +303,26 @@ class Plan:
             ds = 30.0 * tau ** 2 * (1.0 - tau) ** 2
             pos = np.where(smooth[:, None], self._p0[i] + self._dp[i] * s[:, None], pos)
             vel = np.where(smooth[:, None], vel * ds[:, None], vel)
+        if self._any_poly:
+            p_, v_, _, _ = self._poly_derivatives(i, dt)
+            poly = self._poly[i][:, None]
+            pos, vel = np.where(poly, p_, pos), np.where(poly, v_, vel)
         moving = (t >= self.start_time) & (t < self.end_time)
         vel = vel * moving[:, None]
         return pos, vel, self._yaw[i]
+
+    def _poly_derivatives(self, i, dt):
+        """Position and its first three time derivatives (n, 3) of the minimum-snap pieces i at dt."""
+        dur = np.where(self._dur[i] > 0.0, self._dur[i], 1.0)
+        tau = dt / dur
+        out = []
+        for m in range(4):
+            c = self._coef[i][:, :, m:] * _FALLING[m][m:]  # (n, 3, 8 - m): d^m/dtau^m
+            value = np.zeros(c.shape[:2])
+            for k in range(c.shape[2] - 1, -1, -1):
+                value = value * tau[:, None] + c[:, :, k]
+            out.append(value / dur[:, None] ** m)
+        return out
 
     def derivatives(self, times) -> tuple[np.ndarray, np.ndarray]:
         """Accelerations and jerks (n, 3) at `times`: zero on constant-velocity segments (the corners'
@@ -286,6 +330,12 @@ class Plan:
         third derivatives of s(tau)."""
         t = np.asarray(times, dtype=float)
         acc, jerk = np.zeros((len(t), 3)), np.zeros((len(t), 3))
+        if self._any_poly:
+            tc = np.minimum(np.maximum(t, self.start_time), self.end_time)
+            i = np.searchsorted(self._t0, tc, side="right") - 1
+            _, _, a, j = self._poly_derivatives(i, tc - self._t0[i])
+            live = (self._poly[i] & (t >= self.start_time) & (t < self.end_time))[:, None]
+            return np.where(live, a, 0.0), np.where(live, j, 0.0)
         if not self._any_smooth:
             return acc, jerk
         tc = np.minimum(np.maximum(t, self.start_time), self.end_time)
@@ -338,6 +388,114 @@ class Plan:
     def __repr__(self) -> str:
         return (f"Plan({len(self.segments)} segments, t {self.start_time:.3f}..{self.end_time:.3f} s, "
                 f"items {sorted(self.item_times)})")
+
+
+# ---- minimum snap -----------------------------------------------------------------------------------
+
+SNAP_ORDER = 7  # degree of each piece
+SNAP_CHECK_POINTS = 64  # samples per piece for the peak speed, acceleration and jerk
+SNAP_ALLOCATION_PASSES = 2  # more chase the coupling between legs (a stretched leg reshapes its neighbours)
+# _FALLING[m][k] = k! / (k - m)!: the m-th derivative of tau^k is _FALLING[m][k] tau^(k - m)
+_FALLING = np.array([[math.perm(k, m) for k in range(SNAP_ORDER + 1)] for m in range(SNAP_ORDER)], dtype=float)
+
+
+def minimum_snap_coefficients(points, durations) -> np.ndarray:
+    """(n, 3, 8) coefficients in tau = (t - t_i) / T_i of the minimum-snap spline through points (n + 1, 3)
+    with piece durations T (n,): at rest (v = a = j = 0) at both ends, C6 at every inner point. That
+    makes the 8n conditions a square linear system whose solution minimises the integrated squared snap."""
+    P, T = np.asarray(points, dtype=float), np.asarray(durations, dtype=float)
+    n, size = len(T), SNAP_ORDER + 1
+    A, b = np.zeros((size * n, size * n)), np.zeros((size * n, 3))
+    row = 0
+
+    def put(piece, m, tau_one, scale=1.0):
+        """Add scale * (d^m/dt^m of the piece at tau = 1, or at tau = 0) to the current row."""
+        cols = slice(piece * size, (piece + 1) * size)
+        values = _FALLING[m] if tau_one else np.eye(size)[m] * _FALLING[m][m]
+        A[row, cols] += scale * values / T[piece] ** m
+
+    for i in range(n):
+        put(i, 0, False)
+        b[row] = P[i]
+        row += 1
+        put(i, 0, True)
+        b[row] = P[i + 1]
+        row += 1
+    for m in range(1, 4):
+        put(0, m, False)
+        row += 1
+        put(n - 1, m, True)
+        row += 1
+    for i in range(n - 1):
+        for m in range(1, SNAP_ORDER):
+            put(i, m, True)
+            put(i + 1, m, False, -1.0)
+            row += 1
+    # sparse: a dense solve of the 8n x 8n system takes most of a second for a 64-leg mission
+    coef = scipy.sparse.linalg.splu(scipy.sparse.csc_matrix(A)).solve(b)
+    return coef.reshape(n, size, 3).transpose(0, 2, 1)
+
+
+def _peaks(coef, durations) -> np.ndarray:
+    """(n, 3): each piece's peak speed, acceleration and jerk (norms)."""
+    tau = np.linspace(0.0, 1.0, SNAP_CHECK_POINTS)
+    out = np.zeros((len(durations), 3))
+    for m in (1, 2, 3):
+        powers = np.array([tau ** max(k - m, 0) * (k >= m) for k in range(SNAP_ORDER + 1)])  # (8, samples)
+        values = np.einsum("nck,ks->ncs", coef * _FALLING[m], powers) / np.asarray(durations)[:, None, None] ** m
+        out[:, m - 1] = np.linalg.norm(values, axis=1).max(axis=1)
+    return out
+
+
+def _allocate(points, speeds, config: NavigatorConfig):
+    """Durations and coefficients of a minimum-snap run within the speed, acceleration and jerk limits."""
+    lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    T = lengths / speeds
+    limits = np.column_stack([speeds, np.full_like(speeds, config.max_accel_m_s2),
+                              np.full_like(speeds, config.max_jerk_m_s3)])
+    roots = np.array([1.0, 2.0, 3.0])  # speed, acceleration and jerk scale as 1/T, 1/T^2, 1/T^3
+    for _ in range(SNAP_ALLOCATION_PASSES):  # stretch the legs that are over
+        coef = minimum_snap_coefficients(points, T)
+        T = T * np.maximum(1.0, ((_peaks(coef, T) / limits) ** (1.0 / roots)).max(axis=1))
+    coef = minimum_snap_coefficients(points, T)
+    # then the whole run at once: scaling time keeps the shape, so every limit holds after
+    T = T * max(1.0, float(((_peaks(coef, T) / limits) ** (1.0 / roots)).max()))
+    return T, coef
+
+
+def _minimum_snap(segments, config: NavigatorConfig):
+    """The segments with each run of waypoint legs as minimum-snap pieces, and the map from an old
+    segment boundary time to its new one."""
+    out, old_bounds, new_bounds = [], [segments[0].t0], [segments[0].t0]
+    t, i = segments[0].t0, 0
+
+    def in_run(s):
+        return s.phase == "mission" and s.duration > 0.0 and s.p0 != s.p1
+
+    while i < len(segments):
+        j = i
+        while j < len(segments) and in_run(segments[j]):
+            j += 1
+        if j == i:  # not a run: moved in time only
+            s = segments[i]
+            out.append(replace(s, t0=t, t1=t + s.duration))
+            t += s.duration
+            old_bounds.append(s.t1)
+            new_bounds.append(t)
+            i += 1
+            continue
+        run = segments[i:j]
+        points = np.array([run[0].p0] + [s.p1 for s in run])
+        speeds = np.array([math.dist(s.p0, s.p1) / s.duration for s in run])
+        durations, coef = _allocate(points, speeds, config)
+        for s, T, c in zip(run, durations, coef):
+            out.append(replace(s, t0=t, t1=t + float(T), poly=tuple(float(v) for v in c.ravel())))
+            t += float(T)
+            old_bounds.append(s.t1)
+            new_bounds.append(t)
+        i = j
+    table = dict(zip(old_bounds, new_bounds))
+    return out, lambda old: table.get(old, float(np.interp(old, old_bounds, new_bounds)))
 
 
 class _Walk:

@@ -17,7 +17,7 @@ from autopilot.control import ocp
 from autopilot.control.ocp import nmpc_weights  # noqa: F401  (the NMPC's weights from a store)
 from autopilot.param_store import FLOAT, INT, ParamError, ParamSpec  # noqa: F401  (this module's API)
 
-PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS
+PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS + navigator.ADDED_PARAMS
 NMPC_PARAMS = tuple(p.name for p in ocp.PARAMS)
 
 

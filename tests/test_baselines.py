@@ -52,7 +52,8 @@ def test_heading_frame_error_is_invariant_to_yaw():
 @pytest.mark.sitl
 @pytest.mark.parametrize("controller", ["lqi", "hinf"])
 def test_baseline_flies_the_square(tmp_path, controller):
-    result = fly(ROOT / "mission_files" / "square.plan", tmp_path / f"{controller}.mcap", "--controller", controller)
+    result = fly(ROOT / "mission_files" / "square.plan", tmp_path / f"{controller}.mcap", "--controller", controller,
+                 "--world", "ideal")  # the baseline's figure in its design model's world
     assert result.returncode == 0, result.stderr[-2000:]
     s = summary.summarize(tmp_path / f"{controller}.mcap")
     assert s["final_state"] == "landed"

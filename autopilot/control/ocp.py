@@ -264,10 +264,20 @@ _STATE_WEIGHT_PARAMS = (
     ("QP_W_Q0", (6,), "the quaternion's w error"), ("QP_W_TILT", (7, 8), "the quaternion's x, y error"),
     ("QP_W_YAW", (9,), "the quaternion's z error"), ("QP_W_RATE", (10, 11, 12), "body rate error"))
 _INPUT_WEIGHT_PARAMS = (("QP_R_THRUST", (0,), "thrust error from hover"), ("QP_R_TORQUE", (1, 2, 3), "each torque"))
+# The tilt limit is a number of the QP (path_bounds), not of the generated code: a new value needs no
+# new solver, and the default is OcpConfig's, so a run without the parameter flies as before.
+TILT_MAX_LIMIT_DEG = 60.0
 PARAMS = (tuple(ParamSpec(name, DEFAULT_STATE_WEIGHTS[entries[0]], 0.0, 1e5, FLOAT, "", "nmpc", f"weight on {what}")
                 for name, entries, what in _STATE_WEIGHT_PARAMS)
           + tuple(ParamSpec(name, DEFAULT_INPUT_WEIGHTS[entries[0]], 1e-6, 1e5, FLOAT, "", "nmpc", f"weight on {what}")
-                  for name, entries, what in _INPUT_WEIGHT_PARAMS))
+                  for name, entries, what in _INPUT_WEIGHT_PARAMS)
+          + (ParamSpec("QP_TILT_MAX", OcpConfig.tilt_max_deg, 5.0, TILT_MAX_LIMIT_DEG, FLOAT, "deg", "nmpc",
+                       "tilt limit of the NMPC (its |q_x|, |q_y| path bound); up to 60 for agile flight"),))
+
+
+def with_params(config: OcpConfig, params) -> OcpConfig:
+    """The config with the runtime numbers the parameters set (QP_TILT_MAX)."""
+    return dataclasses.replace(config, tilt_max_deg=float(params["QP_TILT_MAX"]))
 
 
 def nmpc_weights(params) -> dict[str, tuple[float, ...]]:

@@ -221,15 +221,19 @@ def _write_outputs(out_dir: Path, result, flights, disturbance, trajectories, co
     plt.close(fig)
 
 
-def bench_paper(out: str | None, as_json: bool, seed: int, estimator: str, sensors: str | None) -> int:
+def bench_paper(out: str | None, as_json: bool, seed: int, estimator: str, sensors: str | None,
+                world: str = "ideal") -> int:
     out_dir = Path(out or "logs/bench-paper")
-    FLY_OPTIONS[:] = ["--estimator", estimator] + (["--sensors", sensors] if sensors else [])
+    FLY_OPTIONS[:] = ["--estimator", estimator, "--world", world] + (["--sensors", sensors] if sensors else [])
+    print(f"bench paper: world {world}, estimator {estimator}, seed {seed}", file=sys.stderr, flush=True)
     try:
         result = run(out_dir, seed, log=lambda text: print(text, file=sys.stderr, flush=True))
     except RuntimeError as exc:
         print(f"quadpilot bench paper: {exc}", file=sys.stderr)
         return 1
-    print(json.dumps(result, indent=2) if as_json else format_tables(result) + f"\n\nfigures and tables in {out_dir}")
+    result["world"] = world
+    print(json.dumps(result, indent=2) if as_json else format_tables(result)
+          + f"\n\nworld {world}; figures and tables in {out_dir}")
     return 0
 
 
@@ -241,4 +245,7 @@ def add_paper_parser(bench_subparsers) -> None:
     p.add_argument("--estimator", choices=("truth", "ekf"), default="truth",
                    help="state source for every controller (default truth, as the paper's simulations)")
     p.add_argument("--sensors", help="sensor profile for the simulator (with --estimator ekf)")
-    p.set_defaults(func=lambda a: bench_paper(a.out, a.json, a.seed, a.estimator, a.sensors))
+    p.add_argument("--world", choices=("ideal", "realistic"), default="ideal",
+                   help="simulated world (default ideal: the truth is the controllers' model, as the paper's "
+                        "simulations; realistic: see quadpilot fly --help)")
+    p.set_defaults(func=lambda a: bench_paper(a.out, a.json, a.seed, a.estimator, a.sensors, a.world))
