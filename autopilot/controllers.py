@@ -10,10 +10,10 @@ one line here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
-from autopilot.control import codegen, ocp
+from autopilot.control import codegen, model, ocp
 from autopilot.control.contract import Controller
 from autopilot.control.linear import LinearController
 from autopilot.control.nmpc import NmpcController
@@ -68,11 +68,19 @@ def spec(name: str) -> ControllerSpec:
         raise ValueError(f"unknown controller {name!r}; choose from {sorted(CONTROLLERS)}") from None
 
 
-def ocp_config(name: str) -> ocp.OcpConfig:
-    """The OCP description a controller is designed on."""
-    return ocp.OcpConfig(variant=spec(name).model)
+def ocp_config(name: str, model_path: str | None = None) -> ocp.OcpConfig:
+    """The OCP description a controller is designed on; with an identified model (MODEL.json,
+    model.load_model_file) its mass, eq. 4 drag and, for the aero variant, rotor drag are the fit's."""
+    variant = spec(name).model
+    if model_path is None:
+        return ocp.OcpConfig(variant=variant)
+    fit = model.load_model_file(model_path)
+    base = ocp.OcpConfig(variant=variant)
+    return replace(base, airframe=fit.airframe(base.airframe),
+                   rotor_drag=(fit.rotor_drag_xy, fit.rotor_drag_z) if variant == "aero" else (0.0, 0.0))
 
 
-def build_library(name: str, solver: str = codegen.DEFAULT_SOLVER, log=print) -> codegen.Library | None:
+def build_library(name: str, solver: str = codegen.DEFAULT_SOLVER, log=print,
+                  model_path: str | None = None) -> codegen.Library | None:
     """Generate and compile the controller's solver if it has one (cached on disk)."""
-    return codegen.build_library(ocp_config(name), solver, log=log) if spec(name).solver else None
+    return codegen.build_library(ocp_config(name, model_path), solver, log=log) if spec(name).solver else None

@@ -53,6 +53,7 @@ class AutopilotConfig:
     solver: str = codegen.DEFAULT_SOLVER
     disturbance_estimate: bool = True  # offset-free NMPC (control/disturbance.py)
     energy_weight: float = 0.0  # w_E of the NMPC's eq. 8 energy term (ocp.py); 0: the paper's tracking cost
+    model_path: str | None = None  # an identified model (MODEL.json) for the NMPC; None: the airframe's
     realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
@@ -69,7 +70,7 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
 
     def build():
         return spec.build(config.controller, controllers.Build(
-            ocp.with_params(controllers.ocp_config(config.controller), params), period, **nmpc_weights(params), library=library,
+            ocp.with_params(controllers.ocp_config(config.controller, config.model_path), params), period, **nmpc_weights(params), library=library,
             disturbance_estimate=config.disturbance_estimate, energy_weight=config.energy_weight,
             deadline_ms=1e3 * period if config.realtime else None))
 
@@ -91,7 +92,7 @@ class Autopilot:
         self.config, self.log, self._stop = config, log, False
         self.bus = bus = Bus()
         projection = LocalProjection(*config.home)
-        ocp_config = controllers.ocp_config(config.controller)
+        ocp_config = controllers.ocp_config(config.controller, config.model_path)
         library = codegen.build_library(ocp_config, config.solver, log=log) if spec.solver else None
         params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
                                              if config.log_path else None)
@@ -102,7 +103,7 @@ class Autopilot:
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator, "solver": config.solver,
                     "control_rate_hz": str(config.control_rate_hz), "solver_cache_key": library.key if library else "",
-                    "ocp": json.dumps(ocp_config.describe(), default=str),
+                    "ocp": json.dumps(ocp_config.describe(), default=str), "model": config.model_path or "",
                     **{k: str(v) for k, v in config.metadata.items()}}
             files = {"autopilot": config, "ocp": ocp_config.describe(), "navigator": self.commander.nav_config,
                      "params": params.values()}

@@ -65,11 +65,28 @@ def _world_args(args) -> tuple[str, ...]:
     return out + (("--turbulence", args.turbulence) if args.turbulence else ())
 
 
+def _model_option(p) -> None:
+    p.add_argument("--model", metavar="MODEL.json",
+                   help="an identified model for the NMPC (quadpilot identify): its mass, drag and rotor drag")
+
+
+def _check_model(args) -> str | None:
+    """The one-line refusal of a bad --model, before anything starts (None: fine or not given)."""
+    if getattr(args, "model", None) is None:
+        return None
+    from autopilot.control.model import ModelFileError, load_model_file
+    try:
+        load_model_file(args.model)
+    except ModelFileError as exc:
+        return f"quadpilot {args.command}: {exc}"
+    return None
+
+
 def _world_metadata(args) -> dict[str, str]:
     """What the log records of the world (the flight summary prints it)."""
     from sitl.vehicle.world import WORLDS
     return {"world": args.world, "wind": ",".join(f"{v:g}" for v in args.wind),
-            "turbulence": args.turbulence or WORLDS[args.world].turbulence}
+            "turbulence": args.turbulence or WORLDS[args.world].turbulence, "model": args.model or ""}
 
 
 def _push(text: str):
@@ -105,6 +122,7 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
     fly.add_argument("--mass-scale", type=float, default=1.0, help="simulated vehicle's mass / the model's (model error)")
     _world_options(fly)
+    _model_option(fly)
     fly.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse on the simulated vehicle (s, N ENU, s); repeatable")
     fly.add_argument("--no-disturbance-estimate", action="store_true",
@@ -124,6 +142,7 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
     _world_options(sitl)
+    _model_option(sitl)
 
     sim = sub.add_parser("sim", help="the simulator process alone")
     sim.add_argument("--instance", type=int, default=0, help=f"port offset i: sends to the autopilot on {SIM}+i")
@@ -157,6 +176,7 @@ def parser() -> argparse.ArgumentParser:
                     help="NMPC without its offset-free disturbance estimate")
     ap.add_argument("--energy-weight", type=float, default=0.0,
                     help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
+    _model_option(ap)
     ap.add_argument("--realtime", action="store_true",
                     help="the simulator is paced by the wall clock: an NMPC solution later than one control "
                          "period hands that tick to the LQR fallback")
@@ -165,9 +185,12 @@ def parser() -> argparse.ArgumentParser:
     from sitl.tools.bench import add_bench_parser
     from sitl.tools.review import add_log_parser, add_review_parser
 
+    from sitl.tools.identify import add_identify_parser
+
     add_review_parser(sub)
     add_log_parser(sub)
     add_bench_parser(sub)
+    add_identify_parser(sub)
     return p
 
 
@@ -224,6 +247,10 @@ def main(argv=None) -> int:
     args = (_gcs_only_parser() if argv[:1] == ["gcs"] else parser()).parse_args(argv)
     if hasattr(args, "func"):  # subcommands that carry their handler (review, log, bench)
         return args.func(args)
+    refusal = _check_model(args)
+    if refusal:
+        print(refusal, file=sys.stderr)
+        return 2
     if args.command == "fly":
         from sitl.launcher import fly
         sim_args = ("--mass-scale", str(args.mass_scale), *_world_args(args),
@@ -231,13 +258,13 @@ def main(argv=None) -> int:
         ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
         ap_args += ("--energy-weight", str(args.energy_weight))
         sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
-        ap_args += ("--estimator", args.estimator)
+        ap_args += ("--estimator", args.estimator) + (("--model", args.model) if args.model else ())
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
                    sim_args=sim_args, autopilot_args=ap_args, metadata=_world_metadata(args))
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
-                    params_path=args.params, sim_args=_world_args(args))
+                    params_path=args.params, sim_args=_world_args(args), model_path=args.model)
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,
@@ -254,7 +281,7 @@ def main(argv=None) -> int:
                                        gcs_targets=tuple(args.gcs_targets or p.gcs_targets), controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
-                                       energy_weight=args.energy_weight,
+                                       energy_weight=args.energy_weight, model_path=args.model,
                                        realtime=args.realtime,
                                        log_path=args.log, params_path=args.params,
                                        hold_on_ground=args.hold_on_ground, metadata=meta))

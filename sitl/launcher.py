@@ -90,9 +90,9 @@ def default_log_path(mission_path: Path, controller: str) -> str:
     return str(Path("logs") / f"{stamp}-{mission_path.stem}-{controller}.mcap")
 
 
-def build_solver(controller: str) -> None:
+def build_solver(controller: str, model_path: str | None = None) -> None:
     """Compile the NMPC here, with progress, before the children start (they then load the cache)."""
-    controllers.build_library(controller)
+    controllers.build_library(controller, model_path=model_path)
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
@@ -107,7 +107,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
-    build_solver(controller)
+    build_solver(controller, (metadata or {}).get("model") or None)
     instance = pick_instance()
     api = ports(instance).api_address
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
@@ -135,8 +135,8 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
 
 
 def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
-         params_path: str | None = None, sim_args: tuple[str, ...] = ()) -> int:
-    build_solver(controller)
+         params_path: str | None = None, sim_args: tuple[str, ...] = (), model_path: str | None = None) -> int:
+    build_solver(controller, model_path)
     instance = pick_instance() if instance is None else instance
     p = ports(instance)
     # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
@@ -144,7 +144,9 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
                               gcs_targets=p.gcs_targets,
                               metadata={"seed": str(seed), "speed": speed, "sim_args": " ".join(sim_args)},
-                              sim_args=sim_args, autopilot_args=("--params", params_path) if params_path else ())
+                              sim_args=sim_args,
+                              autopilot_args=(("--params", params_path) if params_path else ())
+                              + (("--model", model_path) if model_path else ()))
     print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{p.qgc}, "
           f"MAVSDK udpin://0.0.0.0:{p.api}, MAVProxy --master=udpin:0.0.0.0:{p.qgc}"
           f"; parameters {params_path or 'not kept'}; Ctrl-C stops", flush=True)

@@ -59,6 +59,9 @@ class OcpConfig:
     velocity_max_m_s: float = 5.0
     tilt_max_deg: float = 35.0
     airframe: Airframe = field(default_factory=Airframe)
+    # (k_d, k_z), N/(rad/s * m/s): the aero variant's rotor drag; 0 (the default) is the paper's model.
+    # An identified model (model.load_model_file) sets it.
+    rotor_drag: tuple[float, float] = (0.0, 0.0)
 
     def describe(self) -> dict:
         """Everything that defines the problem (the solver cache key is a hash of this)."""
@@ -67,10 +70,16 @@ class OcpConfig:
 
 def thrust_step(config: OcpConfig, dt: float | None = None) -> ca.Function:
     """F(x, t, d) -> x_next with the rotor thrusts t as input (U = M t) and an external force d."""
+    rotor_drag = config.rotor_drag if config.variant == "aero" and any(config.rotor_drag) else None
     step = model.rk4_step(config.airframe, config.variant, config.dt if dt is None else dt,
-                          config.rk4_substeps, with_force=True)
+                          config.rk4_substeps, with_force=True, rotor_drag=rotor_drag)
     x, t, d = ca.SX.sym("x", NX), ca.SX.sym("t", NU), ca.SX.sym("d", 3)
-    return ca.Function("F", [x, t, d], [step(x, config.airframe.mixer @ t, d)], ["x", "t", "d"], ["x_next"])
+    if rotor_drag is None:
+        x_next = step(x, config.airframe.mixer @ t, d)
+    else:  # w_i = sqrt(t_i / kT), floored where the square root's slope blows up
+        speeds = ca.sqrt(ca.fmax(t, ENERGY_THRUST_FLOOR) / config.airframe.k_thrust)
+        x_next = step(x, config.airframe.mixer @ t, d, ca.sum1(speeds))
+    return ca.Function("F", [x, t, d], [x_next], ["x", "t", "d"], ["x_next"])
 
 
 def stage_function(config: OcpConfig) -> ca.Function:
