@@ -23,7 +23,7 @@ from autopilot import controllers, loop
 from autopilot.bus import Bus
 from autopilot.commander import Commander
 from autopilot.commander_node import CommanderNode
-from autopilot.control import codegen
+from autopilot.control import codegen, ocp
 from autopilot.control.node import ControlNode
 from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
@@ -53,6 +53,7 @@ class AutopilotConfig:
     solver: str = codegen.DEFAULT_SOLVER
     disturbance_estimate: bool = True  # offset-free NMPC (control/disturbance.py)
     energy_weight: float = 0.0  # w_E of the NMPC's eq. 8 energy term (ocp.py); 0: the paper's tracking cost
+    model_path: str | None = None  # an identified model (MODEL.json) for the NMPC; None: the airframe's
     realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
@@ -69,8 +70,9 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
     spec, period = controllers.spec(config.controller), 1.0 / config.control_rate_hz
 
     def build():
+        ocp_config = ocp.with_params(controllers.ocp_config(config.controller, config.model_path), params)
         return spec.build(config.controller, controllers.Build(
-            controllers.ocp_config(config.controller), period, **nmpc_weights(params), library=library,
+            ocp_config, period, **nmpc_weights(params), library=library,
             disturbance_estimate=config.disturbance_estimate, energy_weight=config.energy_weight,
             deadline_ms=1e3 * period if config.realtime else None, params=params.values()))
 
@@ -92,7 +94,7 @@ class Autopilot:
         self.config, self.log, self._stop = config, log, False
         self.bus = bus = Bus()
         projection = LocalProjection(*config.home)
-        ocp_config = controllers.ocp_config(config.controller)
+        ocp_config = controllers.ocp_config(config.controller, config.model_path)
         library = codegen.build_library(ocp_config, config.solver, log=log) if spec.solver else None
         params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
                                              if config.log_path else None)
@@ -104,7 +106,7 @@ class Autopilot:
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator, "solver": config.solver,
                     "control_rate_hz": str(config.control_rate_hz), "solver_cache_key": library.key if library else "",
-                    "ocp": json.dumps(ocp_config.describe(), default=str),
+                    "ocp": json.dumps(ocp_config.describe(), default=str), "model": config.model_path or "",
                     **{k: str(v) for k, v in config.metadata.items()}}
             files = {"autopilot": config, "ocp": ocp_config.describe(), "navigator": self.commander.nav_config,
                      "params": params.values()}

@@ -17,7 +17,9 @@ from autopilot.control import ocp, px4
 from autopilot.control.ocp import nmpc_weights  # noqa: F401  (the NMPC's weights from a store)
 from autopilot.param_store import FLOAT, INT, ParamError, ParamSpec  # noqa: F401  (this module's API)
 
-PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS + px4.PARAMS
+# New parameters go at the end: clients have seen the indices of the earlier ones.
+PARAMS: tuple[ParamSpec, ...] = (navigator.PARAMS + commander.PARAMS + ocp.PARAMS + navigator.ADDED_PARAMS
+                                 + px4.PARAMS)
 NMPC_PARAMS = tuple(p.name for p in ocp.PARAMS)
 CONTROLLER_PARAMS = NMPC_PARAMS + px4.PARAM_NAMES  # a change rebuilds the controller at the next takeoff
 

@@ -46,6 +46,50 @@ def _sensor_options(p) -> None:
                         "mag_stuck mag_bias); repeatable")
 
 
+def _world_options(p) -> None:
+    """--world, --wind, --turbulence: the simulated world (sitl/vehicle/world.py), for fly, sitl and sim."""
+    from sitl.vehicle.wind import TURBULENCE
+    from sitl.vehicle.world import DEFAULT_WORLD, WORLDS
+    p.add_argument("--world", choices=sorted(WORLDS), default=DEFAULT_WORLD,
+                   help=f"truth physics (default {DEFAULT_WORLD}): ideal = the NMPC's model exactly; realistic "
+                        "adds rotor drag, ground effect, motor spread, battery sag and turbulence")
+    p.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="mean wind E,N,U in m/s")
+    p.add_argument("--turbulence", choices=TURBULENCE,
+                   help="Dryden turbulence (MIL-F-8785C) about the mean wind (default: light in the realistic "
+                        "world, none in the ideal)")
+
+
+def _world_args(args) -> tuple[str, ...]:
+    """The world options as `quadpilot sim` arguments."""
+    # --option=value, as a value may begin with "-" (a wind of -1,0,0)
+    out = ("--world", args.world, f"--wind={','.join(map(str, args.wind))}")
+    return out + (("--turbulence", args.turbulence) if args.turbulence else ())
+
+
+def _model_option(p) -> None:
+    p.add_argument("--model", metavar="MODEL.json",
+                   help="an identified model for the NMPC (quadpilot identify): its mass, drag and rotor drag")
+
+
+def _check_model(args) -> str | None:
+    """The one-line refusal of a bad --model, before anything starts (None: fine or not given)."""
+    if getattr(args, "model", None) is None:
+        return None
+    from autopilot.control.model import ModelFileError, load_model_file
+    try:
+        load_model_file(args.model)
+    except ModelFileError as exc:
+        return f"quadpilot {args.command}: {exc}"
+    return None
+
+
+def _world_metadata(args) -> dict[str, str]:
+    """What the log records of the world (the flight summary prints it)."""
+    from sitl.vehicle.world import WORLDS
+    return {"world": args.world, "wind": ",".join(f"{v:g}" for v in args.wind),
+            "turbulence": args.turbulence or WORLDS[args.world].turbulence, "model": args.model or ""}
+
+
 def _push(text: str):
     from sitl.vehicle.sim import Push
     try:
@@ -84,7 +128,8 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--seed", type=int, default=0)
     fly.add_argument("--timeout", type=float, default=600.0, help="wall-clock seconds before giving up")
     fly.add_argument("--mass-scale", type=float, default=1.0, help="simulated vehicle's mass / the model's (model error)")
-    fly.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    _world_options(fly)
+    _model_option(fly)
     fly.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse on the simulated vehicle (s, N ENU, s); repeatable")
     fly.add_argument("--no-disturbance-estimate", action="store_true",
@@ -105,6 +150,8 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
     _foxglove_option(sitl)
+    _world_options(sitl)
+    _model_option(sitl)
 
     sim = sub.add_parser("sim", help="the simulator process alone")
     sim.add_argument("--instance", type=int, default=0, help=f"port offset i: sends to the autopilot on {SIM}+i")
@@ -113,7 +160,7 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--rate", type=float, default=400.0, help="physics and IMU rate, Hz")
     sim.add_argument("--mass-scale", type=float, default=1.0, help="truth mass / model mass")
     sim.add_argument("--duration", type=float, help="stop after this much simulated time, s")
-    sim.add_argument("--wind", type=_vector3, default=(0.0, 0.0, 0.0), help="constant wind E,N,U in m/s")
+    _world_options(sim)
     sim.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse (s, N ENU, s); repeatable")
     _sensor_options(sim)
@@ -139,6 +186,7 @@ def parser() -> argparse.ArgumentParser:
                     help="NMPC without its offset-free disturbance estimate")
     ap.add_argument("--energy-weight", type=float, default=0.0,
                     help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
+    _model_option(ap)
     ap.add_argument("--realtime", action="store_true",
                     help="the simulator is paced by the wall clock: an NMPC solution later than one control "
                          "period hands that tick to the LQR fallback")
@@ -153,6 +201,9 @@ def parser() -> argparse.ArgumentParser:
     from sitl.tools.campaign import add_campaign_parser
 
     add_campaign_parser(sub)
+    from sitl.tools.identify import add_identify_parser
+
+    add_identify_parser(sub)
     return p
 
 
@@ -204,17 +255,18 @@ def _gcs_only_parser() -> argparse.ArgumentParser:
     return p
 
 
-def fly_child_args(args) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The simulator's and the autopilot's arguments for parsed `fly` options (also `campaign`'s flights)."""
+def fly_child_args(args) -> tuple[tuple[str, ...], tuple[str, ...], dict[str, str]]:
+    """The simulator's and the autopilot's arguments for parsed `fly` options, and what the log records
+    of the world (also `campaign`'s flights)."""
     # --option=value, as a value may begin with "-" (a wind of -1,0,0)
-    sim_args = (f"--mass-scale={args.mass_scale}", f"--wind={','.join(map(str, args.wind))}",
+    sim_args = (f"--mass-scale={args.mass_scale}", *_world_args(args),
                 *(f"--push={p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}" for p in args.push))
     ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
     ap_args += ("--energy-weight", str(args.energy_weight))
     sim_args += ("--sensors", args.sensors, *(f"--fault={f.spec}" for f in args.fault))
-    ap_args += ("--estimator", args.estimator)
+    ap_args += ("--estimator", args.estimator) + (("--model", args.model) if args.model else ())
     ap_args += ("--foxglove", str(args.foxglove)) if getattr(args, "foxglove", None) is not None else ()
-    return sim_args, ap_args
+    return sim_args, ap_args, _world_metadata(args)
 
 
 def main(argv=None) -> int:
@@ -222,6 +274,10 @@ def main(argv=None) -> int:
     args = (_gcs_only_parser() if argv[:1] == ["gcs"] else parser()).parse_args(argv)
     if hasattr(args, "func"):  # subcommands that carry their handler (review, log, bench)
         return args.func(args)
+    refusal = _check_model(args)
+    if refusal:
+        print(refusal, file=sys.stderr)
+        return 2
     if args.command == "fly":
         from sitl.launcher import fly
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
@@ -229,12 +285,14 @@ def main(argv=None) -> int:
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
-                    params_path=args.params, foxglove_port=args.foxglove)
+                    params_path=args.params, foxglove_port=args.foxglove, sim_args=_world_args(args),
+                    model_path=args.model)
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,
                                   speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
                                   mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind,
+                                  world=args.world, turbulence=args.turbulence,
                                   pushes=tuple(args.push),
                                   sensors=args.sensors, faults=tuple(args.fault)))
     if args.command == "autopilot":
@@ -245,7 +303,7 @@ def main(argv=None) -> int:
                                        gcs_targets=tuple(args.gcs_targets or p.gcs_targets), controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
-                                       energy_weight=args.energy_weight,
+                                       energy_weight=args.energy_weight, model_path=args.model,
                                        realtime=args.realtime,
                                        log_path=args.log, params_path=args.params,
                                        hold_on_ground=args.hold_on_ground, metadata=meta,

@@ -119,14 +119,14 @@ def default_log_path(mission_path: Path, controller: str) -> str:
     return str(Path("logs") / f"{stamp}-{mission_path.stem}-{controller}.mcap")
 
 
-def build_solver(controller: str) -> None:
+def build_solver(controller: str, model_path: str | None = None) -> None:
     """Compile the NMPC here, with progress, before the children start (they then load the cache)."""
-    controllers.build_library(controller)
+    controllers.build_library(controller, model_path=model_path)
 
 
 def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, seed: int, timeout_s: float,
-                sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (), instance_start: int = 0,
-                out=sys.stdout) -> dict:
+                sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
+                metadata: dict[str, str] | None = None, instance_start: int = 0, out=sys.stdout) -> dict:
     """Fly one mission file on a fresh simulator/autopilot pair at the first free instance from
     `instance_start`; the flight's figures (sitl.tools.summary) plus wall_s and instance.
     Raises MissionFileError for a bad file and FlyError when the flight fails."""
@@ -134,13 +134,14 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
     from sitl.ground.station import GcsError, GroundStation
 
     mission = load_mission(mission_path)
-    build_solver(controller)
+    metadata = metadata or {}
+    build_solver(controller, metadata.get("model") or None)
     instance = pick_instance(instance_start)
     api = ports(instance).api_address
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
                               gcs_targets=(api,),
                               metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
-                                        "sim_args": " ".join(sim_args)},
+                                        "sim_args": " ".join(sim_args), **metadata},
                               sim_args=sim_args, autopilot_args=autopilot_args)
     wall_start = time.monotonic()
     station = None
@@ -157,13 +158,15 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
-        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
+        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
+        metadata: dict[str, str] | None = None) -> int:
     if (error := foxglove_port_error(autopilot_args)) is not None:
         print(f"quadpilot fly: {error}", file=sys.stderr)
         return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
     try:
-        figures = fly_mission(mission_path, log_path, controller, speed, seed, timeout_s, sim_args, autopilot_args)
+        figures = fly_mission(mission_path, log_path, controller, speed, seed, timeout_s, sim_args, autopilot_args,
+                              metadata)
     except MissionFileError as exc:
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 2
@@ -179,21 +182,23 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
 
 
 def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
-         params_path: str | None = None, foxglove_port: int | None = None) -> int:
+         params_path: str | None = None, foxglove_port: int | None = None, sim_args: tuple[str, ...] = (),
+         model_path: str | None = None) -> int:
     autopilot_args = ("--params", params_path) if params_path else ()
+    autopilot_args += ("--model", model_path) if model_path else ()
     autopilot_args += ("--foxglove", str(foxglove_port)) if foxglove_port is not None else ()
     if (error := foxglove_port_error(autopilot_args)) is not None:
         print(f"quadpilot sitl: {error}", file=sys.stderr)
         return 2
-    build_solver(controller)
+    build_solver(controller, model_path)
     instance = pick_instance() if instance is None else instance
     p = ports(instance)
     # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
                               gcs_targets=p.gcs_targets,
-                              metadata={"seed": str(seed), "speed": speed},
-                              autopilot_args=autopilot_args)
+                              metadata={"seed": str(seed), "speed": speed, "sim_args": " ".join(sim_args)},
+                              sim_args=sim_args, autopilot_args=autopilot_args)
     print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{p.qgc}, "
           f"MAVSDK udpin://0.0.0.0:{p.api}, MAVProxy --master=udpin:0.0.0.0:{p.qgc}"
           f"; parameters {params_path or 'not kept'}"
