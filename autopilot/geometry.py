@@ -88,6 +88,11 @@ class LocalProjection:
     """Azimuthal equidistant projection about home, as PX4's map_projection: lat/lon <-> local ENU."""
 
     def __init__(self, lat_deg: float, lon_deg: float, alt_m: float):
+        self.reset(lat_deg, lon_deg, alt_m)
+
+    def reset(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """Move home (every holder of this projection sees the new one: the simulator link sets it
+        from the first position fix, before anything is expressed in local coordinates)."""
         self.lat_deg, self.lon_deg, self.alt_m = lat_deg, lon_deg, alt_m
         self._lat0 = math.radians(lat_deg)
         self._lon0 = math.radians(lon_deg)

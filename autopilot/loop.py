@@ -35,6 +35,7 @@ class GroundHold:
 
 def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[], bool]) -> None:
     while not stopped():
+        sim.service()
         ready, _, _ = select.select([sim, gcs.link], [], [], 0.02)
         if sim in ready:
             sim.receive()

@@ -31,7 +31,7 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging import run_info
 from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
-from autopilot.mavlink.link import Address, UdpLink
+from autopilot.mavlink.link import Address, TcpLink, UdpLink, parse_endpoint
 from autopilot.mavlink.ports import ports
 from autopilot.mavlink.sim_link import SimLink
 from autopilot.mixer import Mixer
@@ -44,7 +44,7 @@ ESTIMATORS = {"ekf": EstimatorNode, "truth": TruthEstimator}  # truth: the simul
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    sim_bind: Address = ports(0).sim_address
+    sim: str = ports(0).sim_endpoint  # tcp:HOST:PORT connects to a listening simulator; udp:HOST:PORT listens
     gcs_bind: Address = ports(0).gcs_bind_address
     gcs_targets: tuple[Address, ...] = ports(0).gcs_targets
     controller: str = controllers.DEFAULT_CONTROLLER
@@ -97,7 +97,8 @@ class Autopilot:
                                              if config.log_path else None)
         self.params = params = ParamStore(path=params_path, warn=log)
         self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library)
-        self.sim = SimLink(bus, UdpLink(config.sim_bind), projection)
+        scheme, address = parse_endpoint(config.sim)
+        self.sim = SimLink(bus, TcpLink(address) if scheme == "tcp" else UdpLink(address), projection, params, log)
         self.flight_log = None
         if config.log_path:
             meta = {"controller": config.controller, "estimator": config.estimator, "solver": config.solver,
@@ -122,7 +123,7 @@ class Autopilot:
     def run(self) -> int:
         cfg = self.config
         self.log(f"autopilot: {cfg.controller}, estimator {cfg.estimator}, control {cfg.control_rate_hz:g} Hz; "
-                 f"simulator port {self.sim.link.address[1]}, GCS port {self.gcs.link.address[1]} -> "
+                 f"simulator {cfg.sim} ({'connecting' if self.sim.stream else 'listening'}), GCS port {self.gcs.link.address[1]} -> "
                  + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets))
         try:
             loop.run(self.sim, self.gcs, self.hold, lambda: self._stop)

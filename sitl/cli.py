@@ -62,10 +62,28 @@ def _endpoints(text: str) -> list[tuple[str, int]]:
     return out
 
 
+def _sim_endpoint(text: str) -> str:
+    from autopilot.mavlink.link import parse_endpoint
+    try:
+        parse_endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc))
+    return text
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    lat, lon, alt = _vector3(text)
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"--home is LAT,LON,ALT (degrees, degrees, m AMSL), not {text!r}")
+    return lat, lon, alt
+
+
 def parser() -> argparse.ArgumentParser:
     from autopilot.control.codegen import DEFAULT_SOLVER, SOLVERS
     from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+    from autopilot.geometry import DEFAULT_HOME
     from autopilot.main import ESTIMATORS
+    from sitl.vehicle.sim import IMU_CONVENTIONS
 
     p = argparse.ArgumentParser(prog="quadpilot", description="NMPC quadrotor autopilot in the loop with a simulator")
     sub = p.add_subparsers(dest="command", required=True)
@@ -85,6 +103,8 @@ def parser() -> argparse.ArgumentParser:
                      help="NMPC without its offset-free disturbance estimate (for comparison)")
     fly.add_argument("--energy-weight", type=float, default=0.0,
                      help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
+    fly.add_argument("--imu", choices=IMU_CONVENTIONS, default="delta-v",
+                     help="the simulator's accelerometer: delta-v (step mean) or instantaneous (Gazebo's, RotorPy's)")
     fly.add_argument("--estimator", choices=sorted(ESTIMATORS), default="ekf",
                      help="state source: the EKF on the simulated sensors, or the simulator's truth")
     _sensor_options(fly)
@@ -99,7 +119,15 @@ def parser() -> argparse.ArgumentParser:
                       help="parameter file, kept across restarts (default logs/params.json)")
 
     sim = sub.add_parser("sim", help="the simulator process alone")
-    sim.add_argument("--instance", type=int, default=0, help=f"port offset i: sends to the autopilot on {SIM}+i")
+    sim.add_argument("--instance", type=int, default=0, help=f"port offset i: listens on tcp:{HOST}:{SIM}+i")
+    sim.add_argument("--sim", type=_sim_endpoint, metavar="tcp:HOST:PORT|udp:HOST:PORT",
+                     help="the simulator link: tcp listens there for the autopilot (PX4's default, "
+                          f"tcp:{HOST}:{SIM}+i); udp sends to an autopilot listening there")
+    sim.add_argument("--imu", choices=IMU_CONVENTIONS, default="delta-v",
+                     help="accelerometer: delta-v (the step's mean specific force, default) or instantaneous "
+                          "(the specific force at the sample, as Gazebo's and RotorPy's)")
+    sim.add_argument("--home", type=_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
+                     help="where the vehicle starts (default PX4 SITL's, %s)" % ",".join(map(str, DEFAULT_HOME)))
     sim.add_argument("--speed", type=_speed, default="max")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--rate", type=float, default=400.0, help="physics and IMU rate, Hz")
@@ -112,7 +140,10 @@ def parser() -> argparse.ArgumentParser:
 
     ap = sub.add_parser("autopilot", help="the autopilot process alone")
     ap.add_argument("--instance", type=int, default=0,
-                    help=f"port offset i: simulator {SIM}+i, GCS bind {GCS_BIND}+i")
+                    help=f"port offset i: simulator tcp:{HOST}:{SIM}+i, GCS bind {GCS_BIND}+i")
+    ap.add_argument("--sim", type=_sim_endpoint, metavar="tcp:HOST:PORT|udp:HOST:PORT",
+                    help="the simulator link: tcp connects to a listening simulator, retrying until it "
+                         f"listens (PX4's default, tcp:{HOST}:{SIM}+i); udp listens there")
     ap.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
     ap.add_argument("--estimator", choices=sorted(ESTIMATORS), default="ekf",
                     help="state source for the controller: ekf (autopilot/estimation, from the sensors) or "
@@ -203,7 +234,7 @@ def main(argv=None) -> int:
                     *(a for p in args.push for a in ("--push", f"{p.t_s}:{','.join(map(str, p.force_n))}:{p.duration_s}")))
         ap_args = ("--no-disturbance-estimate",) if args.no_disturbance_estimate else ()
         ap_args += ("--energy-weight", str(args.energy_weight))
-        sim_args += ("--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
+        sim_args += ("--imu", args.imu, "--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
         ap_args += ("--estimator", args.estimator)
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
                    sim_args=sim_args, autopilot_args=ap_args)
@@ -213,7 +244,8 @@ def main(argv=None) -> int:
                     params_path=args.params)
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
-        return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,
+        return sim_main(SimConfig(link=args.sim or ports(args.instance).sim_endpoint, imu=args.imu,
+                                  home=args.home, rate_hz=args.rate,
                                   speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
                                   mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind,
                                   pushes=tuple(args.push),
@@ -222,7 +254,7 @@ def main(argv=None) -> int:
         from autopilot.main import AutopilotConfig, main as ap_main
         p = ports(args.instance)
         meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
-        return ap_main(AutopilotConfig(sim_bind=p.sim_address, gcs_bind=p.gcs_bind_address,
+        return ap_main(AutopilotConfig(sim=args.sim or p.sim_endpoint, gcs_bind=p.gcs_bind_address,
                                        gcs_targets=tuple(args.gcs_targets or p.gcs_targets), controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,

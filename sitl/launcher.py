@@ -28,12 +28,14 @@ class FlyError(RuntimeError):
 
 
 def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind((HOST, port))
-            return True
-        except OSError:
-            return False
+    """Free for UDP and for TCP: the simulator link is TCP by default, the others UDP."""
+    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind((HOST, port))
+            except OSError:
+                return False
+    return True
 
 
 def pick_instance(start: int = 0) -> int:

@@ -12,11 +12,12 @@ from autopilot.bus import Bus
 from autopilot.commander import DENIED, Commander
 from autopilot.estimation.ekf import EkfConfig, ErrorStateEkf
 from autopilot.estimation.node import EstimatorNode
-from autopilot.geometry import DEFAULT_HOME, LocalProjection, quat_mul, quat_to_rot
+from autopilot.geometry import DEFAULT_HOME, LocalProjection, enu_to_ned, quat_mul, quat_to_rot
+from autopilot.magnetic_field import field_ned_gauss
 from autopilot.msgs import BaroSample, GnssFix, ImuSample, MagSample
 
 G = 9.81
-FIELD_ENU = np.array([0.015, 0.21, -0.43])  # gauss, the simulator's field at home
+FIELD_ENU = enu_to_ned(field_ned_gauss(*DEFAULT_HOME))  # gauss, the simulator's field at home (WMM)
 RATE = 400.0
 DT = 1.0 / RATE
 

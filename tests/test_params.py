@@ -8,6 +8,7 @@ import pytest
 
 from autopilot import commander, navigator
 from autopilot.control import ocp
+from autopilot.estimation import synthetic
 from autopilot.params import PARAMS, ParamError, ParamStore, nmpc_weights
 
 
@@ -23,7 +24,7 @@ def test_table_is_mavlink_ready_and_defaults_match_the_modules():
 
 
 def test_table_gathers_the_owners_in_a_stable_order():
-    assert PARAMS == navigator.PARAMS + commander.PARAMS + ocp.PARAMS
+    assert PARAMS == navigator.PARAMS + commander.PARAMS + ocp.PARAMS + synthetic.PARAMS
     # The PARAM_VALUE indices clients have seen so far: the same names in the same order.
     assert [p.name for p in PARAMS] == [
         "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_LAND_SPEED", "MPC_ACC_HOR", "NAV_ACC_RAD",

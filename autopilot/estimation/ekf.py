@@ -38,7 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.geometry import quat_to_rot
+from autopilot import magnetic_field
+from autopilot.geometry import DEFAULT_HOME, quat_to_rot
 
 N_ERR = 16
 P, V, TH, BA, BG, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
@@ -82,10 +83,6 @@ class EkfConfig:
     baro_gate: float = 5.0
     mag_gate: float = 5.0
     vision_gate: float = 5.0
-    # Earth field at home: declination (east of north) and inclination (down), deg. Defaults are those
-    # of the field the simulator uses at PX4 SITL's home, Zurich (WMM: ~4 deg east, ~64 deg down).
-    mag_declination_deg: float = math.degrees(math.atan2(0.015, 0.21))
-    mag_inclination_deg: float = math.degrees(math.atan2(0.43, math.hypot(0.21, 0.015)))
 
 
 @dataclass
@@ -152,11 +149,15 @@ class ErrorStateEkf:
         self._hist_p = np.zeros((HISTORY, 3))
         self._hist_v = np.zeros((HISTORY, 3))
         self._hist_i = 0
-        dec, inc = math.radians(c.mag_declination_deg), math.radians(c.mag_inclination_deg)
+        self.set_magnetic_field(*magnetic_field.declination_inclination_deg(*DEFAULT_HOME))
+        self._eye = np.eye(N_ERR)
+
+    def set_magnetic_field(self, declination_deg: float, inclination_deg: float) -> None:
+        """The Earth field's direction at home (the node looks it up by position before initialising)."""
+        dec, inc = math.radians(declination_deg), math.radians(inclination_deg)
         # Earth field direction, ENU: north component along +y, down along -z.
         self.mag_ref = np.array([math.cos(inc) * math.sin(dec), math.cos(inc) * math.cos(dec), -math.sin(inc)])
         self.mag_ref_heading = math.atan2(self.mag_ref[1], self.mag_ref[0])
-        self._eye = np.eye(N_ERR)
 
     # -- start ----------------------------------------------------------------------------------
     def initialise(self, t: float, accel_mean, mag_mean, position, pos_std, baro_height: float | None) -> None:

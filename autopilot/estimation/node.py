@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot import magnetic_field
 from autopilot.estimation.ekf import ErrorStateEkf, EkfConfig, Fusion
 from autopilot.geometry import LocalProjection
 from autopilot.msgs import (BaroSample, EstimatorStatus, Event, ExternalPosition, GnssFix, ImuSample, Innovation,
@@ -162,6 +163,8 @@ class EstimatorNode:
         pos = pos.copy()
         if v > PRECISE_HEIGHT_M:
             pos[2], v = 0.0, self.config.init_pos_v
+        home = self.projection
+        self.ekf.set_magnetic_field(*magnetic_field.declination_inclination_deg(home.lat_deg, home.lon_deg, home.alt_m))
         self.ekf.initialise(imu.t, np.mean(self._init_accel, axis=0), np.mean(self._init_mag, axis=0),
                             pos, (h, v), self._init_baro)
         self.initialised, self.t_init = True, imu.t

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import math
 
-from autopilot.geometry import LocalProjection, frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu
+from autopilot.estimation.synthetic import Truth
+from autopilot.geometry import LocalProjection, frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu, yaw_of
 from autopilot.mavlink.link import mavlink
 from autopilot.msgs import ActuatorCommand, BaroSample, ExternalPosition, GnssFix, ImuSample, MagSample, VehicleState
 
+LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0, as PX4's simulator_mavlink sets it
 HIL_SENSOR_MAG = mavlink.HIL_SENSOR_UPDATED_XMAG | mavlink.HIL_SENSOR_UPDATED_YMAG | mavlink.HIL_SENSOR_UPDATED_ZMAG
 
 
@@ -18,25 +20,35 @@ def _tuple(v) -> tuple:
     return tuple(float(a) for a in v)
 
 
-def truth_from_hil_state(msg, projection: LocalProjection) -> VehicleState:
-    """HIL_STATE_QUATERNION (NED/FRD, degE7, mm, cm/s) -> VehicleState (ENU/FLU, m, m/s)."""
+def truth_from_hil_state(msg, projection: LocalProjection, rates_flu) -> VehicleState:
+    """HIL_STATE_QUATERNION (NED/FRD, degE7, mm, cm/s) -> VehicleState (ENU/FLU, m, m/s). The body rates
+    come from elsewhere (`rates_flu`): simulators disagree on the frame of this message's (RotorPy
+    sends FLU), so the link takes them from the step's gyro."""
     position = projection.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
     velocity = ned_to_enu((msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2))
-    q = quat_ned_frd_to_enu_flu(msg.attitude_quaternion)
-    if q[0] < 0:
-        q = -q
-    rates = frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-    return VehicleState(msg.time_usec * 1e-6, _tuple(position), _tuple(velocity), _tuple(q), _tuple(rates))
+    return VehicleState(msg.time_usec * 1e-6, _tuple(position), _tuple(velocity),
+                        _positive(quat_ned_frd_to_enu_flu(msg.attitude_quaternion)), _tuple(rates_flu))
 
 
-def truth_from_odometry(msg) -> VehicleState:
-    """ODOMETRY in MAV_FRAME_LOCAL_NED from home (pose and velocity), body FRD rates -> VehicleState."""
-    q = quat_ned_frd_to_enu_flu(msg.q)
-    if q[0] < 0:
-        q = -q
-    return VehicleState(msg.time_usec * 1e-6, _tuple(ned_to_enu((msg.x, msg.y, msg.z))),
-                        _tuple(ned_to_enu((msg.vx, msg.vy, msg.vz))), _tuple(q),
-                        _tuple(frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed))))
+def synthetic_truth(msg) -> Truth:
+    """HIL_STATE_QUATERNION -> what sensor synthesis (estimation/synthetic.py) reads."""
+    return Truth(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                 _tuple(ned_to_enu((msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2))),
+                 _positive(quat_ned_frd_to_enu_flu(msg.attitude_quaternion)))
+
+
+def precise_truth(t: float, local, attitude, origin_enu) -> VehicleState:
+    """The float-precision truth of sitl/vehicle's simulator: LOCAL_POSITION_NED (from its origin,
+    GPS_GLOBAL_ORIGIN, at `origin_enu` in our frame) and ATTITUDE_QUATERNION (quaternion, FRD rates).
+    PX4's simulator link ignores both messages, so any simulator may send them (or not)."""
+    position = ned_to_enu((local.x, local.y, local.z)) + origin_enu
+    q = _positive(quat_ned_frd_to_enu_flu((attitude.q1, attitude.q2, attitude.q3, attitude.q4)))
+    return VehicleState(t, _tuple(position), _tuple(ned_to_enu((local.vx, local.vy, local.vz))), q,
+                        _tuple(frd_to_flu((attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed))))
+
+
+def _positive(q) -> tuple:
+    return _tuple(-q if q[0] < 0 else q)
 
 
 def imu_from_hil_sensor(msg) -> ImuSample:
@@ -75,10 +87,26 @@ def external_position_from_vision(msg) -> ExternalPosition:
                             math.pi / 2 - float(msg.yaw))
 
 
+def external_position_from_odometry(msg) -> ExternalPosition:
+    """ODOMETRY (local NED pose) is an external-vision measurement to PX4's simulator link, and so here."""
+    cov = list(msg.pose_covariance) if msg.pose_covariance is not None else []
+    std = tuple(math.sqrt(cov[i]) if len(cov) > 11 and math.isfinite(cov[i]) and cov[i] >= 0 else math.nan
+                for i in (0, 6, 11))
+    q = quat_ned_frd_to_enu_flu(msg.q)
+    return ExternalPosition(msg.time_usec * 1e-6, _tuple(ned_to_enu((msg.x, msg.y, msg.z))), std, yaw_of(q))
+
+
 def actuator_message(cmd: ActuatorCommand, time_usec: int):
     controls = [float(u) for u in cmd.motors] + [0.0] * 12
-    mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
-    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)
+    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0)
+    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, LOCKSTEP)
+
+
+def heartbeat(armed: bool):
+    """PX4's HEARTBEAT on the simulator link: Gazebo, jMAVSim and RotorPy wait for it before they send."""
+    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, mode, 0,
+                                             mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY, 3)
 
 
 # Sensor messages the simulator sends beside HIL_SENSOR, each with its time of validity: the topic it
@@ -86,5 +114,6 @@ def actuator_message(cmd: ActuatorCommand, time_usec: int):
 SENSOR_MESSAGES = {
     "HIL_GPS": ("/sensors/gnss", gnss_from_hil_gps),
     "VISION_POSITION_ESTIMATE": ("/sensors/vision", external_position_from_vision),
+    "ODOMETRY": ("/sensors/vision", external_position_from_odometry),
 }
 

@@ -1,8 +1,11 @@
-"""A MAVLink 2 endpoint on a plain UDP socket: receive from anyone, reply to the sender.
+"""MAVLink 2 endpoints on plain sockets: UdpLink (receive from anyone, reply to the sender) and
+TcpLink (one connection: as a client that retries until its peer listens, or as a server that
+accepts one peer), both with the same interface, so the simulator link runs over either as PX4's does.
 
-pymavlink's mavutil udpin connection neither reports who sent a message nor survives garbage well,
-so this keeps the socket itself and parses each datagram with a fresh parser: a malformed datagram
-(or a frame split by a bad peer) can cost only itself, never the messages after it.
+pymavlink's mavutil connections neither report who sent a message nor survive garbage well, so these
+keep the socket themselves. UDP parses each datagram with a fresh parser: a malformed datagram (or a
+frame split by a bad peer) can cost only itself, never the messages after it. TCP is a stream: one
+parser per connection resynchronises on the next start byte after garbage.
 
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
 the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from typing import Callable
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -50,11 +54,7 @@ class UdpLink:
                 continue
             parser = mavlink.MAVLink(None)
             parser.robust_parsing = True
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:  # pymavlink raises assorted errors on hostile bytes
-                msgs = []
-            msgs = [m for m in msgs if m.get_type() != "BAD_DATA"]
+            msgs = _parse(parser, data)
             if not msgs:
                 self.bad_datagrams += 1
             tap = self.tap
@@ -67,7 +67,9 @@ class UdpLink:
                 self.received += 1
                 out.append((msg, addr))
 
-    def send(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+    def send(self, msg: mavlink.MAVLink_message, addr: Address | None) -> None:
+        if addr is None:  # no peer yet
+            return
         data = msg.pack(self._packer)
         # pack() stamps the sequence number but only MAVLink.send() advances it; without this every
         # frame is seq 0 and no receiver (QGC's link quality, the log review) can count losses.
@@ -82,3 +84,144 @@ class UdpLink:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _parse(parser, data: bytes) -> list:
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except Exception:  # pymavlink raises assorted errors on hostile bytes
+        msgs = []
+    return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+
+class TcpLink:
+    """MAVLink 2 over one TCP connection. `listen=False`: connect to `address`, retried by `maintain()`
+    (at most every RETRY_S) until the peer listens, and again if it goes away; `listen=True`: bind
+    `address` and accept one peer (`accept(timeout)`). Sends go to the connected peer (the address
+    argument of `send` is ignored); without a connection they are dropped, as UDP would lose them."""
+
+    RETRY_S = 0.5
+
+    def __init__(self, address: Address, listen: bool = False, system_id: int = 1, component_id: int = 1):
+        self.target = address
+        self.listening = listen
+        self.sock: socket.socket | None = None
+        self.peer: Address | None = None
+        # select() needs a descriptor while unconnected: one that never becomes readable
+        self._idle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._server: socket.socket | None = None
+        if listen:
+            self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._server.bind(address)
+            self._server.listen(1)
+        self.address: Address = self._server.getsockname() if self._server else address
+        self._packer = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._parser = None
+        self._next_try = 0.0
+        self.connections = 0
+        self.received = 0
+        self.sent = 0
+        self.bad_datagrams = 0  # reads that held no valid frame
+        self.tap: Callable[[str, object, bytes, Address], None] | None = None
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    def fileno(self) -> int:
+        return self.sock.fileno() if self.sock is not None else self._idle.fileno()
+
+    def maintain(self) -> bool:
+        """Client: try to connect if not connected (rate-limited). True when connected."""
+        if self.sock is None and not self.listening and time.monotonic() >= self._next_try:
+            self._next_try = time.monotonic() + self.RETRY_S
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.settimeout(self.RETRY_S)
+            try:
+                sock.connect(self.target)
+            except OSError:  # nobody listening yet
+                sock.close()
+                return False
+            self._attach(sock, self.target)
+        return self.sock is not None
+
+    def accept(self, timeout: float | None = None) -> bool:
+        """Server: wait up to `timeout` s for a peer (a new one replaces the old). True when connected."""
+        self._server.settimeout(timeout)
+        try:
+            sock, addr = self._server.accept()
+        except (TimeoutError, BlockingIOError, InterruptedError):
+            return self.sock is not None
+        self._drop()
+        self._attach(sock, addr)
+        return True
+
+    def _attach(self, sock: socket.socket, peer: Address) -> None:
+        sock.settimeout(None)  # blocking sends: a frame is never half written
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # lockstep: every frame at once
+        self.sock, self.peer = sock, peer
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.connections += 1
+
+    def _drop(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+        self.sock = self.peer = None
+        self._next_try = time.monotonic() + self.RETRY_S
+
+    def receive(self) -> list[tuple[mavlink.MAVLink_message, Address]]:
+        """Every message waiting on the connection, with the peer's address; never raises on bad input."""
+        out = []
+        while self.sock is not None:
+            try:
+                data = self.sock.recv(MAX_DATAGRAM, socket.MSG_DONTWAIT)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                data = b""
+            if not data:  # the peer closed the connection
+                self._drop()
+                return out
+            msgs = _parse(self._parser, data)
+            if not msgs:
+                self.bad_datagrams += 1
+            tap = self.tap
+            for msg in msgs:
+                if tap is not None:
+                    tap("rx", msg, msg.get_msgbuf(), self.peer)
+                self.received += 1
+                out.append((msg, self.peer))
+            if not msgs and tap is not None:
+                tap("rx", None, data, self.peer)
+        return out
+
+    def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
+        if self.sock is None:
+            return
+        data = msg.pack(self._packer)
+        self._packer.seq = (self._packer.seq + 1) % 256
+        try:
+            self.sock.sendall(data)
+            self.sent += 1
+        except OSError:
+            self._drop()
+            return
+        if self.tap is not None:
+            self.tap("tx", msg, data, self.peer)
+
+    def close(self) -> None:
+        self._drop()
+        self._idle.close()
+        if self._server is not None:
+            self._server.close()
+
+
+def parse_endpoint(text: str) -> tuple[str, Address]:
+    """'tcp:HOST:PORT' or 'udp:HOST:PORT' -> (scheme, (host, port)); ValueError with the form otherwise."""
+    scheme, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("tcp", "udp") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"a simulator link is tcp:HOST:PORT or udp:HOST:PORT, not {text!r}")
+    return scheme, (host, int(port))

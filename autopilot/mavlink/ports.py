@@ -1,7 +1,8 @@
-"""The UDP ports of one SITL instance, in one table: PX4 SITL's numbers plus the instance offset i,
+"""The ports of one SITL instance, in one table: PX4 SITL's numbers plus the instance offset i,
 so that several simulator/autopilot pairs (and their ground stations) run side by side.
 
-The autopilot binds `sim` (the simulator sends to it) and `gcs_bind` (ground stations' commands
+The simulator listens on `sim` (TCP, PX4's default; the autopilot connects) or, over UDP, the
+autopilot binds it and the simulator sends to it. The autopilot binds `gcs_bind` (ground stations' commands
 arrive there; replies go to whoever spoke), and sends telemetry to `qgc` (QGroundControl, MAVProxy,
 `quadpilot gcs`) and `api` (MAVSDK, `quadpilot fly`). Everything is on the loopback interface.
 """
@@ -25,6 +26,11 @@ class Ports:
     @property
     def sim_address(self) -> tuple[str, int]:
         return HOST, self.sim
+
+    @property
+    def sim_endpoint(self) -> str:
+        """PX4's default simulator link: TCP to the simulator listening on 4560+i."""
+        return f"tcp:{HOST}:{self.sim}"
 
     @property
     def gcs_bind_address(self) -> tuple[str, int]:

@@ -1,39 +1,71 @@
-"""The simulator link: HIL messages in, one lockstep step at a time; HIL_ACTUATOR_CONTROLS out.
+"""The simulator link, as PX4's simulator_mavlink: HIL messages in, one lockstep step at a time;
+HIL_ACTUATOR_CONTROLS out; HEARTBEAT at 1 Hz.
+
+Transport (link.py): TCP, the autopilot connecting to a listening simulator and retrying until it
+listens (PX4's default, what Gazebo classic, jMAVSim and RotorPy expect), or UDP, the autopilot
+listening and answering whoever sends HIL_SENSOR. Only the connected simulator is obeyed: over UDP the
+first sender of HIL messages becomes the simulator (another may take over once it has been silent
+for PEER_TIMEOUT_S); frames from anyone else are counted (`foreign_frames`) and reported on `/events`,
+never acted on.
 
 Each HIL_SENSOR is one step of simulated time. The messages that came with it are turned into typed
 messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth`, the
-step's GNSS and external position (each once: the simulator re-sends a step whose answer it did
-not get), magnetometer and barometer if updated, and `/sensors/imu` last, which is the estimator's
-clock. Everything downstream (estimator, commander, navigator, controller, mixer) runs inside that
-publication; the step's answer is then the latest `/actuator/command`, sent with the step's time.
+step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
+get), then magnetometer and barometer, and `/sensors/imu` last, which is the estimator's clock.
+Everything downstream runs inside that publication; the step's answer is then the latest
+`/actuator/command`, sent with the step's time. A HIL_SENSOR of a step already answered means the
+answer was lost: it is sent again, unchanged.
 
-A HIL_SENSOR of a step already answered means the answer was lost: it is sent again, unchanged.
-The simulator's float-precision truth (ODOMETRY, sitl/vehicle's) is preferred to the quantised
-HIL_STATE_QUATERNION once it has been seen.
+Sensors the simulator does not send (only accel and gyro, say) are synthesised from its
+HIL_STATE_QUATERNION (estimation/synthetic.py, PX4's SENS_EN_*SIM). Home is the first position fix,
+real or synthesised: the shared projection is moved there before the fix is published.
+
+Truth, for the log and `--estimator truth` only (the EKF never reads it): the simulator's
+HIL_STATE_QUATERNION, with body rates from the step's gyro; or, when the simulator sends them (ours
+does), LOCAL_POSITION_NED + ATTITUDE_QUATERNION from its GPS_GLOBAL_ORIGIN, at float precision.
 """
 
 from __future__ import annotations
 
+import time
+
+from autopilot.estimation.synthetic import SyntheticSensors
 from autopilot.geometry import LocalProjection
 from autopilot.mavlink import hil_bridge
-from autopilot.mavlink.link import Address, UdpLink
-from autopilot.msgs import ActuatorCommand, VehicleState
+from autopilot.mavlink.link import Address
+from autopilot.msgs import ActuatorCommand, Event, VehicleState
+
+HEARTBEAT_PERIOD_S = 1.0
+PEER_TIMEOUT_S = 2.0  # wall clock: a UDP simulator silent this long may be replaced by a new one
+HIL_SENSOR_BARO = hil_bridge.mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE
+SIMULATOR_MESSAGES = {"HEARTBEAT", "HIL_SENSOR", "HIL_STATE_QUATERNION", "HIL_GPS"}  # may claim a UDP link
 
 
 class SimLink:
-    def __init__(self, bus, link: UdpLink, projection: LocalProjection):
+    def __init__(self, bus, link, projection: LocalProjection, params, log=print):
         self.bus = bus
         self.link = link
         self.projection = projection
+        self.log = log
+        self.stream = hasattr(link, "maintain")  # TCP: the connection is the simulator
         self.peer: Address | None = None
+        self.foreign_frames = 0
+        self._foreign_from: dict[Address, int] = {}
+        self._peer_heard = 0.0
+        self._connected = False
+        self._next_heartbeat = 0.0
         self.time_usec = -1  # the last step published
         self._pending = None  # the next step's HIL_SENSOR
-        self._truth: VehicleState | None = None
-        self._precise_truth = False
+        self._state = None  # the latest HIL_STATE_QUATERNION
+        self._local = self._attitude = None  # the latest LOCAL_POSITION_NED, ATTITUDE_QUATERNION
+        self._origin: tuple[int, int, int] | None = None  # GPS_GLOBAL_ORIGIN (degE7, degE7, mm)
+        self.home_set = False
+        self.synthetic = SyntheticSensors(params)
         self._queue: list = []  # (topic, msg) of hil_bridge.SENSOR_MESSAGES, for the next step
         self._last_t: dict[str, float] = {}
         self._reply = None
         self._command = ActuatorCommand(0.0, (0.0, 0.0, 0.0, 0.0), False)
+        self._events: list[tuple[str, str]] = []  # said at the next step (they carry simulated time)
         bus.subscribe("/actuator/command", self._on_command)
 
     @property
@@ -47,24 +79,72 @@ class SimLink:
     def fileno(self) -> int:
         return self.link.fileno()
 
+    # -- connection -----------------------------------------------------------------------------
+    def service(self) -> None:
+        """Every loop turn: connect (TCP, retrying), and the 1 Hz heartbeat."""
+        connected = self.link.maintain() if self.stream else self.peer is not None
+        now = time.monotonic()
+        if connected and not self._connected:
+            where = f"tcp:{self.link.peer[0]}:{self.link.peer[1]}" if self.stream else f"udp:{self.peer[0]}:{self.peer[1]}"
+            self.log(f"autopilot: simulator connected on {where}")
+            self._next_heartbeat = now
+        elif self._connected and not connected:
+            self.log("autopilot: simulator disconnected; waiting for it again")
+        self._connected = connected
+        if connected and now >= self._next_heartbeat:
+            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
+            self.link.send(hil_bridge.heartbeat(self._command.armed), self.peer)
+
     def receive(self) -> None:
+        now = time.monotonic()
         for msg, addr in self.link.receive():
-            self.peer = addr
+            if self.stream:
+                self.peer = addr
+            elif addr != self.peer:
+                stale = self.peer is None or now - self._peer_heard > PEER_TIMEOUT_S
+                if not (stale and msg.get_type() in SIMULATOR_MESSAGES):
+                    self._foreign(addr)
+                    continue
+                self.peer = addr
+            self._peer_heard = now
             self._on_message(msg)
 
+    def _foreign(self, addr: Address) -> None:
+        self.foreign_frames += 1
+        n = self._foreign_from[addr] = self._foreign_from.get(addr, 0) + 1
+        if n in (1, 10, 100, 1000, 10000):
+            self._events.append(("warning", f"Simulator link: {n} frame{'s' * (n > 1)} from {addr[0]}:{addr[1]}, "
+                                            "not the simulator, ignored"))
+
+    # -- one step -------------------------------------------------------------------------------
     def step(self) -> None:
         """Publish the waiting step's messages and answer it."""
         sensor, self._pending = self._pending, None
-        bus = self.bus
-        if self._truth is not None:
-            bus.publish("/vehicle/truth", self._truth)
-        for topic, msg in self._queue:
+        bus, t = self.bus, sensor.time_usec * 1e-6
+        synthetic = []
+        if self._state is not None:
+            if sensor.fields_updated & hil_bridge.HIL_SENSOR_MAG:
+                self.synthetic.heard("mag", t)
+            if sensor.fields_updated & HIL_SENSOR_BARO:
+                self.synthetic.heard("baro", t)
+            synthetic = self.synthetic.sample(hil_bridge.synthetic_truth(self._state))
+        fixes = self._queue + [(topic, msg) for topic, msg in synthetic if topic == "/sensors/gnss"]
+        if not self.home_set:
+            self._set_home(fixes)
+        for level, text in self._events:
+            bus.publish("/events", Event(t, level, text))
+        self._events.clear()
+        truth = self._truth(sensor)
+        if truth is not None:
+            bus.publish("/vehicle/truth", truth)
+        for topic, msg in fixes:
             if msg.t > self._last_t.get(topic, -1.0):
                 self._last_t[topic] = msg.t
                 bus.publish(topic, msg)
         self._queue.clear()
-        for topic, msg in (("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
-                           ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))):
+        for topic, msg in [(topic, msg) for topic, msg in synthetic if topic != "/sensors/gnss"] + [
+                ("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
+                ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))]:
             if msg is not None:
                 bus.publish(topic, msg)
         self.time_usec = sensor.time_usec
@@ -72,21 +152,47 @@ class SimLink:
         self._reply = hil_bridge.actuator_message(self._command, sensor.time_usec)
         self.link.send(self._reply, self.peer)
 
+    def _set_home(self, fixes) -> None:
+        for topic, fix in fixes:
+            if topic == "/sensors/gnss" and fix.fix_type >= 3:
+                self.projection.reset(fix.lat_deg, fix.lon_deg, fix.alt_m)
+                self.home_set = True
+                self._events.append(("info", f"Home set from the first position fix: {fix.lat_deg:.7f}, "
+                                             f"{fix.lon_deg:.7f}, {fix.alt_m:.2f} m"))
+                return
+
+    def _truth(self, sensor) -> VehicleState | None:
+        t = sensor.time_usec * 1e-6
+        if self._local is not None and self._attitude is not None and self._origin is not None:
+            lat, lon, alt = self._origin
+            origin = self.projection.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+            return hil_bridge.precise_truth(t, self._local, self._attitude, origin)
+        if self._state is None:
+            return None
+        return hil_bridge.truth_from_hil_state(self._state, self.projection,
+                                               hil_bridge.imu_from_hil_sensor(sensor).gyro_rad_s)
+
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
         self._command = cmd
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
-        if kind == "ODOMETRY":
-            self._truth = hil_bridge.truth_from_odometry(msg)
-            self._precise_truth = True
-        elif kind == "HIL_STATE_QUATERNION" and not self._precise_truth:
-            self._truth = hil_bridge.truth_from_hil_state(msg, self.projection)
+        if kind == "HIL_STATE_QUATERNION":
+            self._state = msg
+        elif kind == "LOCAL_POSITION_NED":
+            self._local = msg
+        elif kind == "ATTITUDE_QUATERNION":
+            self._attitude = msg
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            self._origin = (msg.latitude, msg.longitude, msg.altitude)
         elif kind in hil_bridge.SENSOR_MESSAGES:
             topic, convert = hil_bridge.SENSOR_MESSAGES[kind]
-            self._queue.append((topic, convert(msg)))
+            sample = convert(msg)
+            self._queue.append((topic, sample))
+            self.synthetic.heard("gnss", sample.t)
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self.time_usec and self._reply is not None:
                 self.link.send(self._reply, self.peer)  # our answer was lost: say it again
             elif msg.time_usec > self.time_usec:
                 self._pending = msg
+

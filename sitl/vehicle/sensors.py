@@ -41,12 +41,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-SEA_LEVEL_HPA = 1013.25
+from autopilot.atmosphere import pressure_hpa  # noqa: F401  (also this module's API)
 
-
-def pressure_hpa(alt_amsl_m: float) -> float:
-    """ISA troposphere: the barometer's pressure at an altitude above mean sea level."""
-    return SEA_LEVEL_HPA * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
 
 
 @dataclass(frozen=True)

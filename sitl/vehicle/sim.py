@@ -1,4 +1,8 @@
-"""`quadpilot sim`: the simulated quadrotor, speaking PX4's simulator MAVLink interface over UDP.
+"""`quadpilot sim`: the simulated quadrotor, speaking PX4's simulator MAVLink interface.
+
+Transport as Gazebo classic's and jMAVSim's: `--sim tcp:HOST:PORT` (the default, 4560+i) listens
+for the autopilot, which connects, and waits for its HEARTBEAT before sending anything;
+`--sim udp:HOST:PORT` sends to an autopilot listening there.
 
 Each physics step (default 400 Hz) the simulator sends HIL_STATE_QUATERNION (truth) and HIL_SENSOR
 (IMU every step; magnetometer and barometer at their own rates, flagged in fields_updated), and, as
@@ -9,6 +13,13 @@ same time_usec; in lockstep the simulator does not step until that answer is in,
 sensors if an answer is lost (the same messages: a step's noise is drawn once). That makes a run a pure function of its inputs and seed, at any
 speed: `--speed max` runs as fast as both processes can, `--speed F` paces simulated time at F times
 wall-clock time.
+
+The accelerometer (`--imu`): `delta-v` (the default) reads the step's mean specific force, as a
+delta-velocity IMU does, and so feels the ground's impulse at touchdown; `instantaneous` reads the
+specific force at the sample's instant, as Gazebo's and RotorPy's IMUs do, and misses it.
+The magnetometer reads the World Magnetic Model's field at home (autopilot/magnetic_field.py).
+Float-precision truth for the log goes as LOCAL_POSITION_NED (from GPS_GLOBAL_ORIGIN, the home,
+sent once a second) and ATTITUDE_QUATERNION, which PX4's simulator link does not read.
 
 This module is the only place the simulator converts frames: dynamics are ENU/FLU, the wire is
 NED/FRD (geometry.py).
@@ -24,18 +35,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot import magnetic_field
 from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
+from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_to_ned, flu_to_frd,
                                 quat_enu_flu_to_ned_frd, quat_to_rot)
-from autopilot.mavlink.link import Address, UdpLink, mavlink
+from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
 from sitl.vehicle.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
 
 RESEND_AFTER_S = 0.2
-# Earth field at PX4's default home (Zurich), NED gauss (WMM: ~21 uT north, 1.5 uT east, 43 uT down).
-MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
-MAG_ENU_GAUSS = enu_to_ned(MAG_NED_GAUSS)
+IMU_CONVENTIONS = ("delta-v", "instantaneous")
 HIL_SENSOR_IMU = 0x3F  # fields_updated: accel and gyro
 HIL_SENSOR_MAG = 0x1C0
 HIL_SENSOR_BARO = 0x200 | 0x800 | 0x1000  # abs_pressure, pressure_alt, temperature
@@ -62,7 +73,8 @@ class Push:
 
 @dataclass(frozen=True)
 class SimConfig:
-    autopilot: Address = ports(0).sim_address
+    link: str = ports(0).sim_endpoint  # tcp:HOST:PORT: listen there; udp:HOST:PORT: send to the autopilot there
+    imu: str = "delta-v"  # IMU_CONVENTIONS
     rate_hz: float = 400.0
     speed: float | None = None  # None: lockstep as fast as possible; else sim seconds per wall second
     seed: int = 0
@@ -85,7 +97,10 @@ class Simulator:
             raise ValueError(f"unknown sensor profile {config.sensors!r}; choose from {sorted(PROFILES)}")
         self.rng = np.random.default_rng(config.seed)  # the only source of noise, drawn in step order
         self.projection = LocalProjection(*config.home)
+        if config.imu not in IMU_CONVENTIONS:
+            raise ValueError(f"unknown IMU convention {config.imu!r}; choose from {', '.join(IMU_CONVENTIONS)}")
         self.sensors = SensorSuite(PROFILES[config.sensors], self.rng, config.rate_hz, config.faults)
+        self.field_enu = enu_to_ned(magnetic_field.field_ned_gauss(*config.home))
         self._cached: tuple[int, list] | None = None
         self._mean_specific_force: np.ndarray | None = None  # over the last step, body FLU
         self._last_mag_frd = np.zeros(3)
@@ -94,7 +109,8 @@ class Simulator:
         self.x = dynamics.initial_state(self.dynamics.airframe, yaw=yaw_enu)
         self.motors = np.zeros(4)
         self.step_index = 0
-        self.link = UdpLink((HOST, 0))
+        self.scheme, self.autopilot = parse_endpoint(config.link)
+        self.link = TcpLink(self.autopilot, listen=True) if self.scheme == "tcp" else UdpLink((HOST, 0))
         self._stop = False
 
     @property
@@ -125,7 +141,7 @@ class Simulator:
         q_ned = quat_enu_flu_to_ned_frd(x[dynamics.QUAT])
         rates_frd = flu_to_frd(x[dynamics.OMEGA])
         accel_flu = self._mean_specific_force
-        if accel_flu is None:  # before the first step
+        if accel_flu is None or self.config.imu == "instantaneous":
             accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self.config.wind,
                                                           f_ext=self._push_force())
         accel_frd = flu_to_frd(accel_flu)
@@ -133,7 +149,7 @@ class Simulator:
         vel_ned = enu_to_ned(x[dynamics.VEL])
         rot = quat_to_rot(x[dynamics.QUAT])
         yaw = math.atan2(rot[1, 0], rot[0, 0])
-        meas = self.sensors.sample(self.step_index, t, accel_flu, x[dynamics.OMEGA], rot.T @ MAG_ENU_GAUSS,
+        meas = self.sensors.sample(self.step_index, t, accel_flu, x[dynamics.OMEGA], rot.T @ self.field_enu,
                                    alt, x[dynamics.POS], x[dynamics.VEL], yaw)
         out = [mavlink.MAVLink_hil_state_quaternion_message(
             t_us, [float(v) for v in q_ned], *map(float, rates_frd),
@@ -141,11 +157,17 @@ class Simulator:
             *(_int16(v * 100) for v in vel_ned), 0, 0,
             *(_int16(a / GRAVITY * 1000) for a in accel_frd))]
         # HIL_STATE_QUATERNION is PX4's truth message but quantised (1e-7 deg, mm, cm/s): the same
-        # truth at float precision goes as ODOMETRY (local NED from home, velocity in NED too).
-        pos_ned = enu_to_ned(x[dynamics.POS])
-        out.append(mavlink.MAVLink_odometry_message(
-            t_us, ODOMETRY_FRAME, ODOMETRY_FRAME, *map(float, pos_ned), [float(v) for v in q_ned],
-            *map(float, vel_ned), *map(float, rates_frd), [math.nan] * 21, [math.nan] * 21, 0, 0, 100))
+        # truth at float precision goes as messages PX4's simulator link ignores (ODOMETRY would be
+        # external vision to it): local NED from the origin, and the attitude with FRD rates.
+        t_ms = t_us // 1000
+        if self.step_index % round(self.config.rate_hz) == 0:
+            home = self.config.home
+            out.append(mavlink.MAVLink_gps_global_origin_message(
+                int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us))
+        out.append(mavlink.MAVLink_local_position_ned_message(
+            t_ms, *map(float, enu_to_ned(x[dynamics.POS])), *map(float, vel_ned)))
+        out.append(mavlink.MAVLink_attitude_quaternion_message(
+            t_ms, *map(float, q_ned), *map(float, rates_frd), [0.0, 0.0, 0.0, 0.0]))
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
             f_vel = enu_to_ned(fix.velocity)
@@ -169,7 +191,7 @@ class Simulator:
             self._last_mag_frd = flu_to_frd(meas.mag)
         if meas.baro_hpa is not None:
             fields |= HIL_SENSOR_BARO
-            self._last_baro = (meas.baro_hpa, _pressure_altitude(meas.baro_hpa))
+            self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
         out.append(mavlink.MAVLink_hil_sensor_message(
             t_us, *map(float, flu_to_frd(meas.accel)), *map(float, flu_to_frd(meas.gyro)),
@@ -178,7 +200,7 @@ class Simulator:
 
     def _send_sensors(self) -> None:
         for msg in self._messages():
-            self.link.send(msg, self.config.autopilot)
+            self.link.send(msg, self.autopilot)
 
     def _await_actuators(self) -> bool:
         """Wait for the answer to the current HIL_SENSOR; False if asked to stop meanwhile."""
@@ -198,13 +220,33 @@ class Simulator:
                     controls = np.array(msg.controls[:4], dtype=float)
                     self.motors = np.clip(np.nan_to_num(controls), 0.0, 1.0)
                     return True
+            if self.scheme == "tcp" and not self.link.connected:
+                self.log("sim: the autopilot closed the connection")
+                return False
+        return False
+
+    def _await_autopilot(self) -> bool:
+        """TCP: accept the autopilot's connection and wait for its HEARTBEAT, as Gazebo and jMAVSim do."""
+        host, port = self.autopilot
+        self.log(f"sim: waiting for the autopilot on tcp:{host}:{port}")
+        while not self._stop:
+            if not self.link.connected:
+                self.link.accept(timeout=0.2)
+                continue
+            ready, _, _ = select.select([self.link], [], [], 0.2)
+            if ready and any(msg.get_type() == "HEARTBEAT" for msg, _ in self.link.receive()):
+                self.log(f"sim: autopilot connected from {self.link.peer[0]}:{self.link.peer[1]}")
+                return True
         return False
 
     def run(self) -> int:
         cfg = self.config
         faults = "".join(f", fault {f.spec}" for f in cfg.faults)
-        self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}{faults}, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
+        self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}, IMU {cfg.imu}{faults}, link {cfg.link}, "
                  f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}")
+        if self.scheme == "tcp" and not self._await_autopilot():
+            self.link.close()
+            return 0
         wall_start = time.monotonic()
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         while not self._stop and (end_step is None or self.step_index < end_step):
@@ -214,8 +256,8 @@ class Simulator:
             v_before = self.x[dynamics.VEL].copy()
             self.x = self.dynamics.step(self.x, self.motors, wind=cfg.wind, f_ext=self._push_force())
             self.step_index += 1
-            # The accelerometer reads the step's mean specific force, R^T (dv/dt - g), as a delta-velocity
-            # IMU does: it then also feels the ground's impulse at touchdown, which the instantaneous
+            # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
+            # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
             # specific force misses (contact stops the vehicle between two samples).
             dv_dt = (self.x[dynamics.VEL] - v_before) * cfg.rate_hz + np.array([0.0, 0.0, GRAVITY])
             self._mean_specific_force = quat_to_rot(self.x[dynamics.QUAT]).T @ dv_dt
@@ -228,9 +270,6 @@ class Simulator:
         return 0
 
 
-ODOMETRY_FRAME = 1  # MAV_FRAME_LOCAL_NED, for the pose and (as child frame) the velocity
-
-
 def _int16(value: float) -> int:
     """A MAVLink int16 field: a vehicle past its range (a crash, a divergence) saturates the
     message rather than stopping the simulator."""
@@ -239,11 +278,6 @@ def _int16(value: float) -> int:
 
 def _uint16(value: float) -> int:
     return int(min(65535, max(0, round(value)))) if math.isfinite(value) else 0
-
-
-def _pressure_altitude(p_hpa: float) -> float:
-    """ISA altitude of a pressure (the inverse of sensors.pressure_hpa)."""
-    return (1.0 - (p_hpa / 1013.25) ** (1.0 / 5.25588)) / 2.25577e-5
 
 
 def main(config: SimConfig) -> int:
