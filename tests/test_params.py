@@ -29,7 +29,8 @@ def test_table_gathers_the_owners_in_a_stable_order():
     assert [p.name for p in PARAMS] == [
         "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_LAND_SPEED", "MPC_ACC_HOR", "NAV_ACC_RAD",
         "QP_TRAJ_TYPE", "NAV_DLL_ACT", "COM_DL_LOSS_T", "QP_W_XY", "QP_W_Z", "QP_W_VXY", "QP_W_VZ", "QP_W_Q0",
-        "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE"]
+        "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE",
+        "SENS_EN_GPSSIM", "SENS_EN_BAROSIM", "SENS_EN_MAGSIM"]
     assert navigator.config_from_params(ParamStore()) == navigator.NavigatorConfig()
 
 
