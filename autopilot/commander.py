@@ -47,9 +47,6 @@ MODE_NAMES = {AUTO_READY: "READY", AUTO_TAKEOFF: "TAKEOFF", AUTO_LOITER: "HOLD",
               AUTO_RTL: "RTL", AUTO_LAND: "LAND"}
 
 FLYING_STATES = ("takeoff", "mission", "hold", "land")
-TOUCHDOWN_HEIGHT_M = 0.05
-TOUCHDOWN_SPEED_M_S = 0.2
-TOUCHDOWN_TIME_S = 0.5
 ARM_MAX_HEIGHT_M = 0.3  # arming is refused above this: the vehicle is not on the ground
 DATALINK_ACTIONS = ("none", "hold", "rtl", "land")  # NAV_DLL_ACT values, PX4's
 
@@ -95,7 +92,6 @@ class Commander:
         self.reached: list[int] = []  # seqs reached, in order, for MISSION_ITEM_REACHED
         self.reached_epoch = 0  # +1 each time `reached` is cleared (a mission restarts from item 0)
         self._reached_set: set[int] = set()
-        self._touchdown_since: float | None = None
         self.notices: list[Notice] = []
         self.t = 0.0
         self.vehicle: VehicleState | None = None
@@ -307,7 +303,8 @@ class Commander:
         return DATALINK_ACTIONS[int(self.params["NAV_DLL_ACT"])]
 
     # -- every tick -----------------------------------------------------------------------------
-    def update(self, t: float, vehicle: VehicleState) -> None:
+    def update(self, t: float, vehicle: VehicleState, landed: bool = False) -> None:
+        """`landed`: the land detector's verdict (land_detector.py), touchdown while landing."""
         self.t, self.vehicle = t, vehicle
         if not self.flying or self.plan is None:
             return
@@ -316,7 +313,7 @@ class Commander:
         if self.t >= self.plan.end_time and self.state in ("takeoff", "mission") and self.phase() != "land":
             self._request("plan_done")
             return
-        if self.phase() == "land" and self._touched_down(t, vehicle):
+        if self.phase() == "land" and landed:
             self._request("touchdown")
 
     def drain_notices(self) -> list[Notice]:
@@ -333,7 +330,6 @@ class Commander:
         if self.state == "mission" and state != "mission":
             self.current_seq = self.mission_seq()  # leaving the mission keeps its place
         self.plan, self.sub_mode, self.state = plan, sub_mode, state
-        self._touchdown_since = None
 
     def _check_reached(self, t: float, vehicle: VehicleState) -> None:
         p = np.array(vehicle.position)
@@ -365,16 +361,6 @@ class Commander:
         self.mission_complete = True
         self.current_seq = 0
         self.speed_override = None
-
-    def _touched_down(self, t: float, vehicle: VehicleState) -> bool:
-        low = vehicle.position[2] < TOUCHDOWN_HEIGHT_M
-        slow = float(np.linalg.norm(vehicle.velocity)) < TOUCHDOWN_SPEED_M_S
-        if not (low and slow):
-            self._touchdown_since = None
-            return False
-        if self._touchdown_since is None:
-            self._touchdown_since = t
-        return t - self._touchdown_since >= TOUCHDOWN_TIME_S
 
     def _say(self, level: str, text: str) -> None:
         self.notices.append(Notice(level, text))

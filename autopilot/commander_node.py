@@ -1,6 +1,8 @@
 """The commander on the bus: the vehicle state in, the flight's state and progress out.
 
-On every `/estimator/state` the commander (commander.py, no I/O) updates its flight state machine;
+On every `/estimator/state` the land detector (land_detector.py, fed `/sensors/imu` and
+`/control/input`) judges ground contact, published as `/vehicle/land_detected` when it changes, and
+the commander (commander.py, no I/O) updates its flight state machine with it (touchdown);
 this node then publishes what changed: `/events` for its notices, `/mission/reached` for each item
 reached (once per pass), `/navigator/plan` and `/navigator/path` when a new plan starts,
 `/mission/current` when the item or phase changes, and `/vehicle/status`, which drives the
@@ -10,20 +12,29 @@ navigator's control tick. Missions arrive as `/mission/uploaded` from the ground
 from __future__ import annotations
 
 from autopilot.commander import Commander
-from autopilot.msgs import (ActivePlan, Event, MissionItemReached, MissionProgress, MissionUploaded,
+from autopilot.land_detector import LandDetector
+from autopilot.msgs import (ActivePlan, Event, ImuSample, MissionItemReached, MissionProgress, MissionUploaded,
                             VehicleState, VehicleStatus)
 
 
 class CommanderNode:
-    def __init__(self, bus, commander: Commander):
+    def __init__(self, bus, commander: Commander, land: LandDetector):
         self.bus = bus
         self.commander = commander
+        self.land = land
+        self._imu: ImuSample | None = None
+        self._land_state = None
         self._epoch = commander.reached_epoch
         self._announced = 0  # entries of commander.reached already published
         self._plan = None
         self._progress = None
         bus.subscribe("/estimator/state", self._on_state)
         bus.subscribe("/mission/uploaded", self._on_mission)
+        bus.subscribe("/sensors/imu", self._on_imu)
+        bus.subscribe("/control/input", lambda _t, msg: land.on_command(msg))
+
+    def _on_imu(self, _topic: str, imu: ImuSample) -> None:
+        self._imu = imu
 
     def _on_mission(self, _topic: str, msg: MissionUploaded) -> None:
         self.commander.set_mission(list(msg.items))
@@ -31,7 +42,15 @@ class CommanderNode:
 
     def _on_state(self, _topic: str, state: VehicleState) -> None:
         c, bus, t = self.commander, self.bus, state.t
-        c.update(t, state)
+        landed = False
+        if self._imu is not None:
+            detected = self.land.update(self._imu, state, c.flying and c.phase() == "land")
+            stages = (detected.supported, detected.ground_contact, detected.maybe_landed, detected.landed)
+            if stages != self._land_state:
+                self._land_state = stages
+                bus.publish("/vehicle/land_detected", detected)
+            landed = detected.landed
+        c.update(t, state, landed)
         for notice in c.drain_notices():
             bus.publish("/events", Event(t, notice.level, notice.text))
         if c.reached_epoch != self._epoch:  # a mission (re)started from its first item: the list was cleared

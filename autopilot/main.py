@@ -28,6 +28,7 @@ from autopilot.control.node import ControlNode
 from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.land_detector import LandDetector
 from autopilot.logging import run_info
 from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
@@ -76,7 +77,7 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
     commander = Commander(projection, params)
     estimator = ESTIMATORS[config.estimator](bus, projection)
     commander.arm_check = estimator.arm_check
-    CommanderNode(bus, commander)
+    CommanderNode(bus, commander, LandDetector(af.QUADX_1KG))
     control = ControlNode(bus, build, NMPC_PARAMS, params)
     NavigatorNode(bus, period, control.controller.preview_steps, control.controller.preview_dt)
     MixerNode(bus, Mixer(af.QUADX_1KG), period)

@@ -178,6 +178,18 @@ class RotorSetpoint:
 
 
 @dataclass(frozen=True, slots=True)
+class LandDetected:
+    """/vehicle/land_detected (land_detector.py), as PX4's vehicle_land_detected: each stage implies
+    the one before."""
+
+    t: float
+    supported: bool  # descending, and the ground carries weight the rotors do not (no estimate used)
+    ground_contact: bool  # supported, and the estimated vertical speed is small
+    maybe_landed: bool  # ground contact with low thrust and no rotation
+    landed: bool  # maybe landed for the dwell time: touchdown
+
+
+@dataclass(frozen=True, slots=True)
 class ControlInput:
     """/control/input: what the mixer made of a setpoint. `thrust_n`/`torque_nm` are U = M t of the
     commanded rotor thrusts (paper eq. 2); speeds, thrusts and `saturated` are after the rotor limits."""

@@ -68,8 +68,11 @@ class Children:
 
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
                    hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
-                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
+                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
+                   transport: str = "tcp") -> Children:
+    """`transport`: the simulator link, tcp (PX4's default: the simulator listens) or udp."""
     py = [sys.executable, "-m", "sitl.cli"]
+    link = ("--sim", f"udp:{HOST}:{ports(instance).sim}") if transport == "udp" else ()
     pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
                   "--gcs-targets", ",".join(f"{host}:{port}" for host, port in gcs_targets)]
     if log_path:
@@ -80,8 +83,8 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
         pilot += ["--meta", f"{key}={value}"]
     if speed != "max":
         pilot.append("--realtime")
-    pilot += list(autopilot_args)
-    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args]
+    pilot += [*autopilot_args, *link]
+    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args, *link]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return Children([subprocess.Popen(pilot, env=env), subprocess.Popen(sim, env=env)])
 
@@ -98,7 +101,8 @@ def build_solver(controller: str) -> None:
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
-        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> int:
+        timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
+        transport: str = "tcp") -> int:
     # pymavlink's mavutil is slow to import; only the ground station needs it
     from sitl.ground.station import GcsError, GroundStation
 
@@ -115,7 +119,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
                               gcs_targets=(api,),
                               metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
                                         "sim_args": " ".join(sim_args)},
-                              sim_args=sim_args, autopilot_args=autopilot_args)
+                              sim_args=sim_args, autopilot_args=autopilot_args, transport=transport)
     wall_start = time.monotonic()
     try:
         station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive)

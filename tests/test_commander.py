@@ -175,7 +175,8 @@ def test_plan_end_holds_and_touchdown_disarms():
     assert c.state == "hold" and texts(c) == ["Plan complete: holding position"]
     c.land()
     end = c.plan.end_time
-    for t in (end, end + 0.3, end + 0.6):
-        c.update(t, FakeState())
+    c.update(end, FakeState())
+    assert c.state == "land"  # on the ground, but the land detector has not said so
+    c.update(end + 0.1, FakeState(), landed=True)
     assert (c.state, c.armed, c.plan) == ("landed", False, None)
     assert texts(c) == ["Landed: disarmed"]

@@ -77,12 +77,14 @@ class EkfConfig:
     mag_direction_noise: float = 0.012  # of the unit field vector, per axis, 3D fusion (sim 0.0084)
     mag_fusion: str = "3d"  # "3d": the field's direction (also levels, through the dip); "heading": yaw only
     vision_pos_min: float = 0.005  # m
+    rest_velocity_noise: float = 0.05  # m/s, the zero vertical velocity fused while the ground holds the vehicle
     # innovation gates in standard deviations (PX4 EKF2_*_GATE)
     gnss_pos_gate: float = 5.0
     gnss_vel_gate: float = 5.0
     baro_gate: float = 5.0
     mag_gate: float = 5.0
     vision_gate: float = 5.0
+    rest_gate: float = 5.0
 
 
 @dataclass
@@ -263,6 +265,10 @@ class ErrorStateEkf:
         _, v_then = self.past(t_meas)
         return self.update(np.asarray(vel) - v_then, _H_VEL, np.square(std), gate)
 
+    def fuse_vertical_velocity(self, vz: float, std: float, gate: float) -> Fusion:
+        """The vertical velocity alone (the ground holds the vehicle: zero)."""
+        return self.update([vz - self.v[2]], _H_VEL[2:3], [std * std], gate)
+
     def fuse_baro(self, height: float, std: float, gate: float) -> Fusion:
         """Barometric height (m above home, as the baro sees it: truth + offset b_b)."""
         return self.update([height - (self.p[2] + self.bb)], _H_BARO, [std * std], gate)
@@ -311,6 +317,11 @@ class ErrorStateEkf:
         self.v = np.asarray(vel, dtype=float).copy()
         self._hist_v += dv
         self._reset_block(V, np.square(std))
+
+    def reset_vertical_velocity(self, vz: float, std: float) -> None:
+        self._hist_v[:, 2] += vz - self.v[2]
+        self.v[2] = vz
+        self._reset_block(slice(5, 6), [std * std])
 
     def _reset_block(self, block: slice, var) -> None:
         self.P[block, :] = 0.0

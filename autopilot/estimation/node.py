@@ -1,6 +1,11 @@
 """The estimator node: feeds the error-state EKF (ekf.py) from the bus and publishes what it knows.
 
-Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`.
+Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`, and
+`/vehicle/land_detected`: while the ground carries the vehicle (touchdown, as the land detector
+sees it from thrust and specific force, not from this estimate) zero vertical velocity is fused, as
+PX4's EKF2 does at rest. An accelerometer that misses the touchdown impulse (instantaneous specific
+force, as Gazebo's and RotorPy's) would otherwise leave the filter sinking at the descent speed,
+rejecting the position fixes that disagree.
 The IMU is the clock: main.py publishes a step's other samples first, then its IMU sample, on which
 the node propagates (400 Hz, trapezoidal average of the last two samples), fuses what arrived in
 time order, and publishes `/estimator/state` (contract). Measurements whose time of validity is in
@@ -36,7 +41,7 @@ from autopilot.geometry import LocalProjection
 from autopilot.msgs import (BaroSample, EstimatorStatus, Event, ExternalPosition, GnssFix, ImuSample, Innovation,
                             MagSample, VehicleState)
 
-SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag")
+SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag", "rest_vz")
 STATUS_RATE_HZ = 10.0
 INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
@@ -84,10 +89,12 @@ class EstimatorNode:
         self._next_status_t = 0.0
         self._converged_said = False
         self.state: VehicleState | None = None
+        self._supported = False
         for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
                             ("/sensors/vision", "vision")):
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
         bus.subscribe("/sensors/imu", lambda _t, msg: self._on_imu(msg))
+        bus.subscribe("/vehicle/land_detected", lambda _t, msg: setattr(self, "_supported", msg.supported))
 
     # -- queries --------------------------------------------------------------------------------
     def arm_check(self) -> str | None:
@@ -136,6 +143,8 @@ class EstimatorNode:
             queue, self._queue = self._queue, []
             for _t, _s, kind, msg in queue:
                 getattr(self, f"_fuse_{kind}")(msg)
+        if self._supported:
+            self._fuse_at_rest()
         self._supervise(imu.t)
         self._publish(imu)
 
@@ -205,6 +214,12 @@ class EstimatorNode:
             self.ekf.reset_position(pos, std)
             self._reset_said(sensor, "position")
             self._aiding(t)
+
+    def _fuse_at_rest(self) -> None:
+        c = self.config
+        res = self.ekf.fuse_vertical_velocity(0.0, c.rest_velocity_noise, c.rest_gate)
+        if self._record("rest_vz", self.ekf.t, res):  # still sinking at the descent speed: trust the ground
+            self.ekf.reset_vertical_velocity(0.0, c.rest_velocity_noise)
 
     def _fuse_baro(self, baro: BaroSample) -> None:
         c = self.config

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
+QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
 class UdpLink:
@@ -147,13 +148,15 @@ class TcpLink:
         return self.sock is not None
 
     def accept(self, timeout: float | None = None) -> bool:
-        """Server: wait up to `timeout` s for a peer (a new one replaces the old). True when connected."""
+        """Server, not connected: wait up to `timeout` s for a peer. True when connected. While one
+        is connected, no other is accepted (they wait in the backlog): none can take its place."""
+        if self.sock is not None:
+            return True
         self._server.settimeout(timeout)
         try:
             sock, addr = self._server.accept()
         except (TimeoutError, BlockingIOError, InterruptedError):
-            return self.sock is not None
-        self._drop()
+            return False
         self._attach(sock, addr)
         return True
 
@@ -184,6 +187,10 @@ class TcpLink:
             if not data:  # the peer closed the connection
                 self._drop()
                 return out
+            if QUICKACK is not None:
+                # Acknowledge at once: a peer without TCP_NODELAY (pymavlink's tcpin, so RotorPy) holds
+                # its next small frame until our ACK, which Linux would otherwise delay by up to 40 ms.
+                self.sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
             msgs = _parse(self._parser, data)
             if not msgs:
                 self.bad_datagrams += 1
