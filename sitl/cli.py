@@ -103,6 +103,7 @@ def parser() -> argparse.ArgumentParser:
                      help="NMPC without its offset-free disturbance estimate (for comparison)")
     fly.add_argument("--energy-weight", type=float, default=0.0,
                      help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
+    fly.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
     fly.add_argument("--sim-transport", choices=("tcp", "udp"), default="tcp",
                      help="the simulator link: tcp (PX4's default, the simulator listens) or udp")
     fly.add_argument("--imu", choices=IMU_CONVENTIONS, default="delta-v",
@@ -239,7 +240,8 @@ def main(argv=None) -> int:
         sim_args += ("--imu", args.imu, "--sensors", args.sensors, *(a for f in args.fault for a in ("--fault", f.spec)))
         ap_args += ("--estimator", args.estimator)
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
-                   sim_args=sim_args, autopilot_args=ap_args, transport=args.sim_transport)
+                   sim_args=sim_args, autopilot_args=ap_args, transport=args.sim_transport,
+                   instance=args.instance)
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,

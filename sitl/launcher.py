@@ -102,7 +102,7 @@ def build_solver(controller: str) -> None:
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
         timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-        transport: str = "tcp") -> int:
+        transport: str = "tcp", instance: int | None = None) -> int:
     # pymavlink's mavutil is slow to import; only the ground station needs it
     from sitl.ground.station import GcsError, GroundStation
 
@@ -113,7 +113,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
         return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
     build_solver(controller)
-    instance = pick_instance()
+    instance = pick_instance() if instance is None else instance
     api = ports(instance).api_address
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
                               gcs_targets=(api,),

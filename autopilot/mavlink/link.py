@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
+CONNECT_TIMEOUT_S = 0.5
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
@@ -138,7 +139,7 @@ class TcpLink:
         if self.sock is None and not self.listening and time.monotonic() >= self._next_try:
             self._next_try = time.monotonic() + self.RETRY_S
             sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            sock.settimeout(self.RETRY_S)
+            sock.settimeout(CONNECT_TIMEOUT_S)
             try:
                 sock.connect(self.target)
             except OSError:  # nobody listening yet

@@ -1,0 +1,215 @@
+"""The simulator link as PX4's, tried with a simulator no one here wrote (RotorPy's PX4Multirotor,
+unmodified), with our simulator's instantaneous accelerometer, and with a hostile sender.
+
+Every figure is read back from RotorPy's own state or from the MCAP log; "true height" is the
+truth's height above where the vehicle stood before takeoff (home comes from the first, noisy fix).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging.reader import read_log
+from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
+from autopilot.mavlink.ports import HOST, ports
+from sitl.ground.mission_file import load_mission, save_plan
+from sitl.launcher import pick_instance
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "mission_files"
+ROTORPY_HOME = (40.0, -74.3, 0.0)  # PX4Multirotor.enu_to_geodetic's origin
+MAX_DISARM_HEIGHT_M = 0.05
+
+
+def _armed_and_truth(log):
+    cmd = log.topics["/actuator/command"]
+    t = np.array([c["t"] for c in cmd])
+    armed = np.array([c["armed"] for c in cmd])
+    truth_t = log.array("/vehicle/truth", "t")
+    z = log.array("/vehicle/truth", "position")[:, 2]
+    return t, armed, truth_t, z - z[0]
+
+
+def disarm_heights(log) -> list[float]:
+    """True height above the start at every disarm of the flight."""
+    t, armed, truth_t, height = _armed_and_truth(log)
+    return [float(np.interp(t[i + 1], truth_t, height)) for i in np.flatnonzero(armed[:-1] & ~armed[1:])]
+
+
+def test_endpoints_parse_and_bad_ones_are_refused():
+    assert parse_endpoint("tcp:127.0.0.1:4560") == ("tcp", ("127.0.0.1", 4560))
+    assert parse_endpoint("udp:localhost:14560") == ("udp", ("localhost", 14560))
+    for bad in ("tcp:4560", "serial:/dev/ttyS0:57600", "udp:127.0.0.1:x", "tcp:127.0.0.1:70000"):
+        with pytest.raises(ValueError, match="tcp:HOST:PORT"):
+            parse_endpoint(bad)
+
+
+def test_tcp_client_retries_until_the_server_listens_and_frames_survive_garbage():
+    with socket.socket() as probe:
+        probe.bind((HOST, 0))
+        port = probe.getsockname()[1]
+    client = TcpLink((HOST, port))
+    client.RETRY_S = 0.0
+    assert not client.maintain()  # nobody listening: no exception, retried later
+    server = TcpLink((HOST, port), listen=True)
+    try:
+        assert client.maintain() and server.accept(timeout=2.0)
+        packer = mavlink.MAVLink(None, 1, 1)
+        frames = [mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(packer) for _ in range(4)]
+        # Garbage (a stream parser may lose the frame right after it, waiting out a false length),
+        # then frames, the last split across two writes: the stream resynchronises.
+        client.sock.sendall(bytes(np.random.default_rng(3).integers(0, 256, 300, dtype=np.uint8)))
+        client.sock.sendall(b"".join(frames)[:-5])
+        time.sleep(0.05)
+        got = server.receive()
+        client.sock.sendall(frames[-1][-5:])
+        deadline = time.monotonic() + 2.0
+        while len(got) < 4 and time.monotonic() < deadline:
+            time.sleep(0.01)
+            got += server.receive()
+        assert 1 <= [m.get_type() for m, _ in got].count("HEARTBEAT") <= 4
+        assert got[-1][0].get_msgbuf() == frames[-1]  # the split frame, whole
+        other = TcpLink((HOST, port))
+        assert other.maintain()  # the backlog takes it, but it does not replace the connected peer
+        assert server.accept(timeout=0.1) and server.peer == client.sock.getsockname()
+        other.close()
+        client.close()
+        deadline = time.monotonic() + 2.0
+        while server.connected and time.monotonic() < deadline:
+            server.receive()
+        assert not server.connected  # the peer went away: seen as such, no exception
+    finally:
+        server.close()
+
+
+# -- closed loops through real processes ------------------------------------------------------------
+
+def _fly(mission: Path, log: Path, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sitl.cli", "fly", str(mission), "--log", str(log), *extra],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.sitl
+@pytest.mark.parametrize("mission", ["square", "helical"])
+def test_instantaneous_accelerometer_lands_and_disarms_on_the_ground(tmp_path, mission):
+    log_path = tmp_path / f"{mission}.mcap"
+    result = _fly(MISSIONS / f"{mission}.plan", log_path, "--imu", "instantaneous")
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    log = read_log(log_path)
+    heights = disarm_heights(log)
+    assert len(heights) == 1 and heights[0] < MAX_DISARM_HEIGHT_M, heights
+    landed = [m for m in log.topics["/vehicle/land_detected"] if m["landed"]]
+    assert landed and all(m["ground_contact"] and m["maybe_landed"] for m in landed)
+    texts = [e["text"] for e in log.topics["/events"]]
+    assert "Landed: disarmed" in texts
+    assert not any("reset to" in text for text in texts), texts  # the EKF never had to reset at touchdown
+
+
+def _hostile(port: int, stop: threading.Event) -> None:
+    """Valid frames, as a second simulator would send them: a far-away fix, a state, a step from the
+    future, a heartbeat: obeyed, any of them would change the flight."""
+    lat, lon = (int(round(v * 1e7)) for v in (DEFAULT_HOME[0] + 0.01, DEFAULT_HOME[1]))
+    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [
+        mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3),
+        mavlink.MAVLink_hil_gps_message(10**9, 3, lat, lon, 500000, 1, 1, 0, 0, 0, 0, 0, 16),
+        mavlink.MAVLink_hil_state_quaternion_message(10**9, [1, 0, 0, 0], 0, 0, 0, lat, lon, 500000,
+                                                     0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_hil_sensor_message(10**9, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 20, 0x3F, 0),
+    ]
+    data = [f.pack(packer) for f in frames]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        while not stop.wait(0.01):
+            for d in data:
+                s.sendto(d, (HOST, port))
+
+
+def _short_mission(path: Path) -> Path:
+    items = load_mission(MISSIONS / "square.plan").items[:3]
+    save_plan(path, items, DEFAULT_HOME)
+    return path
+
+
+@pytest.mark.sitl
+def test_a_hostile_sender_on_the_udp_simulator_port_leaves_the_flight_unchanged(tmp_path):
+    mission = _short_mission(tmp_path / "short.plan")
+    instance = pick_instance(160)
+    args = ("--sim-transport", "udp", "--instance", str(instance))
+    clean = _fly(mission, tmp_path / "clean.mcap", *args, timeout=600)
+    assert clean.returncode == 0, clean.stderr[-3000:]
+    stop = threading.Event()
+    sender = threading.Thread(target=_hostile, args=(ports(instance).sim, stop), daemon=True)
+    sender.start()
+    try:
+        hostile = _fly(mission, tmp_path / "hostile.mcap", *args, timeout=600)
+    finally:
+        stop.set()
+    assert hostile.returncode == 0, hostile.stderr[-3000:]
+    a, b = read_log(tmp_path / "clean.mcap"), read_log(tmp_path / "hostile.mcap")
+    np.testing.assert_array_equal(a.array("/vehicle/truth", "position"), b.array("/vehicle/truth", "position"))
+    warnings = [e["text"] for e in b.topics["/events"] if "not the simulator, ignored" in e["text"]]
+    assert warnings, "the foreign frames were not reported"
+    assert max(disarm_heights(b)) < MAX_DISARM_HEIGHT_M
+
+
+def _mission_at(home: tuple[float, float, float], path: Path) -> Path:
+    """The bundled square, moved from PX4's home to `home` (same shape, relative altitudes)."""
+    src, dst = LocalProjection(*DEFAULT_HOME), LocalProjection(*home)
+    items = []
+    for it in load_mission(MISSIONS / "square.plan").items:
+        if it.x or it.y:
+            lat, lon, _ = dst.to_global(src.to_enu(it.x * 1e-7, it.y * 1e-7, DEFAULT_HOME[2]))
+            it = dataclasses.replace(it, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)))
+        items.append(it)
+    save_plan(path, items, home)
+    return path
+
+
+@pytest.mark.sitl
+def test_rotorpy_px4multirotor_flies_the_square_and_lands(tmp_path):
+    pytest.importorskip("rotorpy")
+    instance = pick_instance(160)
+    p = ports(instance)
+    mission = _mission_at(ROTORPY_HOME, tmp_path / "square-rotorpy.plan")
+    truth_csv, log_path = tmp_path / "rotorpy.csv", tmp_path / "rotorpy.mcap"
+    out = (tmp_path / "procs.out").open("w")
+    pilot = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
+                              "--sim", f"tcp:{HOST}:{p.sim}", "--log", str(log_path)],
+                             cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+    rotorpy = subprocess.Popen([sys.executable, str(ROOT / "tests" / "rotorpy_px4.py"), str(p.sim), "95",
+                                str(truth_csv)], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        gcs = subprocess.run([sys.executable, "-m", "sitl.cli", "gcs", "fly", str(mission), "--timeout", "1500",
+                              "--connect", f"udpin:{HOST}:{p.qgc}"], cwd=ROOT, capture_output=True, text=True,
+                             timeout=1600)
+        assert gcs.returncode == 0, gcs.stdout[-2000:] + gcs.stderr[-2000:]
+        rotorpy.wait(900)
+    finally:
+        for proc in (rotorpy, pilot):
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(30)
+        out.close()
+    rows = np.loadtxt(truth_csv, delimiter=",", skiprows=1)  # t, x, y, z, vz, mean rotor speed
+    t, z = rows[:, 0], rows[:, 3]
+    assert z.max() > 1.5, "RotorPy's vehicle never flew"
+    log = read_log(log_path)
+    cmd_t = np.array([c["t"] for c in log.topics["/actuator/command"]])
+    armed = np.array([c["armed"] for c in log.topics["/actuator/command"]])
+    disarms = cmd_t[1:][armed[:-1] & ~armed[1:]]
+    assert len(disarms) == 1
+    assert float(np.interp(disarms[0], t, z)) < MAX_DISARM_HEIGHT_M  # RotorPy's own height at disarm
+    assert z[t > disarms[0]].max() < MAX_DISARM_HEIGHT_M and z[-1] < MAX_DISARM_HEIGHT_M
+    home = [e["text"] for e in log.topics["/events"] if e["text"].startswith("Home set")]
+    lat, lon = (float(v) for v in home[0].split(": ")[1].split(", ")[:2])
+    assert abs(lat - ROTORPY_HOME[0]) < 1e-5 and abs(lon - ROTORPY_HOME[1]) < 1e-5  # home from the simulator
