@@ -8,6 +8,7 @@ truth's height above where the vehicle stood before takeoff (home comes from the
 from __future__ import annotations
 
 import dataclasses
+import os
 import socket
 import subprocess
 import sys
@@ -20,7 +21,7 @@ import pytest
 
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.reader import read_log
-from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
+from autopilot.mavlink.link import TcpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.ground.mission_file import load_mission, save_plan
 from sitl.launcher import pick_instance
@@ -182,13 +183,19 @@ def test_rotorpy_px4multirotor_flies_the_square_and_lands(tmp_path):
     p = ports(instance)
     mission = _mission_at(ROTORPY_HOME, tmp_path / "square-rotorpy.plan")
     truth_csv, log_path = tmp_path / "rotorpy.csv", tmp_path / "rotorpy.mcap"
-    out = (tmp_path / "procs.out").open("w")
+    out_path = tmp_path / "procs.out"
+    out = out_path.open("w")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
     pilot = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
                               "--sim", f"tcp:{HOST}:{p.sim}", "--log", str(log_path)],
-                             cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+                             cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
     rotorpy = subprocess.Popen([sys.executable, str(ROOT / "tests" / "rotorpy_px4.py"), str(p.sim), "95",
-                                str(truth_csv)], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+                                str(truth_csv)], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
     try:
+        deadline = time.monotonic() + 300
+        while "simulator connected" not in out_path.read_text() and time.monotonic() < deadline:
+            assert pilot.poll() is None and rotorpy.poll() is None, out_path.read_text()[-3000:]
+            time.sleep(0.5)
         gcs = subprocess.run([sys.executable, "-m", "sitl.cli", "gcs", "fly", str(mission), "--timeout", "1500",
                               "--connect", f"udpin:{HOST}:{p.qgc}"], cwd=ROOT, capture_output=True, text=True,
                              timeout=1600)
