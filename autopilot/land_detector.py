@@ -41,9 +41,9 @@ class LandDetector:
     airframe: Airframe
 
     def __post_init__(self):
-        self.thrust_n = 0.0  # the rotors' thrust, lagged
+        self.thrust_n: float | None = None  # the rotors' thrust, lagged (from the first command)
         self.command_n = 0.0
-        self.f_z = GRAVITY  # filtered body-z specific force
+        self.f_z: float | None = None  # filtered body-z specific force (from the first sample)
         self._t: float | None = None
         self._since: float | None = None
         self.state = LandDetected(0.0, False, False, False, False)
@@ -56,6 +56,8 @@ class LandDetector:
         dt = 0.0 if self._t is None else max(t - self._t, 0.0)
         self._t = t
         a = self.airframe
+        if self.thrust_n is None:
+            self.thrust_n, self.f_z = self.command_n, imu.accel_m_s2[2]
         self.thrust_n += (self.command_n - self.thrust_n) * min(1.0, dt / a.motor_time_constant_s)
         self.f_z += (imu.accel_m_s2[2] - self.f_z) * min(1.0, dt / ACCEL_FILTER_S)
         # vertical acceleration in the world: R f - g, with the filtered body-z force (level enough here)

@@ -220,3 +220,65 @@ def test_rotorpy_px4multirotor_flies_the_square_and_lands(tmp_path):
     home = [e["text"] for e in log.topics["/events"] if e["text"].startswith("Home set")]
     lat, lon = (float(v) for v in home[0].split(": ")[1].split(", ")[:2])
     assert abs(lat - ROTORPY_HOME[0]) < 1e-5 and abs(lon - ROTORPY_HOME[1]) < 1e-5  # home from the simulator
+
+
+# -- the land detector and sensor synthesis, alone --------------------------------------------------
+
+def _control(thrust_n: float):
+    from autopilot.msgs import ControlInput
+    per = thrust_n / 4
+    return ControlInput(0.0, thrust_n, (0.0, 0.0, 0.0), (0.0,) * 4, "nmpc", (per,) * 4, (per,) * 4, (False,) * 4)
+
+
+def _detect(detector, seconds: float, thrust_n: float, accel_z: float, vz: float, descending=True):
+    from autopilot.msgs import ImuSample, VehicleState
+    detector.on_command(_control(thrust_n))
+    out = []
+    for k in range(int(seconds * 400)):
+        t = detector._t + 0.0025 if detector._t is not None else 0.0
+        out.append(detector.update(ImuSample(t, (0.0, 0.0, accel_z), (0.0, 0.0, 0.0)),
+                                   VehicleState(t, (0.0, 0.0, 0.0), (0.0, 0.0, vz), (1.0, 0.0, 0.0, 0.0),
+                                                (0.0, 0.0, 0.0)), descending))
+    return out
+
+
+def test_land_detector_needs_the_ground_to_carry_weight_for_the_dwell_time():
+    from autopilot.airframe import GRAVITY, QUADX_1KG
+    from autopilot.land_detector import DWELL_S, LandDetector
+    hover = QUADX_1KG.hover_thrust_n
+    d = LandDetector(QUADX_1KG)
+    # In the air, slow descent at low thrust (the accelerometer reads T/m): never ground contact,
+    # even with an estimate that says "still" (the failure of a detector that trusts the estimate).
+    assert not any(s.supported or s.landed for s in _detect(d, 3.0, 0.6 * hover, 0.6 * GRAVITY, 0.0))
+    # On the ground at low thrust: the accelerometer reads g; landed only after the dwell.
+    states = _detect(d, 2.0, 0.5 * hover, GRAVITY, 0.0)
+    first = next(i for i, s in enumerate(states) if s.landed)
+    assert states[first].t - next(s.t for s in states if s.maybe_landed) == pytest.approx(DWELL_S, abs=0.01)
+    # The same, but the estimate still sinking at the descent speed: supported, not yet landed.
+    d = LandDetector(QUADX_1KG)
+    states = _detect(d, 2.0, 0.5 * hover, GRAVITY, -0.5)
+    assert states[-1].supported and not any(s.landed for s in states)
+    # Not landing (no descent commanded): nothing.
+    d = LandDetector(QUADX_1KG)
+    assert not any(s.supported for s in _detect(d, 2.0, 0.5 * hover, GRAVITY, 0.0, descending=False))
+
+
+def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
+    from autopilot.estimation.synthetic import SyntheticSensors, Truth
+    from autopilot.params import ParamStore
+    params = ParamStore()
+    s = SyntheticSensors(params)
+    truth = lambda t: Truth(t, 40.0, -74.3, 10.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))  # noqa: E731
+    out = [(k * 0.0025, s.sample(truth(k * 0.0025))) for k in range(800)]  # 2 s, nothing from the simulator
+    gnss = [m for t, ms in out for topic, m in ms if topic == "/sensors/gnss"]
+    assert all(m.t >= 1.0 for m in gnss) and len(gnss) == pytest.approx(10, abs=1)  # from 1 s on, at 10 Hz
+    assert all(abs(m.lat_deg - 40.0) < 1e-6 and abs(m.alt_m - 10.0) < 0.1 for m in gnss)
+    mags = [m for t, ms in out for topic, m in ms if topic == "/sensors/mag"]
+    assert len(mags) == pytest.approx(100, abs=2) and all(m.field_gauss[2] < -0.3 for m in mags)  # dips down
+    s2 = SyntheticSensors(params)
+    for k in range(800):
+        s2.heard("baro", k * 0.0025)
+        s2.sample(truth(k * 0.0025))
+    assert s2.active == {"gnss": True, "baro": False, "mag": True}
+    params.set("SENS_EN_GPSSIM", 0)
+    assert not [1 for topic, _ in s2.sample(truth(2.0)) if topic == "/sensors/gnss"]

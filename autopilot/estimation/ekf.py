@@ -77,6 +77,7 @@ class EkfConfig:
     mag_direction_noise: float = 0.012  # of the unit field vector, per axis, 3D fusion (sim 0.0084)
     mag_fusion: str = "3d"  # "3d": the field's direction (also levels, through the dip); "heading": yaw only
     vision_pos_min: float = 0.005  # m
+    touchdown_velocity_noise: float = 1.0  # m/s/sqrt(s), vertical, landing near the ground
     rest_velocity_noise: float = 0.05  # m/s, the zero vertical velocity fused while the ground holds the vehicle
     # innovation gates in standard deviations (PX4 EKF2_*_GATE)
     gnss_pos_gate: float = 5.0

@@ -1,7 +1,8 @@
 """The estimator node: feeds the error-state EKF (ekf.py) from the bus and publishes what it knows.
 
 Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`, and
-`/vehicle/land_detected`: while the ground carries the vehicle (touchdown, as the land detector
+`/vehicle/land_detected` and `/vehicle/status`: landing near the ground the vertical velocity gets
+extra process noise (touchdown_velocity_noise), and while the ground carries the vehicle (touchdown, as the land detector
 sees it from thrust and specific force, not from this estimate) zero vertical velocity is fused, as
 PX4's EKF2 does at rest. An accelerometer that misses the touchdown impulse (instantaneous specific
 force, as Gazebo's and RotorPy's) would otherwise leave the filter sinking at the descent speed,
@@ -46,7 +47,8 @@ STATUS_RATE_HZ = 10.0
 INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
 AIDING_LOST_S = 0.5  # no position fix for this long: dead reckoning
-PRECISE_HEIGHT_M = 0.3  # a fix whose vertical accuracy is better starts the height
+PRECISE_HEIGHT_M = 0.3
+TOUCHDOWN_ZONE_M = 1.0  # height below which a landing expects the ground  # a fix whose vertical accuracy is better starts the height
 
 
 @dataclass(frozen=True)
@@ -90,11 +92,13 @@ class EstimatorNode:
         self._converged_said = False
         self.state: VehicleState | None = None
         self._supported = False
+        self._landing = False
         for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
                             ("/sensors/vision", "vision")):
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
         bus.subscribe("/sensors/imu", lambda _t, msg: self._on_imu(msg))
         bus.subscribe("/vehicle/land_detected", lambda _t, msg: setattr(self, "_supported", msg.supported))
+        bus.subscribe("/vehicle/status", lambda _t, msg: setattr(self, "_landing", msg.state == "land"))
 
     # -- queries --------------------------------------------------------------------------------
     def arm_check(self) -> str | None:
@@ -137,6 +141,10 @@ class EstimatorNode:
             f = np.array((a0[0] + a1[0], a0[1] + a1[1], a0[2] + a1[2])) * 0.5
             w = ((g0[0] + g1[0]) * 0.5, (g0[1] + g1[1]) * 0.5, (g0[2] + g1[2]) * 0.5)
             self.ekf.predict(f, w, dt)
+            if self._landing and self.ekf.p[2] < TOUCHDOWN_ZONE_M:
+                # Touchdown is an impulse the accelerometer may miss (instantaneous specific force):
+                # vertical velocity is held loosely near the ground, so position fixes correct it.
+                self.ekf.P[5, 5] += self.config.touchdown_velocity_noise ** 2 * dt
         self._last_imu = imu
         if self._queue:
             self._queue.sort(key=lambda e: (e[0], e[1]))
