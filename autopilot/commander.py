@@ -47,9 +47,6 @@ MODE_NAMES = {AUTO_READY: "READY", AUTO_TAKEOFF: "TAKEOFF", AUTO_LOITER: "HOLD",
               AUTO_RTL: "RTL", AUTO_LAND: "LAND"}
 
 FLYING_STATES = ("takeoff", "mission", "hold", "land")
-TOUCHDOWN_HEIGHT_M = 0.05
-TOUCHDOWN_SPEED_M_S = 0.2
-TOUCHDOWN_TIME_S = 0.5
 REACH_GRACE_S = 1.0  # an item may be reached this long after the plan has moved on to the next
 ARM_MAX_HEIGHT_M = 0.3  # arming is refused above this: the vehicle is not on the ground
 DATALINK_ACTIONS = ("none", "hold", "rtl", "land")  # NAV_DLL_ACT values, PX4's
@@ -98,7 +95,6 @@ class Commander:
         self._reached_set: set[int] = set()
         self.missed: list[int] = []  # seqs missed (not within their acceptance radius in time), in order
         self._inside_since: dict[int, float] = {}  # visit -> since when the vehicle is within its radius
-        self._touchdown_since: float | None = None
         self.notices: list[Notice] = []
         self.t = 0.0
         self.vehicle: VehicleState | None = None
@@ -314,7 +310,8 @@ class Commander:
         return DATALINK_ACTIONS[int(self.params["NAV_DLL_ACT"])]
 
     # -- every tick -----------------------------------------------------------------------------
-    def update(self, t: float, vehicle: VehicleState) -> None:
+    def update(self, t: float, vehicle: VehicleState, landed: bool = False) -> None:
+        """`landed`: the land detector's verdict (land_detector.py), touchdown while landing."""
         self.t, self.vehicle = t, vehicle
         if not self.flying or self.plan is None:
             return
@@ -323,7 +320,7 @@ class Commander:
         if self.t >= self.plan.end_time and self.state in ("takeoff", "mission") and self.phase() != "land":
             self._request("plan_done")
             return
-        if self.phase() == "land" and self._touched_down(t, vehicle):
+        if self.phase() == "land" and landed:
             self._request("touchdown")
 
     def drain_notices(self) -> list[Notice]:
@@ -340,7 +337,6 @@ class Commander:
         if self.state == "mission" and state != "mission":
             self.current_seq = self.mission_seq()  # leaving the mission keeps its place
         self.plan, self.sub_mode, self.state = plan, sub_mode, state
-        self._touchdown_since = None
 
     def _check_reached(self, t: float, vehicle: VehicleState) -> None:
         """An item is reached once the vehicle has been within its acceptance radius for its hold time
@@ -394,16 +390,6 @@ class Commander:
         self.mission_complete = True
         self.current_seq = 0
         self.speed_override = None
-
-    def _touched_down(self, t: float, vehicle: VehicleState) -> bool:
-        low = vehicle.position[2] < TOUCHDOWN_HEIGHT_M
-        slow = float(np.linalg.norm(vehicle.velocity)) < TOUCHDOWN_SPEED_M_S
-        if not (low and slow):
-            self._touchdown_since = None
-            return False
-        if self._touchdown_since is None:
-            self._touchdown_since = t
-        return t - self._touchdown_since >= TOUCHDOWN_TIME_S
 
     def _say(self, level: str, text: str) -> None:
         self.notices.append(Notice(level, text))

@@ -28,10 +28,11 @@ from autopilot.control.node import ControlNode
 from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.land_detector import LandDetector
 from autopilot.logging import live, run_info
 from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
-from autopilot.mavlink.link import Address, UdpLink
+from autopilot.mavlink.link import Address, TcpLink, UdpLink, parse_endpoint
 from autopilot.mavlink.ports import ports
 from autopilot.mavlink.sim_link import SimLink
 from autopilot.mixer import Mixer
@@ -44,7 +45,7 @@ ESTIMATORS = {"ekf": EstimatorNode, "truth": TruthEstimator}  # truth: the simul
 
 @dataclass(frozen=True)
 class AutopilotConfig:
-    sim_bind: Address = ports(0).sim_address
+    sim: str = ports(0).sim_endpoint  # tcp:HOST:PORT connects to a listening simulator; udp:HOST:PORT listens
     gcs_bind: Address = ports(0).gcs_bind_address
     gcs_targets: tuple[Address, ...] = ports(0).gcs_targets
     controller: str = controllers.DEFAULT_CONTROLLER
@@ -79,7 +80,7 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
     commander = Commander(projection, params)
     estimator = ESTIMATORS[config.estimator](bus, projection)
     commander.arm_check = estimator.arm_check
-    CommanderNode(bus, commander)
+    CommanderNode(bus, commander, LandDetector(af.QUADX_1KG))
     control = ControlNode(bus, build, CONTROLLER_PARAMS, params)
     NavigatorNode(bus, period, control.controller.preview_steps, control.controller.preview_dt)
     MixerNode(bus, Mixer(af.QUADX_1KG), period)
@@ -100,7 +101,8 @@ class Autopilot:
                                              if config.log_path else None)
         self.params = params = ParamStore(path=params_path, warn=log)
         self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library)
-        self.sim = SimLink(bus, UdpLink(config.sim_bind), projection)
+        scheme, address = parse_endpoint(config.sim)
+        self.sim = SimLink(bus, TcpLink(address) if scheme == "tcp" else UdpLink(address), projection, params, log)
         self.live = None if config.foxglove_port is None else live.serve(bus, projection, config.foxglove_port, log)
         self.flight_log = None
         if config.log_path:
@@ -126,7 +128,7 @@ class Autopilot:
     def run(self) -> int:
         cfg = self.config
         self.log(f"autopilot: {cfg.controller}, estimator {cfg.estimator}, control {cfg.control_rate_hz:g} Hz; "
-                 f"simulator port {self.sim.link.address[1]}, GCS port {self.gcs.link.address[1]} -> "
+                 f"simulator {cfg.sim} ({'connecting' if self.sim.stream else 'listening'}), GCS port {self.gcs.link.address[1]} -> "
                  + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets))
         try:
             loop.run(self.sim, self.gcs, self.hold, lambda: self._stop)

@@ -29,12 +29,14 @@ class FlyError(RuntimeError):
 
 
 def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind((HOST, port))
-            return True
-        except OSError:
-            return False
+    """Free for UDP and for TCP: the simulator link is TCP by default, the others UDP."""
+    for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind((HOST, port))
+            except OSError:
+                return False
+    return True
 
 
 def _tcp_port_free(port: int) -> bool:
@@ -94,8 +96,11 @@ def _die_with_parent() -> None:
 
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
                    hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
-                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
+                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
+                   transport: str = "tcp") -> Children:
+    """`transport`: the simulator link, tcp (PX4's default: the simulator listens) or udp."""
     py = [sys.executable, "-m", "sitl.cli"]
+    link = ("--sim", f"udp:{HOST}:{ports(instance).sim}") if transport == "udp" else ()
     pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
                   "--gcs-targets", ",".join(f"{host}:{port}" for host, port in gcs_targets)]
     if log_path:
@@ -106,8 +111,8 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
         pilot += ["--meta", f"{key}={value}"]
     if speed != "max":
         pilot.append("--realtime")
-    pilot += list(autopilot_args)
-    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args]
+    pilot += [*autopilot_args, *link]
+    sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args, *link]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return Children([subprocess.Popen(pilot, env=env, preexec_fn=_die_with_parent),
                      subprocess.Popen(sim, env=env, preexec_fn=_die_with_parent)])
@@ -126,7 +131,8 @@ def build_solver(controller: str, model_path: str | None = None) -> None:
 
 def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, seed: int, timeout_s: float,
                 sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-                metadata: dict[str, str] | None = None, instance_start: int = 0, out=sys.stdout) -> dict:
+                metadata: dict[str, str] | None = None, instance_start: int = 0, out=sys.stdout,
+                transport: str = "tcp", instance: int | None = None) -> dict:
     """Fly one mission file on a fresh simulator/autopilot pair at the first free instance from
     `instance_start`; the flight's figures (sitl.tools.summary) plus wall_s and instance.
     Raises MissionFileError for a bad file and FlyError when the flight fails."""
@@ -136,13 +142,13 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
     mission = load_mission(mission_path)
     metadata = metadata or {}
     build_solver(controller, metadata.get("model") or None)
-    instance = pick_instance(instance_start)
+    instance = pick_instance(instance_start) if instance is None else instance
     api = ports(instance).api_address
     children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
                               gcs_targets=(api,),
                               metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
                                         "sim_args": " ".join(sim_args), **metadata},
-                              sim_args=sim_args, autopilot_args=autopilot_args)
+                              sim_args=sim_args, autopilot_args=autopilot_args, transport=transport)
     wall_start = time.monotonic()
     station = None
     try:
@@ -159,14 +165,14 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
         timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-        metadata: dict[str, str] | None = None) -> int:
+        metadata: dict[str, str] | None = None, transport: str = "tcp", instance: int | None = None) -> int:
     if (error := foxglove_port_error(autopilot_args)) is not None:
         print(f"quadpilot fly: {error}", file=sys.stderr)
         return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
     try:
         figures = fly_mission(mission_path, log_path, controller, speed, seed, timeout_s, sim_args, autopilot_args,
-                              metadata)
+                              metadata, transport=transport, instance=instance)
     except MissionFileError as exc:
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 2

@@ -8,6 +8,7 @@ import pytest
 
 from autopilot import commander, navigator
 from autopilot.control import ocp, px4
+from autopilot.estimation import synthetic
 from autopilot.params import PARAMS, ParamError, ParamStore, nmpc_weights
 
 
@@ -23,13 +24,14 @@ def test_table_is_mavlink_ready_and_defaults_match_the_modules():
 
 
 def test_table_gathers_the_owners_in_a_stable_order():
-    assert PARAMS == navigator.PARAMS + commander.PARAMS + ocp.PARAMS + navigator.ADDED_PARAMS + px4.PARAMS
+    assert PARAMS == (navigator.PARAMS + commander.PARAMS + ocp.PARAMS + navigator.ADDED_PARAMS + px4.PARAMS
+                      + synthetic.PARAMS)
     # The PARAM_VALUE indices clients have seen so far: the same names in the same order.
     assert [p.name for p in PARAMS] == [
         "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_LAND_SPEED", "MPC_ACC_HOR", "NAV_ACC_RAD",
         "QP_TRAJ_TYPE", "NAV_DLL_ACT", "COM_DL_LOSS_T", "QP_W_XY", "QP_W_Z", "QP_W_VXY", "QP_W_VZ", "QP_W_Q0",
         "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE", "QP_TILT_MAX",
-        "MPC_JERK_AUTO", *px4.PARAM_NAMES]
+        "MPC_JERK_AUTO", *px4.PARAM_NAMES, "SENS_EN_GPSSIM", "SENS_EN_BAROSIM", "SENS_EN_MAGSIM"]
     assert navigator.config_from_params(ParamStore()) == navigator.NavigatorConfig()
 
 

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.geometry import quat_to_rot
+from autopilot import magnetic_field
+from autopilot.geometry import DEFAULT_HOME, quat_to_rot
 
 N_ERR = 16
 P, V, TH, BA, BG, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
@@ -76,16 +77,15 @@ class EkfConfig:
     mag_direction_noise: float = 0.012  # of the unit field vector, per axis, 3D fusion (sim 0.0084)
     mag_fusion: str = "3d"  # "3d": the field's direction (also levels, through the dip); "heading": yaw only
     vision_pos_min: float = 0.005  # m
+    touchdown_velocity_noise: float = 1.0  # m/s/sqrt(s), vertical, landing near the ground
+    rest_velocity_noise: float = 0.05  # m/s, the zero vertical velocity fused while the ground holds the vehicle
     # innovation gates in standard deviations (PX4 EKF2_*_GATE)
     gnss_pos_gate: float = 5.0
     gnss_vel_gate: float = 5.0
     baro_gate: float = 5.0
     mag_gate: float = 5.0
     vision_gate: float = 5.0
-    # Earth field at home: declination (east of north) and inclination (down), deg. Defaults are those
-    # of the field the simulator uses at PX4 SITL's home, Zurich (WMM: ~4 deg east, ~64 deg down).
-    mag_declination_deg: float = math.degrees(math.atan2(0.015, 0.21))
-    mag_inclination_deg: float = math.degrees(math.atan2(0.43, math.hypot(0.21, 0.015)))
+    rest_gate: float = 5.0
 
 
 @dataclass
@@ -152,11 +152,15 @@ class ErrorStateEkf:
         self._hist_p = np.zeros((HISTORY, 3))
         self._hist_v = np.zeros((HISTORY, 3))
         self._hist_i = 0
-        dec, inc = math.radians(c.mag_declination_deg), math.radians(c.mag_inclination_deg)
+        self.set_magnetic_field(*magnetic_field.declination_inclination_deg(*DEFAULT_HOME))
+        self._eye = np.eye(N_ERR)
+
+    def set_magnetic_field(self, declination_deg: float, inclination_deg: float) -> None:
+        """The Earth field's direction at home (the node looks it up by position before initialising)."""
+        dec, inc = math.radians(declination_deg), math.radians(inclination_deg)
         # Earth field direction, ENU: north component along +y, down along -z.
         self.mag_ref = np.array([math.cos(inc) * math.sin(dec), math.cos(inc) * math.cos(dec), -math.sin(inc)])
         self.mag_ref_heading = math.atan2(self.mag_ref[1], self.mag_ref[0])
-        self._eye = np.eye(N_ERR)
 
     # -- start ----------------------------------------------------------------------------------
     def initialise(self, t: float, accel_mean, mag_mean, position, pos_std, baro_height: float | None) -> None:
@@ -262,6 +266,10 @@ class ErrorStateEkf:
         _, v_then = self.past(t_meas)
         return self.update(np.asarray(vel) - v_then, _H_VEL, np.square(std), gate)
 
+    def fuse_vertical_velocity(self, vz: float, std: float, gate: float) -> Fusion:
+        """The vertical velocity alone (the ground holds the vehicle: zero)."""
+        return self.update([vz - self.v[2]], _H_VEL[2:3], [std * std], gate)
+
     def fuse_baro(self, height: float, std: float, gate: float) -> Fusion:
         """Barometric height (m above home, as the baro sees it: truth + offset b_b)."""
         return self.update([height - (self.p[2] + self.bb)], _H_BARO, [std * std], gate)
@@ -310,6 +318,11 @@ class ErrorStateEkf:
         self.v = np.asarray(vel, dtype=float).copy()
         self._hist_v += dv
         self._reset_block(V, np.square(std))
+
+    def reset_vertical_velocity(self, vz: float, std: float) -> None:
+        self._hist_v[:, 2] += vz - self.v[2]
+        self.v[2] = vz
+        self._reset_block(slice(5, 6), [std * std])
 
     def _reset_block(self, block: slice, var) -> None:
         self.P[block, :] = 0.0

@@ -1,6 +1,12 @@
 """The estimator node: feeds the error-state EKF (ekf.py) from the bus and publishes what it knows.
 
-Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`.
+Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`, and
+`/vehicle/land_detected` and `/vehicle/status`: landing near the ground the vertical velocity gets
+extra process noise (touchdown_velocity_noise), and while the ground carries the vehicle (touchdown, as the land detector
+sees it from thrust and specific force, not from this estimate) zero vertical velocity is fused, as
+PX4's EKF2 does at rest. An accelerometer that misses the touchdown impulse (instantaneous specific
+force, as Gazebo's and RotorPy's) would otherwise leave the filter sinking at the descent speed,
+rejecting the position fixes that disagree.
 The IMU is the clock: main.py publishes a step's other samples first, then its IMU sample, on which
 the node propagates (400 Hz, trapezoidal average of the last two samples), fuses what arrived in
 time order, and publishes `/estimator/state` (contract). Measurements whose time of validity is in
@@ -30,17 +36,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot import magnetic_field
 from autopilot.estimation.ekf import ErrorStateEkf, EkfConfig, Fusion
 from autopilot.geometry import LocalProjection
 from autopilot.msgs import (BaroSample, EstimatorStatus, Event, ExternalPosition, GnssFix, ImuSample, Innovation,
                             MagSample, VehicleState)
 
-SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag")
+SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag", "rest_vz")
 STATUS_RATE_HZ = 10.0
 INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
 AIDING_LOST_S = 0.5  # no position fix for this long: dead reckoning
-PRECISE_HEIGHT_M = 0.3  # a fix whose vertical accuracy is better starts the height
+PRECISE_HEIGHT_M = 0.3
+TOUCHDOWN_ZONE_M = 1.0  # height below which a landing expects the ground  # a fix whose vertical accuracy is better starts the height
 
 
 @dataclass(frozen=True)
@@ -83,10 +91,14 @@ class EstimatorNode:
         self._next_status_t = 0.0
         self._converged_said = False
         self.state: VehicleState | None = None
+        self._supported = False
+        self._landing = False
         for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
                             ("/sensors/vision", "vision")):
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
         bus.subscribe("/sensors/imu", lambda _t, msg: self._on_imu(msg))
+        bus.subscribe("/vehicle/land_detected", lambda _t, msg: setattr(self, "_supported", msg.supported))
+        bus.subscribe("/vehicle/status", lambda _t, msg: setattr(self, "_landing", msg.state == "land"))
 
     # -- queries --------------------------------------------------------------------------------
     def arm_check(self) -> str | None:
@@ -129,12 +141,18 @@ class EstimatorNode:
             f = np.array((a0[0] + a1[0], a0[1] + a1[1], a0[2] + a1[2])) * 0.5
             w = ((g0[0] + g1[0]) * 0.5, (g0[1] + g1[1]) * 0.5, (g0[2] + g1[2]) * 0.5)
             self.ekf.predict(f, w, dt)
+            if self._landing and self.ekf.p[2] < TOUCHDOWN_ZONE_M:
+                # Touchdown is an impulse the accelerometer may miss (instantaneous specific force):
+                # vertical velocity is held loosely near the ground, so position fixes correct it.
+                self.ekf.P[5, 5] += self.config.touchdown_velocity_noise ** 2 * dt
         self._last_imu = imu
         if self._queue:
             self._queue.sort(key=lambda e: (e[0], e[1]))
             queue, self._queue = self._queue, []
             for _t, _s, kind, msg in queue:
                 getattr(self, f"_fuse_{kind}")(msg)
+        if self._supported:
+            self._fuse_at_rest()
         self._supervise(imu.t)
         self._publish(imu)
 
@@ -162,6 +180,8 @@ class EstimatorNode:
         pos = pos.copy()
         if v > PRECISE_HEIGHT_M:
             pos[2], v = 0.0, self.config.init_pos_v
+        home = self.projection
+        self.ekf.set_magnetic_field(*magnetic_field.declination_inclination_deg(home.lat_deg, home.lon_deg, home.alt_m))
         self.ekf.initialise(imu.t, np.mean(self._init_accel, axis=0), np.mean(self._init_mag, axis=0),
                             pos, (h, v), self._init_baro)
         self.initialised, self.t_init = True, imu.t
@@ -202,6 +222,12 @@ class EstimatorNode:
             self.ekf.reset_position(pos, std)
             self._reset_said(sensor, "position")
             self._aiding(t)
+
+    def _fuse_at_rest(self) -> None:
+        c = self.config
+        res = self.ekf.fuse_vertical_velocity(0.0, c.rest_velocity_noise, c.rest_gate)
+        if self._record("rest_vz", self.ekf.t, res):  # still sinking at the descent speed: trust the ground
+            self.ekf.reset_vertical_velocity(0.0, c.rest_velocity_noise)
 
     def _fuse_baro(self, baro: BaroSample) -> None:
         c = self.config
