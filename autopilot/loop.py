@@ -33,7 +33,10 @@ class GroundHold:
         return not self.flying() and self.settled()
 
 
-def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[], bool]) -> None:
+def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[], bool],
+        after_step: Callable[[], None] = lambda: None) -> None:
+    """Serve both links until stopped(). after_step() is work that can wait until a step is answered
+    (the log's encoding): it then runs while the simulator computes the next step, not before."""
     while not stopped():
         ready, _, _ = select.select([sim, gcs.link], [], [], 0.02)
         if sim in ready:
@@ -47,5 +50,6 @@ def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[
             gcs.missions.poll()
         if sim.step_waiting and not (hold is not None and hold.holding()):
             sim.step()
+            after_step()
         if not settling:  # a held run stays silent till then: `fly` waits for its first heartbeat
             gcs.update()

@@ -125,7 +125,8 @@ class Autopilot:
                  f"simulator port {self.sim.link.address[1]}, GCS port {self.gcs.link.address[1]} -> "
                  + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets))
         try:
-            loop.run(self.sim, self.gcs, self.hold, lambda: self._stop)
+            loop.run(self.sim, self.gcs, self.hold, lambda: self._stop,
+                     after_step=self.flight_log.drain if self.flight_log is not None else lambda: None)
         finally:
             if self.flight_log is not None:
                 self.flight_log.close()

@@ -211,6 +211,10 @@ def main(argv=None) -> int:
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
                     params_path=args.params)
+    if args.command in ("sim", "autopilot"):
+        from sitl.tools.sampler import start_if_asked
+
+        start_if_asked(args.command)  # `quadpilot bench sitl` asks, through the environment
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,

@@ -66,7 +66,7 @@ class Children:
 
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
                    hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
-                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = ()) -> Children:
+                   sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (), stdout=None) -> Children:
     py = [sys.executable, "-m", "sitl.cli"]
     pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
                   "--gcs-targets", ",".join(f"{host}:{port}" for host, port in gcs_targets)]
@@ -81,7 +81,7 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
     pilot += list(autopilot_args)
     sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return Children([subprocess.Popen(pilot, env=env), subprocess.Popen(sim, env=env)])
+    return Children([subprocess.Popen(pilot, env=env, stdout=stdout), subprocess.Popen(sim, env=env, stdout=stdout)])
 
 
 def default_log_path(mission_path: Path, controller: str) -> str:

@@ -33,6 +33,7 @@ NOT_LOGGED = frozenset({"/reference/horizon", "/navigator/plan"})
 LOGGED_ON_CHANGE = frozenset({"/vehicle/status"})
 LIBRARY = "quadpilot"
 
+MAX_PENDING = 1024  # messages queued before a write drains them itself (a caller that never drains)
 # Sim times outside [0, _MAX_T) s cannot be an MCAP uint64 ns timestamp (or are NaN); such a message
 # is logged at the previous message's time rather than raising inside someone's publish().
 _MAX_T = 1.8e10
@@ -89,6 +90,7 @@ class FlightLog:
         self._named_schemas: dict[str, int] = {}  # schemas of json_channel topics, by name
         self._last_t_ns = 0
         self._dirty = False  # messages in the open chunk
+        self._pending: list[tuple[_Channel, int, Any]] = []  # (channel, t_ns, bytes or message) not yet encoded
         # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
         # flush by a sample. Starting at -1: the first message is flushed at once, so even a log
         # killed within its first second holds the schema, the channel and a message.
@@ -106,9 +108,10 @@ class FlightLog:
         """Log one message dataclass on `topic`, at log_time = publish_time = msg.t (s) in ns.
 
         The first message of a topic registers its channel (and its type's schema). Raises TypeError
-        if `msg` is not a message dataclass or a topic's type changes.
+        if `msg` is not a message dataclass or a topic's type changes. The message is encoded later
+        (`drain`): messages are immutable, and the autopilot's loop drains once it has answered
+        the simulator's step, so that encoding overlaps the simulator's work instead of adding to it.
         """
-        data = to_json_bytes(msg)
         t = msg.t
         with self._lock:
             if self._closed:
@@ -125,7 +128,7 @@ class FlightLog:
                 self._last_t_ns = t_ns = round(t * 1e9)
             else:
                 t_ns = self._last_t_ns
-            self._add_locked(ch, t_ns, data)
+            self._add_locked(ch, t_ns, msg)
 
     def json_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> Any:
         """Register `topic` for messages that the caller encodes itself (`write_encoded`), with
@@ -164,12 +167,29 @@ class FlightLog:
         """Sim time t (s) as an MCAP timestamp in ns, or None if it cannot be one (NaN, < 0)."""
         return round(t * 1e9) if 0.0 <= t < _MAX_T else None
 
-    def _add_locked(self, ch: _Channel, t_ns: int, data: bytes) -> None:
-        ch.seq += 1
-        self._writer.add_message(ch.id, t_ns, data, t_ns, ch.seq)
-        self._dirty = True
+    def _add_locked(self, ch: _Channel, t_ns: int, item: Any) -> None:
+        """Queue a message (bytes, or a dataclass to encode); the sim-time flush schedule drains."""
+        self._pending.append((ch, t_ns, item))
         if t_ns >= self._next_flush_ns:
             self._flush_locked()
+        elif len(self._pending) >= MAX_PENDING:
+            self._drain_locked()
+
+    def drain(self) -> None:
+        """Encode and hand the queued messages to the MCAP writer (into the open chunk)."""
+        with self._lock:
+            if not self._closed:
+                self._drain_locked()
+
+    def _drain_locked(self) -> None:
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        self._dirty = True
+        add = self._writer.add_message
+        for ch, t_ns, item in pending:
+            ch.seq += 1
+            add(ch.id, t_ns, item if type(item) is bytes else to_json_bytes(item), t_ns, ch.seq)
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,
@@ -207,7 +227,7 @@ class FlightLog:
         with self._lock:
             if self._closed:
                 raise ValueError(f"{self.path}: flight log is closed")
-            self._flush_locked()  # keep file order = time order: earlier messages go first
+            self._flush_locked()  # keep file order = time order: earlier messages go first (drains)
             self._writer.add_attachment(
                 create_time=time.time_ns(),
                 log_time=self._last_t_ns,
@@ -226,6 +246,7 @@ class FlightLog:
                 self._flush_locked()
 
     def _flush_locked(self) -> None:
+        self._drain_locked()
         if self._dirty:
             self._flush_writer()
             self._dirty = False
@@ -257,7 +278,10 @@ class FlightLog:
         with self._lock:
             if self._closed:
                 return
-            self._closed = True
+            try:
+                self._drain_locked()
+            finally:
+                self._closed = True
             try:
                 self._writer.finish()
             finally:

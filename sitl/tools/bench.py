@@ -99,8 +99,10 @@ def add_bench_parser(subparsers) -> None:
     s.set_defaults(func=lambda a: bench_solver(a.ticks, a.json, _subset(a.solvers, SOLVERS),
                                                _subset(a.models, MODELS)))
     from sitl.tools.bench_paper import add_paper_parser
+    from sitl.tools.bench_sitl import add_sitl_parser
 
     add_paper_parser(sub)
+    add_sitl_parser(sub)
 
 
 def _subset(text: str, allowed) -> tuple[str, ...]:

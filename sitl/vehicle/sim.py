@@ -76,6 +76,36 @@ class SimConfig:
     faults: tuple[Fault, ...] = ()  # scheduled sensor faults
 
 
+class Pacer:
+    """Holds `--speed F`: each step waits for its place on an absolute wall-clock schedule, so the
+    factor cannot decay with the loop's jitter, and time the autopilot held the simulator (on the
+    ground, waiting for a ground station) shifts the schedule instead of being caught up at full
+    speed afterwards. Once per WINDOW_S of simulated time it says so if the machine fell more than
+    SHORTFALL short of F over that window."""
+
+    WINDOW_S = 10.0
+    SHORTFALL = 0.03
+
+    def __init__(self, speed: float, log, clock=time.monotonic, sleep=time.sleep):
+        self.speed, self.log, self.clock, self.sleep = speed, log, clock, sleep
+        self.start = self.clock()
+        self._window = (0.0, self.start, 0.0)  # sim time, wall time and held time at its start
+
+    def pace(self, sim_s: float, held_s: float) -> None:
+        """After the step that reached sim_s, with held_s of wall time held so far."""
+        ahead = self.start + held_s + sim_s / self.speed - self.clock()
+        if ahead > 0:
+            self.sleep(ahead)
+        t0, wall0, held0 = self._window
+        if sim_s - t0 >= self.WINDOW_S:
+            now = self.clock()
+            achieved = (sim_s - t0) / max(now - wall0 - (held_s - held0), 1e-9)
+            if achieved < self.speed * (1.0 - self.SHORTFALL):
+                self.log(f"sim: cannot hold --speed {self.speed:g} here: x{achieved:.2f} over the last "
+                         f"{sim_s - t0:.0f} s of simulated time (the processes need more than this machine gives)")
+            self._window = (sim_s, now, held_s)
+
+
 class Simulator:
     def __init__(self, config: SimConfig, airframe: Airframe = QUADX_1KG, log=print):
         self.config = config
@@ -96,6 +126,7 @@ class Simulator:
         self.step_index = 0
         self.link = UdpLink((HOST, 0))
         self._stop = False
+        self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
 
     @property
     def time_usec(self) -> int:
@@ -177,17 +208,19 @@ class Simulator:
         return out
 
     def _send_sensors(self) -> None:
-        for msg in self._messages():
-            self.link.send(msg, self.config.autopilot)
+        self.link.send_all(self._messages(), self.config.autopilot)
 
     def _await_actuators(self) -> bool:
         """Wait for the answer to the current HIL_SENSOR; False if asked to stop meanwhile."""
         t_us = self.time_usec
-        deadline = time.monotonic() + RESEND_AFTER_S
+        start = time.monotonic()
+        deadline = start + RESEND_AFTER_S
+        resent = False
         while not self._stop:
             timeout = deadline - time.monotonic()
             if timeout <= 0:
                 self._send_sensors()  # lost on the way, or the autopilot is not up yet
+                resent = True
                 deadline = time.monotonic() + RESEND_AFTER_S
                 continue
             ready, _, _ = select.select([self.link], [], [], timeout)
@@ -197,6 +230,8 @@ class Simulator:
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == t_us:
                     controls = np.array(msg.controls[:4], dtype=float)
                     self.motors = np.clip(np.nan_to_num(controls), 0.0, 1.0)
+                    if resent:
+                        self.held_s += time.monotonic() - start
                     return True
         return False
 
@@ -205,7 +240,8 @@ class Simulator:
         faults = "".join(f", fault {f.spec}" for f in cfg.faults)
         self.log(f"sim: {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}{faults}, sending to {cfg.autopilot[0]}:{cfg.autopilot[1]}, "
                  f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}")
-        wall_start = time.monotonic()
+        wall_start = last_step = time.monotonic()
+        pacer = Pacer(cfg.speed, self.log) if cfg.speed is not None else None
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         while not self._stop and (end_step is None or self.step_index < end_step):
             self._send_sensors()
@@ -214,17 +250,20 @@ class Simulator:
             v_before = self.x[dynamics.VEL].copy()
             self.x = self.dynamics.step(self.x, self.motors, wind=cfg.wind, f_ext=self._push_force())
             self.step_index += 1
+            last_step = time.monotonic()
             # The accelerometer reads the step's mean specific force, R^T (dv/dt - g), as a delta-velocity
             # IMU does: it then also feels the ground's impulse at touchdown, which the instantaneous
             # specific force misses (contact stops the vehicle between two samples).
             dv_dt = (self.x[dynamics.VEL] - v_before) * cfg.rate_hz + np.array([0.0, 0.0, GRAVITY])
             self._mean_specific_force = quat_to_rot(self.x[dynamics.QUAT]).T @ dv_dt
-            if cfg.speed is not None:
-                ahead = wall_start + self.step_index / cfg.rate_hz / cfg.speed - time.monotonic()
-                if ahead > 0:
-                    time.sleep(ahead)
+            if pacer is not None:
+                pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()
-        self.log(f"sim: stopped at t = {self.time_usec / 1e6:.3f} s")
+        # wall time spent stepping, without the steps the autopilot held (on the ground, waiting
+        # for a ground station): what the real-time factor is of
+        stepping = max(last_step - wall_start - self.held_s, 1e-9)
+        self.log(f"sim: stopped at t = {self.time_usec / 1e6:.3f} s; {stepping:.3f} s of wall time stepping "
+                 f"({self.time_usec / 1e6 / stepping:.2f}x real time), {self.held_s:.3f} s held")
         return 0
 
 

@@ -1,0 +1,92 @@
+"""UdpLink's datagram parser (autopilot/mavlink/link.py) against pymavlink's own: the same messages,
+field for field and byte for byte, for every frame a lockstep link carries, and garbage contained."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from autopilot.mavlink.link import mavlink, parse_datagram
+
+NAN = math.nan
+
+
+def _messages():
+    return [
+        mavlink.MAVLink_hil_state_quaternion_message(123456, [0.9, 0.1, -0.2, 0.3], 0.1, -0.2, 0.3, 473977418,
+                                                     85455939, 488123, -12, 34, -56, 0, 0, 1, -2, 1003),
+        mavlink.MAVLink_odometry_message(2500, 1, 1, 1.5, -2.25, -3.0, [1.0, 0.0, 0.0, 0.0], 0.5, 0.25, -0.125,
+                                         0.01, 0.02, 0.03, [NAN] * 21, [NAN] * 21, 0, 0, 100),
+        mavlink.MAVLink_hil_gps_message(99999, 6, 473977418, 85455939, 488000, 2, 3, 150, 120, -80, 5, 12000, 16),
+        mavlink.MAVLink_vision_position_estimate_message(5000, 1.0, 2.0, -3.0, 0.0, 0.0, 1.5,
+                                                         [0.01] + [NAN] * 20, 0),
+        mavlink.MAVLink_hil_sensor_message(2500, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.21, 0.015, 0.43,
+                                           1013.25, 0.0, 0.0, 20.0, 0x3F, 0),
+        mavlink.MAVLink_hil_actuator_controls_message(2500, [0.5, 0.6, 0.7, 0.8] + [0.0] * 12, 0, 0),
+        mavlink.MAVLink_statustext_message(4, b"hello there", 0, 0),  # a string field, cut at its NULs
+        mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3),  # trailing zero bytes truncated on the wire
+    ]
+
+
+def _frames():
+    packer = mavlink.MAVLink(None, srcSystem=7, srcComponent=3)
+    frames = []
+    for msg in _messages():
+        frames.append(bytes(msg.pack(packer)))
+        packer.seq = (packer.seq + 1) % 256
+    return frames
+
+
+def _reference(data: bytes):
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return [m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+
+
+def _same(a, b) -> None:
+    assert type(a) is type(b)
+    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    assert (a.get_seq(), a.get_srcSystem(), a.get_srcComponent(), a.get_msgId()) == \
+           (b.get_seq(), b.get_srcSystem(), b.get_srcComponent(), b.get_msgId())
+    for name in a.get_fieldnames():
+        va, vb = getattr(a, name), getattr(b, name)
+        assert repr(va) == repr(vb), name  # repr: NaN equals NaN, a list stays a list
+
+
+def test_one_step_in_one_datagram_parses_as_pymavlink_does():
+    frames = _frames()
+    data = b"".join(frames)
+    got, want = parse_datagram(data), _reference(data)
+    assert len(got) == len(want) == len(frames)
+    for a, b in zip(got, want):
+        _same(a, b)
+
+
+@pytest.mark.parametrize("damage", ["crc", "cut", "garbage_between", "v1_frame"])
+def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage):
+    frames = _frames()
+    if damage == "crc":  # a flipped byte inside the third frame's payload
+        bad = bytearray(frames[2])
+        bad[15] ^= 0xFF
+        frames[2] = bytes(bad)
+    elif damage == "cut":
+        frames[-1] = frames[-1][:-5]
+    elif damage == "garbage_between":
+        frames.insert(3, b"\x00\x01garbage\xfd\x05")
+    else:
+        v1 = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        v1.WIRE_PROTOCOL_VERSION = "1.0"
+        frames.insert(1, bytes(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(v1, force_mavlink1=True)))
+    data = b"".join(frames)
+    got, want = parse_datagram(data), _reference(data)
+    assert [m.get_type() for m in got] == [m.get_type() for m in want]
+    for a, b in zip(got, want):
+        _same(a, b)
+    if damage == "crc":
+        assert "HIL_GPS" not in [m.get_type() for m in got]
+
+
+def test_garbage_gives_what_pymavlink_gives():
+    for data in (b"\xfd" + bytes(range(200)), bytes(range(256)) * 3, b"\xfd\x09\x00", b""):
+        assert [m.get_type() for m in parse_datagram(data)] == [m.get_type() for m in _reference(data)]

@@ -1,0 +1,49 @@
+"""`--speed F` (sitl/vehicle/sim.py Pacer) on a fake clock: the schedule is absolute, a hold shifts
+it, and a machine that cannot keep up is told so."""
+
+from __future__ import annotations
+
+from sitl.vehicle.sim import Pacer
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        assert seconds > 0
+        self.now += seconds
+
+
+def fly(speed: float, step_cost_s: float, seconds: float, hold_at: float | None = None, hold_s: float = 0.0):
+    clock, said = FakeClock(), []
+    pacer = Pacer(speed, said.append, clock=clock, sleep=clock.sleep)
+    held, dt = 0.0, 0.0025
+    for k in range(1, round(seconds / dt) + 1):
+        clock.now += step_cost_s
+        if hold_at is not None and abs(k * dt - hold_at) < dt / 2:
+            clock.now += hold_s
+            held += hold_s
+        pacer.pace(k * dt, held)
+    return clock.now - 100.0 - held, said
+
+
+def test_a_sustainable_factor_is_held_exactly_and_quietly():
+    wall, said = fly(speed=5.0, step_cost_s=0.0002, seconds=60.0)
+    assert abs(60.0 / wall - 5.0) < 1e-6
+    assert said == []
+
+
+def test_a_hold_shifts_the_schedule_instead_of_a_catch_up_burst():
+    wall, said = fly(speed=2.0, step_cost_s=0.0002, seconds=40.0, hold_at=5.0, hold_s=3.0)
+    assert abs(40.0 / wall - 2.0) < 1e-6  # the hold left out, the factor is still 2
+    assert said == []
+
+
+def test_a_factor_the_machine_cannot_give_is_reported_per_window():
+    wall, said = fly(speed=10.0, step_cost_s=0.0005, seconds=30.0)  # at most x5 here
+    assert abs(30.0 / wall - 5.0) < 1e-6
+    assert len(said) == 3 and all("cannot hold --speed 10" in s and "x5.00" in s for s in said)
