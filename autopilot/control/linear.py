@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 
 from autopilot.control import ocp
@@ -61,6 +60,8 @@ def design_lqi(config: ocp.OcpConfig, dt: float, state_weights=ocp.DEFAULT_STATE
     a, b, _ = hover_model(config, dt)
     aa, bb = augment_discrete(a, b, dt)
     q, r = weights(config, state_weights, input_weights, INTEGRAL_WEIGHTS)
+    import control  # python-control takes seconds to import: only the processes that design pay it
+
     gain, _, _ = control.dlqr(aa, bb, q, r)
     return np.asarray(gain)
 
@@ -81,6 +82,8 @@ def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
     b1 = np.zeros((NA, 6))
     b1[3:6, 0:3] = np.eye(3) * FORCE_DISTURBANCE_N / config.airframe.mass_kg  # forces on the velocities
     b1[9:12, 3:6] = np.diag(TORQUE_DISTURBANCE_NM / np.array(config.airframe.inertia_kg_m2))
+
+    import control  # see design_lqi
 
     def gain(gamma):
         try:

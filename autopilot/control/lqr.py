@@ -9,7 +9,6 @@ inputs the four rotor thrusts about hover, clipped to the rotor limits.
 
 from __future__ import annotations
 
-import control
 import numpy as np
 
 from autopilot.control import hover, ocp
@@ -20,6 +19,10 @@ class HoverLqr:
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS):
         a, b, self.t_hover = hover.hover_model(config, period_s)
         q, r = hover.weights(config, state_weights, input_weights)
+        # imported here: python-control takes seconds to import, and the simulator and `fly` load this
+        # module's registry (autopilot/controllers.py) without designing anything
+        import control
+
         self.gain, _, _ = control.dlqr(a, b, q, r)
         self.t_min, self.t_max = ocp.rotor_thrust_bounds(config)
 

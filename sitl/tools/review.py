@@ -20,7 +20,7 @@ from pathlib import Path
 
 from autopilot.logging.reader import Log, LogError, read_log
 from autopilot.logging.recover import recover
-from sitl.tools import review_plots, summary
+from sitl.tools import summary
 from sitl.tools.summary import num
 
 # Derived Foxglove topics are not needed to review: skipping them saves a fifth of the reading.
@@ -192,6 +192,8 @@ def review(log_path: str, out_dir: str | None = None, compare: str | None = None
         echo(f"{log_path}: {figures[0]['error']}")
         return 1
     echo(format_table(figures, labels))
+    from sitl.tools import review_plots  # matplotlib: imported by the command that draws, not by every `quadpilot`
+
     flights = [review_plots.Flight(lab, log) for lab, log in zip(labels, logs)]
     images = []
     for title, draw in review_plots.FIGURES:
