@@ -322,6 +322,10 @@ def main(argv=None) -> int:
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
                     params_path=args.params, foxglove_port=args.foxglove, sim_args=_world_args(args),
                     model_path=args.model)
+    if args.command in ("sim", "autopilot"):
+        from sitl.tools.sampler import start_if_asked
+
+        start_if_asked(args.command)  # `quadpilot bench sitl` asks, through the environment
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(link=args.sim or ports(args.instance).sim_endpoint, imu=args.imu,

@@ -97,7 +97,7 @@ def _die_with_parent() -> None:
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
                    hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
                    sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-                   transport: str = "tcp") -> Children:
+                   transport: str = "tcp", stdout=None) -> Children:
     """`transport`: the simulator link, tcp (PX4's default: the simulator listens) or udp."""
     py = [sys.executable, "-m", "sitl.cli"]
     link = ("--sim", f"udp:{HOST}:{ports(instance).sim}") if transport == "udp" else ()
@@ -114,8 +114,8 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
     pilot += [*autopilot_args, *link]
     sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args, *link]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return Children([subprocess.Popen(pilot, env=env, preexec_fn=_die_with_parent),
-                     subprocess.Popen(sim, env=env, preexec_fn=_die_with_parent)])
+    return Children([subprocess.Popen(pilot, env=env, stdout=stdout, preexec_fn=_die_with_parent),
+                     subprocess.Popen(sim, env=env, stdout=stdout, preexec_fn=_die_with_parent)])
 
 
 def default_log_path(mission_path: Path, controller: str) -> str:

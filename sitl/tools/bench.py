@@ -121,9 +121,11 @@ def add_bench_parser(subparsers) -> None:
                                                _subset(a.models, MODELS), _subset(a.scenarios, tuple(SCENARIOS))))
     from sitl.tools.bench_agile import add_agile_parser
     from sitl.tools.bench_paper import add_paper_parser
+    from sitl.tools.bench_sitl import add_sitl_parser
 
     add_paper_parser(sub)
     add_agile_parser(sub)
+    add_sitl_parser(sub)
 
 
 def _subset(text: str, allowed) -> tuple[str, ...]:
