@@ -28,6 +28,7 @@ does), LOCAL_POSITION_NED + ATTITUDE_QUATERNION from its GPS_GLOBAL_ORIGIN, at f
 from __future__ import annotations
 
 import time
+from collections import deque
 
 from autopilot.estimation.synthetic import SyntheticSensors
 from autopilot.geometry import LocalProjection
@@ -55,7 +56,10 @@ class SimLink:
         self._connected = False
         self._next_heartbeat = 0.0
         self.time_usec = -1  # the last step published
-        self._pending = None  # the next step's HIL_SENSOR
+        # HIL_SENSORs not yet stepped, in order: a simulator that does not wait for the answer (RotorPy
+        # gives up after 10 ms) may send the next step before this one is done; each still gets its
+        # answer, so none is left without (RotorPy would fly that step at zero thrust)
+        self._pending: deque = deque()
         self._state = None  # the latest HIL_STATE_QUATERNION
         self._local = self._attitude = None  # the latest LOCAL_POSITION_NED, ATTITUDE_QUATERNION
         self._origin: tuple[int, int, int] | None = None  # GPS_GLOBAL_ORIGIN (degE7, degE7, mm)
@@ -74,7 +78,7 @@ class SimLink:
 
     @property
     def step_waiting(self) -> bool:
-        return self._pending is not None
+        return bool(self._pending)
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -119,7 +123,7 @@ class SimLink:
     # -- one step -------------------------------------------------------------------------------
     def step(self) -> None:
         """Publish the waiting step's messages and answer it."""
-        sensor, self._pending = self._pending, None
+        sensor = self._pending.popleft()
         bus, t = self.bus, sensor.time_usec * 1e-6
         synthetic = []
         if self._state is not None:
@@ -193,6 +197,6 @@ class SimLink:
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self.time_usec and self._reply is not None:
                 self.link.send(self._reply, self.peer)  # our answer was lost: say it again
-            elif msg.time_usec > self.time_usec:
-                self._pending = msg
+            elif msg.time_usec > (self._pending[-1].time_usec if self._pending else self.time_usec):
+                self._pending.append(msg)
 
