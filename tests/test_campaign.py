@@ -108,8 +108,8 @@ def test_summary_statistics():
     assert d["median_lo"] <= d["median"] <= d["median_hi"]
 
 
-def _ray_worker_flying() -> int | None:
-    """The pid of a Ray worker with a simulator child of ours (instance >= campaign.INSTANCE_BASE)."""
+def _ray_worker_flying(seeds: set[int]) -> int | None:
+    """The pid of a Ray worker whose simulator child flies one of `seeds` (other campaigns may be flying)."""
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
             continue
@@ -117,12 +117,12 @@ def _ray_worker_flying() -> int | None:
             argv = (proc / "cmdline").read_bytes().split(b"\0")
             if b"sitl.cli" not in argv or b"sim" not in argv:
                 continue
-            instance = int(argv[argv.index(b"--instance") + 1])
+            seed = int(argv[argv.index(b"--seed") + 1])
             parent = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
             title = Path(f"/proc/{parent}/cmdline").read_bytes()
         except (OSError, ValueError, IndexError):
             continue
-        if instance >= campaign.INSTANCE_BASE and title.startswith(b"ray::"):
+        if seed in seeds and title.startswith(b"ray::"):
             return parent
     return None
 
@@ -145,8 +145,9 @@ def test_smoke_campaign_survives_a_killed_worker_resumes_and_repeats(tmp_path):
     proc = run_campaign(first)
     deadline = time.monotonic() + 300
     killed = None
+    seeds = {r["seed"] for r in campaign_spec.load(SMOKE).rows}
     while killed is None and time.monotonic() < deadline and proc.poll() is None:
-        worker = _ray_worker_flying()
+        worker = _ray_worker_flying(seeds)
         if worker is not None:
             time.sleep(3.0)  # mid-flight
             os.kill(worker, signal.SIGKILL)
