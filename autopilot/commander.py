@@ -23,6 +23,7 @@ GCS data link in flight triggers NAV_DLL_ACT (none by default, as PX4).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -33,7 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot import mission as m
 from autopilot import navigator
 from autopilot.geometry import LocalProjection, yaw_of
-from autopilot.msgs import VehicleState
+from autopilot.msgs import OffboardSetpoint, VehicleState
 from autopilot.navigator import NavigatorConfig, Plan
 from autopilot.param_store import FLOAT, INT, ParamSpec, ParamStore
 
@@ -41,12 +42,17 @@ from autopilot.param_store import FLOAT, INT, ParamSpec, ParamStore
 ACCEPTED, DENIED, FAILED = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_FAILED
 
 # PX4 custom modes (not in MAVLink's common dialect): main mode in bits 16-23, AUTO sub mode in 24-31.
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO = 1, 2, 3, 4
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 1, 2, 3, 4, 6
 AUTO_READY, AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_RTL, AUTO_LAND = 1, 2, 3, 4, 5, 6
+POSCTL_ORBIT = 1  # PX4 reports an orbit as POSCTL with this sub mode
 MODE_NAMES = {AUTO_READY: "READY", AUTO_TAKEOFF: "TAKEOFF", AUTO_LOITER: "HOLD", AUTO_MISSION: "MISSION",
               AUTO_RTL: "RTL", AUTO_LAND: "LAND"}
 
-FLYING_STATES = ("takeoff", "mission", "hold", "land")
+FLYING_STATES = ("takeoff", "mission", "hold", "land", "offboard", "orbit")
+OFFBOARD_STREAM_S = 0.5  # offboard is entered only with a setpoint this fresh: a stream of >= 2 Hz
+OFFBOARD_ACTIONS = ("position", "altitude", "manual", "rtl", "land", "hold")  # COM_OBL_RC_ACT, PX4's 0..5
+ORBIT_DEFAULT_RADIUS_M, ORBIT_DEFAULT_SPEED_M_S = 2.0, 1.0
+ORBIT_MIN_RADIUS_M, ORBIT_MAX_RADIUS_M = 1.0, 100.0
 TOUCHDOWN_HEIGHT_M = 0.05
 TOUCHDOWN_SPEED_M_S = 0.2
 TOUCHDOWN_TIME_S = 0.5
@@ -59,6 +65,15 @@ PARAMS = (
               "0 none, 1 hold, 2 return to launch, 3 land", choices=DATALINK_ACTIONS),
     ParamSpec("COM_DL_LOSS_T", 10.0, 1.0, 300.0, FLOAT, "s", "commander",
               "ground-station silence (wall clock) that counts as a lost data link"),
+    ParamSpec("COM_OF_LOSS_T", 1.0, 0.1, 60.0, FLOAT, "s", "commander",
+              "offboard setpoints this late (sim time) count as a lost stream: COM_OBL_RC_ACT"),
+    ParamSpec("COM_OBL_RC_ACT", 0, 0, len(OFFBOARD_ACTIONS) - 1, INT, "", "commander",
+              "action when the offboard stream is lost: 0 position, 1 altitude, 2 manual (with no pilot "
+              "here these three hold), 3 return to launch, 4 land, 5 hold", choices=OFFBOARD_ACTIONS),
+    ParamSpec("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, FLOAT, "m", "commander",
+              "offboard, goto and orbit targets farther from home are refused (0: no limit)"),
+    ParamSpec("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0, FLOAT, "m", "commander",
+              "offboard, goto and orbit targets higher above home are refused (0: no limit)"),
 )
 
 
@@ -71,7 +86,7 @@ def split_custom_mode(mode: int) -> tuple[int, int]:
 
 
 def mode_supported(main: int, sub: int) -> bool:
-    return main == MAIN_AUTO and sub in MODE_NAMES
+    return (main == MAIN_AUTO and sub in MODE_NAMES) or main == MAIN_OFFBOARD
 
 
 @dataclass
@@ -88,6 +103,7 @@ class Commander:
         # On its own (tests), a commander keeps just the parameters it and the navigator read.
         self.params = params if params is not None else ParamStore(navigator.PARAMS + PARAMS)
         self.armed = False
+        self.main_mode = MAIN_AUTO
         self.sub_mode = AUTO_READY
         self.state = "idle"
         self.plan: Plan | None = None
@@ -104,6 +120,8 @@ class Commander:
         self.speed_override: float | None = None  # DO_CHANGE_SPEED command, until the next mission start
         self._next_visit = 0  # index into plan.visits of the next item to be reached
         self._failsafe_done = False
+        self.offboard: OffboardSetpoint | None = None  # the latest valid offboard setpoint
+        self._last_refusal = ("", -math.inf)  # (text, t) of the last setpoint refusal said
         self.arm_check = lambda: None  # other modules' pre-arm checks (the estimator's): a reason or None
 
     # -- queries --------------------------------------------------------------------------------
@@ -113,7 +131,9 @@ class Commander:
 
     @property
     def custom_mode(self) -> int:
-        return custom_mode(MAIN_AUTO, self.sub_mode)
+        if self.main_mode == MAIN_AUTO:
+            return custom_mode(MAIN_AUTO, self.sub_mode)
+        return custom_mode(self.main_mode, POSCTL_ORBIT if self.state == "orbit" else 0)
 
     @property
     def flying(self) -> bool:
@@ -121,6 +141,10 @@ class Commander:
 
     @property
     def mode_name(self) -> str:
+        if self.main_mode == MAIN_OFFBOARD:
+            return "OFFBOARD"
+        if self.main_mode == MAIN_POSCTL:
+            return "ORBIT"
         return MODE_NAMES.get(self.sub_mode, str(self.sub_mode))
 
     def mission_seq(self) -> int:
@@ -179,11 +203,30 @@ class Commander:
         """The GCS link went silent: apply NAV_DLL_ACT once per flight."""
         self._request("datalink_lost")
 
+    def reposition(self, lat_deg: float, lon_deg: float, alt_m: float, yaw_deg: float, speed_m_s: float) -> int:
+        """DO_REPOSITION (goto): fly there and hold (HOLD mode, as PX4). NaN lat/lon: here; NaN
+        altitude (m above home): the current one; NaN yaw: kept; speed <= 0 or NaN: MPC_XY_CRUISE."""
+        return self._request("reposition", lat_deg, lon_deg, alt_m, yaw_deg, speed_m_s)
+
+    def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: float, turns: float,
+              lat_deg: float, lon_deg: float, alt_m: float) -> int:
+        """DO_ORBIT round (lat, lon) at alt_m above home (NaN: where the vehicle is); radius > 0 clockwise;
+        turns 0 or NaN: until told otherwise."""
+        return self._request("orbit", radius_m, speed_m_s, yaw_behaviour, turns, lat_deg, lon_deg, alt_m)
+
+    def offboard_setpoint(self, setpoint: OffboardSetpoint) -> None:
+        """A setpoint from the stream (the link has checked its fields): kept if within the limits."""
+        self._request("setpoint", setpoint)
+
     def set_mode(self, main: int, sub: int) -> int:
         if not mode_supported(main, sub):
-            self._say("warning", f"Mode {main}.{sub} is not supported (AUTO modes only)")
+            self._say("warning", f"Mode {main}.{sub} is not supported (AUTO and OFFBOARD modes only)")
             return DENIED
-        if sub == self.sub_mode and (self.flying or not self.armed):
+        if main == MAIN_OFFBOARD:
+            if self.main_mode == MAIN_OFFBOARD and (self.flying or not self.armed):
+                return ACCEPTED
+            return self._request("mode OFFBOARD")
+        if (main, sub) == (self.main_mode, self.sub_mode) and (self.flying or not self.armed):
             return ACCEPTED  # already in it: clients resend a mode change until they see it
         return self._request(MODE_EVENTS[sub])
 
@@ -201,6 +244,8 @@ class Commander:
     def _arm(self) -> int:
         self.armed = True
         self._say("info", "Armed")
+        if self.main_mode == MAIN_OFFBOARD:
+            return self._request("mode OFFBOARD")
         if self.sub_mode == AUTO_MISSION:
             return self.start_mission()
         if self.sub_mode == AUTO_TAKEOFF:
@@ -211,13 +256,73 @@ class Commander:
         self.armed = False
         self.plan = None
         self.state = "landed" if self.state in ("land", "landed") else "idle"
+        self.main_mode = MAIN_AUTO
         self.sub_mode = AUTO_READY if self.sub_mode != AUTO_MISSION else AUTO_MISSION
         self._say("info", "Disarmed")
         return ACCEPTED
 
-    def _select(self, sub_mode: int) -> int:
+    def _select(self, sub_mode: int, main_mode: int = MAIN_AUTO) -> int:
         """On the ground: the mode to fly once armed."""
-        self.sub_mode = sub_mode
+        self.main_mode, self.sub_mode = main_mode, sub_mode
+        return ACCEPTED
+
+    def _fly_offboard(self) -> int:
+        if not self.armed:
+            return self._select(self.sub_mode, MAIN_OFFBOARD)
+        self._fly(self._offboard_plan(self.offboard), self.sub_mode, "offboard", MAIN_OFFBOARD)
+        self._say("info", "Offboard control")
+        return ACCEPTED
+
+    def _offboard_plan(self, setpoint: OffboardSetpoint) -> navigator.OffboardPlan:
+        # Continue from the reference being flown, so that a velocity stream integrates smoothly.
+        v = self.vehicle
+        if self.plan is not None and self.flying:
+            r = self.plan.reference(self.t)
+            return navigator.OffboardPlan(setpoint, r.position, r.velocity, r.yaw)
+        return navigator.OffboardPlan(setpoint, v.position, v.velocity, yaw_of(np.array(v.quaternion)))
+
+    def _take_setpoint(self, setpoint: OffboardSetpoint) -> int:
+        self.offboard = setpoint
+        if self.state == "offboard":
+            self.plan = self._offboard_plan(setpoint)
+        return ACCEPTED
+
+    def _offboard_lost(self) -> int:
+        action = OFFBOARD_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
+        self._say("warning", f"Offboard setpoints lost: failsafe {action.upper()}")
+        return {"rtl": self.return_to_launch, "land": self.land}.get(action, self.hold)()
+
+    def _fly_reposition(self, lat_deg, lon_deg, alt_m, yaw_deg, speed_m_s) -> int:
+        x, y = _e7(lat_deg), _e7(lon_deg)
+        item = m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_WAYPOINT, param4=yaw_deg, x=x, y=y,
+                             z=alt_m if math.isfinite(alt_m) else self.vehicle.position[2])
+        config = self.nav_config
+        if math.isfinite(speed_m_s) and speed_m_s > 0:
+            config = dataclasses.replace(config, cruise_speed_m_s=min(speed_m_s, config.max_xy_speed_m_s))
+        v = self.vehicle
+        plan = Plan.from_mission([item], self.projection, self.projection.alt_m, v.position,
+                                 yaw_of(np.array(v.quaternion)), self.t, config)
+        self._fly(plan, AUTO_LOITER, "hold")
+        return ACCEPTED
+
+    def _fly_orbit(self, radius_m, speed_m_s, yaw_behaviour, turns, lat_deg, lon_deg, alt_m) -> int:
+        v, config = self.vehicle, self.nav_config
+        radius = radius_m if math.isfinite(radius_m) and radius_m != 0 else ORBIT_DEFAULT_RADIUS_M
+        speed = abs(speed_m_s) if math.isfinite(speed_m_s) and speed_m_s != 0 else ORBIT_DEFAULT_SPEED_M_S
+        here = math.isfinite(lat_deg) and math.isfinite(lon_deg)
+        if here:
+            east, north, _ = self.projection.to_enu(lat_deg, lon_deg, self.projection.alt_m)
+        elif self.state == "orbit":
+            east, north = self.plan.center[:2]  # PX4: an orbit without a centre keeps the current one
+        else:
+            east, north = v.position[:2]
+        up = alt_m if math.isfinite(alt_m) else v.position[2]
+        behaviour = int(yaw_behaviour) if math.isfinite(yaw_behaviour) else navigator.ORBIT_YAW_FRONT_TO_CENTER
+        laps = turns if math.isfinite(turns) and turns > 0 else math.inf
+        plan = navigator.OrbitPlan((east, north, up), radius, speed, behaviour, laps, v.position,
+                                   yaw_of(np.array(v.quaternion)), self.t, config)
+        self._fly(plan, self.sub_mode, "orbit", MAIN_POSCTL)
+        self._say("info", f"Orbit: radius {abs(radius):.1f} m at {speed:.1f} m/s")
         return ACCEPTED
 
     def _fly_takeoff(self, altitude_m: float) -> int:
@@ -313,7 +418,10 @@ class Commander:
             return
         if self.state == "mission":
             self._check_reached(t, vehicle)
-        if self.t >= self.plan.end_time and self.state in ("takeoff", "mission") and self.phase() != "land":
+        if self.state == "offboard" and t - self.offboard.t > self.params["COM_OF_LOSS_T"]:
+            self._request("offboard_lost")
+            return
+        if self.t >= self.plan.end_time and self.state in ("takeoff", "mission", "orbit") and self.phase() != "land":
             self._request("plan_done")
             return
         if self.phase() == "land" and self._touched_down(t, vehicle):
@@ -329,10 +437,10 @@ class Commander:
         return (self.projection, self.projection.alt_m, v.position,
                 yaw_of(np.array(v.quaternion)), self.t, self.nav_config)
 
-    def _fly(self, plan: Plan, sub_mode: int, state: str) -> None:
+    def _fly(self, plan: Plan, sub_mode: int, state: str, main_mode: int = MAIN_AUTO) -> None:
         if self.state == "mission" and state != "mission":
             self.current_seq = self.mission_seq()  # leaving the mission keeps its place
-        self.plan, self.sub_mode, self.state = plan, sub_mode, state
+        self.plan, self.main_mode, self.sub_mode, self.state = plan, main_mode, sub_mode, state
         self._touchdown_since = None
 
     def _check_reached(self, t: float, vehicle: VehicleState) -> None:
@@ -409,6 +517,67 @@ def _speed_refusal(c: Commander, speed_m_s: float) -> str | None:
     return None
 
 
+def _e7(deg: float) -> int:
+    return int(round(deg * 1e7)) if math.isfinite(deg) else 0  # 0, 0: "here" (navigator.py)
+
+
+def _offboard_fresh(c: Commander) -> bool:
+    return c.offboard is not None and c.t - c.offboard.t <= OFFBOARD_STREAM_S
+
+
+def _setpoint_refusal(c: Commander, sp: OffboardSetpoint) -> str | None:
+    """MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_*, and the geofence, for an offboard setpoint; a stream of bad
+    setpoints is told once a second (by sim time), not at its rate."""
+    vx, vy, vz = (0.0 if not math.isfinite(v) else v for v in sp.velocity)
+    cfg = c.nav_config
+    if math.hypot(vx, vy) > cfg.max_xy_speed_m_s + 1e-6:
+        text = f"Offboard setpoint refused: {math.hypot(vx, vy):.1f} m/s > MPC_XY_VEL_MAX"
+    elif vz > cfg.max_up_m_s + 1e-6 or -vz > cfg.max_down_m_s + 1e-6:
+        text = f"Offboard setpoint refused: climb {vz:.1f} m/s beyond MPC_Z_VEL_MAX_UP/DN"
+    elif all(math.isfinite(v) for v in sp.position):
+        text = _fence_refusal(c, sp.position, "Offboard setpoint")
+    else:
+        text = None
+    if text is None:
+        return None
+    said, at = c._last_refusal
+    if said == text and sp.t - at < 1.0:
+        return ""
+    c._last_refusal = (text, sp.t)
+    return text
+
+
+def _fence_refusal(c: Commander, position, what: str) -> str | None:
+    """GF_MAX_HOR_DIST / GF_MAX_VER_DIST (0: no limit), from home."""
+    horizontal, vertical = c.params["GF_MAX_HOR_DIST"], c.params["GF_MAX_VER_DIST"]
+    if horizontal > 0 and math.hypot(position[0], position[1]) > horizontal:
+        return f"{what} refused: beyond GF_MAX_HOR_DIST {horizontal:g} m"
+    if vertical > 0 and position[2] > vertical:
+        return f"{what} refused: above GF_MAX_VER_DIST {vertical:g} m"
+    if position[2] < 0.0:
+        return f"{what} refused: below home"
+    return None
+
+
+def _reposition_refusal(c: Commander, lat, lon, alt, yaw, speed) -> str | None:
+    if math.isfinite(lat) != math.isfinite(lon) or (math.isfinite(lat) and not (-90 <= lat <= 90 and -180 <= lon <= 180)):
+        return "Reposition refused: bad latitude/longitude"
+    east, north = c.vehicle.position[:2]
+    if math.isfinite(lat):
+        east, north, _ = c.projection.to_enu(lat, lon, c.projection.alt_m)
+    return _fence_refusal(c, (east, north, alt if math.isfinite(alt) else c.vehicle.position[2]), "Reposition")
+
+
+def _orbit_refusal(c: Commander, radius, speed, behaviour, turns, lat, lon, alt) -> str | None:
+    if math.isfinite(radius) and radius != 0 and not ORBIT_MIN_RADIUS_M <= abs(radius) <= ORBIT_MAX_RADIUS_M:
+        return f"Orbit refused: radius {abs(radius):g} m outside {ORBIT_MIN_RADIUS_M:g}..{ORBIT_MAX_RADIUS_M:g} m"
+    if math.isfinite(speed) and abs(speed) > c.nav_config.max_xy_speed_m_s:
+        return f"Orbit refused: {abs(speed):g} m/s > MPC_XY_VEL_MAX"
+    if math.isfinite(behaviour) and behaviour not in range(5):
+        return f"Orbit refused: yaw behaviour {behaviour:g} unknown"
+    return _reposition_refusal(c, lat, lon, alt, math.nan, math.nan)
+
+
 @dataclass(frozen=True)
 class Transition:
     event: str
@@ -463,8 +632,22 @@ TRANSITIONS: tuple[Transition, ...] = (
        need(lambda c: not c._failsafe_done),
        need(lambda c: c.state != "land")),
       Commander._failsafe),
+    # offboard, goto and orbit (gcs.py turns the messages and commands into these)
+    T("setpoint", "any", (), (Guard(_setpoint_refusal),), Commander._take_setpoint),
+    T("mode OFFBOARD", "any", ("offboard",),
+      (need(lambda c: _offboard_fresh(c), "Offboard denied: no setpoint stream (>= 2 Hz)"),
+       need(lambda c: c.state != "land", "Offboard denied: landing")),
+      Commander._fly_offboard),
+    T("offboard_lost", "grounded", (), (), DENIED),
+    T("offboard_lost", "flying", ("hold", "land"), (), Commander._offboard_lost),
+    T("reposition", "grounded", (), (need(lambda c, *a: False, "Reposition denied: not flying"),), DENIED),
+    T("reposition", "flying", ("hold",), (need(lambda c, *a: c.state != "land", "Reposition denied: landing"),
+                                          Guard(_reposition_refusal)), Commander._fly_reposition),
+    T("orbit", "grounded", (), (need(lambda c, *a: False, "Orbit denied: not flying"),), DENIED),
+    T("orbit", "flying", ("orbit",), (need(lambda c, *a: c.state != "land", "Orbit denied: landing"),
+                                      Guard(_orbit_refusal)), Commander._fly_orbit),
     # the vehicle's own events (update)
-    T("plan_done", "flying", ("hold",), (), Commander._plan_done),  # a takeoff or mission ended in the air
+    T("plan_done", "flying", ("hold",), (), Commander._plan_done),  # a takeoff, mission or orbit ended in the air
     T("touchdown", "flying", ("landed",), (), Commander._landed),
     # mode changes (set_mode) other than HOLD, LAND, RTL, once the mode is supported and not the current one
     T("mode MISSION", "disarmed", (), (need(lambda c: bool(c.mission), "Mission mode denied: no mission uploaded"),),

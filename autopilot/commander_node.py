@@ -2,13 +2,15 @@
 
 On every `/estimator/state` the commander (commander.py, no I/O) updates its flight state machine;
 this node then publishes what changed: `/events` for its notices, `/mission/reached` for each item
-reached (once per pass), `/navigator/plan` and `/navigator/path` when a new plan starts,
+reached (once per pass; a camera or gimbal item also as an event, there being no camera), `/navigator/plan` and `/navigator/path` when a new plan starts,
 `/mission/current` when the item or phase changes, and `/vehicle/status`, which drives the
-navigator's control tick. Missions arrive as `/mission/uploaded` from the ground-station link.
+navigator's control tick. Missions arrive as `/mission/uploaded` and offboard setpoints as `/offboard/setpoint` from the
+ground-station link.
 """
 
 from __future__ import annotations
 
+from autopilot import mission as m
 from autopilot.commander import Commander
 from autopilot.msgs import (ActivePlan, Event, MissionItemReached, MissionProgress, MissionUploaded,
                             VehicleState, VehicleStatus)
@@ -24,6 +26,7 @@ class CommanderNode:
         self._progress = None
         bus.subscribe("/estimator/state", self._on_state)
         bus.subscribe("/mission/uploaded", self._on_mission)
+        bus.subscribe("/offboard/setpoint", lambda _topic, sp: commander.offboard_setpoint(sp))
 
     def _on_mission(self, _topic: str, msg: MissionUploaded) -> None:
         self.commander.set_mission(list(msg.items))
@@ -41,6 +44,9 @@ class CommanderNode:
             self._announced += 1
             bus.publish("/mission/reached", MissionItemReached(t, seq))
             bus.publish("/events", Event(t, "info", f"Mission item {seq} reached"))
+            command = c.mission[seq].command if seq < len(c.mission) else None
+            if command in m.CAMERA_COMMANDS:  # as PX4 SITL without a camera: said, and nothing else
+                bus.publish("/events", Event(t, "info", f"{m.command_name(command)}: no camera attached"))
         if c.plan is not self._plan:
             self._plan = c.plan
             bus.publish("/navigator/plan", ActivePlan(t, c.plan))

@@ -47,6 +47,8 @@ class AutopilotConfig:
     sim_bind: Address = ports(0).sim_address
     gcs_bind: Address = ports(0).gcs_bind_address
     gcs_targets: tuple[Address, ...] = ports(0).gcs_targets
+    onboard_targets: tuple[Address, ...] = (ports(0).api_address,)  # with PX4's onboard stream rates
+    system_id: int | None = None  # MAVLink system id; None: the MAV_SYS_ID parameter
     controller: str = controllers.DEFAULT_CONTROLLER
     estimator: str = "ekf"
     control_rate_hz: float = 100.0  # the HPIPM/Riccati RTI takes ~0.15 ms: 100 Hz costs 1.5% of a core
@@ -108,8 +110,12 @@ class Autopilot:
                      "params": params.values()}
             self.flight_log, self._foxglove = run_info.start_log(config.log_path, bus, projection, meta, files,
                                                                  config.metadata.get("mission_file"))
-        self.gcs = GcsLink(bus, UdpLink(config.gcs_bind), list(config.gcs_targets), self.commander, projection,
-                           sim_time=lambda: self.sim.time_s, log=log)
+        if config.system_id is not None:
+            params.set("MAV_SYS_ID", config.system_id)
+        system_id = int(params["MAV_SYS_ID"])
+        self.gcs = GcsLink(bus, UdpLink(config.gcs_bind, system_id=system_id), list(config.gcs_targets),
+                           self.commander, projection, sim_time=lambda: self.sim.time_s, log=log,
+                           onboard=config.onboard_targets, system_id=system_id)
         if self.flight_log is not None:  # raw MAVLink of both links, stamped with sim time
             for name, link in (("sim", self.sim.link), ("gcs", self.gcs.link)):
                 link.tap = MavlinkRecorder(self.flight_log, name, lambda: self.sim.time_s, self._foxglove.statustext)

@@ -22,6 +22,21 @@ NAV_LAND = mavlink.MAV_CMD_NAV_LAND
 NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
 DO_JUMP = mavlink.MAV_CMD_DO_JUMP
 DO_CHANGE_SPEED = mavlink.MAV_CMD_DO_CHANGE_SPEED
+NAV_LOITER_UNLIM = mavlink.MAV_CMD_NAV_LOITER_UNLIM
+NAV_LOITER_TURNS = mavlink.MAV_CMD_NAV_LOITER_TURNS
+NAV_LOITER_TO_ALT = mavlink.MAV_CMD_NAV_LOITER_TO_ALT
+NAV_DELAY = mavlink.MAV_CMD_NAV_DELAY
+CONDITION_DELAY = mavlink.MAV_CMD_CONDITION_DELAY
+CONDITION_YAW = mavlink.MAV_CMD_CONDITION_YAW
+DO_SET_ROI_LOCATION = mavlink.MAV_CMD_DO_SET_ROI_LOCATION
+DO_SET_ROI_NONE = mavlink.MAV_CMD_DO_SET_ROI_NONE
+DO_LAND_START = mavlink.MAV_CMD_DO_LAND_START
+# Camera and gimbal items: accepted and logged when reached, as PX4 SITL without a camera does.
+CAMERA_COMMANDS = tuple(getattr(mavlink, f"MAV_CMD_{name}") for name in (
+    "DO_DIGICAM_CONFIGURE", "DO_DIGICAM_CONTROL", "DO_SET_CAM_TRIGG_DIST", "DO_SET_CAM_TRIGG_INTERVAL",
+    "DO_CONTROL_VIDEO", "IMAGE_START_CAPTURE", "IMAGE_STOP_CAPTURE", "VIDEO_START_CAPTURE", "VIDEO_STOP_CAPTURE",
+    "SET_CAMERA_MODE", "SET_CAMERA_ZOOM", "SET_CAMERA_FOCUS", "DO_MOUNT_CONFIGURE", "DO_MOUNT_CONTROL",
+    "DO_GIMBAL_MANAGER_PITCHYAW", "DO_GIMBAL_MANAGER_CONFIGURE"))
 
 FRAME_GLOBAL = mavlink.MAV_FRAME_GLOBAL
 FRAME_MISSION = mavlink.MAV_FRAME_MISSION
@@ -48,10 +63,21 @@ OPERATION_CANCELLED = mavlink.MAV_MISSION_OPERATION_CANCELLED
 
 # The commands this autopilot flies (those with a position first). The navigator has one handler
 # for each (navigator.HANDLERS; tests/test_navigator.py checks the two agree).
-NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH)
-SUPPORTED_COMMANDS = NAV_COMMANDS + (DO_CHANGE_SPEED, DO_JUMP)
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_LOITER_UNLIM,
+                NAV_LOITER_TURNS, NAV_LOITER_TO_ALT)
+TIMED_COMMANDS = (NAV_DELAY, CONDITION_DELAY, CONDITION_YAW)  # no position: they take time where the vehicle is
+SUPPORTED_COMMANDS = NAV_COMMANDS + TIMED_COMMANDS + (DO_CHANGE_SPEED, DO_JUMP, DO_SET_ROI_LOCATION,
+                                                      DO_SET_ROI_NONE, DO_LAND_START) + CAMERA_COMMANDS
 MAX_ITEMS = 500
 MAX_JUMP_REPEAT = 100  # DO_JUMP repeats are unrolled into the plan when it is built: keep that bounded
+JUMP_FOREVER = -1  # PX4's "repeat forever"
+MAX_LOITER_TURNS = 100
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD_IMAGE_START_CAPTURE -> "IMAGE_START_CAPTURE" (the number if pymavlink does not know it)."""
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
 
 
 @dataclass(frozen=True)
@@ -97,17 +123,28 @@ def check_item(item: MissionItem) -> None:
     if item.command == DO_JUMP:
         if not (math.isfinite(item.param1) and item.param1 >= 0 and item.param1 == int(item.param1)):
             raise MissionError(INVALID_PARAM1, item.seq, "DO_JUMP needs a target seq >= 0 in param1")
-        if not (math.isfinite(item.param2) and 0 <= item.param2 <= MAX_JUMP_REPEAT
+        if not (math.isfinite(item.param2) and JUMP_FOREVER <= item.param2 <= MAX_JUMP_REPEAT
                 and item.param2 == int(item.param2)):
-            # PX4 takes -1 as "forever"; a plan built up front cannot hold an endless loop.
             raise MissionError(INVALID_PARAM2, item.seq,
-                               f"DO_JUMP repeat count must be a whole number 0..{MAX_JUMP_REPEAT}")
+                               f"DO_JUMP repeat count must be a whole number -1 (forever)..{MAX_JUMP_REPEAT}")
         return
-    if item.command == NAV_RETURN_TO_LAUNCH:
+    if item.command in (NAV_DELAY, CONDITION_DELAY):
+        if not (math.isfinite(item.param1) and item.param1 >= 0):
+            raise MissionError(INVALID_PARAM1, item.seq, "the delay needs seconds >= 0 in param1 "
+                               "(time-of-day delays are not supported)")
         return
+    if item.command == CONDITION_YAW:
+        if not math.isfinite(item.param1):
+            raise MissionError(INVALID_PARAM1, item.seq, "CONDITION_YAW needs an angle in param1")
+        return
+    if item.command in (NAV_RETURN_TO_LAUNCH, DO_SET_ROI_NONE, DO_LAND_START) + CAMERA_COMMANDS:
+        return
+    if item.command == NAV_LOITER_TURNS and not (math.isfinite(item.param1)
+                                                 and 0 <= item.param1 <= MAX_LOITER_TURNS):
+        raise MissionError(INVALID_PARAM1, item.seq, f"NAV_LOITER_TURNS needs 0..{MAX_LOITER_TURNS} turns")
     if item.frame not in GLOBAL_FRAMES + RELATIVE_FRAMES:
         raise MissionError(UNSUPPORTED_FRAME, item.seq, f"frame {item.frame} is not a global frame")
-    if item.command in (NAV_WAYPOINT, NAV_LAND) or (item.x, item.y) != (0, 0):
+    if item.command in (NAV_WAYPOINT, NAV_LAND, DO_SET_ROI_LOCATION) or (item.x, item.y) != (0, 0):
         if not -900_000_000 <= item.x <= 900_000_000:
             raise MissionError(INVALID_PARAM5_X, item.seq, "latitude out of range")
         if not -1_800_000_000 <= item.y <= 1_800_000_000:

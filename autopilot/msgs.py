@@ -138,6 +138,19 @@ class ReferenceHorizon:
 
 
 @dataclass(frozen=True, slots=True)
+class OffboardSetpoint:
+    """/offboard/setpoint: a ground station's offboard setpoint (SET_POSITION_TARGET_LOCAL_NED or
+    _GLOBAL_INT), checked and converted at the link; NaN where its type mask leaves a field unset."""
+
+    t: float  # when it arrived (sim time)
+    position: Vec3  # m, ENU from home
+    velocity: Vec3  # m/s, ENU
+    acceleration: Vec3  # m/s^2, ENU
+    yaw: float  # rad, ENU
+    yaw_rate: float  # rad/s, counter-clockwise positive
+
+
+@dataclass(frozen=True, slots=True)
 class PlanPath:
     """/navigator/path: the trajectory a new plan flies, for display (corners and item positions)."""
 
@@ -162,8 +175,8 @@ class VehicleStatus:
     t: float
     armed: bool
     flying: bool
-    state: str  # idle, takeoff, mission, hold, land, landed
-    mode: str  # PX4 mode name: READY, TAKEOFF, HOLD, MISSION, RTL, LAND
+    state: str  # idle, takeoff, mission, hold, land, landed, offboard, orbit
+    mode: str  # PX4 mode name: READY, TAKEOFF, HOLD, MISSION, RTL, LAND, OFFBOARD, ORBIT
 
 
 @dataclass(frozen=True, slots=True)

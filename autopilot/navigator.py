@@ -40,6 +40,7 @@ Rules:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -50,6 +51,10 @@ from autopilot.msgs import PlanPath, Reference, ReferenceHorizon, Vec3
 from autopilot.param_store import FLOAT, INT, ParamSpec
 
 GROUND_Z_M = 0.5  # below this the start counts as "on the ground" (implicit takeoff)
+ROI_MIN_DISTANCE_M = 0.1  # closer to the ROI than this, the yaw is kept
+LOITER_SEGMENTS_PER_TURN = 36
+DEFAULT_YAW_RATE_DEG_S = 30.0  # CONDITION_YAW without a rate
+YAW_STEP_RAD = math.radians(5.0)  # a CONDITION_YAW turn is held in steps this small
 LAND_HORIZONTAL_TOLERANCE_M = 0.05
 
 
@@ -63,6 +68,11 @@ class NavigatorConfig:
     trajectory: str = "linear"  # or "minimum_jerk"
     max_accel_m_s2: float = 2.0  # minimum-jerk legs only
     acceptance_radius_m: float = 0.5  # for "already there" at the start
+    max_xy_speed_m_s: float = 5.0  # no mode flies faster horizontally (the NMPC's velocity box is 5 m/s)
+    max_up_m_s: float = 3.0  # nor climbs faster
+    max_down_m_s: float = 1.0  # nor descends faster
+    rtl_altitude_m: float = 0.0  # RTL climbs to this first if lower (0: returns at the current altitude)
+    first_wp_max_dist_m: float = 900.0  # a mission whose first waypoint is farther from home is refused (0: off)
 
 
 TRAJECTORIES = ("linear", "minimum_jerk")
@@ -74,8 +84,8 @@ PARAMS = (
               "takeoff altitude above home when a takeoff gives none"),
     ParamSpec("MPC_XY_CRUISE", _DEFAULT.cruise_speed_m_s, 0.1, 10.0, FLOAT, "m/s", "navigator",
               "horizontal speed until a DO_CHANGE_SPEED says otherwise, and of RTL"),
-    ParamSpec("MPC_Z_VEL_MAX_UP", _DEFAULT.climb_speed_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
-              "climb speed of takeoffs"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", _DEFAULT.max_up_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
+              "fastest climb of any mode"),
     ParamSpec("MPC_LAND_SPEED", _DEFAULT.land_speed_m_s, 0.1, 2.0, FLOAT, "m/s", "navigator",
               "descent speed of landings"),
     ParamSpec("MPC_ACC_HOR", _DEFAULT.max_accel_m_s2, 0.2, 10.0, FLOAT, "m/s^2", "navigator",
@@ -86,6 +96,16 @@ PARAMS = (
     ParamSpec("QP_TRAJ_TYPE", TRAJECTORIES.index(_DEFAULT.trajectory), 0, len(TRAJECTORIES) - 1, INT, "",
               "navigator", "reference between waypoints: 0 piecewise-linear (the paper's), 1 minimum-jerk per leg",
               choices=TRAJECTORIES),
+    ParamSpec("MPC_TKO_SPEED", _DEFAULT.climb_speed_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
+              "climb speed of takeoffs (at most MPC_Z_VEL_MAX_UP)"),
+    ParamSpec("MPC_Z_VEL_MAX_DN", _DEFAULT.max_down_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
+              "fastest descent of any mode"),
+    ParamSpec("MPC_XY_VEL_MAX", _DEFAULT.max_xy_speed_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
+              "fastest horizontal speed of any mode (cruise, DO_CHANGE_SPEED, goto, orbit, offboard)"),
+    ParamSpec("RTL_RETURN_ALT", _DEFAULT.rtl_altitude_m, 0.0, 100.0, FLOAT, "m", "navigator",
+              "RTL climbs to this altitude above home before returning, if lower"),
+    ParamSpec("MIS_DIST_1WP", _DEFAULT.first_wp_max_dist_m, 0.0, 10000.0, FLOAT, "m", "navigator",
+              "a mission whose first waypoint is farther from home is refused (0: no limit)"),
 )
 
 
@@ -93,10 +113,13 @@ def config_from_params(params, cruise_speed_m_s: float | None = None) -> Navigat
     """The config the parameters give; `cruise_speed_m_s` (a DO_CHANGE_SPEED command) overrides MPC_XY_CRUISE."""
     p = params
     cruise = cruise_speed_m_s if cruise_speed_m_s is not None else p["MPC_XY_CRUISE"]
-    return NavigatorConfig(takeoff_altitude_m=p["MIS_TAKEOFF_ALT"], climb_speed_m_s=p["MPC_Z_VEL_MAX_UP"],
-                           land_speed_m_s=p["MPC_LAND_SPEED"], cruise_speed_m_s=cruise,
+    up, down, xy = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"], p["MPC_XY_VEL_MAX"]
+    return NavigatorConfig(takeoff_altitude_m=p["MIS_TAKEOFF_ALT"], climb_speed_m_s=min(p["MPC_TKO_SPEED"], up),
+                           land_speed_m_s=min(p["MPC_LAND_SPEED"], down), cruise_speed_m_s=min(cruise, xy),
                            trajectory=TRAJECTORIES[int(p["QP_TRAJ_TYPE"])],
-                           max_accel_m_s2=p["MPC_ACC_HOR"], acceptance_radius_m=p["NAV_ACC_RAD"])
+                           max_accel_m_s2=p["MPC_ACC_HOR"], acceptance_radius_m=p["NAV_ACC_RAD"],
+                           max_xy_speed_m_s=xy, max_up_m_s=up, max_down_m_s=down,
+                           rtl_altitude_m=p["RTL_RETURN_ALT"], first_wp_max_dist_m=p["MIS_DIST_1WP"])
 
 
 # Peak speed and acceleration of the rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5,
@@ -155,22 +178,30 @@ def _finite(v) -> bool:
 class _Builder:
     """Accumulates segments while walking the mission."""
 
-    def __init__(self, position, yaw: float, t: float, smooth: bool = False, max_accel: float = math.inf):
+    def __init__(self, position, yaw: float, t: float, smooth: bool = False, max_accel: float = math.inf,
+                 config: NavigatorConfig = NavigatorConfig()):
         self.p = np.asarray(position, dtype=float).reshape(3).copy()
         self.yaw = float(yaw)
         self.t = float(t)
         self.smooth, self.max_accel = smooth, max_accel
+        self.limits = (config.max_xy_speed_m_s, config.max_up_m_s, config.max_down_m_s)
+        self.roi = None  # (east, north) to face while flying (DO_SET_ROI_LOCATION), or None
         self.segments: list[Segment] = []
 
     def go(self, target, speed: float, seq: int, phase: str) -> None:
         target = np.asarray(target, dtype=float)
-        length = float(np.linalg.norm(target - self.p))
+        d = target - self.p
+        length = float(np.linalg.norm(d))
+        # As slow as the MPC_*_VEL_MAX limits need, whatever the segment's speed.
+        xy, up, down = self.limits
+        peak = MIN_JERK_PEAK_SPEED if self.smooth else 1.0
+        slowest = max(length / speed, math.hypot(d[0], d[1]) / xy, d[2] / up, -d[2] / down)
         if length <= 0.0:
             dt = 0.0
         elif self.smooth:
-            dt = max(MIN_JERK_PEAK_SPEED * length / speed, math.sqrt(MIN_JERK_PEAK_ACCEL * length / self.max_accel))
+            dt = max(peak * slowest, math.sqrt(MIN_JERK_PEAK_ACCEL * length / self.max_accel))
         else:
-            dt = length / speed
+            dt = slowest
         self._add(target, dt, seq, phase, self.smooth)
 
     def hold(self, seconds: float, seq: int, phase: str) -> None:
@@ -178,6 +209,10 @@ class _Builder:
             self._add(self.p, seconds, seq, phase)
 
     def _add(self, target, dt: float, seq: int, phase: str, smooth: bool = False) -> None:
+        if self.roi is not None:  # DO_SET_ROI_LOCATION: face it from where the segment goes
+            dx, dy = self.roi[0] - target[0], self.roi[1] - target[1]
+            if math.hypot(dx, dy) > ROI_MIN_DISTANCE_M:
+                self.yaw = math.atan2(dy, dx)
         t1 = self.t + dt
         self.segments.append(Segment(self.t, t1, tuple(float(v) for v in self.p),
                                      tuple(float(v) for v in target), self.yaw, seq, phase, smooth))
@@ -185,7 +220,24 @@ class _Builder:
         self.t = t1
 
 
-class Plan:
+class _Sampled:
+    """What every reference source gives the navigator node: samples over the controller's horizon.
+    Subclasses define sample(times) -> (pos, vel, yaw) and derivatives(times) -> (acc, jerk)."""
+
+    def horizon(self, t: float, steps: int, dt: float) -> ReferenceHorizon:
+        """The reference at t + k dt, k = 0..steps: what the navigator publishes each control tick."""
+        times = t + dt * np.arange(steps + 1)
+        pos, vel, yaw = self.sample(times)
+        acc, jerk = self.derivatives(times)
+        for a in (pos, vel, yaw, acc, jerk):
+            a.flags.writeable = False
+        return ReferenceHorizon(float(t), float(dt), True, pos, vel, acc, jerk, yaw)
+
+    def reference(self, t: float) -> Reference:
+        return reference_at(self.horizon(t, 0, 0.0))
+
+
+class Plan(_Sampled):
     """The whole flight as a time-parameterised reference, built once when a mission starts."""
 
     def __init__(self, segments, item_times: dict[int, float], start_time: float, start_position,
@@ -223,7 +275,7 @@ class Plan:
         if config.trajectory not in TRAJECTORIES:
             raise ValueError(f"unknown trajectory {config.trajectory!r}; choose from {TRAJECTORIES}")
         b = _Builder(start_position, start_yaw, start_time, smooth=config.trajectory == "minimum_jerk",
-                     max_accel=config.max_accel_m_s2)
+                     max_accel=config.max_accel_m_s2, config=config)
         w = _Walk(projection, home_alt_amsl, config, b)
         for item in items[:start_seq]:  # a resumed mission keeps the speed it had reached
             if item.command == m.DO_CHANGE_SPEED:
@@ -235,13 +287,17 @@ class Plan:
             w.pc += 1
 
         first_nav = next((it for it in items[w.pc:] if it.command in m.NAV_COMMANDS), None)
+        if start_seq == 0:
+            w.check_first_distance(items)
         if (first_nav is not None and first_nav.command != m.NAV_TAKEOFF and b.p[2] < GROUND_Z_M):
-            alt = w.altitude(first_nav) if first_nav.command in (m.NAV_WAYPOINT, m.NAV_LOITER_TIME) else math.nan
+            alt = w.altitude(first_nav) if first_nav.command in _AT_ALTITUDE else math.nan
             alt = max(w.takeoff_altitude(alt), b.p[2])
             b.go((b.p[0], b.p[1], alt), config.climb_speed_m_s, first_nav.seq, "takeoff")
 
-        while w.pc < len(items) and not w.on_ground:
+        while w.pc < len(items) and not w.ended:
             if len(w.visits) >= MAX_VISITS:
+                if w.forever:
+                    break  # hours of flight: the plan ends holding there
                 raise m.MissionError(m.INVALID_PARAM2, items[w.pc].seq,
                                      f"DO_JUMP loops unroll to more than {MAX_VISITS} items")
             item = items[w.pc]
@@ -300,18 +356,6 @@ class Plan:
         jerk = np.where(live[:, None], self._dp[i] * ddds[:, None], 0.0)
         return acc, jerk
 
-    def horizon(self, t: float, steps: int, dt: float) -> ReferenceHorizon:
-        """The reference at t + k dt, k = 0..steps: what the navigator publishes each control tick."""
-        times = t + dt * np.arange(steps + 1)
-        pos, vel, yaw = self.sample(times)
-        acc, jerk = self.derivatives(times)
-        for a in (pos, vel, yaw, acc, jerk):
-            a.flags.writeable = False
-        return ReferenceHorizon(float(t), float(dt), True, pos, vel, acc, jerk, yaw)
-
-    def reference(self, t: float) -> Reference:
-        return reference_at(self.horizon(t, 0, 0.0))
-
     def path(self, t: float) -> PlanPath:
         """Corners of the flown polyline and the positions where items are reached, for display."""
         corners = [s.p0 for s in self.segments] + [self.final_position]
@@ -340,6 +384,138 @@ class Plan:
                 f"items {sorted(self.item_times)})")
 
 
+class _Continuing(_Sampled):
+    """A reference that is no mission: no items, one phase, flown until the commander changes it."""
+
+    phase_name = "mission"
+    visits: tuple = ()
+    item_times: dict = {}
+    final_position: Vec3
+
+    def phase(self, t: float) -> str:
+        return self.phase_name
+
+    def current_seq(self, t: float) -> int:
+        return -1
+
+
+class OffboardPlan(_Continuing):
+    """The latest offboard setpoint over the horizon: held, or extrapolated by its velocity/acceleration.
+
+    Per axis (ENU): a position given is where the reference is at the setpoint's time `t0`; else the
+    reference goes on from `anchor` (where the previous reference was, or the vehicle on entering
+    offboard). A velocity given moves it along (a position with a velocity is a moving setpoint, so the
+    horizon never contradicts itself); an acceleration given changes that velocity (from the anchor's
+    velocity when no velocity is given). Yaw: the setpoint's, or the anchor's, turned at the yaw rate.
+    """
+
+    phase_name = "offboard"
+
+    def __init__(self, setpoint, anchor_position, anchor_velocity, anchor_yaw: float):
+        self.setpoint = sp = setpoint
+        self.start_time = self.t0 = float(sp.t)
+        self.end_time = math.inf
+        pos, vel, acc = (np.array(v, dtype=float) for v in (sp.position, sp.velocity, sp.acceleration))
+        self._acc = np.where(np.isfinite(acc), acc, 0.0)
+        self._v0 = np.where(np.isfinite(vel), vel, np.where(np.isfinite(acc), anchor_velocity, 0.0))
+        self._p0 = np.where(np.isfinite(pos), pos, np.asarray(anchor_position, dtype=float))
+        self._yaw0 = float(sp.yaw) if math.isfinite(sp.yaw) else float(anchor_yaw)
+        self._yaw_rate = float(sp.yaw_rate) if math.isfinite(sp.yaw_rate) else 0.0
+        self.final_position = tuple(float(v) for v in self._p0)
+
+    def sample(self, times):
+        tau = np.maximum(np.asarray(times, dtype=float) - self.t0, 0.0)[:, None]
+        pos = self._p0 + self._v0 * tau + 0.5 * self._acc * tau ** 2
+        vel = self._v0 + self._acc * tau
+        yaw = self._yaw0 + self._yaw_rate * tau[:, 0]
+        return pos, vel, (yaw + math.pi) % (2 * math.pi) - math.pi
+
+    def derivatives(self, times):
+        n = len(np.asarray(times))
+        return np.tile(self._acc, (n, 1)), np.zeros((n, 3))
+
+    def path(self, t: float) -> PlanPath:
+        p = tuple(float(v) for v in self._p0)
+        return PlanPath(float(t), p, ())
+
+
+ORBIT_YAW_FRONT_TO_CENTER, ORBIT_YAW_INITIAL, ORBIT_YAW_UNCONTROLLED, ORBIT_YAW_TANGENT, ORBIT_YAW_RC = range(5)
+
+
+class OrbitPlan(_Continuing):
+    """DO_ORBIT: a straight approach to the nearest point of the circle, then round it at `speed`.
+
+    `radius_m` > 0 turns clockwise seen from above (MAVLink's sign), < 0 counter-clockwise; `turns`
+    (inf: until told otherwise) full circles after the approach, then the plan ends there. Yaw by
+    MAVLink's ORBIT_YAW_BEHAVIOUR: facing the centre, the initial heading (also for uncontrolled and
+    RC-controlled), or along the tangent."""
+
+    phase_name = "orbit"
+
+    def __init__(self, center, radius_m: float, speed_m_s: float, yaw_behaviour: int, turns: float,
+                 start_position, start_yaw: float, start_time: float, config: NavigatorConfig):
+        self.center = np.array(center, dtype=float)
+        self.radius = abs(float(radius_m))
+        self.direction = -1.0 if radius_m > 0 else 1.0  # clockwise is negative in ENU
+        self.speed = float(speed_m_s)
+        self.yaw_behaviour, self.start_yaw = int(yaw_behaviour), float(start_yaw)
+        p = np.asarray(start_position, dtype=float)
+        offset = p[:2] - self.center[:2]
+        self.theta0 = math.atan2(offset[1], offset[0]) if np.linalg.norm(offset) > 1e-6 else 0.0
+        entry = np.array([*(self.center[:2] + self.radius * np.array([math.cos(self.theta0),
+                                                                       math.sin(self.theta0)])), self.center[2]])
+        b = _Builder(p, start_yaw, start_time, config=config)
+        b.go(entry, min(config.cruise_speed_m_s, config.max_xy_speed_m_s), -1, "orbit")
+        self._approach = Plan(b.segments, {}, start_time, p, start_yaw)
+        self.start_time, self.t_circle = float(start_time), b.t
+        self.end_time = self.t_circle + turns * 2 * math.pi * self.radius / self.speed
+        self.omega = self.direction * self.speed / self.radius
+        self.final_position = tuple(float(v) for v in self._circle(np.array([self.end_time]))[0][0]) \
+            if math.isfinite(self.end_time) else tuple(float(v) for v in entry)
+
+    def _circle(self, t):
+        th = self.theta0 + self.omega * (t - self.t_circle)
+        c, s = np.cos(th), np.sin(th)
+        r, w = self.radius, self.omega
+        pos = np.stack([self.center[0] + r * c, self.center[1] + r * s, np.full_like(th, self.center[2])], axis=1)
+        vel = np.stack([-r * w * s, r * w * c, np.zeros_like(th)], axis=1)
+        acc = np.stack([-r * w * w * c, -r * w * w * s, np.zeros_like(th)], axis=1)
+        jerk = np.stack([r * w ** 3 * s, -r * w ** 3 * c, np.zeros_like(th)], axis=1)
+        return pos, vel, acc, jerk
+
+    def sample(self, times):
+        t = np.minimum(np.asarray(times, dtype=float), self.end_time)
+        pos, vel, yaw = self._approach.sample(t)
+        on = t >= self.t_circle
+        if on.any():
+            cp, cv, _, _ = self._circle(t)
+            pos, vel = np.where(on[:, None], cp, pos), np.where(on[:, None], cv, vel)
+        moving = np.asarray(times, dtype=float) < self.end_time
+        vel = vel * moving[:, None]
+        if self.yaw_behaviour == ORBIT_YAW_FRONT_TO_CENTER:
+            yaw = np.arctan2(self.center[1] - pos[:, 1], self.center[0] - pos[:, 0])
+        elif self.yaw_behaviour == ORBIT_YAW_TANGENT:
+            th = np.arctan2(pos[:, 1] - self.center[1], pos[:, 0] - self.center[0])
+            yaw = th + self.direction * math.pi / 2
+            yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+        else:
+            yaw = np.full(len(t), self.start_yaw)
+        return pos, vel, yaw
+
+    def derivatives(self, times):
+        t = np.asarray(times, dtype=float)
+        _, _, acc, jerk = self._circle(t)
+        on = ((t >= self.t_circle) & (t < self.end_time))[:, None]
+        return np.where(on, acc, 0.0), np.where(on, jerk, 0.0)
+
+    def path(self, t: float) -> PlanPath:
+        th = self.theta0 + np.linspace(0.0, 2 * math.pi, 37)
+        corners = [tuple(self._approach.segments[0].p0)] + [
+            (float(self.center[0] + self.radius * math.cos(a)), float(self.center[1] + self.radius * math.sin(a)),
+             float(self.center[2])) for a in th]
+        return PlanPath(float(t), tuple(v for p in corners for v in p), ())
+
+
 class _Walk:
     """One pass over the mission while a plan is built: the handlers' shared state."""
 
@@ -351,7 +527,8 @@ class _Walk:
         self.item_times: dict[int, float] = {}
         self.visits: list[tuple[int, float]] = []
         self.jumps_left: dict[int, int] = {}  # DO_JUMP seq -> repeats still to do
-        self.on_ground = False  # a land/RTL item brought the flight down: the plan ends there
+        self.ended = False  # a land/RTL item brought the flight down, or a loiter holds forever: the plan ends
+        self.forever = False  # a DO_JUMP repeats forever: unrolled up to MAX_VISITS, then the plan ends
 
     def visit(self, seq: int) -> None:
         self.item_times.setdefault(seq, self.b.t)
@@ -384,7 +561,18 @@ class _Walk:
     def land_here(self, seq: int) -> None:
         b = self.b
         b.go((b.p[0], b.p[1], -self.config.land_sink_m), self.config.land_speed_m_s, seq, "land")
-        self.on_ground = True
+        self.ended = True
+
+    def check_first_distance(self, items) -> None:
+        """MIS_DIST_1WP: the first waypoint with a position must be within it of home."""
+        limit = self.config.first_wp_max_dist_m
+        first = next((it for it in items if it.command in m.NAV_COMMANDS and self.horizontal(it) is not None), None)
+        if limit <= 0.0 or first is None:
+            return
+        distance = math.hypot(*self.horizontal(first))
+        if distance > limit:
+            raise m.MissionError(m.DENIED, first.seq,
+                                 f"first waypoint {distance:.0f} m from home (MIS_DIST_1WP {limit:.0f} m)")
 
     def already_there(self, item) -> bool:
         b = self.b
@@ -431,6 +619,8 @@ def _nav_land(w: _Walk, item) -> None:
 
 def _nav_return_to_launch(w: _Walk, item) -> None:
     b = w.b
+    if b.p[2] < w.config.rtl_altitude_m:
+        b.go((b.p[0], b.p[1], w.config.rtl_altitude_m), w.config.climb_speed_m_s, item.seq, "land")
     if math.hypot(b.p[0], b.p[1]) > LAND_HORIZONTAL_TOLERANCE_M:
         b.go((0.0, 0.0, b.p[2]), w.config.cruise_speed_m_s, item.seq, "land")
     w.land_here(item.seq)
@@ -443,9 +633,83 @@ def _do_change_speed(w: _Walk, item) -> None:
 
 def _do_jump(w: _Walk, item) -> None:
     left = w.jumps_left.setdefault(item.seq, int(item.param2))
-    if left > 0:
+    if left == m.JUMP_FOREVER:
+        w.forever = True
+        w.pc = int(item.param1)
+    elif left > 0:
         w.jumps_left[item.seq] = left - 1
         w.pc = int(item.param1)
+
+
+def _nav_loiter_unlim(w: _Walk, item) -> None:
+    """Fly there and hold until told otherwise: the plan ends holding there (items after it wait)."""
+    _nav_waypoint(w, dataclasses.replace(item, param1=math.nan))
+    w.b.hold(math.inf, item.seq, "mission")
+    w.ended = True
+
+
+def _nav_loiter_turns(w: _Walk, item) -> None:
+    """Fly to the centre's circle of radius param3 (> 0 clockwise, < 0 counter-clockwise, as MAVLink),
+    round it param1 times (a polygon of LOITER_SEGMENTS_PER_TURN sides a turn), and go on from there."""
+    b = w.b
+    _nav_waypoint(w, dataclasses.replace(item, param1=math.nan, param4=math.nan))
+    radius = item.param3 if _finite(item.param3) else 0.0
+    if abs(radius) < LAND_HORIZONTAL_TOLERANCE_M:
+        return
+    centre = b.p.copy()
+    direction = -1.0 if radius > 0 else 1.0
+    r = abs(radius)
+    b.go(centre + (r, 0.0, 0.0), w.speed, item.seq, "mission")
+    steps = int(round(float(item.param1) * LOITER_SEGMENTS_PER_TURN))
+    for k in range(1, steps + 1):
+        a = direction * 2 * math.pi * k / LOITER_SEGMENTS_PER_TURN
+        b.go(centre + (r * math.cos(a), r * math.sin(a), 0.0), w.speed, item.seq, "mission")
+
+
+def _nav_loiter_to_alt(w: _Walk, item) -> None:
+    """Fly to the position at the current altitude, then climb or descend there to the item's."""
+    b = w.b
+    xy = w.horizontal(item)
+    if xy is not None:
+        b.go((xy[0], xy[1], b.p[2]), w.speed, item.seq, "mission")
+    alt = w.altitude(item)
+    if _finite(alt):
+        b.go((b.p[0], b.p[1], alt), w.config.climb_speed_m_s, item.seq, "mission")
+
+
+def _delay(w: _Walk, item) -> None:
+    """NAV_DELAY and CONDITION_DELAY: hold where the vehicle is for param1 s."""
+    w.b.hold(float(item.param1), item.seq, "mission")
+
+
+def _condition_yaw(w: _Walk, item) -> None:
+    """Turn in place to param1 deg (absolute, north = 0, clockwise; relative if param4 = 1, in the
+    direction of param3: 1 clockwise, -1 counter-clockwise) at param2 deg/s."""
+    b = w.b
+    if _finite(item.param4) and item.param4 == 1:
+        clockwise = item.param3 if _finite(item.param3) and item.param3 != 0 else 1.0
+        delta = -math.copysign(math.radians(item.param1), clockwise)
+    else:
+        delta = (mavlink_yaw_to_enu(item.param1) - b.yaw + math.pi) % (2 * math.pi) - math.pi
+    rate = math.radians(item.param2 if _finite(item.param2) and item.param2 > 0 else DEFAULT_YAW_RATE_DEG_S)
+    steps = max(1, int(math.ceil(abs(delta) / YAW_STEP_RAD)))
+    start = b.yaw
+    for k in range(1, steps + 1):
+        b.yaw = (start + delta * k / steps + math.pi) % (2 * math.pi) - math.pi
+        b.hold(abs(delta) / steps / rate, item.seq, "mission")
+
+
+def _do_set_roi_location(w: _Walk, item) -> None:
+    w.b.roi = w.horizontal(item)
+
+
+def _do_set_roi_none(w: _Walk, item) -> None:
+    w.b.roi = None
+
+
+def _no_motion(w: _Walk, item) -> None:
+    """DO_LAND_START (a marker) and camera/gimbal items: nothing to fly (the commander logs the
+    camera items when they are reached)."""
 
 
 # MAV_CMD -> handler. A new mission command is a handler above, a line here, and its number in
@@ -456,6 +720,17 @@ HANDLERS = {
     m.NAV_TAKEOFF: _nav_takeoff,
     m.NAV_LAND: _nav_land,
     m.NAV_RETURN_TO_LAUNCH: _nav_return_to_launch,
+    m.NAV_LOITER_UNLIM: _nav_loiter_unlim,
+    m.NAV_LOITER_TURNS: _nav_loiter_turns,
+    m.NAV_LOITER_TO_ALT: _nav_loiter_to_alt,
+    m.NAV_DELAY: _delay,
+    m.CONDITION_DELAY: _delay,
+    m.CONDITION_YAW: _condition_yaw,
     m.DO_CHANGE_SPEED: _do_change_speed,
     m.DO_JUMP: _do_jump,
+    m.DO_SET_ROI_LOCATION: _do_set_roi_location,
+    m.DO_SET_ROI_NONE: _do_set_roi_none,
+    m.DO_LAND_START: _no_motion,
+    **{command: _no_motion for command in m.CAMERA_COMMANDS},
 }
+_AT_ALTITUDE = (m.NAV_WAYPOINT, m.NAV_LOITER_TIME, m.NAV_LOITER_UNLIM, m.NAV_LOITER_TURNS, m.NAV_LOITER_TO_ALT)

@@ -2,7 +2,7 @@
 
 The MAVLink parameter protocol needs a stable set: the same count and the same index for a name for
 the whole life of the process, so the table is a tuple and a value is changed, never added. Each
-owner declares its own (navigator.PARAMS, commander.PARAMS, control/ocp.PARAMS) with defaults taken
+owner declares its own (navigator.PARAMS, commander.PARAMS, control/ocp.PARAMS, mavlink/gcs.PARAMS) with defaults taken
 from the constants they replace, so a run with the defaults flies exactly as one without parameters
 (the lockstep repeatability tests depend on it). Indices follow the owners in the order below.
 """
@@ -14,10 +14,11 @@ from typing import Callable
 
 from autopilot import commander, navigator, param_store
 from autopilot.control import ocp
+from autopilot.mavlink import gcs
 from autopilot.control.ocp import nmpc_weights  # noqa: F401  (the NMPC's weights from a store)
 from autopilot.param_store import FLOAT, INT, ParamError, ParamSpec  # noqa: F401  (this module's API)
 
-PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS
+PARAMS: tuple[ParamSpec, ...] = navigator.PARAMS + commander.PARAMS + ocp.PARAMS + gcs.PARAMS
 NMPC_PARAMS = tuple(p.name for p in ocp.PARAMS)
 
 

@@ -123,6 +123,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", help="parameter file kept across restarts (default params.json next to --log)")
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
                     f"(default {HOST}:{QGC}+i,{HOST}:{API}+i)")
+    ap.add_argument("--system-id", type=int, help="MAVLink system id (default: the MAV_SYS_ID parameter, 1)")
     ap.add_argument("--hold-on-ground", action="store_true",
                     help="freeze simulated time on the ground until a flight starts (repeatable lockstep runs)")
     ap.add_argument("--meta", action="append", default=[], help="key=value recorded in the log's metadata")
@@ -223,7 +224,9 @@ def main(argv=None) -> int:
         p = ports(args.instance)
         meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
         return ap_main(AutopilotConfig(sim_bind=p.sim_address, gcs_bind=p.gcs_bind_address,
-                                       gcs_targets=tuple(args.gcs_targets or p.gcs_targets), controller=args.controller,
+                                       gcs_targets=tuple(args.gcs_targets or p.gcs_targets),
+                                       onboard_targets=(p.api_address,), system_id=args.system_id,
+                                       controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
                                        energy_weight=args.energy_weight,

@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 
 from autopilot import commander as cmdr
 from autopilot.commander import ACCEPTED, DENIED, FAILED, Commander
 from autopilot.mission import MissionItem
+from autopilot.msgs import OffboardSetpoint
 from test_navigator import PROJ, takeoff, wp
 
 MISSION = [takeoff(0, 2.0), wp(1, 3, 0, 2.0), wp(2, 3, 3, 2.0)]
@@ -36,14 +38,24 @@ def commander(state="idle", mission=MISSION, **params) -> Commander:
     elif state != "idle":
         assert c.arm() == ACCEPTED
         start = {"takeoff": lambda: c.takeoff(math.nan), "mission": c.start_mission}.get(state)
-        if start is None:  # hold and land are reached from the air
+        if start is None:  # hold, land, offboard and orbit are reached from the air
             c.takeoff(math.nan)
-            start = {"hold": c.hold, "land": c.land}[state]
+            c.offboard_setpoint(setpoint(0.0, position=(0.0, 0.0, 1.0)))
+            start = {"hold": c.hold, "land": c.land, "orbit": lambda: c.orbit(*ORBIT),
+                     "offboard": lambda: c.set_mode(cmdr.MAIN_OFFBOARD, 0)}[state]
         assert start() == ACCEPTED
         c.update(1.0, FakeState(position=(0.0, 0.0, 1.0)))
     assert c.state == state
     c.drain_notices()
     return c
+
+
+NAN3 = (math.nan,) * 3
+ORBIT = (2.0, 1.0, math.nan, math.nan, math.nan, math.nan, math.nan)  # radius, speed: round where it is
+
+
+def setpoint(t, position=NAN3, velocity=NAN3, acceleration=NAN3, yaw=math.nan, yaw_rate=math.nan):
+    return OffboardSetpoint(t, position, velocity, acceleration, yaw, yaw_rate)
 
 
 def texts(c: Commander) -> list[str]:
@@ -78,6 +90,11 @@ def test_rows_lead_where_the_table_says():
         "mode MISSION": lambda c: c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_MISSION),
         "mode TAKEOFF": lambda c: c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_TAKEOFF),
         "mode READY": lambda c: c.set_mode(cmdr.MAIN_AUTO, cmdr.AUTO_READY),
+        "mode OFFBOARD": lambda c: c.set_mode(cmdr.MAIN_OFFBOARD, 0),
+        "setpoint": lambda c: c._request("setpoint", setpoint(c.t, velocity=(1.0, 0.0, 0.0))),
+        "offboard_lost": lambda c: c._request("offboard_lost"),
+        "reposition": lambda c: c.reposition(math.nan, math.nan, 3.0, math.nan, math.nan),
+        "orbit": lambda c: c.orbit(*ORBIT),
     }
     for state in ("idle", "landed") + cmdr.FLYING_STATES:
         for event, request in requests.items():
@@ -99,8 +116,8 @@ def test_rows_lead_where_the_table_says():
     ("mission", lambda c: c.change_speed(math.nan), DENIED, None),
     ("idle", lambda c: c.return_to_launch(), DENIED, None),
     ("idle", lambda c: c.land(), ACCEPTED, None),
-    ("idle", lambda c: c.set_mode(cmdr.MAIN_POSCTL, 0), DENIED, "Mode 3.0 is not supported (AUTO modes only)"),
-    ("idle", lambda c: c.set_mode(cmdr.MAIN_AUTO, 9), DENIED, "Mode 4.9 is not supported (AUTO modes only)"),
+    ("idle", lambda c: c.set_mode(cmdr.MAIN_POSCTL, 0), DENIED, "Mode 3.0 is not supported (AUTO and OFFBOARD modes only)"),
+    ("idle", lambda c: c.set_mode(cmdr.MAIN_AUTO, 9), DENIED, "Mode 4.9 is not supported (AUTO and OFFBOARD modes only)"),
 ])
 def test_denials_answer_their_result_and_say_why(state, ask, result, text):
     c = commander(state)
@@ -179,3 +196,64 @@ def test_plan_end_holds_and_touchdown_disarms():
         c.update(t, FakeState())
     assert (c.state, c.armed, c.plan) == ("landed", False, None)
     assert texts(c) == ["Landed: disarmed"]
+
+
+# ---- offboard, goto, orbit -------------------------------------------------------------------------
+
+def test_offboard_needs_a_stream_keeps_the_last_valid_setpoint_and_fails_safe_when_it_stops():
+    c = commander("hold")
+    c.offboard = None
+    assert c.set_mode(cmdr.MAIN_OFFBOARD, 0) == DENIED
+    assert texts(c) == ["Offboard denied: no setpoint stream (>= 2 Hz)"]
+    c.offboard_setpoint(setpoint(1.0, position=(2.0, 0.0, 1.0)))
+    assert c.set_mode(cmdr.MAIN_OFFBOARD, 0) == ACCEPTED and c.state == "offboard"
+    assert c.custom_mode == cmdr.custom_mode(cmdr.MAIN_OFFBOARD) and c.mode_name == "OFFBOARD"
+    assert c.plan.reference(5.0).position == (2.0, 0.0, 1.0)  # a position alone is held
+    c.offboard_setpoint(setpoint(1.2, velocity=(9.0, 0.0, 0.0)))  # beyond MPC_XY_VEL_MAX: refused
+    assert texts(c)[-1] == "Offboard setpoint refused: 9.0 m/s > MPC_XY_VEL_MAX"
+    assert c.plan.reference(5.0).position == (2.0, 0.0, 1.0)
+    c.offboard_setpoint(setpoint(1.3, velocity=(1.0, 0.0, 0.0)))  # a velocity: extrapolated from the reference
+    r = c.plan.reference(2.3)
+    assert r.position == pytest.approx((3.0, 0.0, 1.0)) and r.velocity == pytest.approx((1.0, 0.0, 0.0))
+    c.update(2.0, FakeState(position=(2.5, 0.0, 1.0)))
+    assert c.state == "offboard"
+    c.update(2.4, FakeState(position=(3.0, 0.0, 1.0)))  # 1.1 s without a setpoint > COM_OF_LOSS_T
+    assert c.state == "hold" and c.mode_name == "HOLD"
+    assert "Offboard setpoints lost: failsafe POSITION" in texts(c)
+
+
+def test_offboard_loss_action_is_com_obl_rc_act():
+    c = commander("offboard", COM_OBL_RC_ACT=4)
+    c.update(5.0, FakeState(position=(0.0, 0.0, 1.0)))
+    assert c.state == "land" and c.mode_name == "LAND"
+
+
+def test_reposition_flies_there_and_holds_and_bad_targets_are_refused():
+    c = commander("hold", GF_MAX_HOR_DIST=50.0)
+    lat, lon, _ = PROJ.to_global((10.0, 5.0, 0.0))
+    assert c.reposition(lat, lon, 3.0, math.nan, 2.0) == ACCEPTED
+    assert c.state == "hold" and c.mode_name == "HOLD"
+    assert c.plan.reference(c.plan.end_time).position == pytest.approx((10.0, 5.0, 3.0), abs=0.02)
+    assert c.plan.end_time - c.plan.start_time == pytest.approx(math.hypot(10.0, 5.0) / 2.0, rel=0.05)
+    far = PROJ.to_global((100.0, 0.0, 0.0))
+    assert c.reposition(far[0], far[1], 3.0, math.nan, 2.0) == DENIED
+    assert texts(c)[-1] == "Reposition refused: beyond GF_MAX_HOR_DIST 50 m"
+    assert commander("idle").reposition(lat, lon, 3.0, math.nan, 2.0) == DENIED
+
+
+def test_orbit_circles_the_centre_at_its_radius_and_speed():
+    c = commander("hold")
+    lat, lon, _ = PROJ.to_global((4.0, 0.0, 0.0))
+    assert c.orbit(3.0, 1.5, 0, math.nan, lat, lon, 2.0) == ACCEPTED
+    assert c.state == "orbit" and c.mode_name == "ORBIT"
+    assert cmdr.split_custom_mode(c.custom_mode) == (cmdr.MAIN_POSCTL, cmdr.POSCTL_ORBIT)
+    plan = c.plan
+    times = plan.t_circle + np.array([0.0, 1.0, 5.0, 9.0])
+    pos, vel, yaw = plan.sample(times)
+    assert [math.hypot(p[0] - 4.0, p[1]) for p in pos] == pytest.approx([3.0] * 4)
+    assert [math.hypot(*v[:2]) for v in vel] == pytest.approx([1.5] * 4)
+    facing = [math.atan2(-p[1], 4.0 - p[0]) for p in pos]  # toward the centre
+    assert yaw == pytest.approx(facing, abs=1e-6)
+    assert c.orbit(0.5, 1.0, 0, math.nan, lat, lon, 2.0) == DENIED  # radius below 1 m
+    assert c.orbit(3.0, 9.0, 0, math.nan, lat, lon, 2.0) == DENIED  # faster than MPC_XY_VEL_MAX
+    assert commander("idle").orbit(*ORBIT) == DENIED

@@ -10,6 +10,7 @@ import pytest
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mavlink.ports import ports
+from autopilot.params import PARAMS
 from sitl.ground.mission_file import load_mission, save_plan
 from sitl_process import ROOT, running_sitl, sitl_output
 
@@ -43,7 +44,11 @@ def test_params_get_set_list_and_a_refusal(sitl):
     assert r.returncode == 0 and r.stdout.strip() == "MPC_XY_CRUISE = 1.5", r.stderr
     assert gcs("param", "get", "MPC_XY_CRUISE").stdout.strip() == "MPC_XY_CRUISE = 1.5"
     listing = gcs("param", "list").stdout.splitlines()
-    assert len(listing) == 19 and any(line.split() == ["MPC_XY_CRUISE", "1.5"] for line in listing)
+    assert len(listing) == len(PARAMS) and any(line.split() == ["MPC_XY_CRUISE", "1.5"] for line in listing)
+    r = gcs("param", "set", "NAV_DLL_ACT", "2")  # an integer: PX4's bytewise encoding both ways
+    assert r.returncode == 0 and r.stdout.strip() == "NAV_DLL_ACT = 2", r.stderr
+    assert any(line.split() == ["NAV_DLL_ACT", "2"] for line in gcs("param", "list").stdout.splitlines())
+    assert gcs("param", "set", "NAV_DLL_ACT", "0").returncode == 0
     r = gcs("param", "set", "MPC_XY_CRUISE", "99")
     assert r.returncode == 1 and "refused" in r.stderr and "outside" in r.stderr, r.stderr
     r = gcs("param", "get", "NO_SUCH_PARAM")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import struct
 import subprocess
 import sys
 import time
@@ -104,10 +105,16 @@ def test_param_set_applies_refuses_with_the_unchanged_value_and_ignores_unknown_
     assert msg.param_value == pytest.approx(1.5)  # refused: the value it still has
     text = recv(vehicle, "STATUSTEXT", 3.0, lambda t: "MPC_XY_CRUISE" in t.text)
     assert text is not None and "outside" in text.text
-    # An integer parameter: C-cast into the float field, whole numbers only.
-    vehicle.mav.param_set_send(vehicle.target_system, 1, b"QP_TRAJ_TYPE", 1.0, mav.MAV_PARAM_TYPE_INT32)
+    # An integer parameter: PX4's bytewise encoding both ways; a C-casting client's whole number is taken too.
+    one, two = (struct.unpack("<f", struct.pack("<i", v))[0] for v in (1, 2))
+    vehicle.mav.param_set_send(vehicle.target_system, 1, b"QP_TRAJ_TYPE", one, mav.MAV_PARAM_TYPE_INT32)
     msg = recv(vehicle, "PARAM_VALUE", 3.0, lambda p: p.param_id == "QP_TRAJ_TYPE")
-    assert msg.param_value == 1.0 and msg.param_type == mav.MAV_PARAM_TYPE_INT32
+    assert msg.param_value == one and msg.param_type == mav.MAV_PARAM_TYPE_INT32
+    vehicle.mav.param_set_send(vehicle.target_system, 1, b"NAV_DLL_ACT", 2.0, mav.MAV_PARAM_TYPE_INT32)
+    msg = recv(vehicle, "PARAM_VALUE", 3.0, lambda p: p.param_id == "NAV_DLL_ACT")
+    assert msg.param_value == two
+    vehicle.mav.param_set_send(vehicle.target_system, 1, b"NAV_DLL_ACT", 0.0, mav.MAV_PARAM_TYPE_INT32)
+    assert recv(vehicle, "PARAM_VALUE", 3.0, lambda p: p.param_id == "NAV_DLL_ACT").param_value == 0.0
     vehicle.mav.param_request_read_send(vehicle.target_system, 1, b"NO_SUCH_PARAM", -1)
     assert recv(vehicle, "PARAM_VALUE", 1.0, lambda p: p.param_id == "NO_SUCH_PARAM") is None
 
@@ -139,8 +146,8 @@ def test_set_message_interval_changes_stops_and_restores_a_stream(vehicle):
     assert command(vehicle, 511, sys_status, -1) == ACCEPTED  # stop
     time.sleep(0.3)
     assert count_for(vehicle, "SYS_STATUS", 1.5) == 0
-    assert command(vehicle, 511, sys_status, 0) == ACCEPTED  # default, 1 Hz
-    assert 1 <= count_for(vehicle, "SYS_STATUS", 2.2) <= 3
+    assert command(vehicle, 511, sys_status, 0) == ACCEPTED  # default: 5 Hz on the API port (PX4's onboard)
+    assert 2.5 <= count_for(vehicle, "SYS_STATUS", 2.2) / 2.2 <= 7
     assert command(vehicle, 511, mav.MAVLINK_MSG_ID_HIL_SENSOR, 100_000) == UNSUPPORTED  # not streamed here
 
 
@@ -160,8 +167,25 @@ def test_commands_refused_with_true_results(vehicle):
     assert command(vehicle, 512, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
     version = recv(vehicle, "AUTOPILOT_VERSION", 3.0)
     for bit in (mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
-                mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2, mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST):
+                mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2, mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE):
         assert version.capabilities & bit
+    assert not version.capabilities & mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+
+
+def test_request_message_answers_every_message_the_telemetry_builds(vehicle):
+    # No simulator: what needs a state estimate is TEMPORARILY_REJECTED; the rest comes after its ACK.
+    from autopilot.mavlink.telemetry import MESSAGE_IDS
+    stateless = {"HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "MISSION_CURRENT",
+                 "HOME_POSITION", "SYSTEM_TIME"}
+    for name, msg_id in MESSAGE_IDS.items():
+        result = command(vehicle, 512, msg_id)
+        if name in stateless:
+            assert result == ACCEPTED, name
+            assert recv(vehicle, name, 3.0) is not None, name
+        else:
+            assert result == mav.MAV_RESULT_TEMPORARILY_REJECTED, name
+    assert command(vehicle, 512, 300) == UNSUPPORTED  # PROTOCOL_VERSION: pymavlink cannot build it
+    assert command(vehicle, 512, mav.MAVLINK_MSG_ID_HIL_SENSOR) == UNSUPPORTED
 
 
 def test_set_mode_message_changes_the_mode_the_heartbeat_shows(vehicle):
@@ -202,7 +226,7 @@ def test_refused_and_abandoned_uploads_leave_the_mission_and_name_the_problem(ve
     good = [wp(0, command=m.NAV_TAKEOFF), wp(1), wp(2, lat=47.3979)]
     upload_mission(vehicle, good)
     cases = [
-        ([wp(0), m.MissionItem(1, m.FRAME_MISSION, m.DO_JUMP, param1=0, param2=-1)], "INVALID_PARAM2"),
+        ([wp(0), m.MissionItem(1, m.FRAME_MISSION, m.DO_JUMP, param1=0, param2=-2)], "INVALID_PARAM2"),
         ([wp(0), m.MissionItem(1, m.FRAME_MISSION, m.DO_JUMP, param1=9, param2=1)], "INVALID_PARAM1"),
         ([wp(0), m.MissionItem(1, m.FRAME_MISSION, 31337)], "UNSUPPORTED"),
         ([wp(0, frame=mav.MAV_FRAME_LOCAL_NED)], "UNSUPPORTED_FRAME"),
@@ -211,6 +235,9 @@ def test_refused_and_abandoned_uploads_leave_the_mission_and_name_the_problem(ve
     for items, result in cases:
         with pytest.raises(MissionTransferError, match=result):
             upload_mission(vehicle, items)
+        # ... and a STATUSTEXT names the item and the reason
+        text = recv(vehicle, "STATUSTEXT", 3.0, lambda t: "refused" in t.text)
+        assert text is not None and text.text.startswith(f"Mission item {len(items) - 1} refused: "), result
     # Abandoned: COUNT, then silence. The autopilot re-requests, then cancels.
     vehicle.mav.mission_count_send(vehicle.target_system, 1, 3, 0)
     ack = recv(vehicle, "MISSION_ACK", 5.0)

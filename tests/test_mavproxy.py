@@ -21,6 +21,7 @@ import pytest
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mavlink.ports import ports
+from autopilot.params import PARAMS
 from sitl.ground.mission_file import load_mission, save_waypoints
 from sitl_process import running_sitl, sitl_output
 
@@ -100,7 +101,7 @@ def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
         mp = MavProxy(ports(instance).qgc, tmp_path)
         try:
             mp.expect("Detected vehicle 1:1", 120)  # the first run compiles the NMPC
-            mp.expect("Received 19 parameters", 30)  # MAVProxy fetches the parameter list on connect
+            mp.expect(f"Received {len(PARAMS)} parameters", 30)  # MAVProxy fetches the parameter list on connect
             mp.send(f"wp load {path}")
             mp.expect("Sent all 4 waypoints", 20)
             mp.expect("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)

@@ -8,6 +8,7 @@ import pytest
 
 from autopilot import commander, navigator
 from autopilot.control import ocp
+from autopilot.mavlink import gcs
 from autopilot.params import PARAMS, ParamError, ParamStore, nmpc_weights
 
 
@@ -23,12 +24,14 @@ def test_table_is_mavlink_ready_and_defaults_match_the_modules():
 
 
 def test_table_gathers_the_owners_in_a_stable_order():
-    assert PARAMS == navigator.PARAMS + commander.PARAMS + ocp.PARAMS
-    # The PARAM_VALUE indices clients have seen so far: the same names in the same order.
+    assert PARAMS == navigator.PARAMS + commander.PARAMS + ocp.PARAMS + gcs.PARAMS
+    # The PARAM_VALUE indices: the same names in the same order.
     assert [p.name for p in PARAMS] == [
         "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_LAND_SPEED", "MPC_ACC_HOR", "NAV_ACC_RAD",
-        "QP_TRAJ_TYPE", "NAV_DLL_ACT", "COM_DL_LOSS_T", "QP_W_XY", "QP_W_Z", "QP_W_VXY", "QP_W_VZ", "QP_W_Q0",
-        "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE"]
+        "QP_TRAJ_TYPE", "MPC_TKO_SPEED", "MPC_Z_VEL_MAX_DN", "MPC_XY_VEL_MAX", "RTL_RETURN_ALT", "MIS_DIST_1WP",
+        "NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST",
+        "QP_W_XY", "QP_W_Z", "QP_W_VXY", "QP_W_VZ", "QP_W_Q0",
+        "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE", "MAV_SYS_ID"]
     assert navigator.config_from_params(ParamStore()) == navigator.NavigatorConfig()
 
 

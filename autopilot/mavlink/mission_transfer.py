@@ -168,6 +168,7 @@ class MissionServer:
     retry_timeout / max_retries: an expected item that does not come within retry_timeout is requested
         again, up to max_retries times, then the upload is cancelled (MISSION_ACK OPERATION_CANCELLED).
         Defaults follow the spec's item timeout (250 ms) and retry count (5).
+    warn(text): a refused upload's item and reason, for a STATUSTEXT.
     session_timeout: a download whose partner has been silent this long is forgotten (the client drives
         a download, so there is nothing to resend).
     """
@@ -175,9 +176,11 @@ class MissionServer:
     def __init__(self, send: Send, now: Callable[[], float],
                  on_accepted: Callable[[list[MissionItem]], None] | None = None,
                  system_id: int = 1, component_id: int = 1, *,
-                 retry_timeout: float = 0.25, max_retries: int = 5, session_timeout: float = 5.0):
+                 retry_timeout: float = 0.25, max_retries: int = 5, session_timeout: float = 5.0,
+                 warn: Callable[[str], None] = lambda text: None):
         self.items: list[MissionItem] = []
         self._send, self._now, self._on_accepted = send, now, on_accepted
+        self._warn = warn  # says why an upload was refused (the GCS link's STATUSTEXT)
         self._system_id, self._component_id = system_id, component_id
         self._retry_timeout, self._max_retries = retry_timeout, max_retries
         self._session_timeout = session_timeout
@@ -261,7 +264,8 @@ class MissionServer:
             item = item_from_msg(msg)
             check_item(item)
         except MissionError as e:
-            return self._end_upload(up, e.result, msg.seq)
+            self._end_upload(up, e.result, msg.seq)
+            return self._warn(f"Mission item {e.seq} refused: {e.reason}")  # after the ACK the client waits for
         up.received.append(item)
         up.retries = 0
         if up.expected < up.count:
@@ -269,7 +273,8 @@ class MissionServer:
         try:
             check_mission(up.received)
         except MissionError as e:
-            return self._end_upload(up, e.result, msg.seq)
+            self._end_upload(up, e.result, msg.seq)
+            return self._warn(f"Mission item {e.seq} refused: {e.reason}")  # after the ACK the client waits for
         self._end_upload(up, mavlink.MAV_MISSION_ACCEPTED, msg.seq, accepted=up.received)
 
     def _on_wrong_item(self, up: _Upload) -> None:

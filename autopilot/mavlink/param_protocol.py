@@ -7,12 +7,16 @@ applied (unknown name, out of range, not a whole number for an integer) is answe
 unchanged value, as PX4 does, which is how clients detect the refusal, plus a STATUSTEXT that says
 why. An unknown name on READ gets no PARAM_VALUE (there is none to send); the client times out.
 
-Integers go on the wire C-cast into the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST),
-the encoding MAVProxy and pymavlink assume and AUTOPILOT_VERSION advertises to MAVSDK/QGC.
+Integers go on the wire as PX4 sends them, bytewise: the int32's four bytes in the float field
+(MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, which AUTOPILOT_VERSION advertises). MAVSDK and QGC
+decode so for every autopilot but ArduPilot, and MAVProxy for one whose heartbeat says PX4. A PARAM_SET
+for an integer is decoded the same way; when that gives a value out of range but the float itself is
+a whole number in range, the client C-cast (a plain pymavlink script) and the float is taken.
 """
 
 from __future__ import annotations
 
+import struct
 from typing import Any, Callable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -20,6 +24,20 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.param_store import FLOAT, INT, ParamError, ParamStore
 
 PARAM_TYPE = {INT: mavlink.MAV_PARAM_TYPE_INT32, FLOAT: mavlink.MAV_PARAM_TYPE_REAL32}
+
+
+def encode(value: float, kind: str) -> float:
+    """The PARAM_VALUE.param_value of a stored value: floats as they are, integers bytewise."""
+    if kind == INT:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode(raw: float, kind: str) -> float:
+    """The integer a bytewise PARAM_SET carries (floats pass through)."""
+    if kind != INT:
+        return raw
+    return float(struct.unpack("<i", struct.pack("<f", raw))[0])
 
 
 def _param_id(raw) -> str:
@@ -65,7 +83,7 @@ class ParamServer:
                 self._warn(f"Refused: {exc}")
                 return True
             try:
-                self.store.set(name, msg.param_value)
+                self.store.set(name, self._decoded(index, msg.param_value))
             except ParamError as exc:
                 self._send(self.value_message(index), addr)  # the unchanged value says "refused"
                 self._warn(f"Refused {exc}")  # STATUSTEXT carries 50 characters: keep it short
@@ -73,7 +91,20 @@ class ParamServer:
             self._broadcast(self.value_message(index))
         return True
 
+    def _decoded(self, index: int, raw: float) -> float:
+        spec = self.store.specs[index]
+        value = decode(raw, spec.kind)
+        try:
+            self.store.check(spec.name, value)
+        except ParamError:
+            try:
+                return self.store.check(spec.name, raw)  # a C-casting client
+            except ParamError:
+                pass
+        return value  # the store refuses it with the bytewise reading in the message
+
     def value_message(self, index: int):
         spec = self.store.specs[index]
         return mavlink.MAVLink_param_value_message(
-            spec.name.encode(), float(self.store[spec.name]), PARAM_TYPE[spec.kind], len(self.store), index)
+            spec.name.encode(), encode(self.store[spec.name], spec.kind), PARAM_TYPE[spec.kind], len(self.store),
+            index)

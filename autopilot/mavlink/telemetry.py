@@ -1,14 +1,21 @@
 """Periodic telemetry to ground stations: what each message says, and how often it goes out.
 
-Default rates (Hz) follow PX4's "normal" MAVLink mode for the messages QGC, MAVSDK and MAVProxy read:
+Each target has a stream profile, as each PX4 MAVLink instance has a mode: "normal" for QGC's port
+(14550+i, and any peer that speaks to us) and "onboard" for the API port (14540+i, MAVSDK and
+companion computers), with PX4's rates of those modes (Hz; 0: not streamed, but requestable):
 
-    HEARTBEAT 1, SYS_STATUS 1, EXTENDED_SYS_STATE 1, MISSION_CURRENT 1 (and at once on a change),
-    HOME_POSITION 0.5, GPS_RAW_INT 1, BATTERY_STATUS 1, VFR_HUD 4, GLOBAL_POSITION_INT 10,
-    LOCAL_POSITION_NED 10, ATTITUDE 10, ATTITUDE_QUATERNION 10
+    normal:  HEARTBEAT 1, SYS_STATUS 1, EXTENDED_SYS_STATE 1, MISSION_CURRENT 1 (and at once on a
+             change), HOME_POSITION 0.5, GPS_RAW_INT 1, BATTERY_STATUS 1, VFR_HUD 4, ALTITUDE 1,
+             ESTIMATOR_STATUS 0.5, GLOBAL_POSITION_INT 10, LOCAL_POSITION_NED 10, ATTITUDE 10,
+             ATTITUDE_QUATERNION 10, POSITION_TARGET_LOCAL_NED 1.5, POSITION_TARGET_GLOBAL_INT 1
+    onboard: as normal, but GLOBAL_POSITION_INT 50, ATTITUDE 50, ATTITUDE_QUATERNION 50,
+             LOCAL_POSITION_NED 30, ODOMETRY 30, ALTITUDE 10, VFR_HUD 10, POSITION_TARGET_* 10,
+             SYS_STATUS 5, EXTENDED_SYS_STATE 5, GPS_RAW_INT 5, SYSTEM_TIME 1, ESTIMATOR_STATUS 1
 
-SET_MESSAGE_INTERVAL changes one (interval in µs; -1 stops it, 0 restores the default), to at most
-MAX_RATE_HZ, the rate the autopilot's loop serves the link at. Rates run on wall-clock time, since a
-GCS is a wall-clock program even when the simulation runs faster; the content is the simulation's.
+SET_MESSAGE_INTERVAL changes one message for the link it came from (interval in µs; -1 stops it, 0
+restores the default), to at most MAX_RATE_HZ, the rate the autopilot's loop serves the link at;
+any message `Telemetry.build` can make may be streamed. Rates run on wall-clock time, since a GCS
+is a wall-clock program even when the simulation runs faster; the content is the simulation's.
 
 Frames: the state is ENU/FLU inside; NED/FRD on the wire, converted here and only here.
 """
@@ -16,19 +23,28 @@ Frames: the state is ENU/FLU inside; NED/FRD on the wire, converted here and onl
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from autopilot.geometry import enu_to_ned, euler_of, quat_enu_flu_to_ned_frd, yaw_of
 from autopilot.mavlink.link import mavlink
 
-DEFAULT_RATES_HZ = {
+NORMAL_RATES_HZ = {
     "HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0, "MISSION_CURRENT": 1.0,
-    "HOME_POSITION": 0.5, "GPS_RAW_INT": 1.0, "BATTERY_STATUS": 1.0, "VFR_HUD": 4.0,
-    "GLOBAL_POSITION_INT": 10.0, "LOCAL_POSITION_NED": 10.0, "ATTITUDE": 10.0, "ATTITUDE_QUATERNION": 10.0,
+    "HOME_POSITION": 0.5, "GPS_RAW_INT": 1.0, "BATTERY_STATUS": 1.0, "VFR_HUD": 4.0, "ALTITUDE": 1.0,
+    "ESTIMATOR_STATUS": 0.5, "GLOBAL_POSITION_INT": 10.0, "LOCAL_POSITION_NED": 10.0, "ATTITUDE": 10.0,
+    "ATTITUDE_QUATERNION": 10.0, "POSITION_TARGET_LOCAL_NED": 1.5, "POSITION_TARGET_GLOBAL_INT": 1.0,
+    "ODOMETRY": 0.0, "SYSTEM_TIME": 0.0,
 }
+ONBOARD_RATES_HZ = dict(
+    NORMAL_RATES_HZ, GLOBAL_POSITION_INT=50.0, ATTITUDE=50.0, ATTITUDE_QUATERNION=50.0, LOCAL_POSITION_NED=30.0,
+    ODOMETRY=30.0, ALTITUDE=10.0, VFR_HUD=10.0, POSITION_TARGET_LOCAL_NED=10.0, POSITION_TARGET_GLOBAL_INT=10.0,
+    SYS_STATUS=5.0, EXTENDED_SYS_STATE=5.0, GPS_RAW_INT=5.0, SYSTEM_TIME=1.0, ESTIMATOR_STATUS=1.0)
+PROFILES = {"normal": NORMAL_RATES_HZ, "onboard": ONBOARD_RATES_HZ}
+DEFAULT_RATES_HZ = NORMAL_RATES_HZ
 MAX_RATE_HZ = 50.0
-MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in NORMAL_RATES_HZ}
 NAMES_BY_ID = {i: name for name, i in MESSAGE_IDS.items()}
 
 # A nominal 4S 5 Ah pack, so that BATTERY_STATUS tells the flight's energy (paper eq. 8 made physical)
@@ -41,20 +57,28 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
            | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+# By flight state; "land" (a landing, or RTL's return leg) reads LANDING only while descending, as PX4's.
 MAV_LANDED_STATE = {"idle": mavlink.MAV_LANDED_STATE_ON_GROUND, "landed": mavlink.MAV_LANDED_STATE_ON_GROUND,
                     "takeoff": mavlink.MAV_LANDED_STATE_TAKEOFF, "mission": mavlink.MAV_LANDED_STATE_IN_AIR,
-                    "hold": mavlink.MAV_LANDED_STATE_IN_AIR, "land": mavlink.MAV_LANDED_STATE_LANDING}
+                    "hold": mavlink.MAV_LANDED_STATE_IN_AIR, "land": mavlink.MAV_LANDED_STATE_LANDING,
+                    "offboard": mavlink.MAV_LANDED_STATE_IN_AIR, "orbit": mavlink.MAV_LANDED_STATE_IN_AIR}
+DESCENDING_M_S = 0.05
 # HEARTBEAT.base_mode: PX4 reports custom, auto, guided and stabilize in every AUTO mode.
 BASE_MODE = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
              | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
 
 
-class Rates:
-    """Per-message send period, on a clock the caller gives."""
+def _period(hz: float) -> float:
+    return 1.0 / hz if hz > 0 else math.inf
 
-    def __init__(self):
-        self.period = {name: 1.0 / hz for name, hz in DEFAULT_RATES_HZ.items()}
-        self._due = {name: 0.0 for name in DEFAULT_RATES_HZ}
+
+class Rates:
+    """Per-message send period of one stream profile, on a clock the caller gives."""
+
+    def __init__(self, rates_hz: dict[str, float] = NORMAL_RATES_HZ):
+        self.defaults = rates_hz
+        self.period = {name: _period(hz) for name, hz in rates_hz.items()}
+        self._due = {name: 0.0 for name in rates_hz}
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """SET_MESSAGE_INTERVAL; False for a message this autopilot does not stream."""
@@ -64,7 +88,7 @@ class Rates:
         if interval_us < 0:
             self.period[name] = math.inf
         elif interval_us == 0:
-            self.period[name] = 1.0 / DEFAULT_RATES_HZ[name]
+            self.period[name] = _period(self.defaults[name])
         else:
             self.period[name] = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
         self._due[name] = 0.0
@@ -79,7 +103,8 @@ class Rates:
         return -1 if math.isinf(period) else int(round(period * 1e6))
 
     def send_now(self, name: str) -> None:
-        self._due[name] = 0.0
+        if not math.isinf(self.period[name]):
+            self._due[name] = 0.0
 
     def due(self, now: float) -> list[str]:
         out = []
@@ -98,11 +123,14 @@ class Telemetry:
         self.projection = projection
         self.sim_time_s = 0.0
         self.state = None
+        self.reference = None  # the setpoint being flown (/reference), for POSITION_TARGET_*
+        self.estimator_status = None
         self.energy_j = 0.0
         self._power_w = 0.0
         self._last_energy = (0.0, 0.0)  # (sim time, energy) of the last update, for the current draw
 
-    def update(self, sim_time_s: float, state, energy_j: float) -> None:
+    def update(self, sim_time_s: float, state, energy_j: float, reference=None, estimator_status=None) -> None:
+        self.reference, self.estimator_status = reference, estimator_status
         t0, e0 = self._last_energy
         if sim_time_s > t0 + 0.1:  # a power figure over at least 0.1 s of flight, not per tick noise
             self._power_w = (energy_j - e0) / (sim_time_s - t0)
@@ -112,8 +140,8 @@ class Telemetry:
         self.sim_time_s, self.state, self.energy_j = sim_time_s, state, energy_j
 
     def build(self, name: str):
-        builder = getattr(self, "_" + name.lower(), None)
-        return builder() if builder is not None else None
+        """The message `name` now; None when there is nothing to say yet (no state estimate)."""
+        return self.BUILDERS[name](self)
 
     @property
     def _boot_ms(self) -> int:
@@ -151,7 +179,12 @@ class Telemetry:
             [0, 0, 0, 0], 0, 0)
 
     def _extended_sys_state(self):
-        return mavlink.MAVLink_extended_sys_state_message(0, MAV_LANDED_STATE.get(self.commander.state, 0))
+        state = self.commander.state
+        landed = MAV_LANDED_STATE.get(state, mavlink.MAV_LANDED_STATE_UNDEFINED)
+        r = self.reference
+        if state == "land" and r is not None and r.velocity[2] > -DESCENDING_M_S:
+            landed = mavlink.MAV_LANDED_STATE_IN_AIR  # returning, or flying to the landing point
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
 
     def _mission_current(self):
         c = self.commander
@@ -234,6 +267,81 @@ class Telemetry:
         return mavlink.MAVLink_attitude_message(self._boot_ms, roll, pitch, yaw, float(r[0]), float(-r[1]),
                                                 float(-r[2]))
 
+    def _odometry(self):
+        s = self.state
+        if s is None:
+            return None
+        p, v = enu_to_ned(s.position), enu_to_ned(s.velocity)
+        q = quat_enu_flu_to_ned_frd(s.quaternion)
+        w = s.angular_velocity  # ODOMETRY's velocity is in its child frame: here LOCAL_NED, as the position
+        nan21 = [math.nan] * 21
+        return mavlink.MAVLink_odometry_message(
+            int(self.sim_time_s * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
+            *map(float, p), [float(x) for x in q], *map(float, v), float(w[0]), float(-w[1]), float(-w[2]),
+            nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+
+    def _altitude(self):
+        s = self.state
+        if s is None:
+            return None
+        z = float(s.position[2])
+        amsl = float(self.projection.alt_m) + z
+        return mavlink.MAVLink_altitude_message(int(self.sim_time_s * 1e6), amsl, amsl, z, z, math.nan, math.nan)
+
+    def _system_time(self):
+        return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms)
+
+    def _estimator_status(self):
+        e = self.estimator_status
+        if e is None:
+            if self.state is None:
+                return None
+            flags, h, v = mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_POS_HORIZ_ABS, 0.0, 0.0  # truth
+        else:
+            flags = mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_VELOCITY_VERT
+            if not e.dead_reckoning:
+                flags |= (mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_HORIZ_ABS
+                          | mavlink.ESTIMATOR_POS_VERT_ABS)
+            h, v = math.hypot(e.position_std_m[0], e.position_std_m[1]), abs(e.position_std_m[2])
+        return mavlink.MAVLink_estimator_status_message(int(self.sim_time_s * 1e6), flags, 0.0, 0.0, 0.0, 0.0,
+                                                        0.0, 0.0, float(h), float(v))
+
+    def _position_target_local_ned(self):
+        r = self.reference
+        if r is None:
+            return None
+        p, v, a = enu_to_ned(r.position), enu_to_ned(r.velocity), enu_to_ned(r.acceleration)
+        return mavlink.MAVLink_position_target_local_ned_message(
+            self._boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+            *map(float, p), *map(float, v), *map(float, a), _mavlink_yaw(r.yaw), 0.0)
+
+    def _position_target_global_int(self):
+        r = self.reference
+        if r is None:
+            return None
+        lat, lon, alt = self.projection.to_global(r.position)
+        v, a = enu_to_ned(r.velocity), enu_to_ned(r.acceleration)
+        return mavlink.MAVLink_position_target_global_int_message(
+            self._boot_ms, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+            int(round(lat * 1e7)), int(round(lon * 1e7)), float(alt), *map(float, v), *map(float, a),
+            _mavlink_yaw(r.yaw), 0.0)
+
+    BUILDERS = {
+        "HEARTBEAT": _heartbeat, "SYS_STATUS": _sys_status, "BATTERY_STATUS": _battery_status,
+        "EXTENDED_SYS_STATE": _extended_sys_state, "MISSION_CURRENT": _mission_current,
+        "HOME_POSITION": _home_position, "GPS_RAW_INT": _gps_raw_int, "GLOBAL_POSITION_INT": _global_position_int,
+        "LOCAL_POSITION_NED": _local_position_ned, "VFR_HUD": _vfr_hud, "ATTITUDE_QUATERNION": _attitude_quaternion,
+        "ATTITUDE": _attitude, "ODOMETRY": _odometry, "ALTITUDE": _altitude, "SYSTEM_TIME": _system_time,
+        "ESTIMATOR_STATUS": _estimator_status, "POSITION_TARGET_LOCAL_NED": _position_target_local_ned,
+        "POSITION_TARGET_GLOBAL_INT": _position_target_global_int,
+    }
+
     def _heading(self) -> float:
         """Degrees from north, clockwise."""
         return math.degrees(math.pi / 2 - yaw_of(np.array(self.state.quaternion))) % 360.0
+
+
+def _mavlink_yaw(yaw_enu: float) -> float:
+    """ENU yaw (rad, 0 = east, CCW) -> MAVLink's (rad, 0 = north, clockwise), wrapped to [-pi, pi)."""
+    yaw = math.pi / 2 - yaw_enu
+    return (yaw + math.pi) % (2 * math.pi) - math.pi

@@ -15,7 +15,9 @@ import time
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from autopilot.mavlink.param_protocol import decode, encode  # noqa: E402
 from autopilot.mavlink.ports import ports  # noqa: E402
+from autopilot.param_store import FLOAT, INT  # noqa: E402
 from sitl.ground.mission_client import (  # noqa: E402
     MissionTransferError, clear_mission, download_mission, upload_mission,
 )
@@ -39,6 +41,15 @@ DEFAULT_CONNECT = f"udpin:0.0.0.0:{ports(0).qgc}"  # where the autopilot sends Q
 
 class GcsError(RuntimeError):
     pass
+
+
+def _kind(msg) -> str:
+    return FLOAT if msg.param_type == mavutil.mavlink.MAV_PARAM_TYPE_REAL32 else INT
+
+
+def param_value(msg) -> float:
+    """A PARAM_VALUE's value: integers are encoded bytewise, as PX4 (and this autopilot) send them."""
+    return decode(msg.param_value, _kind(msg))
 
 
 class GroundStation:
@@ -194,13 +205,14 @@ class GroundStation:
     def param_set(self, name: str, value: float, timeout_s: float = 3.0):
         current = self.param_get(name, timeout_s)
         for _ in range(3):
-            self.conn.mav.param_set_send(self.conn.target_system, 1, name.encode(), float(value), current.param_type)
+            self.conn.mav.param_set_send(self.conn.target_system, 1, name.encode(),
+                                         encode(value, _kind(current)), current.param_type)
             msg = self._param_value(name, timeout_s / 3)
             if msg is None:
                 continue
-            if not math.isclose(msg.param_value, float(value), rel_tol=1e-6, abs_tol=1e-9):
+            if not math.isclose(param_value(msg), float(value), rel_tol=1e-6, abs_tol=1e-9):
                 why = self._statustext_about(name, 1.0)  # the autopilot says why just after
-                raise GcsError(f"{name} stays {msg.param_value:g}: the autopilot refused {value:g}"
+                raise GcsError(f"{name} stays {param_value(msg):g}: the autopilot refused {value:g}"
                                + (f" ({why})" if why else ""))
             return msg
         raise GcsError(f"no PARAM_VALUE for {name} after PARAM_SET within {timeout_s:.0f} s")
@@ -370,13 +382,13 @@ def run(args) -> int:
         elif cmd == "param":
             if args.param_command == "get":
                 msg = station.param_get(args.name)
-                print(f"{msg.param_id} = {msg.param_value:g}")
+                print(f"{msg.param_id} = {param_value(msg):g}")
             elif args.param_command == "set":
                 msg = station.param_set(args.name, args.value)
-                print(f"{msg.param_id} = {msg.param_value:g}")
+                print(f"{msg.param_id} = {param_value(msg):g}")
             else:
                 for msg in station.param_list():
-                    print(f"{msg.param_id:<16} {msg.param_value:g}")
+                    print(f"{msg.param_id:<16} {param_value(msg):g}")
         return 0
     except GcsError as exc:
         print(f"{name}: {exc}", file=sys.stderr)
