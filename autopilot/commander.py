@@ -275,11 +275,11 @@ class Commander:
 
     def _offboard_plan(self, setpoint: OffboardSetpoint) -> navigator.OffboardPlan:
         # Continue from the reference being flown, so that a velocity stream integrates smoothly.
-        v = self.vehicle
+        v, config = self.vehicle, self.nav_config
         if self.plan is not None and self.flying:
-            r = self.plan.reference(self.t)
-            return navigator.OffboardPlan(setpoint, r.position, r.velocity, r.yaw)
-        return navigator.OffboardPlan(setpoint, v.position, v.velocity, yaw_of(np.array(v.quaternion)))
+            r = self.plan.reference(max(self.t, setpoint.t))
+            return navigator.OffboardPlan(setpoint, r.position, r.velocity, r.yaw, config)
+        return navigator.OffboardPlan(setpoint, v.position, v.velocity, yaw_of(np.array(v.quaternion)), config)
 
     def _take_setpoint(self, setpoint: OffboardSetpoint) -> int:
         self.offboard = setpoint

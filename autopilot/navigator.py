@@ -411,27 +411,42 @@ class OffboardPlan(_Continuing):
 
     phase_name = "offboard"
 
-    def __init__(self, setpoint, anchor_position, anchor_velocity, anchor_yaw: float):
+    def __init__(self, setpoint, anchor_position, anchor_velocity, anchor_yaw: float,
+                 config: NavigatorConfig = NavigatorConfig()):
         self.setpoint = sp = setpoint
         self.start_time = self.t0 = float(sp.t)
         self.end_time = math.inf
         pos, vel, acc = (np.array(v, dtype=float) for v in (sp.position, sp.velocity, sp.acceleration))
+        anchor = np.asarray(anchor_position, dtype=float)
         self._acc = np.where(np.isfinite(acc), acc, 0.0)
         self._v0 = np.where(np.isfinite(vel), vel, np.where(np.isfinite(acc), anchor_velocity, 0.0))
-        self._p0 = np.where(np.isfinite(pos), pos, np.asarray(anchor_position, dtype=float))
+        self._p0 = np.where(np.isfinite(pos), pos, anchor)
         self._yaw0 = float(sp.yaw) if math.isfinite(sp.yaw) else float(anchor_yaw)
         self._yaw_rate = float(sp.yaw_rate) if math.isfinite(sp.yaw_rate) else 0.0
         self.final_position = tuple(float(v) for v in self._p0)
+        # A position alone is reached at the cruise speed within the MPC_*_VEL_MAX limits, not as a step:
+        # the reference goes there in a straight line from the anchor (each new setpoint from where the
+        # last one's had got to), so every controller sees a trajectory it can fly.
+        self._ramp = None
+        if not (np.isfinite(vel).any() or np.isfinite(acc).any()) and np.linalg.norm(self._p0 - anchor) > 1e-6:
+            b = _Builder(anchor, self._yaw0, self.t0, config=config)
+            b.go(self._p0, config.cruise_speed_m_s, -1, "offboard")
+            self._ramp = Plan(b.segments, {}, self.t0, anchor, self._yaw0)
 
     def sample(self, times):
         tau = np.maximum(np.asarray(times, dtype=float) - self.t0, 0.0)[:, None]
+        yaw = (self._yaw0 + self._yaw_rate * tau[:, 0] + math.pi) % (2 * math.pi) - math.pi
+        if self._ramp is not None:
+            pos, vel, _ = self._ramp.sample(times)
+            return pos, vel, yaw
         pos = self._p0 + self._v0 * tau + 0.5 * self._acc * tau ** 2
         vel = self._v0 + self._acc * tau
-        yaw = self._yaw0 + self._yaw_rate * tau[:, 0]
-        return pos, vel, (yaw + math.pi) % (2 * math.pi) - math.pi
+        return pos, vel, yaw
 
     def derivatives(self, times):
         n = len(np.asarray(times))
+        if self._ramp is not None:
+            return np.zeros((n, 3)), np.zeros((n, 3))
         return np.tile(self._acc, (n, 1)), np.zeros((n, 3))
 
     def path(self, t: float) -> PlanPath:

@@ -18,6 +18,16 @@ def _speed(text: str) -> str:
     return text
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, not {text!r}")
+    return value
+
+
 def _vector3(text: str) -> tuple[float, float, float]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -95,6 +105,9 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--log")
     sitl.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
     sitl.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
+    sitl.add_argument("--vehicles", type=_positive_int, default=1,
+                      help="simulator/autopilot pairs, system ids 1..N on instances i..i+N-1 (PX4's multi-instance "
+                           "ports: MAVSDK 14540+i+k, QGC 14550+i shared)")
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
 
@@ -172,6 +185,22 @@ def _gcs_parser(sub) -> None:
     command("takeoff", "take off (arm first)").add_argument("--altitude", type=float,
                                                            help="m above home (default MIS_TAKEOFF_ALT)")
     command("mode", "switch flight mode").add_argument("mode", help=" | ".join(sorted(MODES)))
+    goto = command("goto", "fly to a position and hold there (DO_REPOSITION, as MAVSDK's goto_location)")
+    goto.add_argument("lat", type=float, help="degrees")
+    goto.add_argument("lon", type=float, help="degrees")
+    goto.add_argument("alt", type=float, help="m above home")
+    goto.add_argument("--yaw", type=float, help="heading on arrival, degrees from north (default: kept)")
+    goto.add_argument("--speed", type=float, help="m/s (default MPC_XY_CRUISE)")
+    orbit = command("orbit", "circle a point (DO_ORBIT), facing its centre")
+    orbit.add_argument("--radius", type=float, default=2.0, help="m; > 0 clockwise, < 0 counter-clockwise")
+    orbit.add_argument("--speed", type=float, default=1.0, help="m/s along the circle")
+    orbit.add_argument("--lat", type=float, help="centre, degrees (default: where the vehicle is)")
+    orbit.add_argument("--lon", type=float)
+    orbit.add_argument("--alt", type=float, help="m above home (default: the current altitude)")
+    orbit.add_argument("--turns", type=float, help="full circles, then hold (default: until told otherwise)")
+    offboard = command("offboard", "offboard control from this script: a square flown by position setpoints")
+    offboard.add_argument("--size", type=float, default=2.0, help="side of the square, m (north, then east)")
+    offboard.add_argument("--timeout", type=float, default=30.0, help="wall-clock seconds per corner")
     command("land", "land where the vehicle is")
     command("rtl", "return to launch and land")
     param = command("param", "read and write parameters")
@@ -211,7 +240,7 @@ def main(argv=None) -> int:
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
-                    params_path=args.params)
+                    params_path=args.params, vehicles=args.vehicles)
     if args.command == "sim":
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(autopilot=ports(args.instance).sim_address, rate_hz=args.rate,

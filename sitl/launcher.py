@@ -36,12 +36,21 @@ def _port_free(port: int) -> bool:
             return False
 
 
-def pick_instance(start: int = 0) -> int:
+def pick_instance(start: int = 0, count: int = 1) -> int:
+    """The first instance i >= start such that i .. i+count-1 have all their ports free."""
     for i in range(start, start + MAX_INSTANCES):
-        if all(_port_free(port) for port in ports(i).all):
+        if all(_port_free(port) for k in range(count) for port in ports(i + k).all):
             return i
-    raise FlyError(f"no free instance from {start} to {start + MAX_INSTANCES - 1}: each has one of its ports "
-                   f"({', '.join(f'{port}+i' for port in ports(0).all)}) taken")
+    raise FlyError(f"no {count} free instance(s) from {start} to {start + MAX_INSTANCES - 1}: each has one of "
+                   f"its ports ({', '.join(f'{port}+i' for port in ports(0).all)}) taken")
+
+
+def _numbered(path: str | None, system_id: int) -> str | None:
+    """Vehicle 1 keeps the path; vehicle k > 1 writes beside it with "-k" before the suffix."""
+    if path is None or system_id == 1:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}-{system_id}{p.suffix}"))
 
 
 @dataclass
@@ -134,19 +143,30 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
 
 
 def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
-         params_path: str | None = None) -> int:
+         params_path: str | None = None, vehicles: int = 1) -> int:
+    """`vehicles` simulator/autopilot pairs on consecutive instances, as PX4's multi-instance SITL:
+    vehicle k (system id k) on instance i+k-1, its API port 14540+i+k-1; all send QGC's telemetry to
+    the first instance's QGC port (14550+i), where a ground station sees every system."""
     build_solver(controller)
-    instance = pick_instance() if instance is None else instance
-    p = ports(instance)
+    instance = pick_instance(count=vehicles) if instance is None else instance
+    qgc = ports(instance).qgc_address
     # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=False,
-                              gcs_targets=p.gcs_targets,
-                              metadata={"seed": str(seed), "speed": speed},
-                              autopilot_args=("--params", params_path) if params_path else ())
-    print(f"quadpilot sitl: instance {instance}; ground stations: QGC udp:{p.qgc}, "
-          f"MAVSDK udpin://0.0.0.0:{p.api}, MAVProxy --master=udpin:0.0.0.0:{p.qgc}"
-          f"; parameters {params_path or 'not kept'}; Ctrl-C stops", flush=True)
+    children = Children([])
+    lines = []
+    for k in range(vehicles):
+        p, system_id = ports(instance + k), k + 1
+        params = _numbered(params_path, system_id)
+        # One vehicle keeps its MAV_SYS_ID parameter; a fleet is numbered 1..N.
+        args = (("--system-id", str(system_id)) if vehicles > 1 else ()) + (("--params", params) if params else ())
+        children.procs += start_children(instance + k, controller, speed, seed + k, _numbered(log_path, system_id),
+                                         hold_on_ground=False, gcs_targets=(qgc, p.api_address),
+                                         metadata={"seed": str(seed + k), "speed": speed},
+                                         autopilot_args=args).procs
+        lines.append(f"  vehicle {system_id}: instance {instance + k}, MAVSDK udpin://0.0.0.0:{p.api}, "
+                     f"parameters {params or 'not kept'}")
+    print(f"quadpilot sitl: {vehicles} vehicle(s) from instance {instance}; ground stations: QGC udp:{qgc[1]}, "
+          f"MAVProxy --master=udpin:0.0.0.0:{qgc[1]}; Ctrl-C stops\n" + "\n".join(lines), flush=True)
     try:
         while children.alive():
             time.sleep(0.2)

@@ -14,15 +14,18 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @contextlib.contextmanager
-def running_sitl(tmp_path: Path, first_instance: int, speed: str = "max", params: Path | None = None):
-    """Yield (instance, process) of a running `quadpilot sitl`; stop it (and its children) after.
+def running_sitl(tmp_path: Path, first_instance: int, speed: str = "max", params: Path | None = None,
+                 vehicles: int = 1):
+    """Yield (instance, process) of a running `quadpilot sitl [--vehicles N]`; stop it (and its
+    children) after. Vehicle k's log is sitl-<instance>-k.mcap (k > 1).
 
     `--speed max` runs lockstep as fast as the NMPC allows (~3x real time here) while the GCS link
     keeps wall-clock heartbeats and telemetry, which is all a real client needs.
     """
-    instance = pick_instance(first_instance)
+    instance = pick_instance(first_instance, vehicles)
     out = (tmp_path / f"sitl-{instance}.out").open("w")
     cmd = [sys.executable, "-m", "sitl.cli", "sitl", "--speed", speed, "--instance", str(instance),
+           "--vehicles", str(vehicles),
            "--log", str(tmp_path / f"sitl-{instance}.mcap"), "--params", str(params or tmp_path / "params.json")]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
     try:

@@ -205,19 +205,25 @@ def test_offboard_needs_a_stream_keeps_the_last_valid_setpoint_and_fails_safe_wh
     c.offboard = None
     assert c.set_mode(cmdr.MAIN_OFFBOARD, 0) == DENIED
     assert texts(c) == ["Offboard denied: no setpoint stream (>= 2 Hz)"]
-    c.offboard_setpoint(setpoint(1.0, position=(2.0, 0.0, 1.0)))
+    c.offboard_setpoint(setpoint(1.0, position=(2.0, 0.0, 0.0)))
     assert c.set_mode(cmdr.MAIN_OFFBOARD, 0) == ACCEPTED and c.state == "offboard"
     assert c.custom_mode == cmdr.custom_mode(cmdr.MAIN_OFFBOARD) and c.mode_name == "OFFBOARD"
-    assert c.plan.reference(5.0).position == (2.0, 0.0, 1.0)  # a position alone is held
-    c.offboard_setpoint(setpoint(1.2, velocity=(9.0, 0.0, 0.0)))  # beyond MPC_XY_VEL_MAX: refused
+    # a position alone: reached at MPC_XY_CRUISE (1 m/s) from the reference, then held
+    assert c.plan.reference(2.0).position == pytest.approx((1.0, 0.0, 0.0))
+    assert c.plan.reference(5.0).position == pytest.approx((2.0, 0.0, 0.0))
+    for t in (1.4, 1.8, 2.2, 2.6, 3.0):  # the stream goes on
+        c.offboard_setpoint(setpoint(t, position=(2.0, 0.0, 0.0)))
+        c.update(t, FakeState(position=(2.0, 0.0, 0.0)))
+    assert c.plan.reference(3.0).position == pytest.approx((2.0, 0.0, 0.0))
+    c.offboard_setpoint(setpoint(3.2, velocity=(9.0, 0.0, 0.0)))  # beyond MPC_XY_VEL_MAX: refused
     assert texts(c)[-1] == "Offboard setpoint refused: 9.0 m/s > MPC_XY_VEL_MAX"
-    assert c.plan.reference(5.0).position == (2.0, 0.0, 1.0)
-    c.offboard_setpoint(setpoint(1.3, velocity=(1.0, 0.0, 0.0)))  # a velocity: extrapolated from the reference
-    r = c.plan.reference(2.3)
-    assert r.position == pytest.approx((3.0, 0.0, 1.0)) and r.velocity == pytest.approx((1.0, 0.0, 0.0))
-    c.update(2.0, FakeState(position=(2.5, 0.0, 1.0)))
+    assert c.plan.reference(5.0).position == pytest.approx((2.0, 0.0, 0.0))
+    c.offboard_setpoint(setpoint(3.3, velocity=(1.0, 0.0, 0.0)))  # a velocity: extrapolated from the reference
+    r = c.plan.reference(4.3)
+    assert r.position == pytest.approx((3.0, 0.0, 0.0)) and r.velocity == pytest.approx((1.0, 0.0, 0.0))
+    c.update(4.0, FakeState(position=(2.5, 0.0, 1.0)))
     assert c.state == "offboard"
-    c.update(2.4, FakeState(position=(3.0, 0.0, 1.0)))  # 1.1 s without a setpoint > COM_OF_LOSS_T
+    c.update(4.4, FakeState(position=(3.0, 0.0, 1.0)))  # 1.1 s without a setpoint > COM_OF_LOSS_T
     assert c.state == "hold" and c.mode_name == "HOLD"
     assert "Offboard setpoints lost: failsafe POSITION" in texts(c)
 

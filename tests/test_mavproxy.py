@@ -10,6 +10,7 @@ mode tuple where a float is needed, "required argument is not a float".)
 
 from __future__ import annotations
 
+import json
 import queue
 import shutil
 import subprocess
@@ -125,3 +126,28 @@ def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
     assert [i.command for i in down.items] == [i.command for i in items]
     for a, b in zip(down.items, items):  # MAVProxy writes degrees with 6 decimals: 1e-6 deg = 10 units
         assert abs(a.x - b.x) <= 10 and abs(a.y - b.y) <= 10 and a.z == pytest.approx(b.z, abs=1e-3)
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install '.[test]')")
+def test_mavproxy_sets_and_shows_an_integer_parameter(tmp_path):
+    """PX4's bytewise integers: MAVProxy decodes them for a PX4 heartbeat and encodes its PARAM_SET so."""
+    with running_sitl(tmp_path, 142) as (instance, proc):
+        mp = MavProxy(ports(instance).qgc, tmp_path)
+        try:
+            mp.expect("Detected vehicle 1:1", 120)
+            mp.expect(f"Received {len(PARAMS)} parameters", 30)
+            mp.send("param show QP_TRAJ_TYPE")
+            mp.expect("QP_TRAJ_TYPE     0", 10)
+            mp.send("param set NAV_DLL_ACT 2")
+            time.sleep(2.0)  # MAVProxy shows its cache: let the autopilot's PARAM_VALUE in
+            mp.send("param show NAV_DLL_ACT")
+            mp.expect("NAV_DLL_ACT      2", 10)
+            mp.send("param set NAV_DLL_ACT 7")  # out of range: refused, the autopilot says why
+            mp.expect("NAV_DLL_ACT: 7 is outside 0..3", 10)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        finally:
+            mp.close()
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    assert json.loads((tmp_path / "params.json").read_text())["NAV_DLL_ACT"] == 2

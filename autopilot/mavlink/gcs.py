@@ -124,6 +124,9 @@ class GcsLink:
         for msg, addr in self.link.receive():
             if addr not in self.peers:
                 self.peers.append(addr)
+                # A new ground station gets home at once: scripts build waypoints from it right after
+                # discovery, and its stream is slow (0.5 Hz).
+                self.link.send(self.telemetry.build("HOME_POSITION"), addr)
             try:
                 self._handle(msg, addr)
             except Exception as exc:  # one bad message must not take the link down
@@ -286,10 +289,10 @@ class GcsLink:
         return self.commander.reposition(p[4], p[5], alt, p[3], _or(p[0], -1))
 
     def _orbit(self, p: list[float]) -> int:
-        # p1 radius (m, > 0 clockwise), p2 tangential speed, p3 ORBIT_YAW_BEHAVIOUR, p4 orbits, p5-7 centre
-        alt = self._relative_alt(p[6])
-        if alt is None:
-            return mavlink.MAV_RESULT_UNSUPPORTED
+        # p1 radius (m, > 0 clockwise), p2 tangential speed, p3 ORBIT_YAW_BEHAVIOUR, p4 orbits, p5-7 centre.
+        # The altitude is AMSL whatever the frame, as PX4 reads it (MAVSDK's do_orbit sends AMSL in the
+        # relative-altitude frame).
+        alt = p[6] - self.projection.alt_m if math.isfinite(p[6]) else math.nan
         return self.commander.orbit(p[0], p[1], p[2], p[3], p[4], p[5], alt)
 
     def _pause_continue(self, p: list[float]) -> int:

@@ -33,6 +33,15 @@ MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "U
                     5: "IN_PROGRESS", 6: "CANCELLED"}
 # `quadpilot gcs mode NAME`: PX4 custom modes (main 4 = AUTO, sub mode), as MAVSDK and QGC name them.
 MODES = {"takeoff": 2, "hold": 3, "loiter": 3, "mission": 4, "rtl": 5, "land": 6}
+OFFBOARD_MAIN_MODE = 6
+# SET_POSITION_TARGET_LOCAL_NED type mask: position only (velocity, acceleration, yaw rate ignored; yaw 0)
+OFFBOARD_POSITION_MASK = (mavutil.mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+                          | mavutil.mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                          | mavutil.mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                          | mavutil.mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                          | mavutil.mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                          | mavutil.mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                          | mavutil.mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 LANDED_ON_GROUND = 1
 MISSION_STATE_COMPLETE = 5
 STALL_TIMEOUT_S = 30.0  # no telemetry this long: the autopilot or the simulator is gone
@@ -96,6 +105,56 @@ class GroundStation:
                                    + (f" ({why})" if why else ""))
                 return
         raise GcsError(f"no COMMAND_ACK for {_command_name(command)} within {timeout_s:.0f} s")
+
+    def command_int(self, command: int, frame: int, *params: float, x: int = 0, y: int = 0, z: float = 0.0,
+                    timeout_s: float = 5.0) -> None:
+        """COMMAND_INT (positions as degrees * 1e7), answered as `command`."""
+        p = list(params) + [0.0] * (4 - len(params))
+        for _ in range(3):
+            self.conn.mav.command_int_send(self.conn.target_system, self.conn.target_component, frame, command,
+                                           0, 0, *p, x, y, z)
+            deadline = time.monotonic() + timeout_s / 3
+            while time.monotonic() < deadline:
+                msg = self.recv("COMMAND_ACK", timeout=0.2)
+                if msg is None or msg.command != command:
+                    continue
+                if msg.result != 0:
+                    why = self._statustext_about(("denied", "refused", "not supported"), 1.0)
+                    raise GcsError(f"{_command_name(command)} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
+                                   + (f" ({why})" if why else ""))
+                return
+        raise GcsError(f"no COMMAND_ACK for {_command_name(command)} within {timeout_s:.0f} s")
+
+    def local_position(self, timeout_s: float = 3.0):
+        """(north, east, down) m from LOCAL_POSITION_NED."""
+        msg = self.wait_for("LOCAL_POSITION_NED", timeout_s)
+        return msg.x, msg.y, msg.z
+
+    def offboard_box(self, size_m: float, timeout_s: float, say=None) -> None:
+        """Offboard as a companion computer flies it: stream position setpoints (10 Hz) from where the
+        vehicle is, switch to OFFBOARD, fly a square of `size_m` (north, east, back), then HOLD."""
+        north, east, down = self.local_position()
+        corners = [(north + size_m, east), (north + size_m, east + size_m), (north, east + size_m), (north, east)]
+        mask = OFFBOARD_POSITION_MASK
+        target = (north, east)
+
+        def stream_until(done, seconds):
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                self.conn.mav.set_position_target_local_ned_send(
+                    0, self.conn.target_system, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
+                    target[0], target[1], down, 0, 0, 0, 0, 0, 0, 0, 0)
+                msg = self.recv("LOCAL_POSITION_NED", timeout=0.1)
+                if msg is not None and done(msg):
+                    return True
+            return False
+        stream_until(lambda m: False, 1.0)  # PX4 wants the stream before the mode
+        self.command(MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
+        for target in corners:
+            if not stream_until(lambda m: math.hypot(m.x - target[0], m.y - target[1]) < 0.2, timeout_s):
+                raise GcsError(f"offboard: corner {target} not reached within {timeout_s:.0f} s")
+            (say or self.say)(f"offboard: corner north {target[0]:.1f} east {target[1]:.1f} reached")
+        self.set_mode("hold")
 
     def set_mode(self, name: str) -> None:
         sub = MODES.get(name.lower())
@@ -275,6 +334,10 @@ class GroundStation:
         raise GcsError(f"no {kind} from the autopilot within {timeout_s:.0f} s")
 
 
+def _or_nan(value):
+    return math.nan if value is None else value
+
+
 def _command_name(command: int) -> str:
     entry = mavutil.mavlink.enums["MAV_CMD"].get(command)
     return entry.name if entry is not None else f"command {command}"
@@ -379,6 +442,23 @@ def run(args) -> int:
         elif cmd == "rtl":
             station.command(MAV_CMD_NAV_RETURN_TO_LAUNCH)
             print("returning to launch")
+        elif cmd == "goto":
+            station.command_int(mavutil.mavlink.MAV_CMD_DO_REPOSITION,
+                                mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, _or_nan(args.speed),
+                                mavutil.mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, _or_nan(args.yaw),
+                                x=round(args.lat * 1e7), y=round(args.lon * 1e7), z=args.alt)
+            print(f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m")
+        elif cmd == "orbit":
+            here = args.lat is None or args.lon is None
+            amsl = math.nan if args.alt is None else station.home()[2] + args.alt  # PX4 reads DO_ORBIT's as AMSL
+            station.command_int(mavutil.mavlink.MAV_CMD_DO_ORBIT, mavutil.mavlink.MAV_FRAME_GLOBAL_INT,
+                                args.radius, args.speed, 0, _or_nan(args.turns),
+                                x=0 if here else round(args.lat * 1e7), y=0 if here else round(args.lon * 1e7),
+                                z=amsl)
+            print(f"orbiting, radius {args.radius:g} m at {args.speed:g} m/s")
+        elif cmd == "offboard":
+            station.offboard_box(args.size, args.timeout)
+            print("offboard box flown: holding")
         elif cmd == "param":
             if args.param_command == "get":
                 msg = station.param_get(args.name)
