@@ -19,6 +19,13 @@ and keeps it, MISSION resumes from it (from the current position), DO_SET_MISSIO
 and it returns to 0 once the mission has been flown to the end. Navigation settings come from the
 parameter store each time a plan is built, so a PARAM_SET acts on the next plan. Failsafe: a lost
 GCS data link in flight triggers NAV_DLL_ACT (none by default, as PX4).
+
+Offboard (PX4's main mode 6), goto and orbit are rows of the same table: OFFBOARD is entered only
+with a setpoint fresher than OFFBOARD_STREAM_S (a >= 2 Hz stream), each valid setpoint replaces the
+offboard reference (navigator.OffboardPlan), and one older than COM_OF_LOSS_T triggers
+COM_OBL_RC_ACT. DO_REPOSITION flies to its point and holds there (HOLD, as PX4); DO_ORBIT circles
+(navigator.OrbitPlan; shown as PX4's POSCTL/ORBIT). Setpoints and targets beyond MPC_*_VEL_MAX or
+the GF_MAX_* fence are refused with a STATUSTEXT, and the vehicle keeps what it was flying.
 """
 
 from __future__ import annotations
@@ -560,7 +567,8 @@ def _fence_refusal(c: Commander, position, what: str) -> str | None:
 
 
 def _reposition_refusal(c: Commander, lat, lon, alt, yaw, speed) -> str | None:
-    if math.isfinite(lat) != math.isfinite(lon) or (math.isfinite(lat) and not (-90 <= lat <= 90 and -180 <= lon <= 180)):
+    if math.isfinite(lat) != math.isfinite(lon) or (math.isfinite(lat)
+                                                     and not (-90 <= lat <= 90 and -180 <= lon <= 180)):
         return "Reposition refused: bad latitude/longitude"
     east, north = c.vehicle.position[:2]
     if math.isfinite(lat):

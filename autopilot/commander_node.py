@@ -2,10 +2,10 @@
 
 On every `/estimator/state` the commander (commander.py, no I/O) updates its flight state machine;
 this node then publishes what changed: `/events` for its notices, `/mission/reached` for each item
-reached (once per pass; a camera or gimbal item also as an event, there being no camera), `/navigator/plan` and `/navigator/path` when a new plan starts,
-`/mission/current` when the item or phase changes, and `/vehicle/status`, which drives the
-navigator's control tick. Missions arrive as `/mission/uploaded` and offboard setpoints as `/offboard/setpoint` from the
-ground-station link.
+reached (once per pass; a camera or gimbal item also as an event, there being no camera),
+`/navigator/plan` and `/navigator/path` when a new plan starts, `/mission/current` when the item or
+phase changes, and `/vehicle/status`, which drives the navigator's control tick. Missions arrive as
+`/mission/uploaded` and offboard setpoints as `/offboard/setpoint` from the ground-station link.
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 
 When a mission starts, `Plan.from_mission` turns the stored `MissionItem`s into a chain of straight
 segments flown at constant velocity (a piecewise-linear reference, as García & Rosero, JAMRIS 2022),
-each with a constant yaw, one handler per mission command (HANDLERS, at the end of this module). The NMPC then samples the plan over its horizon with `Plan.sample`, which is
-vectorised (one `np.searchsorted` per call) because it runs every control tick.
+each with a constant yaw, one handler per mission command (HANDLERS, at the end of this module).
+The NMPC then samples the plan over its horizon with `Plan.sample`, which is vectorised (one
+`np.searchsorted` per call) because it runs every control tick.
 
 Frames and units (DESIGN.md): ENU metres from home, z up; yaw in rad ENU (0 = east, CCW positive);
 time in seconds of simulation time.
@@ -35,7 +36,20 @@ Rules:
   land speed to z = -land_sink_m. NAV_RETURN_TO_LAUNCH: fly above home at the current altitude at
   config.cruise_speed_m_s, then descend the same way. Every segment of both is phase "land", and
   the plan ends there: items after the first land/RTL are not flown.
+- NAV_LOITER_UNLIM: fly there and hold for ever (items after it wait); NAV_LOITER_TURNS: param1 turns
+  of a param3-radius circle (a 36-gon a turn; > 0 clockwise) round the item; NAV_LOITER_TO_ALT: there
+  at the current altitude, then up or down to the item's. NAV_DELAY / CONDITION_DELAY hold param1 s;
+  CONDITION_YAW turns in place. DO_SET_ROI_LOCATION makes every segment face the ROI until
+  DO_SET_ROI_NONE. DO_JUMP with -1 repeats until MAX_VISITS passes (hours). DO_LAND_START and the
+  camera/gimbal items take no time.
+- Every segment is as slow as MPC_XY_VEL_MAX and MPC_Z_VEL_MAX_UP/DN need (config.max_*), whatever
+  its speed; RTL first climbs to config.rtl_altitude_m if lower; a first waypoint farther from home
+  than config.first_wp_max_dist_m refuses the mission (MIS_DIST_1WP).
 - Without a land item the plan ends holding at the last point reached.
+
+Besides missions, the commander flies two other reference sources with the same sampling interface
+(`_Sampled`): `OffboardPlan` (the latest offboard setpoint, held or extrapolated over the horizon)
+and `OrbitPlan` (DO_ORBIT, an exact circle with its centripetal acceleration).
 """
 
 from __future__ import annotations
@@ -307,6 +321,8 @@ class Plan(_Sampled):
                 raise m.MissionError(m.UNSUPPORTED, item.seq, f"command {item.command} is not supported")
             handler(w, item)
             w.visit(item.seq)
+        if w.loiter_forever:
+            b.hold(math.inf, items[w.pc - 1].seq, "mission")
         return Plan(b.segments, w.item_times, start_time, start_position, start_yaw, w.visits)
 
     # ---- sampling (hot path) --------------------------------------------------------------------
@@ -543,6 +559,7 @@ class _Walk:
         self.visits: list[tuple[int, float]] = []
         self.jumps_left: dict[int, int] = {}  # DO_JUMP seq -> repeats still to do
         self.ended = False  # a land/RTL item brought the flight down, or a loiter holds forever: the plan ends
+        self.loiter_forever = False  # a NAV_LOITER_UNLIM ended the walk: hold there
         self.forever = False  # a DO_JUMP repeats forever: unrolled up to MAX_VISITS, then the plan ends
 
     def visit(self, seq: int) -> None:
@@ -659,8 +676,7 @@ def _do_jump(w: _Walk, item) -> None:
 def _nav_loiter_unlim(w: _Walk, item) -> None:
     """Fly there and hold until told otherwise: the plan ends holding there (items after it wait)."""
     _nav_waypoint(w, dataclasses.replace(item, param1=math.nan))
-    w.b.hold(math.inf, item.seq, "mission")
-    w.ended = True
+    w.ended = w.loiter_forever = True  # the hold goes after the item is visited: it is reached on arrival
 
 
 def _nav_loiter_turns(w: _Walk, item) -> None:

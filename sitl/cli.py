@@ -191,6 +191,8 @@ def _gcs_parser(sub) -> None:
     goto.add_argument("alt", type=float, help="m above home")
     goto.add_argument("--yaw", type=float, help="heading on arrival, degrees from north (default: kept)")
     goto.add_argument("--speed", type=float, help="m/s (default MPC_XY_CRUISE)")
+    goto.add_argument("--timeout", type=float, default=60.0,
+                      help="wall-clock seconds to wait for the arrival (0: return once accepted)")
     orbit = command("orbit", "circle a point (DO_ORBIT), facing its centre")
     orbit.add_argument("--radius", type=float, default=2.0, help="m; > 0 clockwise, < 0 counter-clockwise")
     orbit.add_argument("--speed", type=float, default=1.0, help="m/s along the circle")

@@ -5,10 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
 from autopilot.params import PARAMS
 from sitl.ground.mission_file import load_mission, save_plan
@@ -96,3 +98,29 @@ def test_fly_lands_a_mission_that_does_not_and_status_tells_the_flight(sitl):
     status = gcs("status").stdout
     assert "disarmed" in status and "on ground" in status and "battery" in status and "energy used" in status
     assert "mission    item" in status and "complete" in status, status
+
+
+def test_goto_orbit_and_offboard_from_the_command_line(sitl):
+    gcs, tmp = sitl
+    assert gcs("arm").returncode == 0
+    assert gcs("takeoff", "--altitude", "2").returncode == 0
+    lat, lon = (v * 1e-7 for v in e7(2.0, 0.0))
+    r = gcs("goto", f"{lat:.7f}", f"{lon:.7f}", "2")
+    assert r.returncode == 0 and "arrived: holding" in r.stdout, r.stdout + r.stderr
+    r = gcs("orbit", "--radius", "1.5", "--speed", "1", "--turns", "1")
+    assert r.returncode == 0 and "orbiting" in r.stdout, r.stderr
+    r = gcs("orbit", "--radius", "0.2")
+    assert r.returncode == 1 and "radius 0.2 m outside" in r.stderr, r.stderr
+    r = gcs("offboard", "--size", "1.5")
+    assert r.returncode == 0 and r.stdout.count("reached") == 4, r.stdout + r.stderr
+    assert gcs("land").returncode == 0
+    log_path = next(tmp.glob("sitl-*.mcap"))
+    log = read_log(log_path, ["/vehicle/truth", "/vehicle/status"])
+    t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
+    modes, status_t = list(log.array("/vehicle/status", "mode")), log.array("/vehicle/status", "t")
+    assert {"ORBIT", "OFFBOARD"} <= set(modes)
+    assert np.min(np.linalg.norm(p - (2.0, 0.0, 2.0), axis=1)) < 0.1  # the goto target
+    start = status_t[modes.index("OFFBOARD")]
+    box = p[t >= start]
+    for corner in ((0.0, 1.5), (1.5, 1.5), (1.5, 0.0)):  # offsets east, north of the offboard start
+        assert np.min(np.linalg.norm(box[:, :2] - box[0, :2] - corner, axis=1)) < 0.25, corner

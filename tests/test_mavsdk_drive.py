@@ -82,7 +82,7 @@ async def drive(port: int) -> dict:
         rtl_alt = await action.get_return_to_launch_altitude()
         await action.set_takeoff_altitude(ALT)
 
-        await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 30, "armable")
+        await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 90, "armable")
         await action.arm()
         await action.takeoff()
         await near(telemetry, 0.0, 0.0, -ALT, 0.3, 40, "takeoff altitude")

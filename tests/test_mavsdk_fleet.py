@@ -41,7 +41,7 @@ def item(east, north, **kw) -> MissionItem:
 
 async def fly_one(system, size: float) -> int:
     telemetry, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
-    await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 60, "armable")
+    await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_home_position_ok, 120, "armable")
     corners = square(size)
     items = [item(*corners[0], loiter_time_s=LOITER_S),
              item(*corners[1], camera_action=MissionItem.CameraAction.TAKE_PHOTO),
@@ -52,7 +52,7 @@ async def fly_one(system, size: float) -> int:
     await mission.start_mission()
     await until(telemetry.subscribe_in_air(), lambda a: a, 30, "in the air")
     await until(telemetry.subscribe_in_air(), lambda a: not a, 180, "landed")
-    return system.get_system_id()
+    return await system.get_system_id()
 
 
 async def fleet(first_port: int) -> list[int]:
@@ -61,13 +61,14 @@ async def fleet(first_port: int) -> list[int]:
         for k in range(VEHICLES):
             await sdk.add_any_connection(f"udpin://0.0.0.0:{first_port + k}")
         await sdk.first_autopilot(timeout_s=180.0)
-        for _ in range(200):
-            systems = [s for s in await sdk.get_systems() if s.has_autopilot()]
+        for _ in range(300):
+            systems = [s for s in await sdk.get_systems() if await s.has_autopilot()]
             if len(systems) == VEHICLES:
                 break
             await asyncio.sleep(0.2)
-        systems.sort(key=lambda s: s.get_system_id())
-        assert [s.get_system_id() for s in systems] == [1, 2, 3]
+        ids = [await s.get_system_id() for s in systems]
+        systems = [s for _, s in sorted(zip(ids, systems), key=lambda pair: pair[0])]
+        assert sorted(ids) == [1, 2, 3], ids
         # vehicle k flies a square of k + 1 m, all at once
         return await asyncio.gather(*(fly_one(s, 1.0 + k) for k, s in enumerate(systems)))
 

@@ -370,3 +370,70 @@ def test_sample_speed():
 
 def test_one_handler_for_each_command_an_upload_accepts():
     assert set(HANDLERS) == set(m.SUPPORTED_COMMANDS)
+
+
+# ---- PX4's other mission items and limits ------------------------------------------------------------
+
+def item(seq, command, frame=m.FRAME_MISSION, e=None, n=None, z=0.0, **params):
+    x, y = (0, 0) if e is None else xy_int(e, n)
+    return MissionItem(seq, frame, command, x=x, y=y, z=z, **params)
+
+
+def test_delays_hold_where_the_vehicle_is():
+    for command in (m.NAV_DELAY, m.CONDITION_DELAY):
+        plan = plan_of([takeoff(0, 2.0), wp(1, 2, 0, 2.0), item(2, command, param1=3.0), wp(3, 2, 2, 2.0)])
+        t_delay, t_next = plan.item_times[2], plan.item_times[3]  # when each is done
+        pos, vel, _ = plan.sample(np.linspace(plan.item_times[1], plan.item_times[1] + 2.99, 7))
+        assert np.allclose(pos, (2.0, 0.0, 2.0), atol=TOL) and np.allclose(vel, 0.0)
+        assert t_delay - plan.item_times[1] == pytest.approx(3.0, abs=0.01)
+        assert t_next - t_delay == pytest.approx(2.0, abs=0.01)  # then 2 m at 1 m/s
+
+
+def test_loiter_turns_circle_the_centre_and_loiter_unlim_holds_forever():
+    plan = plan_of([takeoff(0, 2.0), item(1, m.NAV_LOITER_TURNS, REL, 3, 0, 2.0, param1=2, param3=1.5),
+                    item(2, m.NAV_LOITER_UNLIM, REL, 0, 0, 2.0), wp(3, 5, 5, 2.0)])
+    t = np.linspace(plan.item_times[0], plan.item_times[1], 400)  # to the centre, out to the circle, 2 turns
+    pos, _, _ = plan.sample(t)
+    circling = np.linalg.norm(pos[:, :2] - (3.0, 0.0), axis=1)
+    assert np.mean(np.abs(circling - 1.5) < 0.05) > 0.6  # a 36-gon's sides come within 3 cm of the circle
+    assert plan.item_times[1] - plan.item_times[0] == pytest.approx(3.0 + 1.5 + 2 * 36 * 3.0 * math.sin(math.pi / 36),
+                                                                    abs=0.05)
+    assert plan.end_time == math.inf and 3 not in plan.item_times  # the item after the loiter waits
+    assert plan.reference(1e6).position == pytest.approx((0.0, 0.0, 2.0), abs=TOL)
+
+
+def test_condition_yaw_turns_in_place_and_an_roi_is_faced():
+    plan = plan_of([takeoff(0, 2.0), item(1, m.CONDITION_YAW, param1=180.0, param2=45.0, param4=0)])
+    assert plan.final_yaw == pytest.approx(mavlink_yaw_to_enu(180.0), abs=1e-6)
+    assert plan.end_time - plan.item_times[1] == pytest.approx(0.0, abs=0.01)
+    turn = plan.end_time - plan.segments[0].t1
+    assert turn == pytest.approx(abs(mavlink_yaw_to_enu(180.0) - 0.3) / math.radians(45.0), rel=0.01)
+    roi = plan_of([takeoff(0, 2.0), item(1, m.DO_SET_ROI_LOCATION, REL, 0, 10, 0.0), wp(2, 3, 0, 2.0),
+                   item(3, m.DO_SET_ROI_NONE), wp(4, 3, 3, 2.0, yaw_deg=90.0)])
+    assert roi.reference(roi.item_times[2] - 0.01).yaw == pytest.approx(math.atan2(10, -3), abs=1e-3)
+    assert roi.final_yaw == pytest.approx(0.0, abs=1e-6)  # ROI cleared: the waypoint's yaw (east)
+
+
+def test_do_jump_forever_and_markers_and_camera_items():
+    items = [takeoff(0, 2.0), wp(1, 1, 0, 2.0), item(2, m.DO_LAND_START),
+             item(3, mavlink_cmd("IMAGE_START_CAPTURE"), param3=1), wp(4, 0, 0, 2.0),
+             item(5, m.DO_JUMP, param1=1, param2=-1)]
+    plan = plan_of(items)
+    from autopilot.navigator import MAX_VISITS
+    assert len(plan.visits) >= MAX_VISITS and plan.end_time - plan.start_time > 3600  # hours of laps
+
+
+def mavlink_cmd(name):
+    return getattr(m.mavlink, f"MAV_CMD_{name}")
+
+
+def test_speed_limits_rtl_altitude_and_first_waypoint_distance():
+    fast = NavigatorConfig(max_xy_speed_m_s=2.0, max_up_m_s=0.5)
+    plan = plan_of([takeoff(0, 2.0), speed(1, 8.0), wp(2, 10, 0, 2.0), wp(3, 10, 0, 4.0)], cfg=fast)
+    assert plan.item_times[2] - plan.item_times[1] == pytest.approx(10 / 2.0, abs=0.01)  # MPC_XY_VEL_MAX
+    assert plan.item_times[3] - plan.item_times[2] == pytest.approx(2 / 0.5, abs=0.01)  # MPC_Z_VEL_MAX_UP
+    high = NavigatorConfig(rtl_altitude_m=5.0)
+    plan = plan_of([takeoff(0, 2.0), wp(1, 3, 0, 2.0), rtl(2)], cfg=high)
+    assert max(s.p1[2] for s in plan.segments) == pytest.approx(5.0)  # climbed to RTL_RETURN_ALT first
+    with pytest.raises(m.MissionError, match="MIS_DIST_1WP"):
+        plan_of([takeoff(0, 2.0), wp(1, 50, 0, 2.0)], cfg=NavigatorConfig(first_wp_max_dist_m=20.0))

@@ -125,6 +125,20 @@ class GroundStation:
                 return
         raise GcsError(f"no COMMAND_ACK for {_command_name(command)} within {timeout_s:.0f} s")
 
+    def wait_arrival(self, lat: float, lon: float, rel_alt: float, radius_m: float, timeout_s: float) -> None:
+        """Until GLOBAL_POSITION_INT is within radius_m of the point (alt above home)."""
+        deadline = time.monotonic() + timeout_s
+        cos_lat = math.cos(math.radians(lat))
+        while time.monotonic() < deadline:
+            msg = self.recv("GLOBAL_POSITION_INT")
+            if msg is None:
+                continue
+            north = (msg.lat * 1e-7 - lat) * 111_320.0
+            east = (msg.lon * 1e-7 - lon) * 111_320.0 * cos_lat
+            if math.sqrt(north ** 2 + east ** 2 + (msg.relative_alt * 1e-3 - rel_alt) ** 2) < radius_m:
+                return
+        raise GcsError(f"not within {radius_m:g} m of the target after {timeout_s:.0f} s")
+
     def local_position(self, timeout_s: float = 3.0):
         """(north, east, down) m from LOCAL_POSITION_NED."""
         msg = self.wait_for("LOCAL_POSITION_NED", timeout_s)
@@ -447,7 +461,10 @@ def run(args) -> int:
                                 mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, _or_nan(args.speed),
                                 mavutil.mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, _or_nan(args.yaw),
                                 x=round(args.lat * 1e7), y=round(args.lon * 1e7), z=args.alt)
-            print(f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m")
+            print(f"going to {args.lat:.7f}, {args.lon:.7f} at {args.alt:g} m", flush=True)
+            if args.timeout > 0:
+                station.wait_arrival(args.lat, args.lon, args.alt, 0.3, args.timeout)
+                print("arrived: holding")
         elif cmd == "orbit":
             here = args.lat is None or args.lon is None
             amsl = math.nan if args.alt is None else station.home()[2] + args.alt  # PX4 reads DO_ORBIT's as AMSL
