@@ -34,7 +34,10 @@ def sitl(tmp_path_factory):
                                      "--connect", f"udpin:127.0.0.1:{ports(instance).qgc}"],
                                     cwd=ROOT, capture_output=True, text=True, timeout=timeout)
             return result
-        first = gcs("status")  # waits for the first heartbeat (the first run compiles the NMPC)
+        for _ in range(12):  # each waits 10 s for the first heartbeat (a loaded machine starts slowly)
+            first = gcs("status")
+            if first.returncode == 0:
+                break
         assert first.returncode == 0, first.stderr + sitl_output(tmp, instance)
         yield gcs, tmp
         assert proc.poll() is None, sitl_output(tmp, instance)
@@ -115,12 +118,12 @@ def test_goto_orbit_and_offboard_from_the_command_line(sitl):
     assert r.returncode == 0 and r.stdout.count("reached") == 4, r.stdout + r.stderr
     assert gcs("land").returncode == 0
     log_path = next(tmp.glob("sitl-*.mcap"))
-    log = read_log(log_path, ["/vehicle/truth", "/vehicle/status"])
+    log = read_log(log_path, ["/vehicle/truth", "/vehicle/status", "/offboard/setpoint"])
     t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
     modes, status_t = list(log.array("/vehicle/status", "mode")), log.array("/vehicle/status", "t")
     assert {"ORBIT", "OFFBOARD"} <= set(modes)
     assert np.min(np.linalg.norm(p - (2.0, 0.0, 2.0), axis=1)) < 0.1  # the goto target
-    start = status_t[modes.index("OFFBOARD")]
-    box = p[t >= start]
-    for corner in ((0.0, 1.5), (1.5, 1.5), (1.5, 0.0)):  # offsets east, north of the offboard start
-        assert np.min(np.linalg.norm(box[:, :2] - box[0, :2] - corner, axis=1)) < 0.25, corner
+    box = p[t >= status_t[modes.index("OFFBOARD")]]
+    origin = log.array("/offboard/setpoint", "position")[0, :2]  # where the box starts: the first setpoint
+    for corner in ((0.0, 1.5), (1.5, 1.5), (1.5, 0.0), (0.0, 0.0)):  # east, north of it
+        assert np.min(np.linalg.norm(box[:, :2] - origin - corner, axis=1)) < 0.25, corner  # the station: 0.2
