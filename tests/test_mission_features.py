@@ -39,7 +39,7 @@ def test_do_jump_unrolls_its_loop_and_reports_each_pass():
 
 
 @pytest.mark.parametrize("item, result", [
-    (jump(1, 0, -1), m.INVALID_PARAM2),  # forever: cannot be unrolled
+    (jump(1, 0, -2), m.INVALID_PARAM2),  # -1 is forever; below it is nothing
     (jump(1, 0, 1.5), m.INVALID_PARAM2),
     (jump(1, math.nan, 1), m.INVALID_PARAM1),
     (jump(1, 7, 1), m.INVALID_PARAM1),  # no such item
