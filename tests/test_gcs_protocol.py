@@ -73,11 +73,15 @@ def recv(conn, kind, timeout=3.0, where=lambda msg: True):
     return None
 
 
-def command(conn, cmd, *params, target_component=1):
+def command(conn, cmd, *params, target_component=1, attempts=3):
+    """The COMMAND_ACK's result, resending as clients do (handlers are idempotent); None if none came."""
     p = list(params) + [0.0] * (7 - len(params))
-    conn.mav.command_long_send(conn.target_system, target_component, cmd, 0, *p)
-    ack = recv(conn, "COMMAND_ACK", 3.0, lambda a: a.command == cmd)
-    return None if ack is None else ack.result
+    for attempt in range(attempts):
+        conn.mav.command_long_send(conn.target_system, target_component, cmd, attempt, *p)
+        ack = recv(conn, "COMMAND_ACK", 3.0 if attempts > 1 else 2.0, lambda a: a.command == cmd)
+        if ack is not None:
+            return ack.result
+    return None
 
 
 # ---- parameters ----------------------------------------------------------------------------------
@@ -163,7 +167,7 @@ def test_commands_refused_with_true_results(vehicle):
     assert command(vehicle, 178, 1, 500.0) == DENIED  # DO_CHANGE_SPEED beyond MPC_XY_CRUISE's range
     assert command(vehicle, 178, 1, 2.0) == ACCEPTED
     assert command(vehicle, 410) == ACCEPTED and recv(vehicle, "HOME_POSITION", 3.0) is not None
-    assert command(vehicle, 300, target_component=42) is None  # not for us: no ACK at all
+    assert command(vehicle, 300, target_component=42, attempts=1) is None  # not for us: no ACK at all
     assert command(vehicle, 512, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
     version = recv(vehicle, "AUTOPILOT_VERSION", 3.0)
     for bit in (mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,

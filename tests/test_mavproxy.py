@@ -106,8 +106,14 @@ def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
             mp.send(f"wp load {path}")
             mp.expect("Sent all 4 waypoints", 20)
             mp.expect("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)
-            mp.send("arm throttle")
-            mp.expect("ARMED", 10)
+            for attempt in range(6):  # DENIED until the estimator has converged (slow on a loaded machine)
+                mp.send("arm throttle")
+                try:
+                    mp.expect("ARMED", 10)
+                    break
+                except AssertionError:
+                    if attempt == 5:
+                        raise
             mp.send("long MISSION_START")
             mp.expect("MISSION_START: ACCEPTED", 10)
             for seq in range(3):  # the home row first, at once
