@@ -4,13 +4,15 @@ On every `/estimator/state` the land detector (land_detector.py, fed `/sensors/i
 `/control/input`) judges ground contact, published as `/vehicle/land_detected` when it changes, and
 the commander (commander.py, no I/O) updates its flight state machine with it (touchdown);
 this node then publishes what changed: `/events` for its notices, `/mission/reached` for each item
-reached (once per pass), `/navigator/plan` and `/navigator/path` when a new plan starts,
-`/mission/current` when the item or phase changes, and `/vehicle/status`, which drives the
-navigator's control tick. Missions arrive as `/mission/uploaded` from the ground-station link.
+reached (once per pass; a camera or gimbal item also as an event, there being no camera),
+`/navigator/plan` and `/navigator/path` when a new plan starts, `/mission/current` when the item or
+phase changes, and `/vehicle/status`, which drives the navigator's control tick. Missions arrive as
+`/mission/uploaded` and offboard setpoints as `/offboard/setpoint` from the ground-station link.
 """
 
 from __future__ import annotations
 
+from autopilot import mission as m
 from autopilot.commander import Commander
 from autopilot.land_detector import LandDetector
 from autopilot.msgs import (ActivePlan, Event, ImuSample, MissionItemReached, MissionProgress, MissionUploaded,
@@ -32,6 +34,7 @@ class CommanderNode:
         bus.subscribe("/mission/uploaded", self._on_mission)
         bus.subscribe("/sensors/imu", self._on_imu)
         bus.subscribe("/control/input", lambda _t, msg: land.on_command(msg))
+        bus.subscribe("/offboard/setpoint", lambda _topic, sp: commander.offboard_setpoint(sp))
 
     def _on_imu(self, _topic: str, imu: ImuSample) -> None:
         self._imu = imu
@@ -60,6 +63,9 @@ class CommanderNode:
             self._announced += 1
             bus.publish("/mission/reached", MissionItemReached(t, seq))
             bus.publish("/events", Event(t, "info", f"Mission item {seq} reached"))
+            command = c.mission[seq].command if seq < len(c.mission) else None
+            if command in m.CAMERA_COMMANDS:  # as PX4 SITL without a camera: said, and nothing else
+                bus.publish("/events", Event(t, "info", f"{m.command_name(command)}: no camera attached"))
         if c.plan is not self._plan:
             self._plan = c.plan
             bus.publish("/navigator/plan", ActivePlan(t, c.plan))

@@ -18,6 +18,16 @@ def _speed(text: str) -> str:
     return text
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, not {text!r}")
+    return value
+
+
 def _vector3(text: str) -> tuple[float, float, float]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -170,6 +180,9 @@ def parser() -> argparse.ArgumentParser:
     sitl.add_argument("--log")
     sitl.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
     sitl.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
+    sitl.add_argument("--vehicles", type=_positive_int, default=1,
+                      help="simulator/autopilot pairs, system ids 1..N on instances i..i+N-1 (PX4's multi-instance "
+                           "ports: MAVSDK 14540+i+k, QGC 14550+i shared)")
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
     _foxglove_option(sitl)
@@ -212,6 +225,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", help="parameter file kept across restarts (default params.json next to --log)")
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
                     f"(default {HOST}:{QGC}+i,{HOST}:{API}+i)")
+    ap.add_argument("--system-id", type=int, help="MAVLink system id (default: the MAV_SYS_ID parameter, 1)")
     ap.add_argument("--hold-on-ground", action="store_true",
                     help="freeze simulated time on the ground until a flight starts (repeatable lockstep runs)")
     ap.add_argument("--meta", action="append", default=[], help="key=value recorded in the log's metadata")
@@ -268,6 +282,24 @@ def _gcs_parser(sub) -> None:
     command("takeoff", "take off (arm first)").add_argument("--altitude", type=float,
                                                            help="m above home (default MIS_TAKEOFF_ALT)")
     command("mode", "switch flight mode").add_argument("mode", help=" | ".join(sorted(MODES)))
+    goto = command("goto", "fly to a position and hold there (DO_REPOSITION, as MAVSDK's goto_location)")
+    goto.add_argument("lat", type=float, help="degrees")
+    goto.add_argument("lon", type=float, help="degrees")
+    goto.add_argument("alt", type=float, help="m above home")
+    goto.add_argument("--yaw", type=float, help="heading on arrival, degrees from north (default: kept)")
+    goto.add_argument("--speed", type=float, help="m/s (default MPC_XY_CRUISE)")
+    goto.add_argument("--timeout", type=float, default=60.0,
+                      help="wall-clock seconds to wait for the arrival (0: return once accepted)")
+    orbit = command("orbit", "circle a point (DO_ORBIT), facing its centre")
+    orbit.add_argument("--radius", type=float, default=2.0, help="m; > 0 clockwise, < 0 counter-clockwise")
+    orbit.add_argument("--speed", type=float, default=1.0, help="m/s along the circle")
+    orbit.add_argument("--lat", type=float, help="centre, degrees (default: where the vehicle is)")
+    orbit.add_argument("--lon", type=float)
+    orbit.add_argument("--alt", type=float, help="m above home (default: the current altitude)")
+    orbit.add_argument("--turns", type=float, help="full circles, then hold (default: until told otherwise)")
+    offboard = command("offboard", "offboard control from this script: a square flown by position setpoints")
+    offboard.add_argument("--size", type=float, default=2.0, help="side of the square, m (north, then east)")
+    offboard.add_argument("--timeout", type=float, default=30.0, help="wall-clock seconds per corner")
     command("land", "land where the vehicle is")
     command("rtl", "return to launch and land")
     param = command("param", "read and write parameters")
@@ -321,7 +353,7 @@ def main(argv=None) -> int:
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
                     params_path=args.params, foxglove_port=args.foxglove, sim_args=_world_args(args),
-                    model_path=args.model)
+                    model_path=args.model, vehicles=args.vehicles)
     if args.command in ("sim", "autopilot"):
         from sitl.tools.sampler import start_if_asked
 
@@ -340,7 +372,9 @@ def main(argv=None) -> int:
         p = ports(args.instance)
         meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
         return ap_main(AutopilotConfig(sim=args.sim or p.sim_endpoint, gcs_bind=p.gcs_bind_address,
-                                       gcs_targets=tuple(args.gcs_targets or p.gcs_targets), controller=args.controller,
+                                       gcs_targets=tuple(args.gcs_targets or p.gcs_targets),
+                                       onboard_targets=(p.api_address,), system_id=args.system_id,
+                                       controller=args.controller,
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
                                        energy_weight=args.energy_weight, model_path=args.model,

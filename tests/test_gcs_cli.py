@@ -5,11 +5,14 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
+from autopilot.params import PARAMS
 from sitl.ground.mission_file import load_mission, save_plan
 from sitl_process import ROOT, running_sitl, sitl_output
 
@@ -48,7 +51,11 @@ def test_params_get_set_list_and_a_refusal(sitl):
     assert r.returncode == 0 and r.stdout.strip() == "MPC_XY_CRUISE = 1.5", r.stderr
     assert gcs("param", "get", "MPC_XY_CRUISE").stdout.strip() == "MPC_XY_CRUISE = 1.5"
     listing = gcs("param", "list").stdout.splitlines()
-    assert len(listing) == 19 and any(line.split() == ["MPC_XY_CRUISE", "1.5"] for line in listing)
+    assert len(listing) == len(PARAMS) and any(line.split() == ["MPC_XY_CRUISE", "1.5"] for line in listing)
+    r = gcs("param", "set", "NAV_DLL_ACT", "2")  # an integer: PX4's bytewise encoding both ways
+    assert r.returncode == 0 and r.stdout.strip() == "NAV_DLL_ACT = 2", r.stderr
+    assert any(line.split() == ["NAV_DLL_ACT", "2"] for line in gcs("param", "list").stdout.splitlines())
+    assert gcs("param", "set", "NAV_DLL_ACT", "0").returncode == 0
     r = gcs("param", "set", "MPC_XY_CRUISE", "99")
     assert r.returncode == 1 and "refused" in r.stderr and "outside" in r.stderr, r.stderr
     r = gcs("param", "get", "NO_SUCH_PARAM")
@@ -96,3 +103,29 @@ def test_fly_lands_a_mission_that_does_not_and_status_tells_the_flight(sitl):
     status = gcs("status").stdout
     assert "disarmed" in status and "on ground" in status and "battery" in status and "energy used" in status
     assert "mission    item" in status and "complete" in status, status
+
+
+def test_goto_orbit_and_offboard_from_the_command_line(sitl):
+    gcs, tmp = sitl
+    assert gcs("arm").returncode == 0
+    assert gcs("takeoff", "--altitude", "2").returncode == 0
+    lat, lon = (v * 1e-7 for v in e7(2.0, 0.0))
+    r = gcs("goto", f"{lat:.7f}", f"{lon:.7f}", "2")
+    assert r.returncode == 0 and "arrived: holding" in r.stdout, r.stdout + r.stderr
+    r = gcs("orbit", "--radius", "1.5", "--speed", "1", "--turns", "1")
+    assert r.returncode == 0 and "orbiting" in r.stdout, r.stderr
+    r = gcs("orbit", "--radius", "0.2")
+    assert r.returncode == 1 and "radius 0.2 m outside" in r.stderr, r.stderr
+    r = gcs("offboard", "--size", "1.5")
+    assert r.returncode == 0 and r.stdout.count("reached") == 4, r.stdout + r.stderr
+    assert gcs("land").returncode == 0
+    log_path = next(tmp.glob("sitl-*.mcap"))
+    log = read_log(log_path, ["/vehicle/truth", "/vehicle/status", "/offboard/setpoint"])
+    t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
+    modes, status_t = list(log.array("/vehicle/status", "mode")), log.array("/vehicle/status", "t")
+    assert {"ORBIT", "OFFBOARD"} <= set(modes)
+    assert np.min(np.linalg.norm(p - (2.0, 0.0, 2.0), axis=1)) < 0.1  # the goto target
+    box = p[t >= status_t[modes.index("OFFBOARD")]]
+    origin = log.array("/offboard/setpoint", "position")[0, :2]  # where the box starts: the first setpoint
+    for corner in ((0.0, 1.5), (1.5, 1.5), (1.5, 0.0), (0.0, 0.0)):  # east, north of it
+        assert np.min(np.linalg.norm(box[:, :2] - origin - corner, axis=1)) < 0.25, corner  # the station: 0.2
