@@ -129,7 +129,7 @@ ADDED_PARAMS = (
               "climb speed of takeoffs (at most MPC_Z_VEL_MAX_UP)"),
     ParamSpec("MPC_Z_VEL_MAX_DN", _DEFAULT.max_down_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
               "fastest descent of any mode"),
-    ParamSpec("MPC_XY_VEL_MAX", _DEFAULT.max_xy_speed_m_s, 0.1, 5.0, FLOAT, "m/s", "navigator",
+    ParamSpec("MPC_XY_VEL_MAX", _DEFAULT.max_xy_speed_m_s, 0.1, 20.0, FLOAT, "m/s", "navigator",
               "fastest horizontal speed of any mode (cruise, DO_CHANGE_SPEED, goto, orbit, offboard)"),
     ParamSpec("RTL_RETURN_ALT", _DEFAULT.rtl_altitude_m, 0.0, 100.0, FLOAT, "m", "navigator",
               "RTL climbs to this altitude above home before returning, if lower"),

@@ -18,16 +18,23 @@ from sitl.vehicle import dynamics
 PHYSICS_HZ = 400
 
 
+def _store(values: dict) -> ParamStore:
+    store = ParamStore()
+    for name, value in values.items():
+        store.set(name, value)
+    return store
+
+
 class Loop:
     """The truth plant and the stack on one bus; /actuator/command closes the loop, as SimLink does."""
 
-    def __init__(self, controller: str):
+    def __init__(self, controller: str, **params: float):
         config = AutopilotConfig(controller=controller, estimator="truth")
         self.bus = Bus()
         self.seen: dict[str, list] = {}
         self.bus.subscribe_all(lambda topic, msg: self.seen.setdefault(topic, []).append(msg))
         self.projection = LocalProjection(*DEFAULT_HOME)
-        self.commander, _, self.control = flight_stack(self.bus, config, self.projection, ParamStore(),
+        self.commander, _, self.control = flight_stack(self.bus, config, self.projection, _store(params),
                                                        controllers.build_library(controller))
         self.plant = dynamics.Dynamics(QUADX_1KG, dt=1.0 / PHYSICS_HZ)
         self.x = dynamics.initial_state(QUADX_1KG, position=np.zeros(3), yaw=np.pi / 2)
@@ -83,7 +90,7 @@ def test_an_item_the_vehicle_cannot_reach_in_time_is_reported_missed_and_landing
     # 12 m/s asked for a 30 m leg: the reference arrives in 2.5 s, the NMPC (5 m/s velocity box) more
     # than 3 s later, after the landing has begun: item 3 is missed, the landing item 4 is reached. Item
     # 1 holds 2 s within 2 m (the NMPC's preview of the fast leg sets off before the hold ends).
-    loop = Loop("nmpc-aero")
+    loop = Loop("nmpc-aero", MPC_XY_VEL_MAX=12.0)  # the reference may outrun the vehicle
     mission = (item(0, m.NAV_TAKEOFF), item(1, m.NAV_WAYPOINT, param1=2.0, param2=2.0), item(2, m.DO_CHANGE_SPEED, param2=12.0),
                item(3, m.NAV_WAYPOINT, east=30.0), item(4, m.NAV_LAND, east=30.0))
     loop.bus.publish("/mission/uploaded", MissionUploaded(0.0, mission))

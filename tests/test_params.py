@@ -33,7 +33,7 @@ def test_table_gathers_the_owners_in_a_stable_order():
         "QP_TRAJ_TYPE", "NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "GF_MAX_HOR_DIST",
         "GF_MAX_VER_DIST", "QP_W_XY", "QP_W_Z", "QP_W_VXY", "QP_W_VZ", "QP_W_Q0",
         "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE", "QP_TILT_MAX",
-        "MPC_JERK_AUTO", "MPC_TKO_SPEED", "MPC_Z_VEL_MAX_DN", "MPC_XY_VEL_MAX", "RTL_RETURN_ALT", "MIS_DIST_1WP",
+        "MPC_TKO_SPEED", "MPC_Z_VEL_MAX_DN", "MPC_XY_VEL_MAX", "RTL_RETURN_ALT", "MIS_DIST_1WP", "MPC_JERK_AUTO",
         *px4.PARAM_NAMES, "SENS_EN_GPSSIM", "SENS_EN_BAROSIM", "SENS_EN_MAGSIM", "MAV_SYS_ID"]
     assert navigator.config_from_params(ParamStore()) == navigator.NavigatorConfig()
 

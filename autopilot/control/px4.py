@@ -57,8 +57,6 @@ PARAMS = (
     _p("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0, "1/s", "vertical velocity P"),
     _p("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0, "1/s^2", "vertical velocity I"),
     _p("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0, "", "vertical velocity D"),
-    _p("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "horizontal velocity limit"),
-    _p("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "descent velocity limit (the climb limit is MPC_Z_VEL_MAX_UP)"),
     _p("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0, "deg", "tilt limit"),
     _p("MPC_THR_HOVER", round(_HOVER, 4), 0.1, 0.8, "", "hover thrust (normalised)"),
     _p("MPC_THR_MIN", 0.12, 0.05, 1.0, "", "minimum collective thrust (normalised)"),
@@ -88,8 +86,10 @@ PARAMS = (
     _p("MC_YR_INT_LIM", 0.3, 0.0, 1.0, "", "yaw rate integral limit"),
 )
 PARAM_NAMES = tuple(p.name for p in PARAMS)
-DEFAULTS = {p.name: p.default for p in PARAMS}
-VEL_MAX_UP_DEFAULT = 3.0  # MPC_Z_VEL_MAX_UP's PX4 default (the navigator's parameter, 2 m/s here, limits the plan)
+# The velocity limits are the navigator's parameters (they cap every mode); PX4's defaults stand in
+# when the cascade is built without a parameter table.
+VELOCITY_LIMITS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5}
+DEFAULTS = {p.name: p.default for p in PARAMS} | VELOCITY_LIMITS
 VEL_DERIVATIVE_HZ, RATE_DERIVATIVE_HZ = 5.0, 30.0
 
 
@@ -210,7 +210,7 @@ class Px4Cascade:
         self.vel_p = np.array([g["MPC_XY_VEL_P_ACC"], g["MPC_XY_VEL_P_ACC"], g["MPC_Z_VEL_P_ACC"]])
         self.vel_i = np.array([g["MPC_XY_VEL_I_ACC"], g["MPC_XY_VEL_I_ACC"], g["MPC_Z_VEL_I_ACC"]])
         self.vel_d = np.array([g["MPC_XY_VEL_D_ACC"], g["MPC_XY_VEL_D_ACC"], g["MPC_Z_VEL_D_ACC"]])
-        self.vel_up_max = float((params or {}).get("MPC_Z_VEL_MAX_UP", VEL_MAX_UP_DEFAULT))
+        self.vel_up_max = g["MPC_Z_VEL_MAX_UP"]
         yaw_w = min(max(g["MC_YAW_WEIGHT"], 0.0), 1.0)
         self.yaw_w = yaw_w
         # AttitudeControl::setProportionalGain: the yaw gain is divided by the weight that scales it back.
