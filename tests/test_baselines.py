@@ -102,8 +102,8 @@ README_HELIX_RATIO = 0.11
 @pytest.mark.sitl
 def test_headline_square_rmse_on_the_true_state_is_within_2x_of_the_readme(tmp_path):
     log = tmp_path / "square.mcap"
-    result = fly(ROOT / "mission_files" / "square.plan", log, "--estimator", "truth", "--sensors", "ideal",
-                 timeout=900)
+    result = fly(ROOT / "mission_files" / "square.plan", log, "--world", "ideal", "--estimator", "truth",
+                 "--sensors", "ideal", timeout=900)
     assert result.returncode == 0, result.stderr[-2000:]
     assert summary.summarize(log)["rmse_m"] <= 2 * README_SQUARE_TRUTH_RMSE_M
 
@@ -113,8 +113,8 @@ def test_headline_nmpc_beats_lqi_and_hinf_on_the_helix_by_the_readmes_ratio(tmp_
     rmse = {}
     for controller in ("nmpc-aero", "lqi", "hinf"):
         log = tmp_path / f"{controller}.mcap"
-        result = fly(ROOT / "mission_files" / "helical.plan", log, "--controller", controller, "--estimator", "truth",
-                     "--sensors", "ideal", timeout=900)
+        result = fly(ROOT / "mission_files" / "helical.plan", log, "--controller", controller, "--world", "ideal",
+                     "--estimator", "truth", "--sensors", "ideal", timeout=900)
         assert result.returncode == 0, result.stderr[-2000:]
         rmse[controller] = summary.summarize(log)["rmse_m"]
     assert rmse["nmpc-aero"] <= 2 * README_HELIX_RATIO * min(rmse["lqi"], rmse["hinf"]), rmse
