@@ -60,6 +60,7 @@ OFFBOARD_STREAM_S = 0.5  # offboard is entered only with a setpoint this fresh: 
 OFFBOARD_ACTIONS = ("position", "altitude", "manual", "rtl", "land", "hold")  # COM_OBL_RC_ACT, PX4's 0..5
 ORBIT_DEFAULT_RADIUS_M, ORBIT_DEFAULT_SPEED_M_S = 2.0, 1.0
 ORBIT_MIN_RADIUS_M, ORBIT_MAX_RADIUS_M = 1.0, 100.0
+TOUCHDOWN_ESTIMATE_MAX_M = 0.5  # estimated height above home below which a detected touchdown counts
 REACH_GRACE_S = 1.0  # an item may be reached this long after the plan has moved on to the next
 ARM_MAX_HEIGHT_M = 0.3  # arming is refused above this: the vehicle is not on the ground
 DATALINK_ACTIONS = ("none", "hold", "rtl", "land")  # NAV_DLL_ACT values, PX4's
@@ -435,7 +436,9 @@ class Commander:
         if self.t >= self.plan.end_time and self.state in ("takeoff", "mission", "orbit") and self.phase() != "land":
             self._request("plan_done")
             return
-        if self.phase() == "land" and landed:
+        # The detector's ground contact, and an estimate near the ground: one alone has disarmed in the
+        # air (the estimate with an instantaneous accelerometer; the detector with a standard receiver).
+        if self.phase() == "land" and landed and vehicle.position[2] < TOUCHDOWN_ESTIMATE_MAX_M:
             self._request("touchdown")
 
     def drain_notices(self) -> list[Notice]:

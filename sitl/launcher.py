@@ -128,7 +128,6 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
 
 
 def default_log_path(mission_path: Path, controller: str) -> str:
-    Path("logs").mkdir(exist_ok=True)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return str(Path("logs") / f"{stamp}-{mission_path.stem}-{controller}.mcap")
 
@@ -149,6 +148,7 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
     from sitl.ground.station import GcsError, GroundStation
 
     mission = load_mission(mission_path)
+    Path(log_path).parent.mkdir(parents=True, exist_ok=True)  # only once the mission is known good
     metadata = metadata or {}
     build_solver(controller, metadata.get("model") or None)
     instance = pick_instance(instance_start) if instance is None else instance

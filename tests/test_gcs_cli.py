@@ -74,7 +74,9 @@ def test_upload_download_clear_and_bad_input(sitl):
     assert r.returncode == 0, r.stderr
     down = load_mission(tmp / "down.plan")
     assert [(i.command, i.x, i.y, i.z) for i in down.items] == [(i.command, i.x, i.y, i.z) for i in items]
-    assert down.home == pytest.approx(DEFAULT_HOME, abs=1e-6)
+    # Home is the first position fix (RTK: centimetres of noise about the simulator's home).
+    assert down.home[:2] == pytest.approx(DEFAULT_HOME[:2], abs=1e-6)
+    assert down.home[2] == pytest.approx(DEFAULT_HOME[2], abs=0.05)
     r = gcs("status")
     assert "mission    item 1/2  not started" in r.stdout, r.stdout
     assert gcs("clear").returncode == 0

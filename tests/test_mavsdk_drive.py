@@ -157,5 +157,6 @@ def test_mavsdk_params_home_goto_orbit_and_offboard(tmp_path):
     inside = during(off)
     for north, east in BOX:
         assert np.min(np.linalg.norm(p[inside] - (east, north, ALT), axis=1)) < 0.15, (north, east)
-    at_speed = inside & (np.abs(v[:, 0] - VELOCITY_EAST) < 0.1) & (np.abs(v[:, 1]) < 0.1)
+    # within 0.15 m/s: the default realistic world's light turbulence
+    at_speed = inside & (np.abs(v[:, 0] - VELOCITY_EAST) < 0.15) & (np.abs(v[:, 1]) < 0.15)
     assert np.sum(np.diff(t, prepend=t[0])[at_speed]) > 2.5  # of the 3.5 s leg

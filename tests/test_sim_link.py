@@ -290,3 +290,10 @@ def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
     assert s2.active == {"gnss": True, "baro": False, "mag": True}
     params.set("SENS_EN_GPSSIM", 0)
     assert not [1 for topic, _ in s2.sample(truth(2.0)) if topic == "/sensors/gnss"]
+    # A sensor the simulator had and then lost (a GNSS dropout) is a fault to see, not to fill in.
+    params.set("SENS_EN_GPSSIM", 2)
+    s3 = SyntheticSensors(params)
+    s3.heard("gnss", 0.0)
+    for k in range(1, 800):
+        s3.sample(truth(k * 0.0025))
+    assert not s3.active["gnss"]

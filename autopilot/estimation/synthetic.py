@@ -2,9 +2,10 @@
 SENS_EN_GPSSIM, SENS_EN_BAROSIM and SENS_EN_MAGSIM do for simulators that send only the IMU
 (Gazebo's minimal models, jMAVSim, RotorPy's PX4Multirotor).
 
-Each is a parameter of PX4's name: 0 off, 1 on, 2 automatic (the default): on while the simulator has
-sent no such measurement of its own for SILENCE_S of simulated time (GNSS: and no external position
-either, which would be the position source). Truth is the simulator's HIL_STATE_QUATERNION, converted
+Each is a parameter of PX4's name: 0 off, 1 on, 2 automatic (the default): on when the simulator has
+sent no such measurement of its own in the first SILENCE_S of simulated time, nor since (GNSS: and no
+external position either, which would be the position source). A simulator that has the sensor and
+then goes silent is a fault (a GNSS dropout) that the estimator must see, so it is not filled in. Truth is the simulator's HIL_STATE_QUATERNION, converted
 by the link (hil_bridge.py); noise comes from one seeded generator, drawn in step order, so a run stays
 a function of its inputs. The figures are the simulator's `rtk` profile (sitl/vehicle/sensors.py):
 RTK GNSS 10 Hz with 1 cm horizontal / 1.5 cm vertical white noise and 5 cm/s velocity noise, an MS5611
@@ -76,7 +77,8 @@ class SyntheticSensors:
 
     def _on(self, kind: str, param: str, t: float) -> bool:
         mode = MODES[int(self.params[param])]
-        on = mode == "on" or (mode == "auto" and t - max(self._heard[kind], self._t0) >= SILENCE_S)
+        never = self._heard[kind] == -math.inf
+        on = mode == "on" or (mode == "auto" and never and t - self._t0 >= SILENCE_S)
         self.active[kind] = on
         if not on or t + 1e-9 < self._next[kind]:
             return False
