@@ -90,9 +90,20 @@ class GroundStation:
 
     def command(self, command: int, *params: float, timeout_s: float = 5.0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
+        self._acknowledged(command, lambda attempt: self.conn.mav.command_long_send(
+            self.conn.target_system, self.conn.target_component, command, attempt, *p), timeout_s)
+
+    def command_int(self, command: int, frame: int, *params: float, x: int = 0, y: int = 0, z: float = 0.0,
+                    timeout_s: float = 5.0) -> None:
+        """COMMAND_INT (positions as degrees * 1e7), answered as `command`."""
+        p = list(params) + [0.0] * (4 - len(params))
+        self._acknowledged(command, lambda _attempt: self.conn.mav.command_int_send(
+            self.conn.target_system, self.conn.target_component, frame, command, 0, 0, *p, x, y, z), timeout_s)
+
+    def _acknowledged(self, command: int, send, timeout_s: float) -> None:
+        """send(attempt) up to three times until the COMMAND_ACK for `command`; GcsError if refused or unanswered."""
         for attempt in range(3):
-            self.conn.mav.command_long_send(self.conn.target_system, self.conn.target_component,
-                                            command, attempt, *p)
+            send(attempt)
             deadline = time.monotonic() + timeout_s / 3
             while time.monotonic() < deadline:
                 msg = self.recv("COMMAND_ACK", timeout=0.2)
@@ -100,26 +111,8 @@ class GroundStation:
                     continue
                 if msg.result != 0:
                     # The autopilot says why in a STATUSTEXT that follows the ACK.
-                    why = self._statustext_about(("denied", "not supported", "rejected", "does not exist"), 1.0)
-                    raise GcsError(f"{_command_name(command)} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
-                                   + (f" ({why})" if why else ""))
-                return
-        raise GcsError(f"no COMMAND_ACK for {_command_name(command)} within {timeout_s:.0f} s")
-
-    def command_int(self, command: int, frame: int, *params: float, x: int = 0, y: int = 0, z: float = 0.0,
-                    timeout_s: float = 5.0) -> None:
-        """COMMAND_INT (positions as degrees * 1e7), answered as `command`."""
-        p = list(params) + [0.0] * (4 - len(params))
-        for _ in range(3):
-            self.conn.mav.command_int_send(self.conn.target_system, self.conn.target_component, frame, command,
-                                           0, 0, *p, x, y, z)
-            deadline = time.monotonic() + timeout_s / 3
-            while time.monotonic() < deadline:
-                msg = self.recv("COMMAND_ACK", timeout=0.2)
-                if msg is None or msg.command != command:
-                    continue
-                if msg.result != 0:
-                    why = self._statustext_about(("denied", "refused", "not supported"), 1.0)
+                    why = self._statustext_about(("denied", "refused", "not supported", "rejected",
+                                                  "does not exist"), 1.0)
                     raise GcsError(f"{_command_name(command)} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
                                    + (f" ({why})" if why else ""))
                 return
