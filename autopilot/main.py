@@ -60,6 +60,7 @@ class AutopilotConfig:
     realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
+    param_overrides: dict = field(default_factory=dict)  # name -> value for this run, over the file's
     hold_on_ground: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
     metadata: dict = field(default_factory=dict)
@@ -101,7 +102,7 @@ class Autopilot:
         library = codegen.build_library(ocp_config, config.solver, log=log) if spec.solver else None
         params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
                                              if config.log_path else None)
-        self.params = params = ParamStore(path=params_path, warn=log)
+        self.params = params = ParamStore(path=params_path, warn=log, overrides=config.param_overrides)
         self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library)
         scheme, address = parse_endpoint(config.sim)
         self.sim = SimLink(bus, TcpLink(address) if scheme == "tcp" else UdpLink(address), projection, params, log)

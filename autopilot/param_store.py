@@ -45,10 +45,14 @@ class ParamStore:
 
     A file that cannot be read, or that holds a value out of range, is reported through `warn` and
     the default kept: a bad file must not stop the autopilot from starting.
+
+    `overrides` (name -> value, checked: ParamError) are this run's values, over the file's: what
+    `--param NAME=VALUE` gives. They are not written to the file (a change made later is), so a flight
+    with an override leaves the kept parameters as they were.
     """
 
     def __init__(self, specs: tuple[ParamSpec, ...], path: str | os.PathLike | None = None,
-                 warn: Callable[[str], None] = print):
+                 warn: Callable[[str], None] = print, overrides: dict[str, float] | None = None):
         self.specs = specs
         self._index = {s.name: i for i, s in enumerate(specs)}
         self._values = {s.name: s.default for s in specs}
@@ -56,6 +60,10 @@ class ParamStore:
         self._listeners: list[Callable[[str, float], None]] = []
         if self.path is not None and self.path.exists():
             self._load(warn)
+        overrides = {name: self.check(name, value) for name, value in (overrides or {}).items()}
+        self._values |= overrides
+        # what the file holds: values that differ from these are written
+        self._baseline = {s.name: s.default for s in specs} | overrides
 
     # -- reading --
     def __len__(self) -> int:
@@ -124,7 +132,7 @@ class ParamStore:
     def _save(self) -> None:
         if self.path is None:
             return
-        changed = {s.name: self._values[s.name] for s in self.specs if self._values[s.name] != s.default}
+        changed = {s.name: self._values[s.name] for s in self.specs if self._values[s.name] != self._baseline[s.name]}
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".params-", dir=self.path.parent)
         with os.fdopen(fd, "w") as f:

@@ -31,5 +31,5 @@ class ParamStore(param_store.ParamStore):
     """A store of the whole table: the one the autopilot keeps and its parameter protocol serves."""
 
     def __init__(self, specs: tuple[ParamSpec, ...] = PARAMS, path: str | os.PathLike | None = None,
-                 warn: Callable[[str], None] = print):
-        super().__init__(specs, path, warn)
+                 warn: Callable[[str], None] = print, overrides: dict[str, float] | None = None):
+        super().__init__(specs, path, warn, overrides)

@@ -81,6 +81,24 @@ def _model_option(p) -> None:
                    help="an identified model for the NMPC (quadpilot identify): its mass, drag and rotor drag")
 
 
+def _param(text: str) -> tuple[str, float]:
+    """NAME=VALUE, checked against the parameter table (so a typo is refused before anything starts)."""
+    from autopilot.params import ParamError, ParamStore
+    name, sep, value = text.partition("=")
+    try:
+        if not sep:
+            raise ParamError(f"{text!r} is not NAME=VALUE")
+        return name, ParamStore().check(name, float(value))
+    except (ParamError, ValueError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _param_option(p) -> None:
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="a parameter's value for this run, over the parameter file's (which it does not "
+                        "change), e.g. QP_TRAJ_TYPE=1; repeatable")
+
+
 def _check_model(args) -> str | None:
     """The one-line refusal of a bad --model, before anything starts (None: fine or not given)."""
     if getattr(args, "model", None) is None:
@@ -158,6 +176,7 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--mass-scale", type=float, default=1.0, help="simulated vehicle's mass / the model's (model error)")
     _world_options(fly)
     _model_option(fly)
+    _param_option(fly)
     fly.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse on the simulated vehicle (s, N ENU, s); repeatable")
     fly.add_argument("--no-disturbance-estimate", action="store_true",
@@ -223,6 +242,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER, help="NMPC solver (see README)")
     ap.add_argument("--log", help="MCAP log path")
     ap.add_argument("--params", help="parameter file kept across restarts (default params.json next to --log)")
+    _param_option(ap)
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
                     f"(default {HOST}:{QGC}+i,{HOST}:{API}+i)")
     ap.add_argument("--system-id", type=int, help="MAVLink system id (default: the MAV_SYS_ID parameter, 1)")
@@ -332,6 +352,7 @@ def fly_child_args(args) -> tuple[tuple[str, ...], tuple[str, ...], dict[str, st
     sim_args += ("--imu", getattr(args, "imu", "delta-v"), "--sensors", args.sensors,
                  *(f"--fault={f.spec}" for f in args.fault))
     ap_args += ("--estimator", args.estimator) + (("--model", args.model) if args.model else ())
+    ap_args += tuple(f"--param={name}={value!r}" for name, value in getattr(args, "param", ()))
     ap_args += ("--foxglove", str(args.foxglove)) if getattr(args, "foxglove", None) is not None else ()
     return sim_args, ap_args, _world_metadata(args)
 
@@ -380,7 +401,7 @@ def main(argv=None) -> int:
                                        energy_weight=args.energy_weight, model_path=args.model,
                                        realtime=args.realtime,
                                        log_path=args.log, params_path=args.params,
-                                       hold_on_ground=args.hold_on_ground, metadata=meta,
+                                       param_overrides=dict(args.param), hold_on_ground=args.hold_on_ground, metadata=meta,
                                        foxglove_port=args.foxglove))
     if args.command == "gcs":
         from sitl.ground.station import run

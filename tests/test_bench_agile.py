@@ -50,3 +50,25 @@ def test_a_mission_a_controller_did_not_complete_is_not_compared_and_says_why():
     assert "not compared" in bench_agile.format_table({"rows": [r | {"max_error_m": None, "power_eq8_mean": None,
                                                                      "input_rate_rms": None, "solve_ms_median": None}
                                                                 for r in rows], "verdict": [v]})
+
+
+@pytest.mark.sitl
+def test_bench_agile_flies_on_the_campaign_runner_and_judges_from_the_logs(tmp_path):
+    import json
+
+    from autopilot.logging.reader import read_log
+
+    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "agile", "--missions", "helical",
+                          "--controllers", "nmpc,px4", "--json", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=1200)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout)
+    assert [(r["controller"], r["completed"]) for r in result["rows"]] == [("nmpc", True), ("px4", True)]
+    for r in result["rows"]:
+        assert 0.0 < r["rmse_m"] < 0.5 and r["energy_j"] > 1000 and r["input_rate_rms"] > 0
+        log = read_log(r["log"])
+        params = json.loads(next(a for a in log.attachments if a.name == "parameters.json").data)["params"]
+        assert params["QP_TRAJ_TYPE"] == 1  # the minimum-jerk reference reached every flight
+    assert result["verdict"][0]["compared"] is False  # se3 was not flown: no verdict on half a comparison
+    for name in ("table.md", "table.csv", "overlay_helical_default.png", "error_vs_speed.png"):
+        assert (tmp_path / name).stat().st_size > 0

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -71,3 +74,23 @@ def test_values_survive_a_restart_and_a_bad_file_does_not_stop_startup(tmp_path)
     assert len(warnings) == 2
     path.write_text("{ not json")
     assert ParamStore(path=path, warn=warnings.append)["MPC_XY_CRUISE"] == 1.0
+
+
+def test_a_run_override_wins_over_the_file_and_is_not_written_to_it(tmp_path):
+    path = tmp_path / "params.json"
+    path.write_text('{"QP_TRAJ_TYPE": 2, "MPC_XY_CRUISE": 2.5}')
+    store = ParamStore(path=path, overrides={"QP_TRAJ_TYPE": 1})
+    assert store["QP_TRAJ_TYPE"] == 1 and store["MPC_XY_CRUISE"] == 2.5
+    store.set("MPC_XY_CRUISE", 3.0)  # a change made in flight is kept; the override is not
+    assert json.loads(path.read_text()) == {"MPC_XY_CRUISE": 3.0}
+    store.set("QP_TRAJ_TYPE", 0)
+    assert json.loads(path.read_text()) == {"MPC_XY_CRUISE": 3.0, "QP_TRAJ_TYPE": 0}
+    with pytest.raises(ParamError, match="outside"):
+        ParamStore(overrides={"QP_TRAJ_TYPE": 7})
+
+
+def test_fly_refuses_an_unknown_or_out_of_range_param_before_starting():
+    for arg, why in (("NOPE=1", "no parameter 'NOPE'"), ("QP_TRAJ_TYPE=7", "outside"), ("QP_TRAJ_TYPE", "NAME=VALUE")):
+        out = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", "mission_files/square.plan", "--param", arg],
+                             cwd=Path(__file__).parents[1], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and why in out.stderr, out.stderr

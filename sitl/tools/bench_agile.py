@@ -3,9 +3,10 @@
 Controllers (registry names): the NMPC with and without the aerodynamic model, PX4's cascade
 (control/px4.py), the geometric SE(3) controller (control/se3.py) and the paper's LQI. Every run is a
 real `quadpilot fly` (simulator and autopilot processes, lockstep, seed s) on a bundled mission,
-judged from its MCAP log (sitl.tools.summary). All of them fly the navigator's minimum-jerk reference
-(QP_TRAJ_TYPE 1, set in the runs' params.json), whose acceleration and jerk are what the cascade and
-the SE(3) controller feed forward; the paper's piecewise-linear legs have none to give them.
+flown on the campaign runner (local Ray, a flight per core) and judged from its MCAP log
+(sitl.tools.summary). All of them fly the navigator's minimum-jerk reference (--param
+QP_TRAJ_TYPE=1), whose acceleration and jerk are what the cascade and the SE(3) controller feed
+forward; the paper's piecewise-linear legs have none to give them.
 
 A flight that fails (the fly command errs, a mission item is missed, the vehicle flips) is a row with
 its reason, and the bench goes on. The verdict compares, per mission and world where all three
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -30,12 +30,13 @@ from autopilot import controllers
 from autopilot.geometry import tilt_of
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import MissionFileError, bundled, load_mission
-from sitl.tools import summary
+from sitl.tools import campaign, summary
+from sitl.tools.campaign_spec import flight
 
 MISSIONS = ("helical", "helical_3x", "crop_3x", "lemniscate", "circle_fast")
 CONTROLLERS = ("nmpc-aero", "nmpc", "px4", "se3", "lqi")
 WORLDS = ("ideal", "realistic")
-PARAMS = {"QP_TRAJ_TYPE": 1}  # minimum-jerk legs: a reference with acceleration and jerk
+PARAMS = ["QP_TRAJ_TYPE=1"]  # minimum-jerk legs: a reference with acceleration and jerk
 RMSE_TARGET, ENERGY_TARGET = 0.5, 1.03
 
 
@@ -68,18 +69,14 @@ def _failure(figures: dict, log, n_items: int) -> str | None:
     return None
 
 
-def fly_one(mission: str, controller: str, seed: int, world: str | None, out_dir: Path) -> dict:
-    path = out_dir / f"{mission}-{controller}-{world or 'default'}-s{seed}.mcap"
-    cmd = [sys.executable, "-m", "sitl.cli", "fly", str(bundled(f"{mission}.plan")), "--log", str(path),
-           "--controller", controller, "--seed", str(seed), *(("--world", world) if world else ())]
+def run_row(mission: str, controller: str, seed: int, world: str | None, result: dict) -> dict:
+    """A table row from a campaign result (sitl.tools.campaign) and the flight's log."""
     row = {"mission": mission, "world": world or "default", "controller": controller, "seed": seed,
            "completed": False, "failure": None, "rmse_m": None, "max_error_m": None, "energy_j": None,
-           "power_eq8_mean": None, "input_rate_rms": None, "solve_ms_median": None, "log": str(path)}
-    result = subprocess.run(cmd, capture_output=True, text=True)
-    if result.returncode != 0 or not path.exists():
-        tail = (result.stderr or result.stdout).strip().splitlines()[-1:] or ["no output"]
-        return row | {"failure": f"fly exited {result.returncode}: {tail[0]}"}
-    log = read_log(path)
+           "power_eq8_mean": None, "input_rate_rms": None, "solve_ms_median": None, "log": result["log"]}
+    if result["outcome"] != "ok" or not result["log"]:
+        return row | {"failure": result["reason"] or "no log"}
+    log = read_log(result["log"])
     figures = summary.figures(log)
     solve = log.array("/nmpc/status", "solve_time_ms") if "/nmpc/status" in log.topics else np.array([])
     row |= {k: figures.get(k) for k in ("rmse_m", "max_error_m", "energy_j", "power_eq8_mean")}
@@ -213,16 +210,15 @@ def bench_agile(missions: str, controller_names: str, world: str | None, seeds: 
         return 2
     out_dir = Path(out or "logs/bench-agile")
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "params.json").write_text(json.dumps(PARAMS))  # every run's autopilot reads it (next to its log)
-    rows, total = [], len(chosen_missions) * len(chosen_controllers) * seeds
-    for mission in chosen_missions:
-        for seed in range(seeds):
-            for ctrl in chosen_controllers:
-                print(f"bench agile: [{len(rows) + 1}/{total}] {mission} with {ctrl}, seed {seed} ...",
-                      file=sys.stderr, flush=True)
-                rows.append(fly_one(mission, ctrl, seed, world, out_dir))
-                if not rows[-1]["completed"]:
-                    print(f"bench agile: {mission} with {ctrl}: {rows[-1]['failure']}", file=sys.stderr, flush=True)
+    runs = [(mission, ctrl, seed) for mission in chosen_missions for seed in range(seeds) for ctrl in chosen_controllers]
+    world_field = {"world": world} if world else {}
+    flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field) for mission, ctrl, seed in runs]
+    names = [f"{mission}-{ctrl}-{world or 'default'}-s{seed}" for mission, ctrl, seed in runs]
+    results = campaign.run_named(flights, out_dir, names, "bench agile")
+    rows = [run_row(mission, ctrl, seed, world, result) for (mission, ctrl, seed), result in zip(runs, results)]
+    for row in rows:
+        if not row["completed"]:
+            print(f"bench agile: {row['mission']} with {row['controller']}: {row['failure']}", file=sys.stderr)
     result = {"rows": rows, "verdict": verdict(rows)}
     write_outputs(out_dir, result)
     print(json.dumps(result, indent=2) if as_json else format_table(result) + f"\n\ntables and plots in {out_dir}")

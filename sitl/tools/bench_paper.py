@@ -51,16 +51,13 @@ PAPER_TABLE2 = {("square", "nmpc-aero"): (0.04, 9.91, 647.52), ("square", "hinf"
 
 
 def fly_all(rows: list[dict], out_dir: Path, names: list[str], log=print) -> list[Path]:
-    """Fly campaign rows on the campaign runner (local Ray, a flight per core); their logs as out_dir/NAME.mcap."""
-    results = campaign.run_flights(rows, out_dir, progress=campaign.ProgressBar("bench paper", log))
+    """Fly campaign rows on the campaign runner; their logs as out_dir/NAME.mcap."""
+    results = campaign.run_named(rows, out_dir, names, "bench paper", log)
     failed = [(row, r) for row, r in zip(rows, results) if r["outcome"] != "ok"]
     if failed:
         row, r = failed[0]
         raise RuntimeError(f"{row['mission']} with {row['controller']} failed: {r['reason']}")
-    paths = [out_dir / f"{name}.mcap" for name in names]
-    for r, path in zip(results, paths):
-        (out_dir / r["log"]).replace(path)
-    return paths
+    return [Path(r["log"]) for r in results]
 
 
 def hover_mission(path: Path) -> Path:

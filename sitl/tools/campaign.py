@@ -125,6 +125,18 @@ def run_flights(rows: list[dict], out_dir: str | Path, *, workers: int | None = 
     return [results[r["id"]] for r in rows]
 
 
+def run_named(rows: list[dict], out_dir: Path, names: list[str], label: str, log=None) -> list[dict]:
+    """run_flights for a bench (local Ray, a flight per core, a progress bar): each flight's log moved
+    to out_dir/NAME.mcap, its result's "log" that path (None where the flight left none)."""
+    results = run_flights(rows, out_dir, progress=ProgressBar(label, log))
+    for result, name in zip(results, names):
+        if result["log"]:
+            path = out_dir / f"{name}.mcap"
+            (out_dir / result["log"]).replace(path)
+            result["log"] = str(path)
+    return results
+
+
 def _schedule(ray, task, todo, concurrency, retries, timeout_s, keep_logs, log_dir, progress, already):
     """Keep `concurrency` flights in the air; yield each finished flight's result row."""
     pending = list(reversed(todo))  # popped from the end: rows in order

@@ -30,8 +30,11 @@ import numpy as np
 
 from sitl.ground.mission_file import MissionFileError, bundled, load_mission
 
-# Spec field -> `quadpilot fly` option. A new fly option (--world, --turbulence) is one line here.
+# Spec field -> `quadpilot fly` option. A new fly option is one line here.
 FLY_OPTIONS = {
+    "world": "--world",
+    "turbulence": "--turbulence",
+    "param": "--param",  # a list of "NAME=VALUE"
     "estimator": "--estimator",
     "sensors": "--sensors",
     "fault": "--fault",
