@@ -1,5 +1,5 @@
-"""`quadpilot bench agile`: its bad input, its figures and its verdict, without flying (fast lane).
-The flights themselves are real `quadpilot fly` runs, tested in test_sitl.py."""
+"""`quadpilot bench agile`: its bad input, its figures and its verdict without flying (fast lane), and
+one real run of two flights on the campaign runner (sitl)."""
 
 from __future__ import annotations
 

@@ -19,7 +19,6 @@ divided by the control period (N/s): what chatter costs the motors.
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
@@ -30,7 +29,7 @@ from autopilot import controllers
 from autopilot.geometry import tilt_of
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import MissionFileError, bundled, load_mission
-from sitl.tools import campaign, summary
+from sitl.tools import campaign, campaign_report, summary
 from sitl.tools.campaign_spec import flight
 
 MISSIONS = ("helical", "helical_3x", "crop_3x", "lemniscate", "circle_fast")
@@ -132,10 +131,7 @@ def format_table(result: dict) -> str:
 
 def write_outputs(out_dir: Path, result: dict) -> None:
     rows = result["rows"]
-    with open(out_dir / "table.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    campaign_report.write_csv(out_dir / "table.csv", rows)
     (out_dir / "table.md").write_text("```\n" + format_table(result) + "\n```\n")
     (out_dir / "results.json").write_text(json.dumps(result, indent=2))
     import matplotlib

@@ -16,7 +16,6 @@ RECOVERED_M.
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
@@ -27,7 +26,7 @@ from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import bundled, save_plan
-from sitl.tools import campaign, summary
+from sitl.tools import campaign, campaign_report, summary
 from sitl.tools.campaign_spec import flight
 
 TRAJECTORIES = ("square", "helical", "crop")
@@ -173,12 +172,8 @@ def format_tables(result: dict) -> str:
 
 def _write_outputs(out_dir: Path, result, flights, disturbance, trajectories, controllers) -> None:
     for name in ("table1", "table2", "disturbance"):
-        rows = result[name]
-        if rows:
-            with open(out_dir / f"{name}.csv", "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-                writer.writeheader()
-                writer.writerows(rows)
+        if result[name]:
+            campaign_report.write_csv(out_dir / f"{name}.csv", result[name])
     (out_dir / "tables.md").write_text("```\n" + format_tables(result) + "\n```\n")
     (out_dir / "results.json").write_text(json.dumps(result, indent=2))
     import matplotlib

@@ -46,9 +46,9 @@ def write(results: list[dict], out_dir: Path, title: str, conditions: tuple[str,
     columns = list(dict.fromkeys(k for r in rows for k in r))
     table = pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows])
     pq.write_table(table, out_dir / "flights.parquet")
-    _write_csv(out_dir / "flights.csv", rows, columns)
+    write_csv(out_dir / "flights.csv", rows, columns)
     summary = aggregate(rows, conditions)
-    _write_csv(out_dir / "summary.csv", summary, list(summary[0]) if summary else [])
+    write_csv(out_dir / "summary.csv", summary)
     plots = _plots(rows, out_dir, conditions, [_sampled_column(rows, s) for s in sampled])
     (out_dir / "index.html").write_text(_html(title, rows, summary, plots))
     return summary
@@ -128,7 +128,9 @@ def _short(v) -> str:
     return Path(v).stem if isinstance(v, str) and "/" in v else str(v)
 
 
-def _write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
+def write_csv(path: Path, rows: list[dict], columns: list[str] | None = None) -> None:
+    """rows as CSV, one column per key (default: the first row's keys); a missing value is empty."""
+    columns = list(rows[0]) if columns is None and rows else columns or []
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns)
         writer.writeheader()
