@@ -7,7 +7,12 @@ Stage-wise, as acados and HPIPM see an OCP:
     s.t. x_{k+1} = F(x_k, U_k, d)  (RK4 over dt of the model, model.py),  x_0 = x_hat,
          U_k = M t_k with rotor thrusts t_min <= t_k <= t_max  (the paper's per-rotor limits; taking
          the rotor thrusts t as the decision variables makes them simple boxes),
-         |v_k| <= v_max per axis and |q_x|, |q_y| <= sin(tilt_max/2)  for k >= 1 (path boxes).
+         |v_k| <= v_max per axis and |q_x|, |q_y| <= sin(tilt_max/2)  for k >= 1 (path boxes), soft
+         in the QP view: a violation s >= 0 costs 0.5 Z s^2 + z s (PATH_SLACK_*), an exact penalty, so
+         the QP's solution is the hard one whenever that exists, and a state the vehicle already
+         cannot bring inside the boxes by stage 1 (tilting past the limit with rate still on it) gives
+         a QP with a solution instead of an infeasible one (HPIPM stopped on min_step there, tick
+         after tick, and the LQR flew: measured on bench solver's constrained start).
 Everything that changes in flight (the state estimate, the reference over the horizon, the weights,
 and d, the estimated external force that makes the tracking offset-free: disturbance.py) is a
 runtime input, so a new mission, retuned weight or new disturbance never regenerates code.
@@ -41,6 +46,11 @@ PATH_INDICES = VELOCITY_INDICES + TILT_INDICES  # the states boxed from stage 1 
 QUATERNION_START = 6  # x[6:10], renormalised in each new linearisation point
 # N: below this rotor thrust the energy term's t^1.5 curvature is capped (it is infinite at 0)
 ENERGY_THRUST_FLOOR = 0.05
+# The path boxes' slack penalty, per unit of violation (m/s or quaternion component): the L1 weight
+# above the boxes' multipliers on the bench's constrained start (so an exact penalty), the L2 weight
+# keeps the interior point well conditioned.
+PATH_SLACK_L1 = 1e4
+PATH_SLACK_L2 = 1e2
 
 # Weights on the state error [p, v, q, w] and on U - u_ref = [F, tau] - [mg, 0]: position dominates,
 # q_x/q_y are nearly free so the vehicle can tilt, yaw (q_z) is held firmly, torques are expensive so
@@ -187,7 +197,8 @@ class QpDescription:
     """The OCP's cost and boxes in HPIPM's stage-wise form, as numbers (rti_hpipm.c's inputs):
         stage    0.5 (x - x_ref)'Q (x - x_ref) + 0.5 t'R t + r't + c + a sum_i t_i^1.5
         terminal 0.5 (x - x_ref)'Q_N (x - x_ref)
-        t_min <= t_k <= t_max;  path_min <= x_k[path_indices] <= path_max for k >= 1."""
+        t_min <= t_k <= t_max;  path_min <= x_k[path_indices] <= path_max for k >= 1, soft: a
+        violation s >= 0 of either side costs 0.5 slack_l2 s^2 + slack_l1 s (per boxed state)."""
 
     Q: np.ndarray
     Q_N: np.ndarray
@@ -200,6 +211,8 @@ class QpDescription:
     path_indices: np.ndarray
     path_min: np.ndarray
     path_max: np.ndarray
+    slack_l2: np.ndarray
+    slack_l1: np.ndarray
 
 
 def qp_description(config: OcpConfig, state_weights, input_weights, energy_weight: float = 0.0) -> QpDescription:
@@ -208,7 +221,8 @@ def qp_description(config: OcpConfig, state_weights, input_weights, energy_weigh
     t_lo, t_hi = rotor_thrust_bounds(config)
     p_lo, p_hi = path_bounds(config)
     return QpDescription(Q, Q_N, R, r, c, energy_coefficient(config, energy_weight), np.full(NU, t_lo),
-                         np.full(NU, t_hi), np.array(PATH_INDICES), p_lo, p_hi)
+                         np.full(NU, t_hi), np.array(PATH_INDICES), p_lo, p_hi,
+                         np.full(len(PATH_INDICES), PATH_SLACK_L2), np.full(len(PATH_INDICES), PATH_SLACK_L1))
 
 
 @dataclass(frozen=True)

@@ -4,16 +4,18 @@
  * The QP solver is a Riccati recursion inside a primal active-set loop over the rotor-thrust boxes,
  * warm-started with the previous tick's active set: in flight the boxes are rarely active, so most
  * ticks cost one linearisation and one or two Riccati sweeps (O(N nx^3), no iterations of an
- * interior point method). When the active set does not settle within AS_ITER_MAX sweeps, or the
- * solution leaves a state box, the same QP goes to HPIPM's interior point method, which handles every
- * constraint exactly; HPIPM ships with CasADi.
+ * interior point method). When a sweep's solution leaves a state box (no thrust active set mends
+ * that: further sweeps were wasted, up to AS_ITER_MAX of them) or the active set does not settle
+ * within AS_ITER_MAX sweeps, the same QP goes to HPIPM's interior point method, which handles every
+ * constraint; HPIPM ships with CasADi. Its solution's thrusts at their bounds are the next tick's
+ * active set.
  *
  * The QP, in HPIPM's stage-wise form with absolute variables:
  *   min  sum_k 0.5 e_k'Q e_k + 0.5 t_k'R t_k + r't_k + c + E(t_k)  +  0.5 e_N'Q_N e_N,  e_k = x_k - x_ref,k
  *   s.t. x_{k+1} = A_k x_k + B_k t_k + b_k      (the step F linearised at the previous solution)
  *        x_0 = x_hat;  t_min <= t_k <= t_max;  path_min <= x_k[path_idx] <= path_max for k >= 1
- * with E the energy term, replaced in the QP by its second-order model (qp_energy). Every number of
- * it (Q, Q_N, R, r, c, the energy coefficient, bounds, boxed state indices) comes from ocp.py through
+ * with the path boxes soft (a violation s >= 0 costs 0.5 Z s^2 + z s: HPIPM's slacks) and E the energy
+ * term, replaced in the QP by its second-order model (qp_energy). Every number of it (Q, Q_N, R, r, c, the energy coefficient, bounds, boxed state indices) comes from ocp.py through
  * rti_create, and the dimensions through the -D flags of codegen.py, which rti_dims reports back; this
  * file holds only the algorithm. Built with the generated C into one shared library, called by
  * solver.py through ctypes; each rti_create makes an independent solver.
@@ -40,6 +42,12 @@ int qp_energy(const double **arg, double **res, casadi_int *iw, double *w, int m
 int qp_energy_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 
 #define AS_ITER_MAX 6
+/* HPIPM's settings, by measurement on bench solver's constrained start (mean interior-point
+ * iterations per QP: SPEED 27, BALANCE 39, ROBUST 26, SPEED_ABS 17; SPEED_ABS with mu0 1e3: 14; a
+ * warm start from the previous tick's solution made it fail on min_step). mu0: this QP's cost is in
+ * the thousands (position weights 300-400, terminal x5), HPIPM's default start is far below. */
+#define HPIPM_MODE SPEED_ABS
+#define HPIPM_MU0 1e3
 
 /* rti_create's error codes */
 #define RTI_ENOMEM 1
@@ -59,6 +67,8 @@ typedef struct {
      * linearisation point. */
     double Rk[QP_N][QP_NU * QP_NU], rk[QP_N][QP_NU];
     double lbu[QP_NU], ubu[QP_NU], lbx_path[QP_NBX_PATH], ubx_path[QP_NBX_PATH];
+    double Z_path[QP_NBX_PATH], z_path[QP_NBX_PATH]; /* the path boxes' slack penalty */
+    int idxs_path[QP_NBX_PATH], idxs_term[QP_NBX_PATH]; /* their places among stage k's boxes [u, x] */
     double A[QP_N][QP_NX * QP_NX], B[QP_N][QP_NX * QP_NU], b[QP_N][QP_NX], q[QP_N + 1][QP_NX];
     /* Riccati: cost-to-go V_k(x) = 0.5 x'P_k x + p_k'x, policy t_k = K_k x_k + k_k */
     double P[QP_N + 1][QP_NX * QP_NX], p[QP_N + 1][QP_NX], K[QP_N][QP_NU * QP_NX], kff[QP_N][QP_NU];
@@ -95,12 +105,13 @@ static void *fail(rti_t *s, int code, const char *what, int *err, char *msg, int
 }
 
 /* A new solver for the QP described in the header (ocp.qp_description), matrices column-major:
- * Q, QN: QP_NX x QP_NX; R: QP_NU x QP_NU; r, lbu, ubu: QP_NU; idx_path, lbx_path, ubx_path:
- * QP_NBX_PATH; iter_max, tol: HPIPM's. The arrays are copied. NULL on failure, with *err an RTI_E*
+ * Q, QN: QP_NX x QP_NX; R: QP_NU x QP_NU; r, lbu, ubu: QP_NU; idx_path, lbx_path, ubx_path, Z_path,
+ * z_path: QP_NBX_PATH; iter_max, tol: HPIPM's. The arrays are copied. NULL on failure, with *err an RTI_E*
  * code and msg (msg_size bytes) the reason; free a solver with rti_free. */
 void *rti_create(const double *Q, const double *QN, const double *R, const double *r, double c,
                  double energy_a, const double *lbu, const double *ubu, const int *idx_path,
-                 const double *lbx_path, const double *ubx_path, int iter_max, double tol,
+                 const double *lbx_path, const double *ubx_path, const double *Z_path, const double *z_path,
+                 int iter_max, double tol,
                  int *err, char *msg, int msg_size) {
     *err = 0;
     for (int i = 0; i < QP_NBX_PATH; i++)
@@ -121,7 +132,7 @@ void *rti_create(const double *Q, const double *QN, const double *R, const doubl
         nbx[k] = k == 0 ? QP_NX : QP_NBX_PATH;
         nbu[k] = k < QP_N ? QP_NU : 0;
         ng[k] = 0;
-        ns[k] = 0;
+        ns[k] = k == 0 ? 0 : QP_NBX_PATH;
     }
     s->dim_mem = malloc(d_ocp_qp_dim_memsize(QP_N));
     if (!s->dim_mem) return fail(s, RTI_ENOMEM, "out of memory for HPIPM's dimensions", err, msg, msg_size);
@@ -136,7 +147,9 @@ void *rti_create(const double *Q, const double *QN, const double *R, const doubl
     d_ocp_qp_create(&s->dim, &s->qp, mem);
     d_ocp_qp_sol_create(&s->dim, &s->sol, mem + qp_size);
     d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, mem + qp_size + sol_size);
-    d_ocp_qp_ipm_arg_set_default(SPEED, &s->arg);
+    d_ocp_qp_ipm_arg_set_default(HPIPM_MODE, &s->arg);
+    double mu0 = HPIPM_MU0;
+    d_ocp_qp_ipm_arg_set_mu0(&mu0, &s->arg);
     d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &s->arg);
     d_ocp_qp_ipm_arg_set_tol_stat(&tol, &s->arg);
     d_ocp_qp_ipm_arg_set_tol_eq(&tol, &s->arg);
@@ -165,6 +178,12 @@ void *rti_create(const double *Q, const double *QN, const double *R, const doubl
     memcpy(s->ubu, ubu, sizeof s->ubu);
     memcpy(s->lbx_path, lbx_path, sizeof s->lbx_path);
     memcpy(s->ubx_path, ubx_path, sizeof s->ubx_path);
+    memcpy(s->Z_path, Z_path, sizeof s->Z_path);
+    memcpy(s->z_path, z_path, sizeof s->z_path);
+    for (int i = 0; i < QP_NBX_PATH; i++) {
+        s->idxs_path[i] = QP_NU + i; /* HPIPM orders a stage's boxes inputs first */
+        s->idxs_term[i] = i;         /* the last stage has no inputs */
+    }
     return s;
 }
 
@@ -388,18 +407,23 @@ int rti_solve(void *handle, const double *x_hat, const double *x_ref, const doub
             }
         }
     }
-    int status = 0, iter = 0, settled = 0;
-    for (iter = 1; iter <= AS_ITER_MAX; iter++) {
+    int status = 0, iter = 0, settled = 0, boxes_hold = 1;
+    for (iter = 1; iter <= AS_ITER_MAX && boxes_hold; iter++) {
         riccati_sweep(s, x_hat, xs, ts);
-        if (update_active_set(s, xs, ts) == 0) {
+        boxes_hold = state_boxes_hold(s, xs);
+        if (boxes_hold && update_active_set(s, xs, ts) == 0) {
             settled = 1;
             break;
         }
     }
-    int used_hpipm = !settled || !state_boxes_hold(s, xs);
+    int used_hpipm = !settled;
     if (used_hpipm) {
-        memset(s->active, 0, sizeof s->active); /* the next tick starts its active set afresh */
         status = hpipm_solve(s, x_hat, xs, ts, &iter);
+        for (int k = 0; k < QP_N; k++) /* the next tick's active set, from this solution */
+            for (int i = 0; i < QP_NU; i++) {
+                double t = ts[k * QP_NU + i];
+                s->active[k][i] = status != 0 ? 0 : t <= s->lbu[i] + 1e-6 ? -1 : t >= s->ubu[i] - 1e-6 ? 1 : 0;
+            }
     }
     /* Keep unit quaternions in the new linearisation point (the model preserves the norm only
      * to first order, and the QP step is linear). */
@@ -428,6 +452,11 @@ int rti_solve(void *handle, const double *x_hat, const double *x_ref, const doub
         for (int i = 0; i < QP_NX; i++) e[i] = xs[k * QP_NX + i] - x_ref[k * QP_NX + i];
         for (int i = 0; i < QP_NX; i++)
             for (int j = 0; j < QP_NX; j++) cost += 0.5 * Qk[j * QP_NX + i] * e[i] * e[j];
+        for (int i = 0; k > 0 && i < QP_NBX_PATH; i++) { /* the soft path boxes' penalty */
+            double v = xs[k * QP_NX + s->idx_path[i]];
+            double over = v < s->lbx_path[i] ? s->lbx_path[i] - v : v > s->ubx_path[i] ? v - s->ubx_path[i] : 0.0;
+            cost += (0.5 * s->Z_path[i] * over + s->z_path[i]) * over;
+        }
         if (k < QP_N) { /* 0.5 t'R t + r't + c + E(t) */
             const double *t = ts + k * QP_NU;
             double value[QP_NU], h[QP_NU], l[QP_NU];
@@ -474,6 +503,11 @@ static int hpipm_solve(rti_t *s, const double *x_hat, double *xs, double *ts, in
             d_ocp_qp_set("idxbx", k, s->idx_path, &s->qp);
             d_ocp_qp_set("lbx", k, s->lbx_path, &s->qp);
             d_ocp_qp_set("ubx", k, s->ubx_path, &s->qp);
+            d_ocp_qp_set("idxs", k, k < QP_N ? s->idxs_path : s->idxs_term, &s->qp);
+            d_ocp_qp_set("Zl", k, s->Z_path, &s->qp);
+            d_ocp_qp_set("Zu", k, s->Z_path, &s->qp);
+            d_ocp_qp_set("zl", k, s->z_path, &s->qp);
+            d_ocp_qp_set("zu", k, s->z_path, &s->qp);
         }
     }
     d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);

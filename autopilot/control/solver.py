@@ -80,7 +80,7 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     lib.rti_dims.argtypes = [ip] * 4
     lib.rti_dims.restype = ctypes.c_int
-    lib.rti_create.argtypes = ([dp] * 4 + [ctypes.c_double] * 2 + [dp, dp, ip, dp, dp]
+    lib.rti_create.argtypes = ([dp] * 4 + [ctypes.c_double] * 2 + [dp, dp, ip, dp, dp, dp, dp]
                                + [ctypes.c_int, ctypes.c_double, ip, ctypes.c_char_p, ctypes.c_int])
     lib.rti_create.restype = ctypes.c_void_p
     lib.rti_solve.argtypes = [ctypes.c_void_p] + [dp] * 5
@@ -121,7 +121,7 @@ class HpipmRtiSolver(_Base):
         doubles = [_colmajor(qp.Q), _colmajor(qp.Q_N), _colmajor(qp.R), _colmajor(qp.r)]
         bounds = [_colmajor(qp.t_min), _colmajor(qp.t_max)]
         idx = np.ascontiguousarray(qp.path_indices, dtype=np.intc)
-        path = [_colmajor(qp.path_min), _colmajor(qp.path_max)]
+        path = [_colmajor(qp.path_min), _colmajor(qp.path_max), _colmajor(qp.slack_l2), _colmajor(qp.slack_l1)]
         err, msg = ctypes.c_int(), ctypes.create_string_buffer(256)
         handle = self._lib.rti_create(*(a.ctypes.data_as(dp) for a in doubles), qp.c, qp.energy_a,
                                       *(a.ctypes.data_as(dp) for a in bounds), idx.ctypes.data_as(ip),

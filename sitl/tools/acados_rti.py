@@ -3,7 +3,8 @@
 The acados OCP is built from the one description in autopilot/control/ocp.py: the same discrete
 step (ocp.thrust_step, RK4 of model.py over dt, with the external force d as acados' stage parameter
 p), horizon, rotor thrusts as inputs, cost (LINEAR_LS: y = [x, M t], W = 2 diag(H, R), terminal
-2 s_N diag(H)) and boxes (thrusts at every stage, ocp.PATH_INDICES from stage 1 on, x_0 = x_hat);
+2 s_N diag(H)) and boxes (thrusts at every stage, ocp.PATH_INDICES from stage 1 on, soft with ocp.py's
+slack penalty (idxsbx), x_0 = x_hat);
 Gauss-Newton Hessian, one SQP iteration per tick with PARTIAL_CONDENSING_HPIPM, warm-started from the
 previous solution as ours is. acados comes from the `comma-deps-acados` package (the `bench` extra):
 its prebuilt libacados/HPIPM/BLASFEO, headers and template renderer. The generated code is compiled
@@ -150,6 +151,13 @@ def build_ocp(config: ocp.OcpConfig, state_weights, input_weights, directory: Pa
     c.lbx = c.lbx_e = p_lo
     c.ubx = c.ubx_e = p_hi
     c.x0 = np.zeros(ocp.NX)
+    # soft as ours (ocp.PATH_SLACK_*); stage slack costs are scaled by the step like the rest
+    c.idxsbx = c.idxsbx_e = np.arange(len(ocp.PATH_INDICES))
+    qp = ocp.qp_description(config, state_weights, input_weights)
+    problem.cost.Zl = problem.cost.Zu = qp.slack_l2 / config.dt
+    problem.cost.zl = problem.cost.zu = qp.slack_l1 / config.dt
+    problem.cost.Zl_e = problem.cost.Zu_e = qp.slack_l2
+    problem.cost.zl_e = problem.cost.zu_e = qp.slack_l1
     return problem
 
 

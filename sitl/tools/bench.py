@@ -4,8 +4,10 @@ Each run flies the same OCP with one solver and one model variant for --ticks co
 100 Hz: the real controller (autopilot.control.nmpc) against the simulator's truth dynamics
 (sitl.vehicle.dynamics, 400 Hz, motor lag and drag on). Two scenarios: `helix`, from hover at the
 helix's first waypoint, and `constrained`, the same but starting 3 m off in x and 1 m low, so the
-rotor boxes and the velocity and tilt boxes are active for the first second. All runs happen one
-after another in this process, so their times compare on equal terms.
+rotor boxes and the velocity and tilt boxes are active for the first second. Beside ours, acados'
+SQP_RTI on the same OCP (sitl/tools/acados_rti.py, the `bench` extra). All runs happen in this
+process in --rounds alternating rounds (every solver once per round), so their times compare on equal
+terms and a burst of load elsewhere does not land on one solver alone; a row pools its rounds.
 
 Two times per tick, labelled: `solve` is the solver's own call (the C solve for the RTIs, the CasADi
 call for IPOPT), which is what the flights log as /nmpc/status solve_time_ms; `tick` is the whole
@@ -28,9 +30,10 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.navigator import Plan
 from sitl.ground.mission_file import bundled, load_mission
 from sitl.tools import closed_loop
+from sitl.tools.acados_rti import AcadosRtiSolver, AcadosUnavailable
 
 CONTROL_HZ = closed_loop.CONTROL_HZ
-SOLVERS = ("hpipm-rti", "qrqp-rti", "ipopt")
+SOLVERS = ("hpipm-rti", "acados-rti", "qrqp-rti", "ipopt")
 MODELS = ("plain", "aero")
 SCENARIOS = {"helix": np.zeros(3), "constrained": np.array([-3.0, 0.0, -1.0])}  # start offset from the helix, m
 TRANSIENT_S = 2.0
@@ -49,29 +52,47 @@ def helix_plan(projection: LocalProjection) -> tuple[Plan, np.ndarray]:
 def make_solver(name: str, config: ocp.OcpConfig, log):
     if name == "ipopt":
         return solver.IpoptSolver(config)
+    if name == "acados-rti":
+        return AcadosRtiSolver(config, log=log)
     return solver.load_solver(config, codegen.build_library(config, name, log=log))
 
 
-def run(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda *_: None) -> dict:
+def fly(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda *_: None, make=None) -> dict:
+    """One closed-loop run: per-tick arrays (`make`: a solver already built for this config)."""
     config = ocp.OcpConfig(variant=variant)
-    controller = NmpcController(make_solver(name, config, log), f"nmpc-{variant}", 1.0 / CONTROL_HZ)
+    the_solver = make if make is not None else make_solver(name, config, log)
+    the_solver.reset()
+    controller = NmpcController(the_solver, f"nmpc-{variant}", 1.0 / CONTROL_HZ)
     plan, start = helix_plan(LocalProjection(*DEFAULT_HOME))
-    ticks_ms, solve_ms, errors, statuses, t = [], [], [], [], []
+    out = {"tick_ms": [], "solve_ms": [], "error_m": [], "ok": [], "t": [], "qp": []}
     for tick in closed_loop.fly(controller, plan, config.airframe, start + SCENARIOS[scenario], np.pi / 2, ticks):
-        ticks_ms.append(tick.tick_ms)
-        solve_ms.append(tick.decision.solution.solve_time_ms)
-        statuses.append(tick.decision.solution.status)
-        errors.append(np.linalg.norm(tick.x[:3] - tick.reference.position[0]))
-        t.append(tick.t)
-    ticks_ms, solve_ms, errors = np.array(ticks_ms), np.array(solve_ms), np.array(errors)
-    tracking = np.array(t) >= TRANSIENT_S
+        out["tick_ms"].append(tick.tick_ms)
+        out["solve_ms"].append(tick.decision.solution.solve_time_ms)
+        out["ok"].append(tick.decision.solution.status == "ok")
+        out["qp"].append(tick.decision.solution.qp)
+        out["error_m"].append(np.linalg.norm(tick.x[:3] - tick.reference.position[0]))
+        out["t"].append(tick.t)
+    return {key: np.array(v) for key, v in out.items()}
+
+
+def summarise(name: str, variant: str, scenario: str, runs: list[dict]) -> dict:
+    """A row over its rounds (closed loop in lockstep: every round flies the same states; only the
+    times differ)."""
+    ticks_ms, solve_ms = (np.concatenate([r[key] for r in runs]) for key in ("tick_ms", "solve_ms"))
+    first = runs[0]
+    errors, tracking = first["error_m"], first["t"] >= TRANSIENT_S
     return {"solver": name, "model": variant, "scenario": scenario, "default": name == codegen.DEFAULT_SOLVER,
             "median_ms": float(np.median(solve_ms)), "p99_ms": float(np.percentile(solve_ms, 99)),
             "max_ms": float(solve_ms.max()), "tick_median_ms": float(np.median(ticks_ms)),
             "tick_p99_ms": float(np.percentile(ticks_ms, 99)),
             "python_overhead_ms": float(np.median(ticks_ms - solve_ms)),
             "rmse_m": float(np.sqrt(np.mean(np.square(errors[tracking])))) if tracking.any() else None,
-            "ticks": ticks, "failed_ticks": sum(s != "ok" for s in statuses)}
+            "ticks": len(first["t"]), "rounds": len(runs), "failed_ticks": int((~first["ok"]).sum()),
+            "interior_point_ticks": int(np.isin(first["qp"], ("hpipm", "acados-hpipm")).sum())}
+
+
+def run(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda *_: None) -> dict:
+    return summarise(name, variant, scenario, [fly(name, variant, ticks, scenario, log)])
 
 
 def table(results: list[dict]) -> str:
@@ -94,16 +115,34 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def bench_solver(ticks: int, as_json: bool, solvers=SOLVERS, models=MODELS, scenarios=tuple(SCENARIOS)) -> int:
-    if ticks < 1:
-        print("quadpilot bench solver: --ticks must be positive", file=sys.stderr)
+def bench_solver(ticks: int, as_json: bool, solvers=SOLVERS, models=MODELS, scenarios=tuple(SCENARIOS),
+                 rounds: int = 3, required=()) -> int:
+    """`required`: solvers the user named, whose absence is an error (a default one is skipped)."""
+    if ticks < 1 or rounds < 1:
+        print("quadpilot bench solver: --ticks and --rounds must be positive", file=sys.stderr)
         return 2
-    results = []
-    for scenario in scenarios:
-        for variant in models:
-            for name in solvers:
-                print(f"bench: {scenario} / {variant} / {name}: {ticks} ticks ...", file=sys.stderr, flush=True)
-                results.append(run(name, variant, ticks, scenario, log=lambda text: print(text, file=sys.stderr)))
+    log = lambda text: print(text, file=sys.stderr, flush=True)  # noqa: E731
+    built, chosen = {}, []
+    for variant in models:  # built once, before any timing
+        for name in solvers:
+            try:
+                built[variant, name] = make_solver(name, ocp.OcpConfig(variant=variant), log)
+            except AcadosUnavailable as exc:
+                if name in required:
+                    print(f"quadpilot bench solver: {name}: {exc}", file=sys.stderr)
+                    return 2
+                log(f"bench: skipping {name}: {exc}")
+                continue
+            chosen.append((variant, name))
+    runs = {}
+    for r in range(rounds):
+        for scenario in scenarios:
+            for variant, name in chosen:
+                log(f"bench: round {r + 1}/{rounds}: {scenario} / {variant} / {name}: {ticks} ticks ...")
+                runs.setdefault((scenario, variant, name), []).append(
+                    fly(name, variant, ticks, scenario, make=built[variant, name]))
+    results = [summarise(name, variant, scenario, runs[scenario, variant, name])
+               for scenario in scenarios for variant, name in chosen]
     print(json.dumps({"results": results}, indent=2) if as_json else table(results))
     return 0
 
@@ -114,11 +153,14 @@ def add_bench_parser(subparsers) -> None:
     s = sub.add_parser("solver", help="NMPC solvers side by side against IPOPT, closed loop along the helix")
     s.add_argument("--ticks", type=int, default=1000, help="control ticks per run (default 1000 = 10 s)")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    s.add_argument("--solvers", default=",".join(SOLVERS), help=f"comma-separated subset of {', '.join(SOLVERS)}")
+    s.add_argument("--solvers", help=f"comma-separated subset of {', '.join(SOLVERS)} (default: all; "
+                                     "acados-rti skipped, saying why, where the bench extra is missing)")
     s.add_argument("--models", default=",".join(MODELS), help="comma-separated subset of plain, aero")
     s.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma-separated subset of {', '.join(SCENARIOS)}")
-    s.set_defaults(func=lambda a: bench_solver(a.ticks, a.json, _subset(a.solvers, SOLVERS),
-                                               _subset(a.models, MODELS), _subset(a.scenarios, tuple(SCENARIOS))))
+    s.add_argument("--rounds", type=int, default=3, help="alternating rounds per solver (default 3)")
+    s.set_defaults(func=lambda a: bench_solver(
+        a.ticks, a.json, _subset(a.solvers or ",".join(SOLVERS), SOLVERS), _subset(a.models, MODELS),
+        _subset(a.scenarios, tuple(SCENARIOS)), a.rounds, required=_subset(a.solvers or "", SOLVERS)))
     from sitl.tools.bench_agile import add_agile_parser
     from sitl.tools.bench_paper import add_paper_parser
     from sitl.tools.bench_sitl import add_sitl_parser
