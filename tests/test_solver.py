@@ -89,6 +89,7 @@ def test_bench_solver_runs_and_prints_json():
         assert np.isfinite(r["rmse_m"])
     helix, constrained = results
     assert helix["failed_ticks"] == 0
+    assert constrained["failed_ticks"] == 0  # soft state boxes: ~26 ticks ended in min_step before
     assert constrained["rmse_m"] < 0.2  # the 3 m start-up transient is not in the tracking figure
 
 
