@@ -35,6 +35,9 @@ class Solution:
     solve_time_ms: float
     states: np.ndarray  # predicted x_0..x_N, (N+1, 13)
     qp: str  # which QP method produced it: riccati, hpipm, qrqp, ipopt
+    # the solve's CPU time in its thread (ms), where measured: unlike solve_time_ms (wall time) not
+    # inflated when the process waits for a core; NaN where not measured
+    solve_cpu_ms: float = float("nan")
 
 
 class _Base:
@@ -59,7 +62,7 @@ class _Base:
             return np.tile(x_hat, (self.horizon + 1, 1)), np.tile(self.hover_thrusts, (self.horizon, 1))
         return self._xs, self._ts
 
-    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp) -> Solution:
+    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp, cpu_ms=float("nan")) -> Solution:
         if status == "ok" and not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ts)) and np.isfinite(cost)):
             status = "non_finite"
         elif status == "ok" and not gap <= GAP_TOLERANCE:  # NaN too
@@ -68,7 +71,7 @@ class _Base:
             self._xs, self._ts = xs, ts
         else:
             self.reset()  # a bad iterate is no warm start: start again from hover next tick
-        return Solution(ts[0].copy(), status, int(iterations), float(cost), elapsed_ms, xs, qp)
+        return Solution(ts[0].copy(), status, int(iterations), float(cost), elapsed_ms, xs, qp, cpu_ms)
 
 
 def _colmajor(a) -> np.ndarray:
@@ -161,18 +164,19 @@ class HpipmRtiSolver(_Base):
         self._traj[:split] = xs.ravel()
         self._traj[split:] = ts.ravel()
         dp = self._dp
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time_ns()
         code = self._lib.rti_solve(self._handle, x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp),
                                    force.ctypes.data_as(dp), self._traj.ctypes.data_as(dp),
                                    self._info.ctypes.data_as(dp))
         elapsed_ms = (time.perf_counter() - start) * 1e3
+        cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
         xs = self._traj[:split].reshape(n + 1, NX).copy()
         ts = self._traj[split:].reshape(n, NU).copy()
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
         qp = "hpipm" if self._info[3] else "riccati"
         # The divergence guard: the QP solved the linearised problem, the defect says how far the new
         # iterate is from the nonlinear dynamics.
-        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, float(self._info[4]), qp)
+        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, float(self._info[4]), qp, cpu_ms)
 
 
 class _NlpSolver(_Base):

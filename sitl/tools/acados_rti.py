@@ -188,7 +188,7 @@ def _stdout_to_stderr():
 
 class AcadosRtiSolver(solver._Base):
     """solve(x_hat, x_ref, force) -> Solution like our solvers; solve_time_ms is acados' own
-    time_tot (its C solve, as ours is the C call)."""
+    time_tot (its C solve, as ours is the C call), solve_cpu_ms the thread CPU time of that call."""
 
     def __init__(self, config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
                  input_weights=ocp.DEFAULT_INPUT_WEIGHTS, energy_weight: float = 0.0, cache_dir=None, log=print):
@@ -237,10 +237,12 @@ class AcadosRtiSolver(solver._Base):
         s.set(n, "p", force)
         s.constraints_set(0, "lbx", x_hat)
         s.constraints_set(0, "ubx", x_hat)
+        cpu = time.thread_time_ns()
         code = s.solve()
+        cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
         elapsed_ms = float(np.ravel(s.get_stats("time_tot"))[0]) * 1e3
         xs = np.array([s.get(k, "x") for k in range(n + 1)])
         ts = np.array([s.get(k, "u") for k in range(n)])
         iterations = int(np.sum(s.get_stats("qp_iter")))
         return self._finish(xs, ts, STATUS.get(code, f"acados_{code}"), iterations, float(s.get_cost()),
-                            elapsed_ms, 0.0, "acados-hpipm")
+                            elapsed_ms, 0.0, "acados-hpipm", cpu_ms)

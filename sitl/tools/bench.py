@@ -12,7 +12,9 @@ terms and a burst of load elsewhere does not land on one solver alone; a row poo
 Two times per tick, labelled: `solve` is the solver's own call (the C solve for the RTIs, the CasADi
 call for IPOPT), which is what the flights log as /nmpc/status solve_time_ms; `tick` is the whole
 controller call from Python (reference sampling, disturbance estimate, packing, the solve), what a
-tick of the autopilot costs; their difference is the Python overhead. RMSE is over the ticks after
+tick of the autopilot costs; their difference is the Python overhead. For ours and acados the rows
+also give cpu_*: the C solve's CPU time in its thread, which waiting for a core does not inflate
+(on a loaded machine the wall-time p99 and max measure the load). RMSE is over the ticks after
 TRANSIENT_S (the start-up transient of the constrained start is not tracking).
 """
 
@@ -64,10 +66,11 @@ def fly(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda
     the_solver.reset()
     controller = NmpcController(the_solver, f"nmpc-{variant}", 1.0 / CONTROL_HZ)
     plan, start = helix_plan(LocalProjection(*DEFAULT_HOME))
-    out = {"tick_ms": [], "solve_ms": [], "error_m": [], "ok": [], "t": [], "qp": []}
+    out = {"tick_ms": [], "solve_ms": [], "cpu_ms": [], "error_m": [], "ok": [], "t": [], "qp": []}
     for tick in closed_loop.fly(controller, plan, config.airframe, start + SCENARIOS[scenario], np.pi / 2, ticks):
         out["tick_ms"].append(tick.tick_ms)
         out["solve_ms"].append(tick.decision.solution.solve_time_ms)
+        out["cpu_ms"].append(tick.decision.solution.solve_cpu_ms)
         out["ok"].append(tick.decision.solution.status == "ok")
         out["qp"].append(tick.decision.solution.qp)
         out["error_m"].append(np.linalg.norm(tick.x[:3] - tick.reference.position[0]))
@@ -78,12 +81,15 @@ def fly(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda
 def summarise(name: str, variant: str, scenario: str, runs: list[dict]) -> dict:
     """A row over its rounds (closed loop in lockstep: every round flies the same states; only the
     times differ)."""
-    ticks_ms, solve_ms = (np.concatenate([r[key] for r in runs]) for key in ("tick_ms", "solve_ms"))
+    ticks_ms, solve_ms, cpu_ms = (np.concatenate([r[key] for r in runs]) for key in ("tick_ms", "solve_ms", "cpu_ms"))
+    cpu = {} if np.isnan(cpu_ms).any() else {  # where the solver measures it (the C RTIs)
+        "cpu_median_ms": float(np.median(cpu_ms)), "cpu_p99_ms": float(np.percentile(cpu_ms, 99)),
+        "cpu_max_ms": float(cpu_ms.max())}
     first = runs[0]
     errors, tracking = first["error_m"], first["t"] >= TRANSIENT_S
     return {"solver": name, "model": variant, "scenario": scenario, "default": name == codegen.DEFAULT_SOLVER,
             "median_ms": float(np.median(solve_ms)), "p99_ms": float(np.percentile(solve_ms, 99)),
-            "max_ms": float(solve_ms.max()), "tick_median_ms": float(np.median(ticks_ms)),
+            "max_ms": float(solve_ms.max()), **cpu, "tick_median_ms": float(np.median(ticks_ms)),
             "tick_p99_ms": float(np.percentile(ticks_ms, 99)),
             "python_overhead_ms": float(np.median(ticks_ms - solve_ms)),
             "rmse_m": float(np.sqrt(np.mean(np.square(errors[tracking])))) if tracking.any() else None,
@@ -98,20 +104,24 @@ def run(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda
 def table(results: list[dict]) -> str:
     ref = {(r["model"], r["scenario"], r["solver"]): r for r in results}
     lines = [f"{'scenario':11} {'model':6} {'solver':10} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} "
-             f"{'tick ms':>8} {'py ms':>6} {'RMSE m':>8} {'vs IPOPT':>9} {'vs qrqp':>8} {'failed':>6}"]
+             f"{'cpu p99':>8} {'tick ms':>8} {'py ms':>6} {'RMSE m':>8} {'vs IPOPT':>9} {'vs qrqp':>8} {'/acados':>11} "
+             f"{'failed':>6}"]
     for r in results:
         ratios = []
         for other in ("ipopt", "qrqp-rti"):
             o = ref.get((r["model"], r["scenario"], other))
             ratios.append(f"{o['median_ms'] / r['median_ms']:.1f}x" if o else "-")
+        a = ref.get((r["model"], r["scenario"], "acados-rti"))
+        peer = f"{r['median_ms'] / a['median_ms']:.2f}/{r['p99_ms'] / a['p99_ms']:.2f}" if a else "-"
         mark = " *" if r["default"] else ""
+        cpu = f"{r['cpu_p99_ms']:.3f}" if "cpu_p99_ms" in r else "-"
         rmse = "-" if r["rmse_m"] is None else f"{r['rmse_m']:.4f}"
         lines.append(f"{r['scenario']:11} {r['model']:6} {r['solver']:10} {r['median_ms']:10.3f} {r['p99_ms']:8.3f} "
-                     f"{r['max_ms']:8.2f} {r['tick_median_ms']:8.3f} {r['python_overhead_ms']:6.3f} {rmse:>8} "
-                     f"{ratios[0]:>9} {ratios[1]:>8} {r['failed_ticks']:6d}{mark}")
+                     f"{r['max_ms']:8.2f} {cpu:>8} {r['tick_median_ms']:8.3f} {r['python_overhead_ms']:6.3f} {rmse:>8} "
+                     f"{ratios[0]:>9} {ratios[1]:>8} {peer:>11} {r['failed_ticks']:6d}{mark}")
     lines.append("* shipped default; median/p99/max: the solver's call (what flights log), tick: the whole "
-                 "controller call, py: their difference (median); RMSE after the first "
-                 f"{TRANSIENT_S:g} s; 100 Hz ticks, closed loop, this process, one core")
+                 "controller call, py: their difference (median); cpu p99: the C solve's thread CPU time; /acados: median and p99 over acados-rti's; "
+                 f"RMSE after the first {TRANSIENT_S:g} s; 100 Hz ticks, closed loop, this process, one core")
     return "\n".join(lines)
 
 
