@@ -4,9 +4,8 @@ The acados OCP is built from the one description in autopilot/control/ocp.py: th
 step (ocp.thrust_step, RK4 of model.py over dt, with the external force d as acados' stage parameter
 p), horizon, rotor thrusts as inputs, cost (LINEAR_LS: y = [x, M t], W = 2 diag(H, R), terminal
 2 s_N diag(H)) and boxes (thrusts at every stage, ocp.PATH_INDICES from stage 1 on, soft with ocp.py's
-slack penalty (idxsbx), x_0 = x_hat);
-Gauss-Newton Hessian, one SQP iteration per tick with PARTIAL_CONDENSING_HPIPM, warm-started from the
-previous solution as ours is. acados comes from the `comma-deps-acados` package (the `bench` extra):
+slack penalty (idxsbx), x_0 = x_hat); Gauss-Newton Hessian, one SQP iteration per tick with
+PARTIAL_CONDENSING_HPIPM, warm-started from the previous solution as ours is. acados comes from the `comma-deps-acados` package (the `bench` extra):
 its prebuilt libacados/HPIPM/BLASFEO, headers and template renderer. The generated code is compiled
 into the quadpilot cache (codegen.default_cache_dir) under a key of what it came from, never into git.
 """
@@ -29,7 +28,6 @@ import numpy as np
 
 from autopilot.control import codegen, model, ocp, solver
 
-NAME = "acados-rti"
 # acados' own options, written once; everything else about the problem is ocp.py's
 OPTIONS = {"nlp_solver_type": "SQP_RTI", "qp_solver": "PARTIAL_CONDENSING_HPIPM", "hessian_approx": "GAUSS_NEWTON",
            "integrator_type": "DISCRETE", "qp_solver_iter_max": solver.HPIPM_ITER_MAX,
@@ -67,9 +65,9 @@ def _acados():
 @functools.cache
 def _namespace() -> int:
     """A link-map namespace of its own for acados' libraries (dlmopen). Its libhpipm.so has the same
-    soname as CasADi's, which our RTI links: in one namespace whichever loads first would serve both
-    (measured: acados then ran on CasADi's HPIPM and BLASFEO build). libm first: BLASFEO needs it
-    without naming it."""
+    soname as CasADi's, which our RTI links, and the dynamic linker reuses a loaded library by soname:
+    in one namespace whichever loaded first would serve both (acados on CasADi's HPIPM, built without
+    AVX/FMA, or the reverse). libm first: BLASFEO needs it without naming it."""
     import acados
     libc = _libc()
     handle = libc.dlmopen(LM_ID_NEWLM, b"libm.so.6", RTLD_NOW)

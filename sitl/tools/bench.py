@@ -97,10 +97,6 @@ def summarise(name: str, variant: str, scenario: str, runs: list[dict]) -> dict:
             "interior_point_ticks": int(np.isin(first["qp"], ("hpipm", "acados-hpipm")).sum())}
 
 
-def run(name: str, variant: str, ticks: int, scenario: str = "helix", log=lambda *_: None) -> dict:
-    return summarise(name, variant, scenario, [fly(name, variant, ticks, scenario, log)])
-
-
 def table(results: list[dict]) -> str:
     ref = {(r["model"], r["scenario"], r["solver"]): r for r in results}
     lines = [f"{'scenario':11} {'model':6} {'solver':10} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} "
