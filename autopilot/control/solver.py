@@ -35,6 +35,9 @@ class Solution:
     solve_time_ms: float
     states: np.ndarray  # predicted x_0..x_N, (N+1, 13)
     qp: str  # which QP method produced it: riccati, hpipm, qrqp, ipopt
+    # the solve's CPU time in its thread (ms), where measured: unlike solve_time_ms (wall time) not
+    # inflated when the process waits for a core; NaN where not measured
+    solve_cpu_ms: float = float("nan")
 
 
 class _Base:
@@ -59,7 +62,7 @@ class _Base:
             return np.tile(x_hat, (self.horizon + 1, 1)), np.tile(self.hover_thrusts, (self.horizon, 1))
         return self._xs, self._ts
 
-    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp) -> Solution:
+    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp, cpu_ms=float("nan")) -> Solution:
         if status == "ok" and not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ts)) and np.isfinite(cost)):
             status = "non_finite"
         elif status == "ok" and not gap <= GAP_TOLERANCE:  # NaN too
@@ -68,7 +71,7 @@ class _Base:
             self._xs, self._ts = xs, ts
         else:
             self.reset()  # a bad iterate is no warm start: start again from hover next tick
-        return Solution(ts[0].copy(), status, int(iterations), float(cost), elapsed_ms, xs, qp)
+        return Solution(ts[0].copy(), status, int(iterations), float(cost), elapsed_ms, xs, qp, cpu_ms)
 
 
 def _colmajor(a) -> np.ndarray:
@@ -80,7 +83,7 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     lib.rti_dims.argtypes = [ip] * 4
     lib.rti_dims.restype = ctypes.c_int
-    lib.rti_create.argtypes = ([dp] * 4 + [ctypes.c_double] * 2 + [dp, dp, ip, dp, dp]
+    lib.rti_create.argtypes = ([dp] * 4 + [ctypes.c_double] * 2 + [dp, dp, ip, dp, dp, dp, dp]
                                + [ctypes.c_int, ctypes.c_double, ip, ctypes.c_char_p, ctypes.c_int])
     lib.rti_create.restype = ctypes.c_void_p
     lib.rti_solve.argtypes = [ctypes.c_void_p] + [dp] * 5
@@ -121,7 +124,7 @@ class HpipmRtiSolver(_Base):
         doubles = [_colmajor(qp.Q), _colmajor(qp.Q_N), _colmajor(qp.R), _colmajor(qp.r)]
         bounds = [_colmajor(qp.t_min), _colmajor(qp.t_max)]
         idx = np.ascontiguousarray(qp.path_indices, dtype=np.intc)
-        path = [_colmajor(qp.path_min), _colmajor(qp.path_max)]
+        path = [_colmajor(qp.path_min), _colmajor(qp.path_max), _colmajor(qp.slack_l2), _colmajor(qp.slack_l1)]
         err, msg = ctypes.c_int(), ctypes.create_string_buffer(256)
         handle = self._lib.rti_create(*(a.ctypes.data_as(dp) for a in doubles), qp.c, qp.energy_a,
                                       *(a.ctypes.data_as(dp) for a in bounds), idx.ctypes.data_as(ip),
@@ -161,18 +164,19 @@ class HpipmRtiSolver(_Base):
         self._traj[:split] = xs.ravel()
         self._traj[split:] = ts.ravel()
         dp = self._dp
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time_ns()
         code = self._lib.rti_solve(self._handle, x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp),
                                    force.ctypes.data_as(dp), self._traj.ctypes.data_as(dp),
                                    self._info.ctypes.data_as(dp))
         elapsed_ms = (time.perf_counter() - start) * 1e3
+        cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
         xs = self._traj[:split].reshape(n + 1, NX).copy()
         ts = self._traj[split:].reshape(n, NU).copy()
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
         qp = "hpipm" if self._info[3] else "riccati"
         # The divergence guard: the QP solved the linearised problem, the defect says how far the new
         # iterate is from the nonlinear dynamics.
-        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, float(self._info[4]), qp)
+        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, float(self._info[4]), qp, cpu_ms)
 
 
 class _NlpSolver(_Base):
