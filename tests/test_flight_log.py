@@ -187,7 +187,7 @@ def test_all_message_types_round_trip(flight: tuple[Path, dict[str, list]]) -> N
     path, published = flight
     log = read_log(path)
     assert not log.truncated and log.error is None
-    assert log.library == "quadpilot"
+    assert log.library.startswith("foxglove-sdk-python/")  # the writer (flight_log.py)
     assert set(log.topics) == set(published)
     for topic, sent in published.items():
         assert log.topics[topic] == [as_json_values(m) for m in sent], topic
@@ -254,7 +254,7 @@ def test_mcap_summary_and_times_for_standard_readers(flight: tuple[Path, dict[st
     with open(flight[0], "rb") as f:
         reader = make_reader(f)
         header, summary = reader.get_header(), reader.get_summary()
-        assert (header.profile, header.library) == ("", "quadpilot")
+        assert header.profile == "" and header.library.startswith("foxglove-sdk-python/")
         assert summary is not None and summary.statistics is not None
         # One schema per message type, although VehicleState is on two topics
         names = sorted(s.name for s in summary.schemas.values())

@@ -4,6 +4,10 @@ Layout (DESIGN.md, "MCAP log (contract)"): one channel per topic, message encodi
 "jsonschema" schema per message dataclass (named after it, e.g. "VehicleState"), log_time =
 publish_time = sim time in ns, a metadata record "quadpilot" right after the header.
 
+The writer is foxglove-sdk's (Rust, the `mcap` crate; about a third of the Python writer's cost per
+message), in a context of the log's own, so that nothing else logged through foxglove (the live view)
+lands in the file. It writes the header's library as "foxglove-sdk-python/<version> ...".
+
 Crash safety: MCAP buffers messages in memory until a chunk is written, so a SIGKILL loses the open
 chunk. The chunk is therefore closed and handed to the OS at least once per `flush_period_s` of sim
 time (checked on every write) and of wall time (a background thread, which also covers a stalled
@@ -21,7 +25,8 @@ import threading
 import time
 from typing import Any, Mapping
 
-from mcap.writer import CompressionType, Writer
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from autopilot.logging.schema import json_schema, to_json_bytes
 
@@ -31,7 +36,6 @@ METADATA_NAME = "quadpilot"
 NOT_LOGGED = frozenset({"/reference/horizon", "/navigator/plan"})
 # Topics published every sensor step but logged only when something besides their time changed.
 LOGGED_ON_CHANGE = frozenset({"/vehicle/status"})
-LIBRARY = "quadpilot"
 
 MAX_PENDING = 1024  # messages queued before a write drains them itself (a caller that never drains)
 # Sim times outside [0, _MAX_T) s cannot be an MCAP uint64 ns timestamp (or are NaN); such a message
@@ -40,12 +44,11 @@ _MAX_T = 1.8e10
 
 
 class _Channel:
-    __slots__ = ("id", "cls", "seq")
+    __slots__ = ("log", "cls")
 
-    def __init__(self, channel_id: int, cls: type | str) -> None:
-        self.id = channel_id
+    def __init__(self, channel: foxglove.Channel, cls: type | str) -> None:
+        self.log = channel.log  # log(data, log_time=t_ns): publish_time = log_time, sequence 1, 2, ...
         self.cls = cls
-        self.seq = 0
 
 
 class FlightLog:
@@ -72,22 +75,23 @@ class FlightLog:
         self.path = os.fspath(path)
         self._period = float(flush_period_s)
         self._period_ns = round(self._period * 1e9)
-        self._file = open(self.path, "wb")
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_size, profile="",
+                                   compression_threads=0)  # no zstd threads: the cores run the loop
+        self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context,
+                                          writer_options=options)
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-            self._writer.start(profile="", library=LIBRARY)
-            meta = {str(k): str(v) for k, v in (metadata or {}).items()}
-            self._writer.add_metadata(METADATA_NAME, meta)
-            self._flush_writer()  # header and metadata on disk before the first message
+            self._writer.write_metadata(METADATA_NAME, {str(k): str(v) for k, v in (metadata or {}).items()})
+            self._writer.flush()  # header and metadata on disk before the first message
         except BaseException:
-            self._file.close()
+            self._writer.close()
             raise
 
         self._lock = threading.Lock()
         self._closed = False
         self._channels: dict[str, _Channel] = {}
-        self._schemas: dict[type, int] = {}
-        self._named_schemas: dict[str, int] = {}  # schemas of json_channel topics, by name
+        self._schemas: dict[type, foxglove.Schema] = {}
+        self._named_schemas: dict[str, foxglove.Schema] = {}  # schemas of json_channel topics, by name
         self._last_t_ns = 0
         self._dirty = False  # messages in the open chunk
         self._pending: list[tuple[_Channel, int, Any]] = []  # (channel, t_ns, bytes or message) not yet encoded
@@ -140,13 +144,11 @@ class FlightLog:
                 if ch.cls is not schema_name:
                     raise TypeError(f"topic {topic!r} is already registered with another schema")
                 return ch
-            schema_id = self._named_schemas.get(schema_name)
-            if schema_id is None:
-                data = json.dumps(schema, separators=(",", ":")).encode()
-                schema_id = self._writer.register_schema(schema_name, "jsonschema", data)
-                self._named_schemas[schema_name] = schema_id
+            known = self._named_schemas.get(schema_name)
+            if known is None:
+                known = self._named_schemas[schema_name] = _schema(schema_name, schema)
             # The schema name stands in for the class: write() refuses such a topic.
-            ch = _Channel(self._writer.register_channel(topic, "json", schema_id), schema_name)
+            ch = _Channel(self._channel(topic, known), schema_name)
             self._channels[topic] = ch
             return ch
 
@@ -186,10 +188,8 @@ class FlightLog:
             return
         pending, self._pending = self._pending, []
         self._dirty = True
-        add = self._writer.add_message
         for ch, t_ns, item in pending:
-            ch.seq += 1
-            add(ch.id, t_ns, item if type(item) is bytes else to_json_bytes(item), t_ns, ch.seq)
+            ch.log(item if type(item) is bytes else to_json_bytes(item), log_time=t_ns)
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,
@@ -209,14 +209,15 @@ class FlightLog:
         bus.subscribe_all(record)
 
     def _register(self, topic: str, cls: type) -> _Channel:
-        schema_id = self._schemas.get(cls)
-        if schema_id is None:
-            schema = json.dumps(json_schema(cls), separators=(",", ":")).encode()
-            schema_id = self._writer.register_schema(cls.__name__, "jsonschema", schema)
-            self._schemas[cls] = schema_id
-        ch = _Channel(self._writer.register_channel(topic, "json", schema_id), cls)
+        known = self._schemas.get(cls)
+        if known is None:
+            known = self._schemas[cls] = _schema(cls.__name__, json_schema(cls))
+        ch = _Channel(self._channel(topic, known), cls)
         self._channels[topic] = ch
         return ch
+
+    def _channel(self, topic: str, schema: foxglove.Schema) -> foxglove.Channel:
+        return foxglove.Channel(topic, message_encoding="json", schema=schema, context=self._context)
 
     # --- other records ------------------------------------------------------------------------
 
@@ -228,14 +229,9 @@ class FlightLog:
             if self._closed:
                 raise ValueError(f"{self.path}: flight log is closed")
             self._flush_locked()  # keep file order = time order: earlier messages go first (drains)
-            self._writer.add_attachment(
-                create_time=time.time_ns(),
-                log_time=self._last_t_ns,
-                name=name,
-                media_type=media_type,
-                data=bytes(data),
-            )
-            self._flush_writer()
+            self._writer.attach(log_time=self._last_t_ns, create_time=time.time_ns(), name=name,
+                                media_type=media_type, data=bytes(data))
+            self._writer.flush()
 
     # --- flushing -------------------------------------------------------------------------------
 
@@ -248,18 +244,10 @@ class FlightLog:
     def _flush_locked(self) -> None:
         self._drain_locked()
         if self._dirty:
-            self._flush_writer()
+            self._writer.flush()  # closes the chunk and hands it to the OS
             self._dirty = False
         self._next_flush_ns = self._last_t_ns + self._period_ns
         self._last_flush_wall = time.monotonic()
-
-    def _flush_writer(self) -> None:
-        flush = getattr(self._writer, "flush", None)
-        if flush is not None:  # recent mcap: closes the chunk and flushes the stream
-            flush()
-        else:  # older mcap has no public way to close a chunk
-            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
-            self._file.flush()
 
     def _flush_loop(self) -> None:
         """Wall-clock flusher: runs once a period has passed without a flush."""
@@ -282,10 +270,7 @@ class FlightLog:
                 self._drain_locked()
             finally:
                 self._closed = True
-            try:
-                self._writer.finish()
-            finally:
-                self._file.close()
+            self._writer.close()
         self._stop.set()
         if self._flusher is not threading.current_thread():
             self._flusher.join()
@@ -300,3 +285,7 @@ class FlightLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _schema(name: str, schema: Mapping[str, Any]) -> foxglove.Schema:
+    return foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema, separators=(",", ":")).encode())
