@@ -62,6 +62,7 @@ and `OrbitPlan` (DO_ORBIT, an exact circle with its centripetal acceleration).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, replace
@@ -290,6 +291,7 @@ class Plan(_Sampled):
         self.final_yaw: float = self.segments[-1].yaw
         # Flat arrays for the hot path.
         self._t0 = np.array([s.t0 for s in self.segments])
+        self._t0_list = self._t0.tolist()  # for bisect: 0.2 us a scalar look-up, searchsorted 6 us
         self._p0 = np.array([s.p0 for s in self.segments])
         self._v = np.array([s.velocity for s in self.segments])
         self._yaw = np.array([s.yaw for s in self.segments])
@@ -434,8 +436,7 @@ class Plan(_Sampled):
 
     def _segment_at(self, t: float) -> Segment:
         tc = min(max(float(t), self.start_time), self.end_time)
-        i = int(np.searchsorted(self._t0, tc, side="right")) - 1
-        return self.segments[i]
+        return self.segments[bisect.bisect_right(self._t0_list, tc) - 1]
 
     def phase(self, t: float) -> str:
         """"takeoff" | "mission" | "land" of the segment flown at t (clamped to the plan's span)."""

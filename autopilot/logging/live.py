@@ -30,7 +30,7 @@ LATCHED = frozenset({"/mission/path", "/tf_static"})  # published once, re-sent 
 
 class LiveView:
     def __init__(self, port: int = DEFAULT_PORT, name: str = "quadpilot"):
-        import foxglove  # the `live` extra: only a run with --foxglove needs it
+        import foxglove  # a run without --foxglove never needs it here
 
         self._foxglove = foxglove
         self._context = foxglove.Context()
