@@ -14,14 +14,17 @@ EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array(quat_mul_floats(a, b))
+
+
+def quat_mul_floats(a, b) -> tuple[float, float, float, float]:
+    """quat_mul as a tuple: for code that converts a message's fields every step (no array to build)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
@@ -76,8 +79,8 @@ def tilt_of(q: np.ndarray) -> float:
 
 # ENU <-> NED swaps x/y and negates z; FLU <-> FRD negates y and z. The quaternion of a body-to-world
 # rotation changes as q_ned_frd = Q_ENU2NED * q_enu_flu * Q_FLU2FRD, with both constants self-inverse.
-_ENU_NED = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])  # 180 deg about (1,1,0)/sqrt2
-_FLU_FRD = np.array([0.0, 1.0, 0.0, 0.0])  # 180 deg about x
+_ENU_NED = (0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0)  # 180 deg about (1,1,0)/sqrt2
+_FLU_FRD = (0.0, 1.0, 0.0, 0.0)  # 180 deg about x
 
 
 def enu_to_ned(v) -> np.ndarray:
@@ -95,10 +98,15 @@ frd_to_flu = flu_to_frd
 
 
 def quat_enu_flu_to_ned_frd(q) -> np.ndarray:
-    return quat_mul(quat_mul(_ENU_NED, np.asarray(q, dtype=float)), _FLU_FRD)
+    return np.array(quat_frames_floats(np.asarray(q, dtype=float)))
 
 
 quat_ned_frd_to_enu_flu = quat_enu_flu_to_ned_frd  # same conjugation both ways
+
+
+def quat_frames_floats(q) -> tuple[float, float, float, float]:
+    """quat_enu_flu_to_ned_frd (either way) of plain floats, as a tuple (the same arithmetic)."""
+    return quat_mul_floats(quat_mul_floats(_ENU_NED, q), _FLU_FRD)
 
 
 class LocalProjection:
