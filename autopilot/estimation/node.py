@@ -1,7 +1,7 @@
 """The estimator node: feeds the error-state EKF (ekf.py) from the bus and publishes what it knows.
 
 Subscribes `/sensors/imu`, `/sensors/mag`, `/sensors/baro`, `/sensors/gnss`, `/sensors/vision`, and
-`/vehicle/land_detected` and `/vehicle/status`: landing near the ground the vertical velocity gets
+`/vehicle/land_detected` and `/mission/current` (the flight phase): landing near the ground the vertical velocity gets
 extra process noise (touchdown_velocity_noise), and while the ground carries the vehicle (touchdown, as the land detector
 sees it from thrust and specific force, not from this estimate) zero vertical velocity is fused, as
 PX4's EKF2 does at rest. An accelerometer that misses the touchdown impulse (instantaneous specific
@@ -98,7 +98,8 @@ class EstimatorNode:
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
         bus.subscribe("/sensors/imu", lambda _t, msg: self._on_imu(msg))
         bus.subscribe("/vehicle/land_detected", lambda _t, msg: setattr(self, "_supported", msg.supported))
-        bus.subscribe("/vehicle/status", lambda _t, msg: setattr(self, "_landing", msg.state == "land"))
+        # the flight phase, not the commander state: a mission's final landing is state "mission", phase "land"
+        bus.subscribe("/mission/current", lambda _t, msg: setattr(self, "_landing", msg.state == "land"))
 
     # -- queries --------------------------------------------------------------------------------
     def arm_check(self) -> str | None:
