@@ -100,14 +100,13 @@ def _fly(mission: Path, log: Path, *extra: str, timeout: float = 900) -> subproc
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-# Issue 14 is open: these acceptance tests fail today and are kept, not run, until it is done. With an
-# instantaneous accelerometer the square still does not land (the EKF rejects fixes around
-# touchdown); the UDP flight of the hostile-sender test does not start; RotorPy's vehicle crashes.
+# Issue 14 is open: this acceptance test fails today and is kept, not run, until it is done:
+# RotorPy's vehicle crashes.
 OPEN = pytest.mark.xfail(run=False, strict=True, reason="issue 14 open: fails today (see the comment above)")
 
 
 @pytest.mark.sitl
-@pytest.mark.parametrize("mission", [pytest.param("square", marks=OPEN), "helical"])
+@pytest.mark.parametrize("mission", ["square", "helical"])
 def test_instantaneous_accelerometer_lands_and_disarms_on_the_ground(tmp_path, mission):
     log_path = tmp_path / f"{mission}.mcap"
     result = _fly(MISSIONS / f"{mission}.plan", log_path, "--imu", "instantaneous")
@@ -147,7 +146,6 @@ def _short_mission(path: Path) -> Path:
     return path
 
 
-@OPEN
 @pytest.mark.sitl
 def test_a_hostile_sender_on_the_udp_simulator_port_leaves_the_flight_unchanged(tmp_path):
     mission = _short_mission(tmp_path / "short.plan")

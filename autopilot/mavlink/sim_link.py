@@ -3,10 +3,14 @@ HIL_ACTUATOR_CONTROLS out; HEARTBEAT at 1 Hz.
 
 Transport (link.py): TCP, the autopilot connecting to a listening simulator and retrying until it
 listens (PX4's default, what Gazebo classic, jMAVSim and RotorPy expect), or UDP, the autopilot
-listening and answering whoever sends HIL_SENSOR. Only the connected simulator is obeyed: over UDP the
-first sender of HIL messages becomes the simulator (another may take over once it has been silent
-for PEER_TIMEOUT_S); frames from anyone else are counted (`foreign_frames`) and reported on `/events`,
-never acted on.
+listening. Only the connected simulator is obeyed. Over UDP anyone can send to the port, so a sender
+must show it is a lockstep simulator before it is one: its HIL_SENSOR is answered (with the latest
+command, the disarmed zeros of the first step) but not stepped, and the first sender to send the
+next step after that answer becomes the simulator (one that repeats a step, or never waited for the
+answer, does not). What it sent meanwhile other than HIL_SENSOR (its fixes, state and origin) is then
+taken, so the flight starts at its second step, whoever else was sending. Another sender may take
+over once the simulator has been silent for PEER_TIMEOUT_S; frames from anyone else are counted
+(`foreign_frames`) and reported on `/events`, never acted on.
 
 Each HIL_SENSOR is one step of simulated time. The messages that came with it are turned into typed
 messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth`, the
@@ -39,7 +43,16 @@ from autopilot.msgs import ActuatorCommand, Event, VehicleState
 HEARTBEAT_PERIOD_S = 1.0
 PEER_TIMEOUT_S = 2.0  # wall clock: a UDP simulator silent this long may be replaced by a new one
 HIL_SENSOR_BARO = hil_bridge.mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE
-SIMULATOR_MESSAGES = {"HEARTBEAT", "HIL_SENSOR", "HIL_STATE_QUATERNION", "HIL_GPS"}  # may claim a UDP link
+CANDIDATES_MAX = 8  # UDP senders tried as the simulator at once; more are foreign
+CANDIDATE_FRAMES = 64  # frames kept from each (a step is about six)
+
+
+class _Candidate:
+    """A UDP sender not yet the simulator: the step it was answered, what it sent besides."""
+
+    def __init__(self):
+        self.answered: int | None = None
+        self.frames: deque = deque(maxlen=CANDIDATE_FRAMES)
 
 
 class SimLink:
@@ -52,6 +65,7 @@ class SimLink:
         self.peer: Address | None = None
         self.foreign_frames = 0
         self._foreign_from: dict[Address, int] = {}
+        self._candidates: dict[Address, _Candidate] = {}
         self._peer_heard = 0.0
         self._connected = False
         self._next_heartbeat = 0.0
@@ -105,13 +119,34 @@ class SimLink:
             if self.stream:
                 self.peer = addr
             elif addr != self.peer:
-                stale = self.peer is None or now - self._peer_heard > PEER_TIMEOUT_S
-                if not (stale and msg.get_type() in SIMULATOR_MESSAGES):
+                if self.peer is not None and now - self._peer_heard <= PEER_TIMEOUT_S:
                     self._foreign(addr)
                     continue
-                self.peer = addr
+                if not self._try(msg, addr):
+                    continue
             self._peer_heard = now
             self._on_message(msg)
+
+    def _try(self, msg, addr: Address) -> bool:
+        """UDP, no live simulator: True when this frame makes `addr` the simulator (see the top)."""
+        cand = self._candidates.get(addr)
+        if cand is None:
+            if len(self._candidates) >= CANDIDATES_MAX:
+                self._foreign(addr)
+                return False
+            cand = self._candidates[addr] = _Candidate()
+        if msg.get_type() != "HIL_SENSOR":
+            cand.frames.append(msg)
+            return False
+        if cand.answered is None or msg.time_usec <= cand.answered:
+            cand.answered = msg.time_usec
+            self.link.send(hil_bridge.actuator_message(self._command, msg.time_usec), addr)
+            return False
+        self.peer = addr
+        self._candidates.clear()
+        for held in cand.frames:
+            self._on_message(held)
+        return True
 
     def _foreign(self, addr: Address) -> None:
         self.foreign_frames += 1
