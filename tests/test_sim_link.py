@@ -100,11 +100,6 @@ def _fly(mission: Path, log: Path, *extra: str, timeout: float = 900) -> subproc
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-# Issue 14 is open: this acceptance test fails today and is kept, not run, until it is done:
-# RotorPy's vehicle crashes.
-OPEN = pytest.mark.xfail(run=False, strict=True, reason="issue 14 open: fails today (see the comment above)")
-
-
 @pytest.mark.sitl
 @pytest.mark.parametrize("mission", ["square", "helical"])
 def test_instantaneous_accelerometer_lands_and_disarms_on_the_ground(tmp_path, mission):
@@ -181,7 +176,6 @@ def _mission_at(home: tuple[float, float, float], path: Path) -> Path:
     return path
 
 
-@OPEN
 @pytest.mark.sitl
 def test_rotorpy_px4multirotor_flies_the_square_and_lands(tmp_path):
     pytest.importorskip("rotorpy")

@@ -6,9 +6,9 @@ listens (PX4's default, what Gazebo classic, jMAVSim and RotorPy expect), or UDP
 listening. Only the connected simulator is obeyed. Over UDP anyone can send to the port, so a sender
 must show it is a lockstep simulator before it is one: its HIL_SENSOR is answered (with the latest
 command, the disarmed zeros of the first step) but not stepped, and the first sender to send the
-next step after that answer becomes the simulator (one that repeats a step, or never waited for the
-answer, does not). What it sent meanwhile other than HIL_SENSOR (its fixes, state and origin) is then
-taken, so the flight starts at its second step, whoever else was sending. Another sender may take
+next step after that answer becomes the simulator (one that only repeats a step never does). What
+it sent meanwhile other than HIL_SENSOR (its fixes, state and origin) is then taken, so the flight
+starts at its second step, whoever else was sending. Another sender may take
 over once the simulator has been silent for PEER_TIMEOUT_S; frames from anyone else are counted
 (`foreign_frames`) and reported on `/events`, never acted on.
 
@@ -17,12 +17,17 @@ messages (hil_bridge.py: frames converted there) and published in this order: `/
 step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
 get), then magnetometer and barometer, and `/sensors/imu` last, which is the estimator's clock.
 Everything downstream runs inside that publication; the step's answer is then the latest
-`/actuator/command`, sent with the step's time. A HIL_SENSOR of a step already answered means the
+`/actuator/command`, sent with the step's time. Of the steps a simulator that does not wait
+(RotorPy waits 10 ms of wall time) sent meanwhile, only the newest is stepped. A HIL_SENSOR of a
+step already answered means the
 answer was lost: it is sent again, unchanged.
 
 Sensors the simulator does not send (only accel and gyro, say) are synthesised from its
 HIL_STATE_QUATERNION (estimation/synthetic.py, PX4's SENS_EN_*SIM). Home is the first position fix,
-real or synthesised: the shared projection is moved there before the fix is published.
+real or synthesised: the shared projection is moved there before the fix is published. A fix whose
+height is imprecise (a standard receiver) does not start the estimator's height, which starts at 0
+where the vehicle stands (estimation/node.py, PX4's baro height reference): the truth's heights are
+then taken from there too, or the log would carry that fix's height error (metres) as an offset.
 
 Truth, for the log and `--estimator truth` only (the EKF never reads it): the simulator's
 HIL_STATE_QUATERNION, with body rates from the step's gyro; or, when the simulator sends them (ours
@@ -31,9 +36,11 @@ does), LOCAL_POSITION_NED + ATTITUDE_QUATERNION from its GPS_GLOBAL_ORIGIN, at f
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
 
+from autopilot.estimation.node import PRECISE_HEIGHT_M
 from autopilot.estimation.synthetic import SyntheticSensors
 from autopilot.geometry import LocalProjection
 from autopilot.mavlink import hil_bridge
@@ -70,14 +77,17 @@ class SimLink:
         self._connected = False
         self._next_heartbeat = 0.0
         self.time_usec = -1  # the last step published
-        # HIL_SENSORs not yet stepped, in order: a simulator that does not wait for the answer (RotorPy
-        # gives up after 10 ms) may send the next step before this one is done; each still gets its
-        # answer, so none is left without (RotorPy would fly that step at zero thrust)
-        self._pending: deque = deque()
+        # The newest HIL_SENSOR not yet stepped. A simulator that does not wait for the answer (RotorPy
+        # gives up after 10 ms and flies that step at zero thrust) may send the next step before this
+        # one is done: the older one is then dropped, not stepped. Its answer would come too late to
+        # be its own (RotorPy takes the first answer waiting as the current step's), and stepping
+        # every one in turn, slower than the simulator, would fly on ever older sensors.
+        self._waiting = None
         self._state = None  # the latest HIL_STATE_QUATERNION
         self._local = self._attitude = None  # the latest LOCAL_POSITION_NED, ATTITUDE_QUATERNION
         self._origin: tuple[int, int, int] | None = None  # GPS_GLOBAL_ORIGIN (degE7, degE7, mm)
         self.home_set = False
+        self._datum: float | None = 0.0  # the truth's height where the frame's is 0 (None: take the next)
         self.synthetic = SyntheticSensors(params)
         self._queue: list = []  # (topic, msg) of hil_bridge.SENSOR_MESSAGES, for the next step
         self._last_t: dict[str, float] = {}
@@ -92,7 +102,7 @@ class SimLink:
 
     @property
     def step_waiting(self) -> bool:
-        return bool(self._pending)
+        return self._waiting is not None
 
     def fileno(self) -> int:
         return self.link.fileno()
@@ -158,7 +168,7 @@ class SimLink:
     # -- one step -------------------------------------------------------------------------------
     def step(self) -> None:
         """Publish the waiting step's messages and answer it."""
-        sensor = self._pending.popleft()
+        sensor, self._waiting = self._waiting, None
         bus, t = self.bus, sensor.time_usec * 1e-6
         synthetic = []
         if self._state is not None:
@@ -196,6 +206,8 @@ class SimLink:
             if topic == "/sensors/gnss" and fix.fix_type >= 3:
                 self.projection.reset(fix.lat_deg, fix.lon_deg, fix.alt_m)
                 self.home_set = True
+                if not fix.epv_m <= PRECISE_HEIGHT_M:  # nan: no accuracy, not precise either
+                    self._datum = None
                 self._events.append(("info", f"Home set from the first position fix: {fix.lat_deg:.7f}, "
                                              f"{fix.lon_deg:.7f}, {fix.alt_m:.2f} m"))
                 return
@@ -205,11 +217,18 @@ class SimLink:
         if self._local is not None and self._attitude is not None and self._origin is not None:
             lat, lon, alt = self._origin
             origin = self.projection.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
-            return hil_bridge.precise_truth(t, self._local, self._attitude, origin)
-        if self._state is None:
+            truth = hil_bridge.precise_truth(t, self._local, self._attitude, origin)
+        elif self._state is not None:
+            truth = hil_bridge.truth_from_hil_state(self._state, self.projection,
+                                                    hil_bridge.imu_from_hil_sensor(sensor).gyro_rad_s)
+        else:
             return None
-        return hil_bridge.truth_from_hil_state(self._state, self.projection,
-                                               hil_bridge.imu_from_hil_sensor(sensor).gyro_rad_s)
+        if self._datum is None:
+            self._datum = truth.position[2]
+        if self._datum:
+            x, y, z = truth.position
+            truth = dataclasses.replace(truth, position=(x, y, z - self._datum))
+        return truth
 
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
         self._command = cmd
@@ -232,6 +251,6 @@ class SimLink:
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self.time_usec and self._reply is not None:
                 self.link.send(self._reply, self.peer)  # our answer was lost: say it again
-            elif msg.time_usec > (self._pending[-1].time_usec if self._pending else self.time_usec):
-                self._pending.append(msg)
+            elif msg.time_usec > (self._waiting.time_usec if self._waiting is not None else self.time_usec):
+                self._waiting = msg
 
