@@ -150,8 +150,6 @@ def _gps_lands(mission: Path, tmp: Path) -> None:
     assert s["estimator_mission_attitude_rmse_deg"] < 2.0
 
 
-@pytest.mark.xfail(run=False, strict=True, reason="issue 14 open: with the standard-receiver profile the logged "
-                   "truth goes stale (a constant height) after home is taken from the first fix")
 def test_gps_profile_crop_mission_completes_and_lands(tmp_path):
     _gps_lands(MISSIONS / "crop.plan", tmp_path)
 
