@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import signal
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from autopilot.logging.mavlink_log import MavlinkRecorder
 from autopilot.mavlink.gcs import GcsLink
 from autopilot.mavlink.link import Address, TcpLink, UdpLink, parse_endpoint
 from autopilot.mavlink.ports import ports
+from autopilot.mavlink.signing import KEY_FILE_NAME, SigningKeyError, create_key
 from autopilot.mavlink.sim_link import SimLink
 from autopilot.mixer import Mixer
 from autopilot.mixer_node import MixerNode
@@ -60,6 +62,7 @@ class AutopilotConfig:
     realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
+    signing_key: str | None = None  # MAVLink signing key file (signing.py); default beside the parameter file
     hold_on_ground: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
     metadata: dict = field(default_factory=dict)
@@ -119,9 +122,13 @@ class Autopilot:
         if config.system_id is not None:
             params.set("MAV_SYS_ID", config.system_id)
         system_id = int(params["MAV_SYS_ID"])
+        key_path = config.signing_key or (str(Path(params_path).with_name(KEY_FILE_NAME)) if params_path else None)
+        if config.signing_key and not Path(config.signing_key).exists():
+            create_key(config.signing_key)
+            log(f"autopilot: new signing key in {config.signing_key} (give it to the ground station)")
         self.gcs = GcsLink(bus, UdpLink(config.gcs_bind, system_id=system_id), list(config.gcs_targets),
                            self.commander, projection, sim_time=lambda: self.sim.time_s, log=log,
-                           onboard=config.onboard_targets, system_id=system_id)
+                           onboard=config.onboard_targets, system_id=system_id, signing_key=key_path)
         if self.flight_log is not None:  # raw MAVLink of both links, stamped with sim time
             for name, link in (("sim", self.sim.link), ("gcs", self.gcs.link)):
                 link.tap = MavlinkRecorder(self.flight_log, name, lambda: self.sim.time_s, self._foxglove.statustext)
@@ -135,7 +142,8 @@ class Autopilot:
         cfg = self.config
         self.log(f"autopilot: {cfg.controller}, estimator {cfg.estimator}, control {cfg.control_rate_hz:g} Hz; "
                  f"simulator {cfg.sim} ({'connecting' if self.sim.stream else 'listening'}), GCS port {self.gcs.link.address[1]} -> "
-                 + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets))
+                 + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets)
+                 + (f"; signing on (key {self.gcs.signing.path})" if self.gcs.signing.active else ""))
         try:
             loop.run(self.sim, self.gcs, self.hold, lambda: self._stop,
                      after_step=self.flight_log.drain if self.flight_log is not None else lambda: None)
@@ -143,6 +151,7 @@ class Autopilot:
             if self.flight_log is not None:
                 self.flight_log.close()
             self.sim.link.close()
+            self.gcs.signing.close()
             self.gcs.link.close()
             if self.live is not None:
                 self.live.close()
@@ -151,7 +160,11 @@ class Autopilot:
 
 
 def main(config: AutopilotConfig) -> int:
-    pilot = Autopilot(config)
+    try:
+        pilot = Autopilot(config)
+    except SigningKeyError as exc:
+        print(f"quadpilot autopilot: {exc}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, pilot.stop)
     signal.signal(signal.SIGINT, pilot.stop)
     return pilot.run()

@@ -131,6 +131,10 @@ def _sim_endpoint(text: str) -> str:
     return text
 
 
+def _signing_option(p, text: str) -> None:
+    p.add_argument("--signing-key", metavar="FILE", help=f"MAVLink 2 signing: {text} (README: Signing)")
+
+
 def _home(text: str) -> tuple[float, float, float]:
     lat, lon, alt = _vector3(text)
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
@@ -165,6 +169,7 @@ def parser() -> argparse.ArgumentParser:
     fly.add_argument("--energy-weight", type=float, default=0.0,
                      help="weight of the paper's eq. 8 energy in the NMPC cost (default 0: tracking only)")
     fly.add_argument("--instance", type=int, help="port offset i (default: the first free one)")
+    _signing_option(fly, "the autopilot and this ground station sign with this key file (created if missing)")
     fly.add_argument("--sim-transport", choices=("tcp", "udp"), default="tcp",
                      help="the simulator link: tcp (PX4's default, the simulator listens) or udp")
     fly.add_argument("--imu", choices=IMU_CONVENTIONS, default="delta-v",
@@ -185,6 +190,7 @@ def parser() -> argparse.ArgumentParser:
                            "ports: MAVSDK 14540+i+k, QGC 14550+i shared)")
     sitl.add_argument("--params", default="logs/params.json",
                       help="parameter file, kept across restarts (default logs/params.json)")
+    _signing_option(sitl, "the autopilots' key file (created if missing)")
     _foxglove_option(sitl)
     _world_options(sitl)
     _model_option(sitl)
@@ -223,6 +229,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER, help="NMPC solver (see README)")
     ap.add_argument("--log", help="MCAP log path")
     ap.add_argument("--params", help="parameter file kept across restarts (default params.json next to --log)")
+    _signing_option(ap, "the key file (created with a random key if missing; default: "
+                        "mavlink-signing-key.bin beside the parameter file, once SETUP_SIGNING sets a key)")
     ap.add_argument("--gcs-targets", type=_endpoints, help="comma-separated host:port telemetry targets "
                     f"(default {HOST}:{QGC}+i,{HOST}:{API}+i)")
     ap.add_argument("--system-id", type=int, help="MAVLink system id (default: the MAV_SYS_ID parameter, 1)")
@@ -267,6 +275,7 @@ def _gcs_parser(sub) -> None:
         c.add_argument("--connect", default=DEFAULT_CONNECT,
                        help=f"pymavlink connection string (default {DEFAULT_CONNECT}, where the autopilot "
                             "sends QGC's telemetry)")
+        _signing_option(c, "sign what is sent with this key file and take only signed messages")
         return c
 
     command("upload", "upload a mission file (.plan or .waypoints)").add_argument("mission")
@@ -311,6 +320,7 @@ def _gcs_parser(sub) -> None:
     pset.add_argument("value", type=float)
     for sp in psub.choices.values():  # --connect after the subcommand too
         sp.add_argument("--connect", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+        sp.add_argument("--signing-key", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
 
 def _gcs_only_parser() -> argparse.ArgumentParser:
@@ -348,12 +358,13 @@ def main(argv=None) -> int:
     if args.command == "fly":
         from sitl.launcher import fly
         return fly(args.mission, args.log, args.controller, args.speed, args.seed, args.timeout,
-                   *fly_child_args(args), transport=args.sim_transport, instance=args.instance)
+                   *fly_child_args(args), transport=args.sim_transport, instance=args.instance,
+                   signing_key=args.signing_key)
     if args.command == "sitl":
         from sitl.launcher import sitl
         return sitl(args.speed, args.seed, args.log, args.controller, instance=args.instance,
                     params_path=args.params, foxglove_port=args.foxglove, sim_args=_world_args(args),
-                    model_path=args.model, vehicles=args.vehicles)
+                    model_path=args.model, vehicles=args.vehicles, signing_key=args.signing_key)
     if args.command in ("sim", "autopilot"):
         from sitl.tools.sampler import start_if_asked
 
@@ -379,7 +390,7 @@ def main(argv=None) -> int:
                                        disturbance_estimate=not args.no_disturbance_estimate,
                                        energy_weight=args.energy_weight, model_path=args.model,
                                        realtime=args.realtime,
-                                       log_path=args.log, params_path=args.params,
+                                       log_path=args.log, params_path=args.params, signing_key=args.signing_key,
                                        hold_on_ground=args.hold_on_ground, metadata=meta,
                                        foxglove_port=args.foxglove))
     if args.command == "gcs":

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from autopilot import controllers
 from autopilot.mavlink.ports import HOST, ports
+from autopilot.mavlink.signing import create_key
 from sitl.ground.mission_file import MissionFileError, load_mission
 from sitl.tools import summary
 
@@ -140,15 +141,20 @@ def build_solver(controller: str, model_path: str | None = None) -> None:
 def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, seed: int, timeout_s: float,
                 sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
                 metadata: dict[str, str] | None = None, instance_start: int = 0, out=sys.stdout,
-                transport: str = "tcp", instance: int | None = None) -> dict:
+                transport: str = "tcp", instance: int | None = None, signing_key: str | None = None) -> dict:
     """Fly one mission file on a fresh simulator/autopilot pair at the first free instance from
     `instance_start`; the flight's figures (sitl.tools.summary) plus wall_s and instance.
+    `signing_key`: the autopilot and the ground station sign with it (a new random key if missing).
     Raises MissionFileError for a bad file and FlyError when the flight fails."""
     # pymavlink's mavutil is slow to import; only the ground station needs it
     from sitl.ground.station import GcsError, GroundStation
 
     mission = load_mission(mission_path)
     Path(log_path).parent.mkdir(parents=True, exist_ok=True)  # only once the mission is known good
+    if signing_key is not None:
+        if not Path(signing_key).exists():
+            create_key(signing_key)
+        autopilot_args = (*autopilot_args, "--signing-key", signing_key)
     metadata = metadata or {}
     build_solver(controller, metadata.get("model") or None)
     instance = pick_instance(instance_start) if instance is None else instance
@@ -161,27 +167,31 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
     wall_start = time.monotonic()
     station = None
     try:
-        station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive, out=out)
+        station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive, out=out, signing_key=signing_key)
         station.fly_mission(mission.items, timeout_s=timeout_s)
     except GcsError as exc:
         raise FlyError(str(exc)) from exc
     finally:
         children.stop()
         if station is not None:  # frees the API port for the next flight of a long-lived caller
+            if station.dropped:
+                station.say(f"ground station: {station.dropped} received frames dropped (damaged, or unsigned "
+                            "or badly signed)")
             station.conn.close()
     return summary.summarize(log_path) | {"wall_s": time.monotonic() - wall_start, "instance": instance}
 
 
 def fly(mission_path: str, log_path: str | None, controller: str, speed: str, seed: int,
         timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-        metadata: dict[str, str] | None = None, transport: str = "tcp", instance: int | None = None) -> int:
+        metadata: dict[str, str] | None = None, transport: str = "tcp", instance: int | None = None,
+        signing_key: str | None = None) -> int:
     if (error := foxglove_port_error(autopilot_args)) is not None:
         print(f"quadpilot fly: {error}", file=sys.stderr)
         return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
     try:
         figures = fly_mission(mission_path, log_path, controller, speed, seed, timeout_s, sim_args, autopilot_args,
-                              metadata, transport=transport, instance=instance)
+                              metadata, transport=transport, instance=instance, signing_key=signing_key)
     except MissionFileError as exc:
         print(f"quadpilot fly: {exc}", file=sys.stderr)
         return 2
@@ -198,7 +208,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
 
 def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance: int | None = None,
          params_path: str | None = None, foxglove_port: int | None = None, sim_args: tuple[str, ...] = (),
-         model_path: str | None = None, vehicles: int = 1) -> int:
+         model_path: str | None = None, vehicles: int = 1, signing_key: str | None = None) -> int:
     """`vehicles` simulator/autopilot pairs on consecutive instances, as PX4's multi-instance SITL:
     vehicle k (system id k) on instance i+k-1, its API port 14540+i+k-1; all send QGC's telemetry to
     the first instance's QGC port (14550+i), where a ground station sees every system."""
@@ -219,7 +229,7 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
         params = _numbered(params_path, system_id)
         # One vehicle keeps its MAV_SYS_ID parameter; a fleet is numbered 1..N.
         args = (("--system-id", str(system_id)) if vehicles > 1 else ()) + (("--params", params) if params else ())
-        args += common + (live if k == 0 else ())
+        args += common + (live if k == 0 else ()) + (("--signing-key", signing_key) if signing_key else ())
         children.procs += start_children(instance + k, controller, speed, seed + k, _numbered(log_path, system_id),
                                          hold_on_ground=False, gcs_targets=(qgc, p.api_address),
                                          metadata={"seed": str(seed + k), "speed": speed,

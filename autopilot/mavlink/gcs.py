@@ -7,6 +7,9 @@ and answers commands. From the bus it takes the state estimate and energy for te
 (sent as STATUSTEXT) and `/mission/reached` (MISSION_ITEM_REACHED); an accepted upload is
 published as `/mission/uploaded`.
 
+Signing (signing.py): with a key, only validly signed messages (and PX4's unsigned allowlist) get past
+poll(); the rest are dropped before anything sees them, counted and reported on `/events`.
+
 Commands: every COMMAND_LONG / COMMAND_INT addressed to us (system 1 or 0, component 1 or 0) gets one
 COMMAND_ACK with a true MAV_RESULT: ACCEPTED, DENIED when the vehicle's state forbids it (e.g.
 TAKEOFF while disarmed), UNSUPPORTED for a command or mode this autopilot does not have, FAILED when
@@ -25,6 +28,7 @@ from autopilot.geometry import LocalProjection, yaw_of
 from autopilot.mavlink.link import Address, UdpLink, mavlink
 from autopilot.mavlink.mission_transfer import MissionServer
 from autopilot.mavlink.param_protocol import ParamServer
+from autopilot.mavlink.signing import Signing
 from autopilot.mavlink.telemetry import NAMES_BY_ID, PROFILES, Rates, Telemetry
 from autopilot.msgs import Event, MissionItemReached, MissionUploaded, OffboardSetpoint
 from autopilot.param_store import INT, ParamSpec
@@ -51,7 +55,7 @@ FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that disarms in flight
 class GcsLink:
     def __init__(self, bus, link: UdpLink, targets: list[Address], commander: cmdr.Commander,
                  projection: LocalProjection, sim_time=lambda: 0.0, log=print, clock=time.monotonic,
-                 onboard: tuple[Address, ...] = (), system_id: int = 1):
+                 onboard: tuple[Address, ...] = (), system_id: int = 1, signing_key: str | None = None):
         self.bus = bus
         self.link = link
         self.system_id = system_id  # MAV_SYS_ID, which also numbers the link's own frames (UdpLink)
@@ -78,6 +82,8 @@ class GcsLink:
         self._text_id = 0  # STATUSTEXT.id of the last chunked text
         self._frame = mavlink.MAV_FRAME_GLOBAL  # the frame of the command being handled (COMMAND_INT's)
         self._setpoint_refused = ("", -math.inf)  # (text, wall time) of the last refusal said
+        # signs with the link's own packer; `signing_key`: where the key is kept (None: in memory only)
+        self.signing = Signing(link.packer, signing_key, self._event)
         bus.subscribe("/events", self._on_event)
         bus.subscribe("/mission/reached", self._on_reached)
 
@@ -110,6 +116,9 @@ class GcsLink:
         for k in range(0, len(data), 50):
             self.broadcast(mavlink.MAVLink_statustext_message(severity, data[k:k + 50], self._text_id, k // 50))
 
+    def _event(self, level: str, text: str) -> None:
+        self.bus.publish("/events", Event(self._sim_time(), level, text))
+
     def _on_event(self, _topic: str, event: Event) -> None:
         self.statustext(event.level, event.text)
 
@@ -122,6 +131,8 @@ class GcsLink:
     # -- receiving ------------------------------------------------------------------------------
     def poll(self) -> None:
         for msg, addr in self.link.receive():
+            if not self.signing.accept(msg):
+                continue
             if addr not in self.peers:
                 self.peers.append(addr)
                 # A new ground station gets home at once: scripts build waypoints from it right after
@@ -171,6 +182,8 @@ class GcsLink:
         elif kind == "MISSION_SET_CURRENT" and self._for_us(msg):
             if self.commander.set_current(msg.seq) == mavlink.MAV_RESULT_ACCEPTED:
                 self._send_now("MISSION_CURRENT")  # the spec's answer to MISSION_SET_CURRENT
+        elif kind == "SETUP_SIGNING" and self._for_us(msg):
+            self.signing.setup(msg, self.commander.armed)
         elif kind == "FILE_TRANSFER_PROTOCOL" and self._for_us(msg):
             self.link.send(_ftp_nak(msg), addr)
         elif kind == "PING" and msg.target_system == 0:
@@ -346,6 +359,7 @@ class GcsLink:
     # -- every loop -----------------------------------------------------------------------------
     def update(self) -> None:
         """Telemetry that is due, and the data-link watch; call every loop (wall-clock driven)."""
+        self.signing.tick()
         latest = self.bus.latest
         power = latest.get("/power")
         reference = latest.get("/reference") if self.commander.flying else None

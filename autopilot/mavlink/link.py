@@ -126,6 +126,11 @@ class UdpLink:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    @property
+    def packer(self) -> mavlink.MAVLink:
+        """What packs (and, with a key, signs) every frame this link sends (signing.py)."""
+        return self._packer
+
     def receive(self) -> list[tuple[mavlink.MAVLink_message, Address]]:
         """Every message waiting on the socket, with its sender; never raises on bad input."""
         out = []

@@ -17,6 +17,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from autopilot.mavlink.param_protocol import decode, encode  # noqa: E402
 from autopilot.mavlink.ports import ports  # noqa: E402
+from autopilot.mavlink.signing import ALLOWED_UNSIGNED, SigningKeyError, load_key  # noqa: E402
 from autopilot.param_store import FLOAT, INT  # noqa: E402
 from sitl.ground.mission_client import (  # noqa: E402
     MissionTransferError, clear_mission, download_mission, upload_mission,
@@ -62,14 +63,33 @@ def param_value(msg) -> float:
 
 
 class GroundStation:
-    def __init__(self, connect: str, alive=lambda: True, out=sys.stdout):
+    """`signing_key`: a key file (autopilot/mavlink/signing.py): everything sent is signed, and only
+    validly signed messages (and PX4's unsigned allowlist) are taken."""
+
+    def __init__(self, connect: str, alive=lambda: True, out=sys.stdout, signing_key: str | None = None):
+        stored = None
+        if signing_key is not None:
+            try:
+                stored = load_key(signing_key)
+            except SigningKeyError as exc:
+                raise GcsError(str(exc)) from None
+            if stored is None:
+                raise GcsError(f"signing key {signing_key}: all zero, which means signing off")
         try:
             self.conn = mavutil.mavlink_connection(connect, source_system=255, source_component=190)
         except Exception as exc:
             raise GcsError(f"cannot open {connect}: {exc}") from None
+        if stored is not None:
+            self.conn.setup_signing(stored[0], sign_outgoing=True,
+                                    allow_unsigned_callback=lambda _mav, msg_id: msg_id in ALLOWED_UNSIGNED)
         self.connect = connect
         self.alive = alive
         self.out = out
+
+    @property
+    def dropped(self) -> int:
+        """Received frames dropped: damaged, or (with a key) unsigned or with a bad signature or timestamp."""
+        return self.conn.mav.total_receive_errors
 
     def say(self, text: str) -> None:
         print(text, file=self.out, flush=True)
@@ -84,6 +104,9 @@ class GroundStation:
         while time.monotonic() < deadline:
             msg = self.recv("HEARTBEAT")
             if msg is not None and msg.get_srcComponent() == 1:
+                if self.conn.mav.signing.secret_key is not None and not msg.get_signed():
+                    raise GcsError(f"the autopilot on {self.connect} does not sign its messages: give it "
+                                   "the same key (quadpilot autopilot --signing-key FILE)")
                 self.conn.target_system, self.conn.target_component = msg.get_srcSystem(), 1
                 return
         raise GcsError(f"no heartbeat from an autopilot on {self.connect} within {timeout_s:.0f} s")
@@ -385,8 +408,8 @@ BATTERY_CELLS_MV = 4 / 1000  # BATTERY_STATUS.voltages[0] is one of 4 equal cell
 
 # -- the `quadpilot gcs` commands ---------------------------------------------------------------
 
-def _station(connect: str) -> GroundStation:
-    station = GroundStation(connect)
+def _station(connect: str, signing_key: str | None) -> GroundStation:
+    station = GroundStation(connect, signing_key=signing_key)
     station.wait_heartbeat(10.0)
     return station
 
@@ -407,7 +430,14 @@ def run(args) -> int:
         if args.gcs_command == "mode" and args.mode.lower() not in MODES:
             print(f"{name}: unknown mode {args.mode!r}; choose from {', '.join(sorted(MODES))}", file=sys.stderr)
             return 2
-        station = _station(args.connect)
+        key = getattr(args, "signing_key", None)
+        try:
+            if key is not None:
+                load_key(key)
+        except SigningKeyError as exc:
+            print(f"{name}: {exc}", file=sys.stderr)
+            return 2
+        station = _station(args.connect, key)
         cmd = args.gcs_command
         if cmd == "upload":
             station.upload(mission.items)
