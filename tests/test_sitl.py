@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+import re
 import socket
 import subprocess
 import sys
@@ -14,8 +16,12 @@ import pytest
 from autopilot import mission as m
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.reader import read_log
+from autopilot.mavlink.gcs import FORCE_DISARM_MAGIC
+from autopilot.mavlink.link import mavlink
 from autopilot.mavlink.ports import ports
+from autopilot.mavlink.signing import is_signed, wall_timestamp
 from sitl.ground.mission_file import load_mission, save_plan
+from sitl.launcher import pick_instance
 from sitl.tools import summary
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,36 +96,139 @@ def _short_mission(path: Path) -> Path:
     return path
 
 
-def _spray_garbage(stop: threading.Event) -> None:
-    """Random bytes and half MAVLink frames at every port a flight of low instance number uses."""
-    rng = np.random.default_rng(1)
-    targets = [address for i in range(4) for address in (ports(i).sim_address, ports(i).gcs_bind_address)]
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        while not stop.wait(0.005):
-            junk = bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
-            for address in targets:
-                s.sendto(junk, address)
-                s.sendto(b"\xfd\xff" + junk[:10], address)
+# The flight topics a hostile sender must not change: every one the autopilot logs but the raw MAVLink
+# (/mavlink/gcs, /mavlink/sim: the sprayer's frames are recorded there, and telemetry is wall-clock
+# driven), the reports of what was dropped (/events, /log) and the solver's wall-clock solve time.
+NOT_COMPARED = {"/mavlink/gcs", "/mavlink/sim", "/events", "/log"}
+DROP_REPORTS = ("Signing: ", "Simulator link: ")
 
 
-def test_lockstep_runs_are_repeatable_even_under_garbage(tmp_path):
+class Sprayer:
+    """Every UDP port of the three processes of a `fly --sim-transport udp` flight, sprayed until stopped:
+    random bytes and cut frames everywhere, and valid frames that would change the flight if obeyed:
+    a second simulator on the autopilot's simulator port, full thrust on the simulator's, unsigned and
+    wrong-key commands plus the signed frames of an earlier flight replayed on the GCS port, and a
+    fake autopilot's refusals and "landed" on the ground station's port."""
+
+    def __init__(self, instance: int, replayed: list[bytes]):
+        p = ports(instance)
+        self.fixed = {"autopilot sim": p.sim_address, "autopilot gcs": p.gcs_bind_address,
+                      "ground station": p.api_address}
+        self.sim_address = None  # the simulator's own port (UDP: ephemeral), once the autopilot says it
+        self.replayed = replayed
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _hostile(self) -> dict[str, list[bytes]]:
+        fake_sim = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        fake_pilot = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        wrong = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        wrong.signing.secret_key, wrong.signing.sign_outgoing = bytes(range(32)), True
+        wrong.signing.timestamp = wall_timestamp()
+        lat, lon = (int(round(v * 1e7)) for v in (DEFAULT_HOME[0] + 0.01, DEFAULT_HOME[1]))
+        commands = [mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                         0, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0),
+                    mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0,
+                                                         0, 0, 0, 0, 0, 0, 0),
+                    mavlink.MAVLink_mission_clear_all_message(1, 1, 0),
+                    mavlink.MAVLink_param_set_message(1, 1, b"MPC_XY_CRUISE", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)]
+        return {
+            "autopilot sim": [b"".join(f.pack(fake_sim) for f in (
+                mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3),
+                mavlink.MAVLink_hil_gps_message(10**9, 3, lat, lon, 500000, 1, 1, 0, 0, 0, 0, 0, 16),
+                mavlink.MAVLink_hil_sensor_message(10**9, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 20,
+                                                   0x3F, 0)))],
+            # full thrust for every step time, 40 steps a datagram
+            "sim": [b"".join(mavlink.MAVLink_hil_actuator_controls_message(
+                t * 2500, [1.0] * 4 + [0.0] * 12, mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0).pack(fake_pilot)
+                for t in range(k, k + 40)) for k in range(0, 4000, 40)],
+            "autopilot gcs": [c.pack(gcs) for c in commands] + [c.pack(wrong) for c in commands] + self.replayed,
+            "ground station": [f.pack(fake_pilot) for f in (
+                mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                                    mavlink.MAV_RESULT_DENIED, 0, 0, 255, 190),
+                mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_MISSION_START, mavlink.MAV_RESULT_DENIED,
+                                                    0, 0, 255, 190),
+                mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0),
+                mavlink.MAVLink_extended_sys_state_message(0, mavlink.MAV_LANDED_STATE_ON_GROUND))],
+        }
+
+    def _run(self) -> None:
+        rng = np.random.default_rng(1)
+        hostile = self._hostile()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            n = 0
+            while not self.stop.wait(0.005):
+                targets = dict(self.fixed, **({"sim": self.sim_address} if self.sim_address else {}))
+                junk = bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
+                for name, address in targets.items():
+                    s.sendto(junk, address)
+                    s.sendto(b"\xfd\xff" + junk[:10], address)
+                    frames = hostile[name]
+                    s.sendto(frames[n % len(frames)], address)
+                n += 1
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *_):
+        self.stop.set()
+        self.thread.join()
+
+
+def test_lockstep_flight_is_unchanged_by_garbage_and_hostile_frames_on_every_port(tmp_path):
+    """Two flights of one seed, signed (--signing-key) over a UDP simulator link so that every process
+    has a UDP port: the second under the sprayer. Every flight topic is the same, record for record;
+    each process counted what it dropped."""
     mission = _short_mission(tmp_path / "short.plan")
-    first = fly(mission, tmp_path / "a.mcap", "--seed", "7")
+    instance = pick_instance(100)
+    key = tmp_path / "signing.key"
+    args = ("--seed", "7", "--sim-transport", "udp", "--instance", str(instance), "--signing-key", str(key))
+    first = fly(mission, tmp_path / "a.mcap", *args)
     assert first.returncode == 0, first.stderr[-3000:]
-    stop = threading.Event()
-    sprayer = threading.Thread(target=_spray_garbage, args=(stop,), daemon=True)
-    sprayer.start()
-    try:
-        second = fly(mission, tmp_path / "b.mcap", "--seed", "7")
-    finally:
-        stop.set()
-        sprayer.join()
-    assert second.returncode == 0, second.stderr[-3000:]
-    a, b = read_log(tmp_path / "a.mcap"), read_log(tmp_path / "b.mcap")
-    for topic, field in [("/vehicle/truth", "position"), ("/vehicle/truth", "quaternion"),
-                         ("/control/input", "thrust_n"), ("/power", "energy_j")]:
-        np.testing.assert_array_equal(a.array(topic, field), b.array(topic, field), err_msg=topic)
+    a = read_log(tmp_path / "a.mcap")
+    replayed = [base64.b64decode(f["frame"]) for f in a.topics["/mavlink/gcs"]
+                if f["direction"] == "rx" and f["msgid"] >= 0]
+    assert len(replayed) >= 6 and all(is_signed(frame) for frame in replayed)  # the upload, arm, start
+
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "fly", str(mission), "--log", str(tmp_path / "b.mcap"),
+                             *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    with Sprayer(instance, replayed) as sprayer:
+        for line in proc.stdout:
+            lines.append(line)
+            connected = re.search(r"simulator connected on udp:([\d.]+):(\d+)", line)
+            if connected:
+                sprayer.sim_address = (connected[1], int(connected[2]))
+        proc.wait(timeout=60)
+    out = "".join(lines)
+    assert proc.returncode == 0, out[-3000:]
+    b = read_log(tmp_path / "b.mcap")
+
+    # Unchanged: every flight topic the same, record for record (the solver's solve time is wall clock).
+    compared = sorted(set(a.topics) - NOT_COMPARED)
+    assert compared == sorted(set(b.topics) - NOT_COMPARED)
+    for topic in compared:
+        if topic == "/nmpc/status":
+            assert [dict(r, solve_time_ms=0) for r in a.topics[topic]] == \
+                [dict(r, solve_time_ms=0) for r in b.topics[topic]]
+        else:
+            assert a.topics[topic] == b.topics[topic], topic
+    assert [e for e in b.topics["/events"] if not e["text"].startswith(DROP_REPORTS)] == a.topics["/events"]
     assert a.topics["/mission/current"][-1]["state"] == "landed"
+
+    # Counted by each receiver: the autopilot's two links (logged), the simulator and the ground station.
+    links = summary.mavlink_stats(b)
+    assert links["sim"]["bad_datagrams"] > 0 and links["gcs"]["bad_datagrams"] > 0, links
+    texts = " ".join(e["text"] for e in b.topics["/events"])
+    assert "not the simulator, ignored" in texts, texts
+    for reason in ("unsigned", "with a wrong signature", "replayed"):
+        assert re.search(rf"Signing: \d+0 messages {reason}", texts), texts  # at least 10 of each
+    sim = re.search(r"ignored: (\d+) bad datagrams, (\d+) frames not from the autopilot", out)
+    assert sim and int(sim[1]) > 0 and int(sim[2]) > 0, out[-2000:]
+    station = re.search(r"ground station: (\d+) received frames dropped", out)
+    assert station and int(station[1]) > 0, out[-2000:]
 
 
 @pytest.mark.parametrize("content, expected", [

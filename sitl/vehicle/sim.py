@@ -160,6 +160,7 @@ class Simulator:
         self.link = TcpLink(self.autopilot, listen=True) if self.scheme == "tcp" else UdpLink((HOST, 0))
         self._stop = False
         self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
+        self.foreign_frames = 0  # UDP: frames from anyone but the autopilot, ignored
 
     @property
     def time_usec(self) -> int:
@@ -274,7 +275,10 @@ class Simulator:
             ready, _, _ = select.select([self.link], [], [], timeout)
             if not ready:
                 continue
-            for msg, _addr in self.link.receive():
+            for msg, addr in self.link.receive():
+                if self.scheme == "udp" and addr != self.autopilot:  # only the autopilot drives the motors
+                    self.foreign_frames += 1
+                    continue
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == t_us:
                     controls = np.array(msg.controls[:4], dtype=float)
                     self.motors = np.clip(np.nan_to_num(controls), 0.0, 1.0)
@@ -334,7 +338,9 @@ class Simulator:
         # for a ground station): what the real-time factor is of
         stepping = max(last_step - wall_start - self.held_s, 1e-9)
         self.log(f"sim: stopped at t = {self.time_usec / 1e6:.3f} s; {stepping:.3f} s of wall time stepping "
-                 f"({self.time_usec / 1e6 / stepping:.2f}x real time), {self.held_s:.3f} s held")
+                 f"({self.time_usec / 1e6 / stepping:.2f}x real time), {self.held_s:.3f} s held"
+                 + (f"; ignored: {self.link.bad_datagrams} bad datagrams, {self.foreign_frames} frames not from "
+                    "the autopilot" if self.link.bad_datagrams or self.foreign_frames else ""))
         return 0
 
 
