@@ -10,9 +10,11 @@ mode tuple where a float is needed, "required argument is not a float".)
 
 from __future__ import annotations
 
+import hashlib
 import json
 import queue
 import shutil
+import stat
 import subprocess
 import threading
 import time
@@ -157,3 +159,30 @@ def test_mavproxy_sets_and_shows_an_integer_parameter(tmp_path):
             mp.close()
         assert proc.poll() is None, sitl_output(tmp_path, instance)
     assert json.loads((tmp_path / "params.json").read_text())["NAV_DLL_ACT"] == 2
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install '.[test]')")
+def test_mavproxy_signing_setup_sets_the_key_and_signed_commands_are_obeyed(tmp_path):
+    """`signing setup PASSPHRASE` (SETUP_SIGNING, unsigned: no key yet): the key is sha256 of the
+    passphrase, kept beside the parameter file (0600); MAVProxy then signs, and is still obeyed."""
+    with running_sitl(tmp_path, 142) as (instance, proc):
+        mp = MavProxy(ports(instance).qgc, tmp_path)
+        try:
+            mp.expect("Detected vehicle 1:1", 120)
+            mp.send("signing setup correct-horse")
+            mp.expect("Signing: key set", 10)
+            mp.expect(f"Received {len(PARAMS)} parameters", 30)
+            mp.send("param set NAV_DLL_ACT 3")
+            time.sleep(2.0)
+            mp.send("param show NAV_DLL_ACT")
+            mp.expect("NAV_DLL_ACT      3", 10)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        finally:
+            mp.close()
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    key = tmp_path / "mavlink-signing-key.bin"
+    assert key.read_bytes()[:32] == hashlib.sha256(b"correct-horse").digest()
+    assert stat.S_IMODE(key.stat().st_mode) == 0o600
+    assert json.loads((tmp_path / "params.json").read_text())["NAV_DLL_ACT"] == 3
