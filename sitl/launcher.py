@@ -18,7 +18,7 @@ from pathlib import Path
 
 from autopilot import controllers
 from autopilot.mavlink.ports import HOST, ports
-from autopilot.mavlink.signing import create_key
+from autopilot.mavlink.signing import SigningKeyError, create_key, load_key
 from sitl.ground.mission_file import MissionFileError, load_mission
 from sitl.tools import summary
 
@@ -55,6 +55,17 @@ def foxglove_port_error(autopilot_args: tuple[str, ...]) -> str | None:
         return None
     port = int(autopilot_args[autopilot_args.index("--foxglove") + 1])
     return None if _tcp_port_free(port) else f"the Foxglove live view's port {port} is taken; pick another"
+
+
+def signing_key_error(path: str | None) -> str | None:
+    """Why an existing signing key file cannot be used, if it cannot (a missing one is created)."""
+    if path is None or not Path(path).exists():
+        return None
+    try:
+        load_key(path)
+    except SigningKeyError as exc:
+        return str(exc)
+    return None
 
 
 def pick_instance(start: int = 0, count: int = 1) -> int:
@@ -185,7 +196,7 @@ def fly(mission_path: str, log_path: str | None, controller: str, speed: str, se
         timeout_s: float, sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
         metadata: dict[str, str] | None = None, transport: str = "tcp", instance: int | None = None,
         signing_key: str | None = None) -> int:
-    if (error := foxglove_port_error(autopilot_args)) is not None:
+    if (error := foxglove_port_error(autopilot_args) or signing_key_error(signing_key)) is not None:
         print(f"quadpilot fly: {error}", file=sys.stderr)
         return 2
     log_path = log_path or default_log_path(Path(mission_path), controller)
@@ -214,9 +225,11 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
     the first instance's QGC port (14550+i), where a ground station sees every system."""
     common = ("--model", model_path) if model_path else ()
     live = ("--foxglove", str(foxglove_port)) if foxglove_port is not None else ()  # the first vehicle's
-    if (error := foxglove_port_error(live)) is not None:
+    if (error := foxglove_port_error(live) or signing_key_error(signing_key)) is not None:
         print(f"quadpilot sitl: {error}", file=sys.stderr)
         return 2
+    if signing_key is not None and not Path(signing_key).exists():
+        create_key(signing_key)  # here, not by each vehicle's autopilot: all of them get the one key
     build_solver(controller, model_path)
     instance = pick_instance(count=vehicles) if instance is None else instance
     qgc = ports(instance).qgc_address
