@@ -114,7 +114,8 @@ class Sprayer:
         p = ports(instance)
         self.fixed = {"autopilot sim": p.sim_address, "autopilot gcs": p.gcs_bind_address,
                       "ground station": p.api_address}
-        self.sim_address = None  # the simulator's own port (UDP: ephemeral), once the autopilot says it
+        self.sim_address = None  # the simulator's own port (UDP: ephemeral), once the autopilot says it;
+        # spraying begins then, before the ground station uploads the mission
         self.replayed = replayed
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -159,7 +160,10 @@ class Sprayer:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             n = 0
             while not self.stop.wait(0.005):
-                targets = dict(self.fixed, **({"sim": self.sim_address} if self.sim_address else {}))
+                if self.sim_address is None:
+                    # not before: the first sender of HIL frames on a UDP link is its simulator
+                    continue
+                targets = dict(self.fixed, sim=self.sim_address)
                 junk = bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
                 for name, address in targets.items():
                     s.sendto(junk, address)
