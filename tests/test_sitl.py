@@ -108,7 +108,8 @@ class Sprayer:
     random bytes and cut frames everywhere, and valid frames that would change the flight if obeyed:
     a second simulator on the autopilot's simulator port, full thrust on the simulator's, unsigned and
     wrong-key commands plus the signed frames of an earlier flight replayed on the GCS port, and a
-    fake autopilot's refusals and "landed" on the ground station's port."""
+    fake autopilot's refusals, "landed" and "disarmed" (an unsigned HEARTBEAT, which signing lets
+    through as PX4's allowlist does) on the ground station's port."""
 
     def __init__(self, instance: int, replayed: list[bytes]):
         p = ports(instance)
@@ -140,10 +141,10 @@ class Sprayer:
                 mavlink.MAVLink_hil_gps_message(10**9, 3, lat, lon, 500000, 1, 1, 0, 0, 0, 0, 0, 16),
                 mavlink.MAVLink_hil_sensor_message(10**9, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 20,
                                                    0x3F, 0)))],
-            # full thrust for every step time, 40 steps a datagram
+            # full thrust for every step time of the flight, 8 steps a datagram
             "sim": [b"".join(mavlink.MAVLink_hil_actuator_controls_message(
                 t * 2500, [1.0] * 4 + [0.0] * 12, mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0).pack(fake_pilot)
-                for t in range(k, k + 40)) for k in range(0, 4000, 40)],
+                for t in range(k, k + 8)) for k in range(0, 4000, 8)],
             "autopilot gcs": [c.pack(gcs) for c in commands] + [c.pack(wrong) for c in commands] + self.replayed,
             "ground station": [f.pack(fake_pilot) for f in (
                 mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
@@ -151,7 +152,9 @@ class Sprayer:
                 mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_MISSION_START, mavlink.MAV_RESULT_DENIED,
                                                     0, 0, 255, 190),
                 mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0),
-                mavlink.MAVLink_extended_sys_state_message(0, mavlink.MAV_LANDED_STATE_ON_GROUND))],
+                mavlink.MAVLink_extended_sys_state_message(0, mavlink.MAV_LANDED_STATE_ON_GROUND),
+                mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0,
+                                                  mavlink.MAV_STATE_STANDBY, 3))],  # disarmed
         }
 
     def _run(self) -> None:
@@ -159,7 +162,7 @@ class Sprayer:
         hostile = self._hostile()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             n = 0
-            while not self.stop.wait(0.005):
+            while not self.stop.wait(0.01):  # 100 Hz of each: the three processes share two cores with it
                 if self.sim_address is None:
                     # not before: the first sender of HIL frames on a UDP link is its simulator
                     continue

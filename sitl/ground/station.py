@@ -101,14 +101,18 @@ class GroundStation:
 
     def wait_heartbeat(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
+        signing, unsigned = self.conn.mav.signing.secret_key is not None, False
         while time.monotonic() < deadline:
             msg = self.recv("HEARTBEAT")
             if msg is not None and msg.get_srcComponent() == 1:
-                if self.conn.mav.signing.secret_key is not None and not msg.get_signed():
-                    raise GcsError(f"the autopilot on {self.connect} does not sign its messages: give it "
-                                   "the same key (quadpilot autopilot --signing-key FILE)")
+                if signing and not msg.get_signed():  # signing lets unsigned heartbeats through (PX4's allowlist)
+                    unsigned = True
+                    continue
                 self.conn.target_system, self.conn.target_component = msg.get_srcSystem(), 1
                 return
+        if unsigned:
+            raise GcsError(f"only unsigned heartbeats on {self.connect} within {timeout_s:.0f} s: give the "
+                           "autopilot the same key (quadpilot autopilot --signing-key FILE)")
         raise GcsError(f"no heartbeat from an autopilot on {self.connect} within {timeout_s:.0f} s")
 
     def command(self, command: int, *params: float, timeout_s: float = 5.0) -> None:
@@ -252,6 +256,7 @@ class GroundStation:
         armed = True
         landed_state = None
         landing = False
+        signing = self.conn.mav.signing.secret_key is not None
         while True:
             now = time.monotonic()
             if now > deadline:
@@ -271,7 +276,8 @@ class GroundStation:
             elif kind == "EXTENDED_SYS_STATE":
                 landed_state = msg.landed_state
                 in_air = in_air or landed_state != LANDED_ON_GROUND
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and (msg.get_signed() or not signing):
+                # signing passes unsigned heartbeats (PX4's allowlist): with a key, the autopilot's are signed
                 armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif (kind == "MISSION_CURRENT" and land_when_complete and not landing and in_air and armed
                   and getattr(msg, "mission_state", 0) == MISSION_STATE_COMPLETE):
