@@ -87,6 +87,10 @@ class GroundStation:
         self.out = out
 
     @property
+    def signing(self) -> bool:
+        return self.conn.mav.signing.secret_key is not None
+
+    @property
     def dropped(self) -> int:
         """Received frames dropped: damaged, or (with a key) unsigned or with a bad signature or timestamp."""
         return self.conn.mav.total_receive_errors
@@ -101,11 +105,11 @@ class GroundStation:
 
     def wait_heartbeat(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
-        signing, unsigned = self.conn.mav.signing.secret_key is not None, False
+        unsigned = False
         while time.monotonic() < deadline:
             msg = self.recv("HEARTBEAT")
             if msg is not None and msg.get_srcComponent() == 1:
-                if signing and not msg.get_signed():  # signing lets unsigned heartbeats through (PX4's allowlist)
+                if self.signing and not msg.get_signed():  # signing lets unsigned heartbeats through (PX4's allowlist)
                     unsigned = True
                     continue
                 self.conn.target_system, self.conn.target_component = msg.get_srcSystem(), 1
@@ -256,7 +260,6 @@ class GroundStation:
         armed = True
         landed_state = None
         landing = False
-        signing = self.conn.mav.signing.secret_key is not None
         while True:
             now = time.monotonic()
             if now > deadline:
@@ -276,7 +279,7 @@ class GroundStation:
             elif kind == "EXTENDED_SYS_STATE":
                 landed_state = msg.landed_state
                 in_air = in_air or landed_state != LANDED_ON_GROUND
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and (msg.get_signed() or not signing):
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and (msg.get_signed() or not self.signing):
                 # signing passes unsigned heartbeats (PX4's allowlist): with a key, the autopilot's are signed
                 armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif (kind == "MISSION_CURRENT" and land_when_complete and not landing and in_air and armed
