@@ -18,7 +18,10 @@ The mission has a current item (PX4's): it advances as items are reached, HOLD p
 and keeps it, MISSION resumes from it (from the current position), DO_SET_MISSION_CURRENT moves it,
 and it returns to 0 once the mission has been flown to the end. Navigation settings come from the
 parameter store each time a plan is built, so a PARAM_SET acts on the next plan. Failsafe: a lost
-GCS data link in flight triggers NAV_DLL_ACT (none by default, as PX4).
+GCS data link in flight triggers NAV_DLL_ACT (none by default, as PX4); the vehicle's own failsafes
+(failsafe.py: battery, geofence, position loss, motor failure) arrive as `failsafe(action, reason)`,
+a weaker action never replacing a stronger one still being flown (PX4's order: hold < return < land
+< terminate). RTL returns to the nearest of home and the rally points (PX4's RTL_TYPE 0), and lands.
 
 Offboard (PX4's main mode 6), goto and orbit are rows of the same table: OFFBOARD is entered only
 with a setpoint fresher than OFFBOARD_STREAM_S (a >= 2 Hz stream), each valid setpoint replaces the
@@ -38,6 +41,8 @@ from typing import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot import failsafe as fs
+from autopilot import geofence
 from autopilot import mission as m
 from autopilot import navigator
 from autopilot.geometry import LocalProjection, yaw_of
@@ -64,6 +69,7 @@ TOUCHDOWN_ESTIMATE_MAX_M = 0.5  # estimated height above home below which a dete
 REACH_GRACE_S = 1.0  # an item may be reached this long after the plan has moved on to the next
 ARM_MAX_HEIGHT_M = 0.3  # arming is refused above this: the vehicle is not on the ground
 DATALINK_ACTIONS = ("none", "hold", "rtl", "land")  # NAV_DLL_ACT values, PX4's
+FAILSAFE_RANK = {"hold": 1, "rtl": 2, "land": 3, "terminate": 4}  # a weaker one never replaces a stronger
 
 PARAMS = (
     ParamSpec("NAV_DLL_ACT", 0, 0, len(DATALINK_ACTIONS) - 1, INT, "", "commander",
@@ -107,7 +113,8 @@ class Commander:
     def __init__(self, projection: LocalProjection, params: ParamStore | None = None):
         self.projection = projection
         # On its own (tests), a commander keeps just the parameters it and the navigator read.
-        self.params = params if params is not None else ParamStore(navigator.PARAMS + PARAMS + navigator.ADDED_PARAMS)
+        self.params = params if params is not None else ParamStore(navigator.PARAMS + PARAMS + navigator.ADDED_PARAMS
+                                                                   + fs.PARAMS)
         self.armed = False
         self.main_mode = MAIN_AUTO
         self.sub_mode = AUTO_READY
@@ -127,6 +134,8 @@ class Commander:
         self.speed_override: float | None = None  # DO_CHANGE_SPEED command, until the next mission start
         self._next_visit = 0  # index into plan.visits of the next item to be reached
         self._failsafe_done = False
+        self._failsafe_plan: tuple[int, Plan] | None = None  # (rank, plan) of the vehicle failsafe last acted on
+        self.rally: list[m.MissionItem] = []  # MISSION_TYPE_RALLY points, for RTL
         self.offboard: OffboardSetpoint | None = None  # the latest valid offboard setpoint
         self._last_refusal = ("", -math.inf)  # (text, t) of the last setpoint refusal said
         self.arm_check = lambda: None  # other modules' pre-arm checks (the estimator's): a reason or None
@@ -206,6 +215,13 @@ class Commander:
     def change_speed(self, speed_m_s: float) -> int:
         """DO_CHANGE_SPEED as a command: the cruise speed from now on (a mission in flight is re-planned)."""
         return self._request("change_speed", speed_m_s)
+
+    def set_rally(self, items: list[m.MissionItem]) -> None:
+        self.rally = list(items)
+
+    def failsafe(self, action: str, reason: str) -> int:
+        """A vehicle failsafe (failsafe.py): warn, hold, rtl, land or terminate, and why."""
+        return self._request("failsafe", action, reason)
 
     def datalink_lost(self) -> None:
         """The GCS link went silent: apply NAV_DLL_ACT once per flight."""
@@ -345,9 +361,45 @@ class Commander:
         return ACCEPTED
 
     def _fly_rtl(self) -> int:
-        item = m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_RETURN_TO_LAUNCH)
-        self._fly(Plan.from_mission([item], *self._plan_args()), AUTO_RTL, "land")
+        items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_RETURN_TO_LAUNCH)]
+        *args, config = self._plan_args()
+        rally = self._nearest_rally()
+        if rally is not None:  # climb to RTL_RETURN_ALT, fly there and land (MIS_DIST_1WP is for missions)
+            config = dataclasses.replace(config, first_wp_max_dist_m=0.0)
+            alt = max(self.vehicle.position[2], self.nav_config.rtl_altitude_m)
+            items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_WAYPOINT, z=alt),
+                     m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_WAYPOINT, x=rally.x, y=rally.y, z=alt),
+                     m.MissionItem(2, m.FRAME_GLOBAL_RELATIVE_ALT_INT, m.NAV_LAND, x=rally.x, y=rally.y)]
+            self._say("info", f"Return to rally point {rally.seq}")
+        self._fly(Plan.from_mission(items, *args, config), AUTO_RTL, "land")
         return ACCEPTED
+
+    def _nearest_rally(self) -> m.MissionItem | None:
+        """The rally point nearer than home, if any (horizontally)."""
+        here = np.array(self.vehicle.position[:2])
+        best, best_d = None, float(np.linalg.norm(here))
+        for item, point in zip(self.rally, geofence.rally_points(self.rally, self.projection)):
+            d = float(np.linalg.norm(point[:2] - here))
+            if d < best_d:
+                best, best_d = item, d
+        return best
+
+    def _fly_failsafe(self, action: str, reason: str) -> int:
+        rank, plan = self._failsafe_plan or (0, None)
+        if action == "warn":
+            self._say("warning", reason)
+            return ACCEPTED
+        stronger_in_force = plan is not None and plan is self.plan and rank >= FAILSAFE_RANK[action]
+        landing = self.state == "land" and (action == "rtl" or self.sub_mode == AUTO_LAND)
+        if stronger_in_force or landing:
+            self._say("warning", f"{reason}: {self.mode_name} kept")
+            return ACCEPTED
+        self._say("warning", f"{reason}: failsafe {action.upper()}")
+        if action == "terminate":
+            return self.disarm(force=True)
+        result = {"hold": self.hold, "rtl": self.return_to_launch, "land": self.land}[action]()
+        self._failsafe_plan = (FAILSAFE_RANK[action], self.plan)
+        return result
 
     def _fly_hold(self) -> int:
         v = self.vehicle
@@ -652,6 +704,8 @@ TRANSITIONS: tuple[Transition, ...] = (
       Commander._set_current),
     T("change_speed", "any", (), (need(lambda c, v: math.isfinite(v) and v > 0), Guard(_speed_refusal)),
       Commander._change_speed),
+    T("failsafe", "grounded", (), (), lambda c, action, reason: c._fly_failsafe("warn", reason)),
+    T("failsafe", "flying", ("hold", "land", "idle"), (), Commander._fly_failsafe),
     T("datalink_lost", "grounded", (), (), DENIED),
     T("datalink_lost", "flying", ("hold", "land"),  # NAV_DLL_ACT, once per flight
       (need(lambda c: c._datalink_action() != "none"),

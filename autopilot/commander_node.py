@@ -2,28 +2,34 @@
 
 On every `/estimator/state` the land detector (land_detector.py, fed `/sensors/imu` and
 `/control/input`) judges ground contact, published as `/vehicle/land_detected` when it changes, and
-the commander (commander.py, no I/O) updates its flight state machine with it (touchdown);
+the commander (commander.py, no I/O) updates its flight state machine with it (touchdown), after
+acting on what the failsafes (failsafe.py, fed by their own topics) ask;
 this node then publishes what changed: `/events` for its notices, `/mission/reached` for each item
 reached (once per pass; a camera or gimbal item also as an event, there being no camera),
 `/navigator/plan` and `/navigator/path` when a new plan starts, `/mission/current` when the item or
-phase changes, and `/vehicle/status`, which drives the navigator's control tick. Missions arrive as
-`/mission/uploaded` and offboard setpoints as `/offboard/setpoint` from the ground-station link.
+phase changes, and `/vehicle/status`, which drives the navigator's control tick. Missions and rally points arrive as
+`/mission/uploaded` (the geofence too, which the failsafe takes) and offboard setpoints as
+`/offboard/setpoint` from the ground-station link.
 """
 
 from __future__ import annotations
 
+from pymavlink.dialects.v20.common import MAV_MISSION_TYPE_MISSION, MAV_MISSION_TYPE_RALLY
+
 from autopilot import mission as m
 from autopilot.commander import Commander
+from autopilot.failsafe import Failsafe
 from autopilot.land_detector import LandDetector
 from autopilot.msgs import (ActivePlan, Event, ImuSample, MissionItemReached, MissionProgress, MissionUploaded,
                             VehicleState, VehicleStatus)
 
 
 class CommanderNode:
-    def __init__(self, bus, commander: Commander, land: LandDetector):
+    def __init__(self, bus, commander: Commander, land: LandDetector, failsafe: Failsafe):
         self.bus = bus
         self.commander = commander
         self.land = land
+        self.failsafe = failsafe
         self._imu: ImuSample | None = None
         self._land_state = None
         self._epoch = commander.reached_epoch
@@ -40,8 +46,13 @@ class CommanderNode:
         self._imu = imu
 
     def _on_mission(self, _topic: str, msg: MissionUploaded) -> None:
-        self.commander.set_mission(list(msg.items))
-        self.bus.publish("/events", Event(msg.t, "info", f"Mission accepted: {len(msg.items)} items"))
+        if msg.mission_type == MAV_MISSION_TYPE_MISSION:
+            self.commander.set_mission(list(msg.items))
+        elif msg.mission_type == MAV_MISSION_TYPE_RALLY:
+            self.commander.set_rally(list(msg.items))
+        what = {MAV_MISSION_TYPE_MISSION: "Mission", MAV_MISSION_TYPE_RALLY: "Rally points"}.get(msg.mission_type,
+                                                                                               "Geofence")
+        self.bus.publish("/events", Event(msg.t, "info", f"{what} accepted: {len(msg.items)} items"))
 
     def _on_state(self, _topic: str, state: VehicleState) -> None:
         c, bus, t = self.commander, self.bus, state.t
@@ -53,6 +64,8 @@ class CommanderNode:
                 self._land_state = stages
                 bus.publish("/vehicle/land_detected", detected)
             landed = detected.landed
+        for ask in self.failsafe.check(t, c.flying, state):
+            c.failsafe(ask.action, ask.reason)
         c.update(t, state, landed)
         for notice in c.drain_notices():
             bus.publish("/events", Event(t, notice.level, notice.text))

@@ -27,6 +27,8 @@ from autopilot.control import codegen, ocp
 from autopilot.control.node import ControlNode
 from autopilot.estimation.node import EstimatorNode
 from autopilot.estimation.truth import TruthEstimator
+from autopilot.failsafe import Failsafe
+from autopilot.failure_injection import FailureInjector
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.land_detector import LandDetector
 from autopilot.logging import live, run_info
@@ -67,7 +69,7 @@ class AutopilotConfig:
 
 
 def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection, params: ParamStore,
-                 library: codegen.Library | None):
+                 library: codegen.Library | None, failures: FailureInjector | None = None):
     """The nodes from the estimator to the mixer on `bus`: everything but the links and the log.
     Returns (commander, estimator, control node)."""
     spec, period = controllers.spec(config.controller), 1.0 / config.control_rate_hz
@@ -82,10 +84,10 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
     commander = Commander(projection, params)
     estimator = ESTIMATORS[config.estimator](bus, projection)
     commander.arm_check = estimator.arm_check
-    CommanderNode(bus, commander, LandDetector(af.QUADX_1KG))
+    CommanderNode(bus, commander, LandDetector(af.QUADX_1KG), Failsafe(bus, params, projection))
     control = ControlNode(bus, build, CONTROLLER_PARAMS, params)
     NavigatorNode(bus, period, control.controller.preview_steps, control.controller.preview_dt)
-    MixerNode(bus, Mixer(af.QUADX_1KG), period)
+    MixerNode(bus, Mixer(af.QUADX_1KG), period, failures)
     return commander, estimator, control
 
 
@@ -102,9 +104,12 @@ class Autopilot:
         params_path = config.params_path or (str(Path(config.log_path).with_name("params.json"))
                                              if config.log_path else None)
         self.params = params = ParamStore(path=params_path, warn=log)
-        self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library)
+        self.failures = FailureInjector(bus, params)
+        self.commander, self.estimator, self.control = flight_stack(bus, config, projection, params, library,
+                                                                    self.failures)
         scheme, address = parse_endpoint(config.sim)
-        self.sim = SimLink(bus, TcpLink(address) if scheme == "tcp" else UdpLink(address), projection, params, log)
+        self.sim = SimLink(bus, TcpLink(address) if scheme == "tcp" else UdpLink(address), projection, params, log,
+                           self.failures)
         self.live = None if config.foxglove_port is None else live.serve(bus, projection, config.foxglove_port, log)
         self.flight_log = None
         if config.log_path:
@@ -121,7 +126,7 @@ class Autopilot:
         system_id = int(params["MAV_SYS_ID"])
         self.gcs = GcsLink(bus, UdpLink(config.gcs_bind, system_id=system_id), list(config.gcs_targets),
                            self.commander, projection, sim_time=lambda: self.sim.time_s, log=log,
-                           onboard=config.onboard_targets, system_id=system_id)
+                           onboard=config.onboard_targets, system_id=system_id, failures=self.failures)
         if self.flight_log is not None:  # raw MAVLink of both links, stamped with sim time
             for name, link in (("sim", self.sim.link), ("gcs", self.gcs.link)):
                 link.tap = MavlinkRecorder(self.flight_log, name, lambda: self.sim.time_s, self._foxglove.statustext)

@@ -3,7 +3,8 @@
 An active setpoint's rotor thrusts are mixed (mixer.py: rotor limits, saturation, motor commands);
 an inactive one idles the motors when armed (the latest `/vehicle/status`) and stops them when not.
 Power (paper eq. 8 and shaft watts) is integrated here over each control period into the flight's
-energy, which the battery telemetry and the log report.
+energy, which the battery telemetry and the log report. An injected motor failure
+(failure_injection.py) stops that motor's output here, as PX4's control allocator does.
 """
 
 from __future__ import annotations
@@ -15,8 +16,9 @@ from autopilot.msgs import ActuatorCommand, ControlInput, Power, RotorSetpoint
 
 
 class MixerNode:
-    def __init__(self, bus, mixer: Mixer, period_s: float):
+    def __init__(self, bus, mixer: Mixer, period_s: float, failures=None):
         self.bus = bus
+        self.failures = failures  # a FailureInjector, or None
         self.mixer = mixer
         self.period = period_s
         self.energy_eq8 = 0.0
@@ -32,7 +34,8 @@ class MixerNode:
         bus.publish("/control/input", ControlInput(
             t, float(u[0]), _vec(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
             _vec(asked), tuple(bool(s) for s in mix.saturated)))
-        bus.publish("/actuator/command", ActuatorCommand(t, _vec(mix.motor_commands), armed))
+        command = ActuatorCommand(t, _vec(mix.motor_commands), armed)
+        bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
         p_eq8, p_w = self.mixer.power(mix.rotor_speed_rad_s)
         self.energy_eq8 += p_eq8 * self.period
         self.energy_j += p_w * self.period

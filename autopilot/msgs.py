@@ -277,10 +277,12 @@ class MissionItemReached:
 
 @dataclass(frozen=True, slots=True)
 class MissionUploaded:
-    """/mission/uploaded: a mission a ground station uploaded and the autopilot accepted."""
+    """/mission/uploaded: a mission, geofence or rally list a ground station uploaded (or cleared) and the
+    autopilot accepted."""
 
     t: float
     items: tuple[MissionItem, ...]
+    mission_type: int = 0  # MAV_MISSION_TYPE: 0 mission, 1 fence, 2 rally
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,7 +24,8 @@ from pymavlink import mavutil  # noqa: E402
 from autopilot import mission as m  # noqa: E402
 from autopilot.mavlink.ports import ports  # noqa: E402
 from autopilot.params import PARAMS  # noqa: E402
-from sitl.ground.mission_client import MissionTransferError, download_mission, upload_mission  # noqa: E402
+from sitl.ground.mission_client import (MissionTransferError, clear_mission, download_mission,  # noqa: E402
+                                        upload_mission)
 from sitl.launcher import pick_instance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -176,6 +177,29 @@ def test_commands_refused_with_true_results(vehicle):
     assert not version.capabilities & mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
 
 
+def test_inject_failure_denied_until_sys_failure_en(vehicle):
+    inject, gps, motor = mav.MAV_CMD_INJECT_FAILURE, mav.FAILURE_UNIT_SENSOR_GPS, mav.FAILURE_UNIT_SYSTEM_MOTOR
+    texts = []  # the STATUSTEXT goes before the ACK, which command() waits for
+    hook = lambda _conn, msg: texts.append(msg.text) if msg.get_type() == "STATUSTEXT" else None  # noqa: E731
+    vehicle.message_hooks.append(hook)
+    assert command(vehicle, inject, gps, mav.FAILURE_TYPE_OFF, 0) == DENIED  # SYS_FAILURE_EN 0, as PX4's default
+    vehicle.mav.param_set_send(vehicle.target_system, 1, b"SYS_FAILURE_EN", struct.unpack("<f", struct.pack("<i", 1))[0],
+                               mav.MAV_PARAM_TYPE_INT32)
+    assert recv(vehicle, "PARAM_VALUE", 3.0, lambda p: p.param_id == "SYS_FAILURE_EN") is not None
+    try:
+        assert command(vehicle, inject, gps, mav.FAILURE_TYPE_OFF, 0) == ACCEPTED
+        assert command(vehicle, inject, gps, mav.FAILURE_TYPE_OK, 0) == ACCEPTED
+        assert command(vehicle, inject, motor, mav.FAILURE_TYPE_OFF, 5) == DENIED  # a quad has motors 1..4
+        assert command(vehicle, inject, motor, mav.FAILURE_TYPE_SLOW, 1) == UNSUPPORTED
+        assert command(vehicle, inject, mav.FAILURE_UNIT_SENSOR_AIRSPEED, mav.FAILURE_TYPE_OFF, 0) == UNSUPPORTED
+        assert command(vehicle, inject, mav.FAILURE_UNIT_SENSOR_ACCEL, mav.FAILURE_TYPE_OFF, 0) == UNSUPPORTED
+        assert "Failure injection refused: SYS_FAILURE_EN is 0" in texts and "Failure injected: gps off" in texts
+    finally:
+        vehicle.message_hooks.remove(hook)
+        vehicle.mav.param_set_send(vehicle.target_system, 1, b"SYS_FAILURE_EN", 0.0, mav.MAV_PARAM_TYPE_INT32)
+        assert recv(vehicle, "PARAM_VALUE", 3.0, lambda p: p.param_id == "SYS_FAILURE_EN").param_value == 0.0
+
+
 def test_request_message_answers_every_message_the_telemetry_builds(vehicle):
     # No simulator: what needs a state estimate is TEMPORARILY_REJECTED; the rest comes after its ACK.
     from autopilot.mavlink.telemetry import MESSAGE_IDS
@@ -219,11 +243,26 @@ def wp(seq, lat=47.3978, lon=8.5456, alt=3.0, **kw):
                          y=round(lon * 1e7), z=alt, **kw)
 
 
-def test_fence_and_rally_are_unsupported_with_their_type_echoed(vehicle):
-    for mission_type in (mav.MAV_MISSION_TYPE_FENCE, mav.MAV_MISSION_TYPE_RALLY):
-        vehicle.mav.mission_count_send(vehicle.target_system, 1, 1, mission_type)
-        ack = recv(vehicle, "MISSION_ACK", 3.0)
-        assert ack.type == mav.MAV_MISSION_UNSUPPORTED and ack.mission_type == mission_type
+def test_fence_and_rally_upload_download_and_clear_beside_the_mission(vehicle):
+    mission = [wp(0, command=m.NAV_TAKEOFF), wp(1)]
+    upload_mission(vehicle, mission)
+    fence = [wp(k, lat, lon, command=mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, param1=4.0, frame=0)
+             for k, (lat, lon) in enumerate([(47.397, 8.545), (47.399, 8.545), (47.399, 8.547), (47.397, 8.547)])]
+    fence.append(wp(4, 47.398, 8.546, command=mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, param1=5.0, frame=0))
+    rally = [wp(0, 47.3979, 8.5457, alt=5.0, command=mav.MAV_CMD_NAV_RALLY_POINT)]
+    upload_mission(vehicle, fence, mission_type=mav.MAV_MISSION_TYPE_FENCE)
+    upload_mission(vehicle, rally, mission_type=mav.MAV_MISSION_TYPE_RALLY)
+    back = download_mission(vehicle, mission_type=mav.MAV_MISSION_TYPE_FENCE)
+    assert [(i.command, i.param1, i.x, i.y) for i in back] == [(i.command, i.param1, i.x, i.y) for i in fence]
+    assert [(i.command, i.x, i.z) for i in download_mission(vehicle, mission_type=mav.MAV_MISSION_TYPE_RALLY)] \
+        == [(mav.MAV_CMD_NAV_RALLY_POINT, rally[0].x, 5.0)]
+    with pytest.raises(MissionTransferError, match="MAV_MISSION_INVALID_PARAM1"):  # a 4-gon of 2 vertices
+        upload_mission(vehicle, fence[:2], mission_type=mav.MAV_MISSION_TYPE_FENCE)
+    assert len(download_mission(vehicle, mission_type=mav.MAV_MISSION_TYPE_FENCE)) == 5
+    clear_mission(vehicle, mission_type=mav.MAV_MISSION_TYPE_FENCE)
+    assert download_mission(vehicle, mission_type=mav.MAV_MISSION_TYPE_FENCE) == []
+    assert len(download_mission(vehicle)) == 2  # the mission and the rally points stay
+    assert len(download_mission(vehicle, mission_type=mav.MAV_MISSION_TYPE_RALLY)) == 1
 
 
 def test_refused_and_abandoned_uploads_leave_the_mission_and_name_the_problem(vehicle):

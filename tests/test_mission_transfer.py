@@ -87,7 +87,7 @@ class Bench:
         kw.setdefault("retry_timeout", 0.25)
         kw.setdefault("max_retries", 5)
         self.server = MissionServer(lambda msg, addr: self.sent.append((msg, addr)), self.clock,
-                                    self.accepted.append, **kw)
+                                    lambda items, kind: self.accepted.append(items), **kw)
 
     def feed(self, msg, addr="gcs", tx=GCS_TX) -> bool:
         return self.server.handle(wire(msg, tx), addr)
@@ -254,15 +254,59 @@ def test_clear_all_and_mission_type_all():
     b.server.items = list(OLD)
     b.feed(mavlink.MAVLink_mission_clear_all_message(1, 1, 255))
     (ack, _), = b.sent
-    assert (ack.type, ack.mission_type) == (m.ACCEPTED, 255) and b.server.items == [] and b.accepted == [[]]
+    assert (ack.type, ack.mission_type) == (m.ACCEPTED, 255) and b.server.items == []
+    assert b.accepted == [[], [], []]  # mission, fence and rally
 
 
-def test_fence_messages_unsupported_but_acks_never_answered():
+FENCE, RALLY = mavlink.MAV_MISSION_TYPE_FENCE, mavlink.MAV_MISSION_TYPE_RALLY
+CIRCLE = wp(0, command=mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, param1=30.0, frame=m.FRAME_GLOBAL_INT)
+
+
+def test_fence_and_rally_have_their_own_stores_and_acks_are_never_answered():
     b = Bench()
-    b.feed(count(2, mission_type=1))
-    b.feed(mavlink.MAVLink_mission_clear_all_message(1, 1, 2))
-    b.feed(mavlink.MAVLink_mission_ack_message(1, 1, m.ACCEPTED, 1))
-    assert [(msg.type, msg.mission_type) for msg, _ in b.sent] == [(m.UNSUPPORTED, 1), (m.UNSUPPORTED, 2)]
+    b.server.items = list(OLD)
+    b.feed(count(1, mission_type=FENCE))
+    (req, _), = b.sent
+    assert (req.get_type(), req.seq, req.mission_type) == ("MISSION_REQUEST_INT", 0, FENCE)
+    b.sent.clear()
+    b.feed(item_to_msg(CIRCLE, 1, 1, FENCE))
+    (ack, _), = b.sent
+    assert (ack.type, ack.mission_type) == (m.ACCEPTED, FENCE)
+    assert same(b.server.stores[FENCE], [CIRCLE]) and same(b.server.items, OLD)
+    assert len(b.accepted) == 1 and same(b.accepted[0], [CIRCLE])
+    b.sent.clear()
+    b.feed(mavlink.MAVLink_mission_request_list_message(1, 1, FENCE))
+    b.feed(mavlink.MAVLink_mission_request_int_message(1, 1, 0, FENCE))
+    (n, _), (back, _) = b.sent
+    assert (n.count, n.mission_type, back.command, back.param1, back.mission_type) == (1, FENCE, CIRCLE.command,
+                                                                                       30.0, FENCE)
+    b.sent.clear()
+    b.feed(mavlink.MAVLink_mission_clear_all_message(1, 1, FENCE))
+    b.feed(mavlink.MAVLink_mission_ack_message(1, 1, m.ACCEPTED, FENCE))
+    (ack, _), = b.sent
+    assert (ack.type, ack.mission_type) == (m.ACCEPTED, FENCE)
+    assert b.server.stores[FENCE] == [] and same(b.server.items, OLD)
+
+
+@pytest.mark.parametrize("items, mission_type, result", [
+    ([wp(0, command=mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, param1=3.0),
+      wp(1, 47.4, 8.55, command=mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, param1=3.0)],
+     FENCE, m.INVALID_PARAM1),  # a triangle of two vertices
+    ([wp(0, command=mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, param1=-5.0)], FENCE, m.INVALID_PARAM1),
+    ([wp(0)], FENCE, m.UNSUPPORTED),  # a waypoint is no fence
+    ([wp(0)], RALLY, m.UNSUPPORTED),
+    ([MissionItem(0, REL, mavlink.MAV_CMD_NAV_RALLY_POINT, z=10.0)], RALLY, mavlink.MAV_MISSION_INVALID_PARAM5_X),
+])
+def test_bad_fence_and_rally_lists_are_refused_and_keep_the_stored_one(items, mission_type, result):
+    b = Bench()
+    b.server.stores[mission_type] = [CIRCLE] if mission_type == FENCE else []
+    before = list(b.server.stores[mission_type])
+    b.feed(count(len(items), mission_type))
+    for i in items:
+        b.feed(item_to_msg(i, 1, 1, mission_type))
+    ack = b.sent[-1][0]
+    assert (ack.get_type(), ack.type, ack.mission_type) == ("MISSION_ACK", result, mission_type)
+    assert same(b.server.stores[mission_type], before) and b.accepted == []
 
 
 def test_mavlink1_messages_are_of_the_mission():
@@ -345,7 +389,7 @@ class UdpServer:
         self.port = self.sock.getsockname()[1]
         self.tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.accepted: list[list[MissionItem]] = []
-        self.server = MissionServer(self._send, time.monotonic, self.accepted.append,
+        self.server = MissionServer(self._send, time.monotonic, lambda items, kind: self.accepted.append(items),
                                     retry_timeout=RETRY, max_retries=RETRIES, **kw)
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -485,9 +529,9 @@ def test_duplicate_and_out_of_order_items(udp):
     assert ack.type == m.ACCEPTED and same(udp.server.items, MISSION[:3])
 
 
-def test_fence_and_rally_unsupported(udp):
+def test_other_mission_types_unsupported(udp):
     gcs = udp.connect()
-    for msg in (count(3, mission_type=1), mavlink.MAVLink_mission_request_list_message(1, 1, 2)):
+    for msg in (count(3, mission_type=3), mavlink.MAVLink_mission_request_list_message(1, 1, 3)):
         gcs.mav.send(msg)
         ack = expect(gcs, "MISSION_ACK")
         assert (ack.type, ack.mission_type) == (m.UNSUPPORTED, msg.mission_type)

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from autopilot import commander, navigator
+from autopilot import commander, failsafe, failure_injection, navigator
 from autopilot.control import ocp, px4
 from autopilot.estimation import synthetic
 from autopilot.mavlink import gcs
@@ -26,7 +26,8 @@ def test_table_is_mavlink_ready_and_defaults_match_the_modules():
 
 def test_table_gathers_the_owners_in_a_stable_order():
     assert PARAMS == (navigator.PARAMS + commander.PARAMS + ocp.PARAMS + navigator.ADDED_PARAMS + px4.PARAMS
-                      + synthetic.PARAMS + gcs.PARAMS)
+                      + synthetic.PARAMS + gcs.PARAMS + failsafe.PARAMS
+                      + failure_injection.PARAMS)
     # The PARAM_VALUE indices: the same names in the same order.
     assert [p.name for p in PARAMS] == [
         "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_LAND_SPEED", "MPC_ACC_HOR", "NAV_ACC_RAD",
@@ -34,7 +35,9 @@ def test_table_gathers_the_owners_in_a_stable_order():
         "GF_MAX_VER_DIST", "QP_W_XY", "QP_W_Z", "QP_W_VXY", "QP_W_VZ", "QP_W_Q0",
         "QP_W_TILT", "QP_W_YAW", "QP_W_RATE", "QP_R_THRUST", "QP_R_TORQUE", "QP_TILT_MAX",
         "MPC_TKO_SPEED", "MPC_Z_VEL_MAX_DN", "MPC_XY_VEL_MAX", "RTL_RETURN_ALT", "MIS_DIST_1WP", "MPC_JERK_AUTO",
-        *px4.PARAM_NAMES, "SENS_EN_GPSSIM", "SENS_EN_BAROSIM", "SENS_EN_MAGSIM", "MAV_SYS_ID"]
+        *px4.PARAM_NAMES, "SENS_EN_GPSSIM", "SENS_EN_BAROSIM", "SENS_EN_MAGSIM", "MAV_SYS_ID",
+        "BAT1_CAPACITY", "BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "COM_LOW_BAT_ACT", "GF_ACTION",
+        "COM_POS_FS_DELAY", "FD_ACT_MOT_TOUT", "SYS_FAILURE_EN"]
     assert navigator.config_from_params(ParamStore()) == navigator.NavigatorConfig()
 
 

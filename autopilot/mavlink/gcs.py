@@ -51,8 +51,9 @@ FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that disarms in flight
 class GcsLink:
     def __init__(self, bus, link: UdpLink, targets: list[Address], commander: cmdr.Commander,
                  projection: LocalProjection, sim_time=lambda: 0.0, log=print, clock=time.monotonic,
-                 onboard: tuple[Address, ...] = (), system_id: int = 1):
+                 onboard: tuple[Address, ...] = (), system_id: int = 1, failures=None):
         self.bus = bus
+        self.failures = failures  # the FailureInjector MAV_CMD_INJECT_FAILURE drives, or None
         self.link = link
         self.system_id = system_id  # MAV_SYS_ID, which also numbers the link's own frames (UdpLink)
         self.targets = list(targets)
@@ -116,8 +117,8 @@ class GcsLink:
     def _on_reached(self, _topic: str, reached: MissionItemReached) -> None:
         self.broadcast(mavlink.MAVLink_mission_item_reached_message(reached.seq))
 
-    def _on_mission(self, items) -> None:
-        self.bus.publish("/mission/uploaded", MissionUploaded(self._sim_time(), tuple(items)))
+    def _on_mission(self, items, mission_type: int) -> None:
+        self.bus.publish("/mission/uploaded", MissionUploaded(self._sim_time(), tuple(items), mission_type))
 
     # -- receiving ------------------------------------------------------------------------------
     def poll(self) -> None:
@@ -343,6 +344,11 @@ class GcsLink:
         self._after_ack.append(mavlink.MAVLink_message_interval_message(msg_id, interval))
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def _inject_failure(self, p: list[float]) -> int:
+        if self.failures is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        return self.failures.inject(int(_or(p[0], -1)), int(_or(p[1], -1)), int(_or(p[2], 0)))
+
     # -- every loop -----------------------------------------------------------------------------
     def update(self) -> None:
         """Telemetry that is due, and the data-link watch; call every loop (wall-clock driven)."""
@@ -400,6 +406,7 @@ _COMMANDS = {
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: GcsLink._get_message_interval,
     mavlink.MAV_CMD_DO_REPOSITION: GcsLink._reposition,
     mavlink.MAV_CMD_DO_ORBIT: GcsLink._orbit,
+    mavlink.MAV_CMD_INJECT_FAILURE: GcsLink._inject_failure,
 }
 INT32_MAX = 2 ** 31 - 1
 _SETPOINT_BITS = tuple(getattr(mavlink, f"POSITION_TARGET_TYPEMASK_{n}_IGNORE")

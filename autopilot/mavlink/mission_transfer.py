@@ -13,8 +13,10 @@ Protocol (https://mavlink.io/en/services/mission.html), and the choices made whe
   upload, a COUNT/ITEM/CLEAR_ALL from anyone else gets MISSION_ACK DENIED while it lasts.
 - Downloads are read-only, so any number may run at once: each partner gets a snapshot of the mission
   at its MISSION_REQUEST_LIST, so it never sees a half-old, half-new mission if an upload lands meanwhile.
-- Only MAV_MISSION_TYPE_MISSION is stored. Fence and rally messages get MISSION_ACK UNSUPPORTED with
-  their mission_type echoed; MISSION_CLEAR_ALL for MAV_MISSION_TYPE_ALL clears the mission.
+- One store per mission type: the mission, the geofence (MAV_MISSION_TYPE_FENCE) and the rally points
+  (MAV_MISSION_TYPE_RALLY), each uploaded, downloaded and cleared with the same messages, its
+  mission_type echoed in every request and ACK; each list is checked as a whole before it replaces
+  the stored one (mission.py, geofence.py). MISSION_CLEAR_ALL for MAV_MISSION_TYPE_ALL clears all three.
 - Legacy float messages: an item that arrives as MISSION_ITEM switches the rest of that upload to
   MISSION_REQUEST, and MISSION_REQUEST is answered with MISSION_ITEM, as PX4 does, so that old clients
   get the dialect they speak. (The current spec would answer MISSION_REQUEST with MISSION_ITEM_INT.)
@@ -29,10 +31,13 @@ from typing import Any, Callable, Hashable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot import geofence
 from autopilot import mission as m
 from autopilot.mission import MissionError, MissionItem, check_item, check_mission
 
 MISSION_TYPE_MISSION = mavlink.MAV_MISSION_TYPE_MISSION  # 0
+MISSION_TYPE_FENCE = mavlink.MAV_MISSION_TYPE_FENCE  # 1
+MISSION_TYPE_RALLY = mavlink.MAV_MISSION_TYPE_RALLY  # 2
 MISSION_TYPE_ALL = mavlink.MAV_MISSION_TYPE_ALL  # 255, only meaningful for MISSION_CLEAR_ALL
 _COMP_ID_MISSIONPLANNER = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190: PX4 accepts mission messages sent to it
 
@@ -51,6 +56,11 @@ _FLOAT_FRAME = {
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 
 Send = Callable[[mavlink.MAVLink_message, Any], None]
+# Each stored type: the check of one item as it arrives (None: none), and of the whole list before it is stored.
+CHECKS = {MISSION_TYPE_MISSION: (check_item, check_mission),
+          MISSION_TYPE_FENCE: (None, geofence.check_fence),
+          MISSION_TYPE_RALLY: (None, geofence.check_rally)}
+TYPE_NAMES = {MISSION_TYPE_MISSION: "Mission", MISSION_TYPE_FENCE: "Fence", MISSION_TYPE_RALLY: "Rally"}
 
 
 def mission_type_of(msg: mavlink.MAVLink_message) -> int:
@@ -134,6 +144,7 @@ class _Peer:
 class _Upload:
     peer: _Peer
     count: int
+    mission_type: int
     received: list[MissionItem] = field(default_factory=list)
     legacy: bool = False  # request with MISSION_REQUEST: the partner sent float MISSION_ITEMs
     last_request_t: float = -math.inf
@@ -147,6 +158,7 @@ class _Upload:
 @dataclass
 class _Download:
     items: tuple[MissionItem, ...]
+    mission_type: int
     last_t: float
 
 
@@ -160,11 +172,11 @@ class _Ended:
 
 
 class MissionServer:
-    """Autopilot side of the mission protocol for MAV_MISSION_TYPE_MISSION.
+    """Autopilot side of the mission protocol for the mission, fence and rally types (CHECKS).
 
     send(msg, addr): transmit a message (the link packs it with our ids) to the address a message came
-        from. now(): a clock in seconds (wall clock for a GCS link). on_accepted(items): called each time
-        the stored mission is replaced: upload accepted, upload of count 0, MISSION_CLEAR_ALL.
+        from. now(): a clock in seconds (wall clock for a GCS link). on_accepted(items, mission_type):
+        called each time a store is replaced: upload accepted, upload of count 0, MISSION_CLEAR_ALL.
     retry_timeout / max_retries: an expected item that does not come within retry_timeout is requested
         again, up to max_retries times, then the upload is cancelled (MISSION_ACK OPERATION_CANCELLED).
         Defaults follow the spec's item timeout (250 ms) and retry count (5).
@@ -174,11 +186,11 @@ class MissionServer:
     """
 
     def __init__(self, send: Send, now: Callable[[], float],
-                 on_accepted: Callable[[list[MissionItem]], None] | None = None,
+                 on_accepted: Callable[[list[MissionItem], int], None] | None = None,
                  system_id: int = 1, component_id: int = 1, *,
                  retry_timeout: float = 0.25, max_retries: int = 5, session_timeout: float = 5.0,
                  warn: Callable[[str], None] = lambda text: None):
-        self.items: list[MissionItem] = []
+        self.stores: dict[int, list[MissionItem]] = {kind: [] for kind in CHECKS}
         self._send, self._now, self._on_accepted = send, now, on_accepted
         self._warn = warn  # says why an upload was refused (the GCS link's STATUSTEXT)
         self._system_id, self._component_id = system_id, component_id
@@ -199,6 +211,15 @@ class MissionServer:
         }
 
     @property
+    def items(self) -> list[MissionItem]:
+        """The stored mission."""
+        return self.stores[MISSION_TYPE_MISSION]
+
+    @items.setter
+    def items(self, items: list[MissionItem]) -> None:
+        self.stores[MISSION_TYPE_MISSION] = list(items)
+
+    @property
     def uploading(self) -> bool:
         return self._upload is not None
 
@@ -212,7 +233,7 @@ class MissionServer:
         peer = _Peer(msg.get_srcSystem(), msg.get_srcComponent(), addr)
         mission_type = mission_type_of(msg)
         clear_all_types = kind == "MISSION_CLEAR_ALL" and mission_type == MISSION_TYPE_ALL
-        if mission_type != MISSION_TYPE_MISSION and not clear_all_types:
+        if mission_type not in CHECKS and not clear_all_types:
             if kind != "MISSION_ACK":  # an ACK is never answered
                 self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return True
@@ -235,16 +256,17 @@ class MissionServer:
                 and msg.target_component in (0, self._component_id, _COMP_ID_MISSIONPLANNER))
 
     def _on_count(self, msg, peer: _Peer) -> None:
+        kind = mission_type_of(msg)
         if self._upload is not None and self._upload.peer != peer:
-            return self._ack(peer, mavlink.MAV_MISSION_DENIED)
+            return self._ack(peer, mavlink.MAV_MISSION_DENIED, kind)
         self._upload = None  # a COUNT from the partner restarts its upload (e.g. our first request was lost)
         self._downloads.pop(peer, None)
         if msg.count > m.MAX_ITEMS:
-            return self._ack(peer, mavlink.MAV_MISSION_NO_SPACE)
+            return self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, kind)
         if msg.count == 0:  # the spec's other way to clear
-            self._replace([])
-            return self._ack(peer, mavlink.MAV_MISSION_ACCEPTED)
-        self._upload = _Upload(peer, msg.count)
+            self._replace([], kind)
+            return self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, kind)
+        self._upload = _Upload(peer, msg.count, kind)
         self._request(self._upload)
 
     def _on_item(self, msg, peer: _Peer) -> None:
@@ -254,27 +276,32 @@ class MissionServer:
             if (ended is not None and ended.peer == peer and ended.seq == msg.seq
                     and self._now() - ended.t < self._session_timeout):
                 # The partner missed the ACK that ended its upload and repeats the item: say it again.
-                return self._ack(peer, ended.result)
-            return self._ack(peer, mavlink.MAV_MISSION_DENIED if up is not None else mavlink.MAV_MISSION_ERROR)
+                return self._ack(peer, ended.result, mission_type_of(msg))
+            return self._ack(peer, mavlink.MAV_MISSION_DENIED if up is not None else mavlink.MAV_MISSION_ERROR,
+                             mission_type_of(msg))
+        if mission_type_of(msg) != up.mission_type:
+            return self._end_upload(up, mavlink.MAV_MISSION_INVALID, msg.seq)
         if msg.get_type() == "MISSION_ITEM":
             up.legacy = True
         if msg.seq != up.expected:
             return self._on_wrong_item(up)
+        check_one, check_all = CHECKS[up.mission_type]
         try:
             item = item_from_msg(msg)
-            check_item(item)
+            if check_one is not None:
+                check_one(item)
         except MissionError as e:
             self._end_upload(up, e.result, msg.seq)
-            return self._warn(f"Mission item {e.seq} refused: {e.reason}")  # after the ACK the client waits for
+            return self._warn(f"{TYPE_NAMES[up.mission_type]} item {e.seq} refused: {e.reason}")  # after the ACK the client waits for
         up.received.append(item)
         up.retries = 0
         if up.expected < up.count:
             return self._request(up)
         try:
-            check_mission(up.received)
+            check_all(up.received)
         except MissionError as e:
             self._end_upload(up, e.result, msg.seq)
-            return self._warn(f"Mission item {e.seq} refused: {e.reason}")  # after the ACK the client waits for
+            return self._warn(f"{TYPE_NAMES[up.mission_type]} item {e.seq} refused: {e.reason}")  # after the ACK the client waits for
         self._end_upload(up, mavlink.MAV_MISSION_ACCEPTED, msg.seq, accepted=up.received)
 
     def _on_wrong_item(self, up: _Upload) -> None:
@@ -287,26 +314,29 @@ class MissionServer:
     def _on_request_list(self, msg, peer: _Peer) -> None:
         if self._upload is not None and self._upload.peer == peer:
             self._upload = None  # the partner has given up its upload; it is not listening for an ACK
-        snapshot = tuple(self.items)
+        kind = mission_type_of(msg)
+        snapshot = tuple(self.stores[kind])
         if snapshot:
-            self._downloads[peer] = _Download(snapshot, self._now())
+            self._downloads[peer] = _Download(snapshot, kind, self._now())
         else:
             self._downloads.pop(peer, None)
-        self._send(mavlink.MAVLink_mission_count_message(
-            peer.sysid, peer.compid, len(snapshot), MISSION_TYPE_MISSION), peer.addr)
+        self._send(mavlink.MAVLink_mission_count_message(peer.sysid, peer.compid, len(snapshot), kind), peer.addr)
 
     def _on_request(self, msg, peer: _Peer) -> None:
+        kind = mission_type_of(msg)
         session = self._downloads.get(peer)
+        if session is not None and session.mission_type != kind:
+            session = None
         if session is not None:
             session.last_t = self._now()
         # Without a session (it timed out, or the client skipped REQUEST_LIST) answer from the stored
         # mission, as ArduPilot does: harmless, since reading changes nothing.
-        items = session.items if session is not None else tuple(self.items)
+        items = session.items if session is not None else tuple(self.stores[kind])
         if not 0 <= msg.seq < len(items):
             self._downloads.pop(peer, None)
-            return self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+            return self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, kind)
         to_msg = item_to_msg if msg.get_type() == "MISSION_REQUEST_INT" else item_to_legacy_msg
-        self._send(to_msg(items[msg.seq], peer.sysid, peer.compid), peer.addr)
+        self._send(to_msg(items[msg.seq], peer.sysid, peer.compid, kind), peer.addr)
 
     def _on_ack(self, msg, peer: _Peer) -> None:
         up = self._upload
@@ -320,18 +350,19 @@ class MissionServer:
         self._downloads.pop(peer, None)  # the client ends its download, whatever result it reports
 
     def _on_clear_all(self, msg, peer: _Peer) -> None:
-        mission_type = mission_type_of(msg)  # MISSION or ALL: fence and rally are always empty here
+        mission_type = mission_type_of(msg)
         if self._upload is not None and self._upload.peer != peer:
             return self._ack(peer, mavlink.MAV_MISSION_DENIED, mission_type)
         self._upload = None
-        self._replace([])
+        for kind in (CHECKS if mission_type == MISSION_TYPE_ALL else (mission_type,)):
+            self._replace([], kind)
         self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type)
 
     # -- outgoing --
 
     def _request(self, up: _Upload) -> None:
         cls = mavlink.MAVLink_mission_request_message if up.legacy else mavlink.MAVLink_mission_request_int_message
-        self._send(cls(up.peer.sysid, up.peer.compid, up.expected, MISSION_TYPE_MISSION), up.peer.addr)
+        self._send(cls(up.peer.sysid, up.peer.compid, up.expected, up.mission_type), up.peer.addr)
         up.last_request_t = self._now()
 
     def _retry(self, up: _Upload) -> None:
@@ -345,13 +376,14 @@ class MissionServer:
         self._upload = None
         self._ended = _Ended(up.peer, seq, result, self._now())
         if accepted is not None:
-            self._replace(accepted)  # before the ACK: a client may send MISSION_START as soon as it has it
-        self._ack(up.peer, result)
+            # before the ACK: a client may send MISSION_START as soon as it has it
+            self._replace(accepted, up.mission_type)
+        self._ack(up.peer, result, up.mission_type)
 
-    def _replace(self, items: list[MissionItem]) -> None:
-        self.items = list(items)
+    def _replace(self, items: list[MissionItem], mission_type: int) -> None:
+        self.stores[mission_type] = list(items)
         if self._on_accepted is not None:
-            self._on_accepted(list(items))
+            self._on_accepted(list(items), mission_type)
 
     def _ack(self, peer: _Peer, result: int, mission_type: int = MISSION_TYPE_MISSION) -> None:
         self._send(mavlink.MAVLink_mission_ack_message(peer.sysid, peer.compid, result, mission_type), peer.addr)

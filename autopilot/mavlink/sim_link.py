@@ -17,7 +17,8 @@ Everything downstream runs inside that publication; the step's answer is then th
 answer was lost: it is sent again, unchanged.
 
 Sensors the simulator does not send (only accel and gyro, say) are synthesised from its
-HIL_STATE_QUATERNION (estimation/synthetic.py, PX4's SENS_EN_*SIM). Home is the first position fix,
+HIL_STATE_QUATERNION (estimation/synthetic.py, PX4's SENS_EN_*SIM). Every sample, real or synthesised,
+passes the injected failures (failure_injection.py: MAV_CMD_INJECT_FAILURE) on its way to the bus. Home is the first position fix,
 real or synthesised: the shared projection is moved there before the fix is published.
 
 Truth, for the log and `--estimator truth` only (the EKF never reads it): the simulator's
@@ -43,8 +44,9 @@ SIMULATOR_MESSAGES = {"HEARTBEAT", "HIL_SENSOR", "HIL_STATE_QUATERNION", "HIL_GP
 
 
 class SimLink:
-    def __init__(self, bus, link, projection: LocalProjection, params, log=print):
+    def __init__(self, bus, link, projection: LocalProjection, params, log=print, failures=None):
         self.bus = bus
+        self.failures = failures  # a FailureInjector, or None
         self.link = link
         self.projection = projection
         self.log = log
@@ -144,17 +146,23 @@ class SimLink:
         for topic, msg in fixes:
             if msg.t > self._last_t.get(topic, -1.0):
                 self._last_t[topic] = msg.t
-                bus.publish(topic, msg)
+                self._publish_sample(topic, msg)
         self._queue.clear()
         for topic, msg in [(topic, msg) for topic, msg in synthetic if topic != "/sensors/gnss"] + [
                 ("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
                 ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))]:
             if msg is not None:
-                bus.publish(topic, msg)
+                self._publish_sample(topic, msg)
         self.time_usec = sensor.time_usec
-        bus.publish("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
+        self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
         self._reply = hil_bridge.actuator_message(self._command, sensor.time_usec)
         self.link.send(self._reply, self.peer)
+
+    def _publish_sample(self, topic: str, msg) -> None:
+        if self.failures is not None:
+            msg = self.failures.sensor(topic, msg)
+        if msg is not None:
+            self.bus.publish(topic, msg)
 
     def _set_home(self, fixes) -> None:
         for topic, fix in fixes:

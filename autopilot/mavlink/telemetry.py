@@ -49,14 +49,20 @@ NAMES_BY_ID = {i: name for name, i in MESSAGE_IDS.items()}
 
 # A nominal 4S 5 Ah pack, so that BATTERY_STATUS tells the flight's energy (paper eq. 8 made physical)
 # in the units ground stations show. The simulator has no battery: the voltage is a linear sag.
-BATTERY_CAPACITY_J = 5.0 * 14.8 * 3600.0
+BATTERY_NOMINAL_V = 14.8
+BATTERY_CAPACITY_J = 5.0 * BATTERY_NOMINAL_V * 3600.0
 BATTERY_FULL_V, BATTERY_EMPTY_V, BATTERY_CELLS = 16.8, 14.0, 4
 
 
-def battery_state(energy_j, power_w):
+def battery_capacity_j(params) -> float:
+    """The pack's energy by its BAT1_CAPACITY (mAh; failsafe.py declares it)."""
+    return params["BAT1_CAPACITY"] * 1e-3 * BATTERY_NOMINAL_V * 3600.0
+
+
+def battery_state(energy_j, power_w, capacity_j: float = BATTERY_CAPACITY_J):
     """(voltage V, remaining fraction, current A) of the nominal pack after `energy_j` at `power_w`
     (numbers or numpy arrays alike: the ULog export computes a whole flight at once)."""
-    remaining = np.maximum(0.0, 1.0 - np.asarray(energy_j) / BATTERY_CAPACITY_J)
+    remaining = np.maximum(0.0, 1.0 - np.asarray(energy_j) / capacity_j)
     volts = BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * remaining
     return volts, remaining, np.maximum(power_w, 0.0) / volts
 
@@ -166,7 +172,8 @@ class Telemetry:
 
     def _battery(self) -> tuple[float, int, float]:
         """(voltage V, remaining %, current A)."""
-        volts, remaining, amps = battery_state(self.energy_j, self._power_w)
+        volts, remaining, amps = battery_state(self.energy_j, self._power_w,
+                                               battery_capacity_j(self.commander.params))
         return float(volts), int(round(100 * float(remaining))), float(amps)
 
     def _sys_status(self):

@@ -35,8 +35,9 @@ class MissionTransferError(RuntimeError):
 class _Exchange:
     """One request/answer conversation with the vehicle: sends, resends, filters, times out."""
 
-    def __init__(self, conn: Any, operation: str, timeout: float, retry_interval: float):
-        self.conn, self.operation = conn, operation
+    def __init__(self, conn: Any, operation: str, timeout: float, retry_interval: float,
+                 mission_type: int = MISSION_TYPE_MISSION):
+        self.conn, self.operation, self.mission_type = conn, operation, mission_type
         self.timeout, self.retry_interval = timeout, retry_interval
         self.target_system, self.target_component = conn.target_system, conn.target_component
         self._last: mavlink.MAVLink_message | None = None
@@ -70,7 +71,7 @@ class _Exchange:
                 and self.target_component in (0, msg.get_srcComponent())
                 and msg.target_system in (0, mav.srcSystem)
                 and msg.target_component in (0, mav.srcComponent)
-                and mission_type_of(msg) == MISSION_TYPE_MISSION)
+                and mission_type_of(msg) == self.mission_type)
 
     def fail(self, what: str, result: int) -> MissionTransferError:
         return MissionTransferError(f"{self.operation}: {what}: {result_name(result)}", result)
@@ -78,8 +79,9 @@ class _Exchange:
 
 def upload_mission(conn: Any, items: Sequence[MissionItem], timeout: float = 5.0,
                    progress: Callable[[int, int], None] | None = None, *,
-                   retry_interval: float = 0.5) -> None:
-    """Upload `items` (numbered 0..n-1) as the vehicle's mission; returns once it is ACCEPTED.
+                   retry_interval: float = 0.5, mission_type: int = MISSION_TYPE_MISSION) -> None:
+    """Upload `items` (numbered 0..n-1) as the vehicle's mission (or its geofence or rally points, by
+    `mission_type`); returns once it is ACCEPTED.
 
     progress(sent, total) is called as each item is first sent. Raises MissionTransferError with the
     vehicle's MISSION_ACK result (e.g. MAV_MISSION_UNSUPPORTED), or on timeout.
@@ -88,8 +90,8 @@ def upload_mission(conn: Any, items: Sequence[MissionItem], timeout: float = 5.0
         if item.seq != i:
             raise ValueError(f"item {i} has seq {item.seq}: items must be numbered 0..n-1")
     n = len(items)
-    x = _Exchange(conn, "upload", timeout, retry_interval)
-    x.send(mavlink.MAVLink_mission_count_message(x.target_system, x.target_component, n, MISSION_TYPE_MISSION))
+    x = _Exchange(conn, "upload", timeout, retry_interval, mission_type)
+    x.send(mavlink.MAVLink_mission_count_message(x.target_system, x.target_component, n, mission_type))
     sent = 0  # items sent at least once: the vehicle asks for them in order
     while True:
         msg = x.wait(("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
@@ -104,7 +106,7 @@ def upload_mission(conn: Any, items: Sequence[MissionItem], timeout: float = 5.0
         if not 0 <= msg.seq < n:
             continue  # a request for no item of ours; the vehicle will time out and say so
         reply = (item_to_msg if msg.get_type() == "MISSION_REQUEST_INT" else item_to_legacy_msg)(
-            items[msg.seq], x.target_system, x.target_component)
+            items[msg.seq], x.target_system, x.target_component, mission_type)
         first_time = msg.seq == sent
         x.send(reply, progress=first_time)
         if first_time:
@@ -113,11 +115,12 @@ def upload_mission(conn: Any, items: Sequence[MissionItem], timeout: float = 5.0
                 progress(sent, n)
 
 
-def download_mission(conn: Any, timeout: float = 5.0, *, retry_interval: float = 0.5) -> list[MissionItem]:
-    """The vehicle's mission. Raises MissionTransferError on an error ACK or a timeout."""
-    x = _Exchange(conn, "download", timeout, retry_interval)
+def download_mission(conn: Any, timeout: float = 5.0, *, retry_interval: float = 0.5,
+                     mission_type: int = MISSION_TYPE_MISSION) -> list[MissionItem]:
+    """The vehicle's mission (or `mission_type` list). Raises MissionTransferError on an error ACK or a timeout."""
+    x = _Exchange(conn, "download", timeout, retry_interval, mission_type)
     ts, tc = x.target_system, x.target_component
-    x.send(mavlink.MAVLink_mission_request_list_message(ts, tc, MISSION_TYPE_MISSION))
+    x.send(mavlink.MAVLink_mission_request_list_message(ts, tc, mission_type))
     while True:
         msg = x.wait(("MISSION_COUNT", "MISSION_ACK"))
         if msg.get_type() == "MISSION_COUNT":
@@ -126,7 +129,7 @@ def download_mission(conn: Any, timeout: float = 5.0, *, retry_interval: float =
             raise x.fail("vehicle refused the download", msg.type)
     items: list[MissionItem] = []
     for seq in range(msg.count):
-        x.send(mavlink.MAVLink_mission_request_int_message(ts, tc, seq, MISSION_TYPE_MISSION))
+        x.send(mavlink.MAVLink_mission_request_int_message(ts, tc, seq, mission_type))
         while True:
             reply = x.wait(("MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"))
             if reply.get_type() == "MISSION_ACK":
@@ -139,17 +142,18 @@ def download_mission(conn: Any, timeout: float = 5.0, *, retry_interval: float =
         try:
             items.append(item_from_msg(reply))
         except MissionError as e:
-            x.send(mavlink.MAVLink_mission_ack_message(ts, tc, e.result, MISSION_TYPE_MISSION))
+            x.send(mavlink.MAVLink_mission_ack_message(ts, tc, e.result, mission_type))
             raise x.fail(f"item {seq} unreadable ({e.reason})", e.result) from e
     # The vehicle keeps its download open until this ACK; it is not answered, so it is sent once.
-    conn.mav.send(mavlink.MAVLink_mission_ack_message(ts, tc, m.ACCEPTED, MISSION_TYPE_MISSION))
+    conn.mav.send(mavlink.MAVLink_mission_ack_message(ts, tc, m.ACCEPTED, mission_type))
     return items
 
 
-def clear_mission(conn: Any, timeout: float = 5.0, *, retry_interval: float = 0.5) -> None:
-    """Delete the vehicle's mission. Raises MissionTransferError on an error ACK or a timeout."""
-    x = _Exchange(conn, "clear", timeout, retry_interval)
-    x.send(mavlink.MAVLink_mission_clear_all_message(x.target_system, x.target_component, MISSION_TYPE_MISSION))
+def clear_mission(conn: Any, timeout: float = 5.0, *, retry_interval: float = 0.5,
+                  mission_type: int = MISSION_TYPE_MISSION) -> None:
+    """Delete the vehicle's mission (or `mission_type` list). Raises MissionTransferError on an error ACK or a timeout."""
+    x = _Exchange(conn, "clear", timeout, retry_interval, mission_type)
+    x.send(mavlink.MAVLink_mission_clear_all_message(x.target_system, x.target_component, mission_type))
     msg = x.wait(("MISSION_ACK",))
     if msg.type != m.ACCEPTED:
         raise x.fail("vehicle refused to clear", msg.type)
