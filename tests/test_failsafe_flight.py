@@ -1,0 +1,197 @@
+"""Failsafes in real SITL flights, triggered by real clients, their actions read back from the MCAP log.
+
+MAVSDK (geofence, failure and param plugins): an inclusion polygon uploaded, a goto beyond it: the
+vehicle holds before the fence (the predicted trajectory crosses it first) and never leaves it; then
+GPS off (failure injection, SYS_FAILURE_EN 1): dead reckoning, LAND after COM_POS_FS_DELAY, touchdown.
+Re-armed, a motor stopped: LAND at once (FD_ACT_MOT_TOUT).
+pymavlink (our ground station): a small pack (BAT1_CAPACITY) and a rally point: low battery warns,
+critical returns (COM_LOW_BAT_ACT 1) to the rally point, nearer than home, and lands there;
+the emergency level then keeps the return (RTL is COM_LOW_BAT_ACT 1's action for it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import numpy as np
+import pytest
+
+from autopilot.geometry import DEFAULT_HOME, LocalProjection
+from autopilot.logging.reader import read_log
+from autopilot.mavlink.ports import ports
+from autopilot.mission import MissionItem
+from sitl.ground.mission_client import upload_mission
+from sitl.ground.station import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, GroundStation, mavutil
+from sitl_process import running_sitl, sitl_output
+
+mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit  # noqa: E402
+from mavsdk.asyncio.plugins.geofence import (Circle, FenceType, GeofenceAsync, GeofenceData, Point,  # noqa: E402
+                                             Polygon)
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+
+pytestmark = pytest.mark.sitl
+mav = mavutil.mavlink
+PROJ = LocalProjection(*DEFAULT_HOME)
+ALT = 2.0
+FENCE_EAST_M = 3.0  # the inclusion square: east -3..3, north -3..3
+GOTO_EAST_M = 6.0
+RALLY_EN = (-2.0, 1.5)
+
+
+def geo(east: float, north: float) -> tuple[float, float]:
+    lat, lon, _ = PROJ.to_global((east, north, 0.0))
+    return lat, lon
+
+
+async def until(aiter, predicate, timeout: float, what: str):
+    async def first():
+        async for value in aiter:
+            if predicate(value):
+                return value
+    try:
+        return await asyncio.wait_for(first(), timeout)
+    except asyncio.TimeoutError:
+        raise AssertionError(f"MAVSDK: {what} not seen within {timeout:.0f} s") from None
+
+
+async def take_off(action, telemetry) -> None:
+    await until(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_global_position_ok, 60, "armable")
+    await action.arm()
+    await action.takeoff()
+    await until(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > ALT - 0.2, 60, "the takeoff altitude")
+
+
+async def fence_gps_and_motor(port: int) -> None:
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        system = await sdk.first_autopilot(timeout_s=120.0)
+        assert system is not None, "MAVSDK discovered no autopilot"
+        telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
+        geofence, failure = GeofenceAsync(system), FailureAsync(system)
+        await param.set_param_int("SYS_FAILURE_EN", 1)
+        await action.set_takeoff_altitude(ALT)
+        s = FENCE_EAST_M
+        square = [Point(*geo(e, n)) for e, n in [(-s, -s), (s, -s), (s, s), (-s, s)]]
+        await geofence.upload_geofence(GeofenceData(
+            [Polygon(square, FenceType.INCLUSION)], [Circle(Point(*geo(-2.0, -2.0)), 0.5, FenceType.EXCLUSION)]))
+        await take_off(action, telemetry)
+        home = await telemetry.home()
+        await action.goto_location(*geo(GOTO_EAST_M, 0.0), home.absolute_altitude_m + ALT, 90.0)
+        await asyncio.sleep(10.0)  # wall time: the goto, held before the fence
+        await failure.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0)
+        await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND, 30, "LAND after GPS loss")
+        await until(telemetry.subscribe_armed(), lambda a: not a, 120, "disarmed after landing")
+        await failure.inject(FailureUnit.SENSOR_GPS, FailureType.OK, 0)
+        await asyncio.sleep(3.0)
+        await take_off(action, telemetry)
+        await failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1)
+        await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND, 10, "LAND after a motor failure")
+
+
+def events(log) -> list[tuple[float, str]]:
+    return list(zip(log.array("/events", "t"), log.array("/events", "text")))
+
+
+def first(log, words: str) -> float:
+    return next(t for t, text in events(log) if words in text)
+
+
+def mode_at(log, t: float) -> str:
+    ts, modes = log.array("/vehicle/status", "t"), log.array("/vehicle/status", "mode")
+    return modes[np.searchsorted(ts, t, side="right") - 1]
+
+
+def test_mavsdk_geofence_holds_before_the_fence_gps_loss_lands_motor_failure_lands(tmp_path):
+    with running_sitl(tmp_path, 160) as (instance, proc):
+        try:
+            asyncio.run(asyncio.wait_for(fence_gps_and_motor(ports(instance).api), 400))
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events"])
+    t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
+    said = [text for _, text in events(log)]
+    assert "Geofence accepted: 5 items" in said and "Failure injected: gps off" in said
+    # the fence: acted on ahead of the breach (HOLD), and the vehicle stayed inside it
+    breach = first(log, "Geofence: breach ahead")
+    assert "failsafe HOLD" in next(text for text in said if text.startswith("Geofence"))
+    gps_off = first(log, "Failure injected: gps off")
+    flight = (t > breach - 5.0) & (t < gps_off)
+    assert p[flight, 0].max() < FENCE_EAST_M, p[flight, 0].max()
+    assert mode_at(log, breach + 0.1) == "HOLD"
+    held = (t > breach + 4.0) & (t < gps_off)
+    assert np.ptp(p[held, 0]) < 0.2 and p[held, 0].max() > FENCE_EAST_M - 1.5  # stopped near the fence, inside
+    # GPS off: LAND once dead reckoning has lasted COM_POS_FS_DELAY (1 s; dead reckoning starts 0.5 s in)
+    lost = first(log, "Position lost")
+    assert 1.4 < lost - gps_off < 2.0, lost - gps_off
+    assert mode_at(log, lost + 0.1) == "LAND"
+    down = first(log, "Landed: disarmed")
+    assert down > lost and p[np.searchsorted(t, down), 2] < 0.05
+    # the motor: LAND within FD_ACT_MOT_TOUT (0.1 s) and a control tick
+    motor = first(log, "Failure injected: motor 1 off")
+    detected = first(log, "Motor 1 failure detected")
+    assert 0.09 < detected - motor < 0.15 and mode_at(log, detected + 0.05) == "LAND"
+
+
+def battery_and_rally(port: int) -> dict:
+    station = GroundStation(f"udpin:127.0.0.1:{port}")
+    station.wait_heartbeat(120)
+    station.wait_armable(60)
+    for name, value in (("BAT1_CAPACITY", CAPACITY_MAH), ("BAT_LOW_THR", 0.5), ("BAT_CRIT_THR", 0.25),
+                        ("COM_LOW_BAT_ACT", 1), ("MIS_TAKEOFF_ALT", ALT)):
+        station.param_set(name, value)
+    lat, lon = geo(*RALLY_EN)
+    rally = [MissionItem(0, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_RALLY_POINT,
+                         x=round(lat * 1e7), y=round(lon * 1e7), z=ALT)]
+    upload_mission(station.conn, rally, mission_type=mav.MAV_MISSION_TYPE_RALLY)
+    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, ALT)
+    while -station.local_position()[2] < ALT - 0.2:
+        pass
+    lat, lon = geo(*GOTO_EN)  # nearer the rally point than home
+    station.command_int(mav.MAV_CMD_DO_REPOSITION, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 0, 0, math.nan,
+                        x=round(lat * 1e7), y=round(lon * 1e7), z=ALT)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:  # until it has landed by itself
+        hb = station.recv("HEARTBEAT", timeout=1.0)
+        if hb is not None and hb.get_srcComponent() == 1 and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+            break
+    else:
+        raise AssertionError("still armed 300 s after takeoff")
+
+
+CAPACITY_MAH = 40.0  # 2131 J: ~16 s of hover at ~135 W
+GOTO_EN = (-3.0, 2.5)
+
+
+def test_pymavlink_battery_failsafe_returns_to_the_rally_point_and_lands(tmp_path):
+    with running_sitl(tmp_path, 170) as (instance, proc):
+        try:
+            battery_and_rally(ports(instance).api)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events", "/power"])
+    t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
+    low, critical = first(log, "Low battery level"), first(log, "Critical battery level")
+    assert low < critical
+    capacity_j = CAPACITY_MAH * 1e-3 * 14.8 * 3600.0
+    energy_t, energy = log.array("/power", "t"), log.array("/power", "energy_j")
+    used = np.interp(critical, energy_t, energy) / capacity_j
+    assert 0.75 <= used < 0.76, used  # BAT_CRIT_THR 0.25: acted on at the control tick it was crossed
+    assert mode_at(log, critical + 0.1) == "RTL"
+    assert first(log, "Return to rally point 0") >= critical
+    assert "Emergency battery level: 5 % remaining: RTL kept" in [text for _, text in events(log)]
+    assert np.linalg.norm(p[np.searchsorted(t, critical), :2] - GOTO_EN) < 0.5  # it was at the goto target
+    down = first(log, "Landed: disarmed")
+    end = p[np.searchsorted(t, down)]
+    assert np.linalg.norm(end[:2] - RALLY_EN) < 0.3 and end[2] < 0.05, end
