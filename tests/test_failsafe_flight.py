@@ -74,8 +74,9 @@ async def fence_gps_and_motor(port: int) -> None:
         system = await sdk.first_autopilot(timeout_s=120.0)
         assert system is not None, "MAVSDK discovered no autopilot"
         telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
-        geofence, failure = GeofenceAsync(system), FailureAsync(system)
+        geofence = GeofenceAsync(system)
         await param.set_param_int("SYS_FAILURE_EN", 1)
+        failure = FailureAsync(system)  # the plugin reads SYS_FAILURE_EN once, when it starts
         await action.set_takeoff_altitude(ALT)
         s = FENCE_EAST_M
         square = [Point(*geo(e, n)) for e, n in [(-s, -s), (s, -s), (s, s), (-s, s)]]
@@ -84,7 +85,11 @@ async def fence_gps_and_motor(port: int) -> None:
         await take_off(action, telemetry)
         home = await telemetry.home()
         await action.goto_location(*geo(GOTO_EAST_M, 0.0), home.absolute_altitude_m + ALT, 90.0)
-        await asyncio.sleep(10.0)  # wall time: the goto, held before the fence
+        await until(telemetry.subscribe_status_text(), lambda st: st.text.startswith("Geofence: breach ahead"), 60,
+                    "the geofence failsafe")
+        await until(telemetry.subscribe_velocity_ned(),  # held: stopped before the fence
+                    lambda v: math.hypot(v.north_m_s, v.east_m_s) < 0.02, 30, "the vehicle held")
+        await asyncio.sleep(1.0)
         await failure.inject(FailureUnit.SENSOR_GPS, FailureType.OFF, 0)
         await until(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND, 30, "LAND after GPS loss")
         await until(telemetry.subscribe_armed(), lambda a: not a, 120, "disarmed after landing")
@@ -122,12 +127,12 @@ def test_mavsdk_geofence_holds_before_the_fence_gps_loss_lands_motor_failure_lan
     assert "Geofence accepted: 5 items" in said and "Failure injected: gps off" in said
     # the fence: acted on ahead of the breach (HOLD), and the vehicle stayed inside it
     breach = first(log, "Geofence: breach ahead")
-    assert "failsafe HOLD" in next(text for text in said if text.startswith("Geofence"))
+    assert "failsafe HOLD" in next(text for text in said if text.startswith("Geofence:"))
     gps_off = first(log, "Failure injected: gps off")
     flight = (t > breach - 5.0) & (t < gps_off)
     assert p[flight, 0].max() < FENCE_EAST_M, p[flight, 0].max()
     assert mode_at(log, breach + 0.1) == "HOLD"
-    held = (t > breach + 4.0) & (t < gps_off)
+    held = (t > gps_off - 0.5) & (t < gps_off)
     assert np.ptp(p[held, 0]) < 0.2 and p[held, 0].max() > FENCE_EAST_M - 1.5  # stopped near the fence, inside
     # GPS off: LAND once dead reckoning has lasted COM_POS_FS_DELAY (1 s; dead reckoning starts 0.5 s in)
     lost = first(log, "Position lost")
