@@ -83,9 +83,11 @@ PARAMS = (
               "action when the offboard stream is lost: 0 position, 1 altitude, 2 manual (with no pilot "
               "here these three hold), 3 return to launch, 4 land, 5 hold", choices=OFFBOARD_ACTIONS),
     ParamSpec("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, FLOAT, "m", "commander",
-              "offboard, goto and orbit targets farther from home are refused (0: no limit)"),
+              "offboard, goto and orbit targets farther from home are refused, and the geofence failsafe "
+              "(GF_ACTION) acts before the vehicle goes there (0: no limit)"),
     ParamSpec("GF_MAX_VER_DIST", 0.0, 0.0, 1000.0, FLOAT, "m", "commander",
-              "offboard, goto and orbit targets higher above home are refused (0: no limit)"),
+              "offboard, goto and orbit targets higher above home are refused, and the geofence failsafe "
+              "(GF_ACTION) acts before the vehicle goes there (0: no limit)"),
 )
 
 
