@@ -66,6 +66,7 @@ class Failsafe:
         self.fence = Fence()
         self._battery_level = 0  # 0 ok, 1 low, 2 critical, 3 emergency: said and acted on once each
         self._breach: str | None = None
+        self._fence_tick: float | None = -1.0  # the horizon time the fence was last checked at
         self._lost_since: float | None = None
         self._position_done = False
         self._stopped_since: dict[int, float] = {}
@@ -82,7 +83,7 @@ class Failsafe:
         latest = self.bus.latest
         out = self._battery(latest.get("/power"))
         if not flying:
-            self._breach, self._lost_since, self._position_done = None, None, False
+            self._breach, self._lost_since, self._position_done, self._fence_tick = None, None, False, -1.0
             self._stopped_since.clear()
             self._motor_done = False
             return out
@@ -115,19 +116,18 @@ class Failsafe:
     def _geofence(self, vehicle, horizon, prediction) -> list[Action]:
         p = self.params
         action = FENCE_ACTIONS[int(p["GF_ACTION"])]
-        if action == "none":
-            return []
+        limits = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
+        tick = horizon.t if horizon is not None else None
+        if action == "none" or (self.fence.empty and not any(limits)) or tick == self._fence_tick:
+            return []  # checked once a control tick (the horizon's), and only with something to check
+        self._fence_tick = tick
         points = [np.array(vehicle.position), self._stopping_point(vehicle)]
         if horizon is not None and horizon.active:
             points += list(horizon.position)
         if prediction is not None:
             points += list(np.reshape(prediction.positions, (-1, 3)))
-        reason = None
-        for k, point in enumerate(points):
-            reason = self.fence.breach(point, self.projection, p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"])
-            if reason is not None:
-                reason = f"Geofence: {'breached' if k == 0 else 'breach ahead'}, {reason}"
-                break
+        found = self.fence.first_breach(np.array(points), self.projection, *limits)
+        reason = None if found is None else f"Geofence: {'breached' if found[0] == 0 else 'breach ahead'}, {found[1]}"
         new = reason is not None and self._breach is None
         self._breach = reason
         return [Action(action, reason)] if new else []

@@ -81,13 +81,15 @@ def _enu(item: MissionItem, projection: LocalProjection) -> np.ndarray:
     return projection.to_enu(item.x * 1e-7, item.y * 1e-7, projection.alt_m)[:2]
 
 
-def _inside_polygon(p, vertices: np.ndarray) -> bool:
-    """Even-odd ray casting in the horizontal plane."""
-    x, y = p
-    inside = False
+def _inside_polygon(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Even-odd ray casting in the horizontal plane, for each of `points` (n, 2) at once."""
+    x, y = points[:, 0], points[:, 1]
+    inside = np.zeros(len(points), dtype=bool)
     for (x1, y1), (x2, y2) in zip(vertices, np.roll(vertices, -1, axis=0)):
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
+        if y1 == y2:
+            continue  # a horizontal edge crosses no horizontal ray
+        crosses = ((y1 > y) != (y2 > y)) & (x < x1 + (y - y1) * (x2 - x1) / (y2 - y1))
+        inside ^= crosses
     return inside
 
 
@@ -108,24 +110,36 @@ class Fence:
 
     def breach(self, point, projection: LocalProjection, max_hor_m: float = 0.0, max_ver_m: float = 0.0) -> str | None:
         """Why `point` (ENU, m from home) is outside the fence, or None."""
-        p = np.asarray(point, dtype=float)
-        if max_hor_m > 0 and math.hypot(p[0], p[1]) > max_hor_m:
-            return f"beyond GF_MAX_HOR_DIST {max_hor_m:g} m"
-        if max_ver_m > 0 and p[2] > max_ver_m:
-            return f"above GF_MAX_VER_DIST {max_ver_m:g} m"
+        found = self.first_breach(np.array([point], dtype=float), projection, max_hor_m, max_ver_m)
+        return None if found is None else found[1]
+
+    def first_breach(self, points: np.ndarray, projection: LocalProjection, max_hor_m: float = 0.0,
+                     max_ver_m: float = 0.0) -> tuple[int, str] | None:
+        """(index, why) of the first of `points` (n, 3) outside the fence, or None."""
+        reasons = np.full(len(points), "", dtype=object)
+        if max_hor_m > 0:
+            reasons[(reasons == "") & (np.hypot(points[:, 0], points[:, 1]) > max_hor_m)] = \
+                f"beyond GF_MAX_HOR_DIST {max_hor_m:g} m"
+        if max_ver_m > 0:
+            reasons[(reasons == "") & (points[:, 2] > max_ver_m)] = f"above GF_MAX_VER_DIST {max_ver_m:g} m"
         included = None
         for command, items in self.areas:
             if command in (CIRCLE_INCLUSION, CIRCLE_EXCLUSION):
-                inside = float(np.hypot(*(p[:2] - _enu(items[0], projection)))) <= items[0].param1
+                inside = np.hypot(*(points[:, :2] - _enu(items[0], projection)).T) <= items[0].param1
             else:
-                inside = _inside_polygon(p[:2], np.array([_enu(v, projection) for v in items]))
-            if command in (POLYGON_EXCLUSION, CIRCLE_EXCLUSION) and inside:
-                return "inside an exclusion area"
-            if command in (POLYGON_INCLUSION, CIRCLE_INCLUSION):
-                included = bool(included) or inside
-        if included is False:
-            return "outside the inclusion areas"
-        return None
+                inside = _inside_polygon(points[:, :2], np.array([_enu(v, projection) for v in items]))
+            if command in (POLYGON_EXCLUSION, CIRCLE_EXCLUSION):
+                reasons[(reasons == "") & inside] = "inside an exclusion area"
+            else:
+                included = inside if included is None else included | inside
+        if included is not None:
+            reasons[(reasons == "") & ~included] = "outside the inclusion areas"
+        bad = np.flatnonzero(reasons != "")
+        return None if len(bad) == 0 else (int(bad[0]), str(reasons[bad[0]]))
+
+    @property
+    def empty(self) -> bool:
+        return not self.areas
 
 
 def rally_points(items: list[MissionItem], projection: LocalProjection) -> list[np.ndarray]:

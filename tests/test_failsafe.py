@@ -17,7 +17,7 @@ from autopilot.geofence import Fence
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mission import MissionError, MissionItem
 from autopilot.msgs import (ActuatorCommand, ControlInput, EstimatorStatus, GnssFix, ImuSample, MissionUploaded,
-                            Power, Prediction, VehicleState)
+                            Power, Prediction, ReferenceHorizon, VehicleState)
 from autopilot.params import ParamStore
 
 PROJ = LocalProjection(*DEFAULT_HOME)
@@ -89,21 +89,27 @@ def test_battery_levels_warn_then_act_once_each_by_com_low_bat_act(rig):
 
 def test_geofence_acts_on_the_prediction_before_the_breach_once_per_breach(rig):
     bus, params, fs = rig
+
+    def tick(t, predicted, position=(0.0, 0.0, 2.0), velocity=(0.0, 0.0, 0.0)):
+        """One control tick: the horizon (ahead of the prediction, here with none) and the NMPC's prediction."""
+        none = np.empty((0, 3))
+        bus.publish("/reference/horizon", ReferenceHorizon(t, 0.05, False, none, none, none, none, np.empty(0)))
+        bus.publish("/nmpc/prediction", Prediction(t, predicted))
+        return [(a.action, a.reason) for a in fs.check(t, True, state(position, velocity))]
     bus.publish("/mission/uploaded", MissionUploaded(0.0, tuple(square(5.0)), mavlink.MAV_MISSION_TYPE_FENCE))
-    bus.publish("/nmpc/prediction", Prediction(0.0, (0.0, 0.0, 2.0, 3.0, 0.0, 2.0)))
-    assert fs.check(0.0, True, state()) == []
-    bus.publish("/nmpc/prediction", Prediction(0.1, (4.0, 0.0, 2.0, 5.5, 0.0, 2.0)))
-    (ask,) = fs.check(0.1, True, state((4.0, 0.0, 2.0)))
-    assert (ask.action, ask.reason) == ("hold", "Geofence: breach ahead, outside the inclusion areas")
-    assert fs.check(0.2, True, state((4.0, 0.0, 2.0))) == []  # the same breach: once
-    # braking from 3 m/s at MPC_ACC_HOR would end outside even with no prediction
-    bus.publish("/nmpc/prediction", Prediction(0.3, (0.0, 0.0, 2.0)))
-    assert fs.check(0.3, True, state()) == []
+    assert tick(0.0, (0.0, 0.0, 2.0, 3.0, 0.0, 2.0)) == []
+    assert tick(0.1, (4.0, 0.0, 2.0, 5.5, 0.0, 2.0), (4.0, 0.0, 2.0)) == [
+        ("hold", "Geofence: breach ahead, outside the inclusion areas")]
+    assert tick(0.2, (4.0, 0.0, 2.0, 5.5, 0.0, 2.0), (4.0, 0.0, 2.0)) == []  # the same breach: once
+    assert tick(0.3, (0.0, 0.0, 2.0)) == []
+    # braking from 3 m/s at MPC_ACC_HOR would end outside even with no prediction beyond
     params.set("GF_ACTION", 3)
-    (ask,) = fs.check(0.4, True, state((3.5, 0.0, 2.0), (3.0, 0.0, 0.0)))
-    assert ask.action == "rtl"
+    assert [a for a, _ in tick(0.4, (3.5, 0.0, 2.0), (3.5, 0.0, 2.0), (3.0, 0.0, 0.0))] == ["rtl"]
+    assert tick(0.5, (0.0, 0.0, 2.0)) == []
     params.set("GF_ACTION", 0)
-    assert fs.check(0.5, True, state((9.0, 0.0, 2.0))) == []
+    assert tick(0.6, (9.0, 0.0, 2.0), (9.0, 0.0, 2.0)) == []
+    params.set("GF_ACTION", 2)
+    assert tick(0.7, (9.0, 0.0, 2.0), (9.0, 0.0, 2.0)) == [("hold", "Geofence: breached, outside the inclusion areas")]
 
 
 def test_position_loss_lands_after_com_pos_fs_delay_and_a_stopped_motor_lands(rig):
