@@ -12,6 +12,8 @@ consults `check` on every state estimate and acts, says it (STATUSTEXT) and logs
   would stop at braking at MPC_ACC_HOR (PX4's predictive GF_PREDICT). GF_ACTION: 0 none, 1 warn,
   2 hold, 3 return, 4 terminate, 5 land; once per breach (again after the prediction is clear).
 - Position loss: the estimator dead reckoning (/estimator/status) for COM_POS_FS_DELAY in flight: land.
+- Before arming (`arm_check`, with the estimator's): a battery at BAT_LOW_THR or below, or a vehicle
+  outside the geofence, refuses arming, as PX4's pre-arm checks do.
 - Motor failure: a motor whose output (/actuator/command, the ESC) is stopped while the mixer asks it
   to turn (/control/input) for FD_ACT_MOT_TOUT: land (PX4's failure detector with ESC feedback).
 """
@@ -91,6 +93,18 @@ class Failsafe:
         out += self._position(t, latest.get("/estimator/status"))
         out += self._motors(t, latest.get("/control/input"), latest.get("/actuator/command"))
         return out
+
+    def arm_check(self) -> str | None:
+        """PX4's pre-arm checks of these failsafes: a low battery, a vehicle outside the geofence."""
+        power, state = self.bus.latest.get("/power"), self.bus.latest.get("/estimator/state")
+        if power is not None and self.remaining(power.energy_j) <= self.params["BAT_LOW_THR"]:
+            return f"battery low ({100 * self.remaining(power.energy_j):.0f} % remaining, BAT_LOW_THR)"
+        if state is not None and FENCE_ACTIONS[int(self.params["GF_ACTION"])] != "none":
+            reason = self.fence.breach(state.position, self.projection, self.params["GF_MAX_HOR_DIST"],
+                                       self.params["GF_MAX_VER_DIST"])
+            if reason is not None:
+                return f"outside the geofence ({reason})"
+        return None
 
     def remaining(self, energy_j: float) -> float:
         return float(battery_state(energy_j, 0.0, battery_capacity_j(self.params))[1])

@@ -83,8 +83,9 @@ def flight_stack(bus: Bus, config: AutopilotConfig, projection: LocalProjection,
 
     commander = Commander(projection, params)
     estimator = ESTIMATORS[config.estimator](bus, projection)
-    commander.arm_check = estimator.arm_check
-    CommanderNode(bus, commander, LandDetector(af.QUADX_1KG), Failsafe(bus, params, projection))
+    failsafe = Failsafe(bus, params, projection)
+    commander.arm_check = lambda: estimator.arm_check() or failsafe.arm_check()
+    CommanderNode(bus, commander, LandDetector(af.QUADX_1KG), failsafe)
     control = ControlNode(bus, build, CONTROLLER_PARAMS, params)
     NavigatorNode(bus, period, control.controller.preview_steps, control.controller.preview_dt)
     MixerNode(bus, Mixer(af.QUADX_1KG), period, failures)

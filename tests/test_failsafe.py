@@ -129,6 +129,20 @@ def test_position_loss_lands_after_com_pos_fs_delay_and_a_stopped_motor_lands(ri
     assert (ask.action, ask.reason) == ("land", "Motor 2 failure detected")
 
 
+def test_arming_refused_with_a_low_battery_or_outside_the_fence(rig):
+    bus, params, fs = rig
+    bus.publish("/estimator/state", state((0.0, 0.0, 0.0)))
+    bus.publish("/power", Power(0.0, 0.0, 0.0, 0.0, 0.0))
+    assert fs.arm_check() is None
+    bus.publish("/mission/uploaded", MissionUploaded(0.0, tuple(square(5.0)), mavlink.MAV_MISSION_TYPE_FENCE))
+    bus.publish("/estimator/state", state((6.0, 0.0, 0.0)))
+    assert fs.arm_check() == "outside the geofence (outside the inclusion areas)"
+    params.set("GF_ACTION", 0)
+    assert fs.arm_check() is None
+    bus.publish("/power", Power(0.0, 0.0, 0.0, 0.0, 0.9 * 5.0 * 14.8 * 3600.0))
+    assert fs.arm_check() == "battery low (10 % remaining, BAT_LOW_THR)"
+
+
 # ---- the commander's failsafe transition ---------------------------------------------------------
 
 def flying() -> Commander:
