@@ -34,6 +34,10 @@ IMU_FIELDS = {GYRO: "gyro_rad_s", ACCEL: "accel_m_s2"}
 SUPPORTED = {GPS: (OFF, STUCK, GARBAGE), BARO: (OFF, STUCK, GARBAGE), MAG: (OFF, STUCK, GARBAGE),
              GYRO: (STUCK, GARBAGE), ACCEL: (STUCK, GARBAGE), MOTOR: (OFF,)}
 MOTORS = 4
+# GARBAGE: uniform noise within each field's sensor range (+-), so that it reads as a broken sensor, not NaN
+GARBAGE_RANGE = {"lat_deg": 90.0, "lon_deg": 180.0, "alt_m": 1000.0, "velocity": 50.0, "eph_m": 10.0, "epv_m": 10.0,
+                 "pressure_hpa": 1100.0, "altitude_m": 1000.0, "field_gauss": 1.0, "accel_m_s2": 160.0,
+                 "gyro_rad_s": 35.0}
 
 
 def _name(enum: str, value: int) -> str:
@@ -87,18 +91,19 @@ class FailureInjector:
             return None
         if kind == STUCK:
             return dataclasses.replace(self._stuck.setdefault(unit, msg), t=msg.t)
-        return dataclasses.replace(msg, **{f.name: self._garbage(getattr(msg, f.name))
-                                           for f in dataclasses.fields(msg) if f.name not in ("t", "fix_type")})
+        return dataclasses.replace(msg, **{name: self._garbage(name, getattr(msg, name))
+                                           for name in GARBAGE_RANGE if hasattr(msg, name)})
 
     def _fault(self, unit: int, imu: ImuSample, field: str):
         if self.failures[unit] == STUCK:
             return getattr(self._stuck.setdefault(unit, imu), field)
-        return self._garbage(getattr(imu, field))
+        return self._garbage(field, getattr(imu, field))
 
-    def _garbage(self, value):
+    def _garbage(self, name: str, value):
+        span = GARBAGE_RANGE[name]
         if isinstance(value, tuple):
-            return tuple(float(v) for v in self._rng.uniform(-1e3, 1e3, len(value)))
-        return float(self._rng.uniform(-1e3, 1e3))
+            return tuple(float(v) for v in self._rng.uniform(-span, span, len(value)))
+        return float(self._rng.uniform(-span, span))
 
     # -- the mixer's output --
     def actuators(self, command: ActuatorCommand) -> ActuatorCommand:
