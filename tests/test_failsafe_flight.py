@@ -6,7 +6,8 @@ GPS off (failure injection, SYS_FAILURE_EN 1): dead reckoning, LAND after COM_PO
 Re-armed, a motor stopped: LAND at once (FD_ACT_MOT_TOUT).
 pymavlink (our ground station): a small pack (BAT1_CAPACITY) and a rally point: low battery warns,
 critical returns (COM_LOW_BAT_ACT 1) to the rally point, nearer than home, and lands there;
-the emergency level then keeps the return (RTL is COM_LOW_BAT_ACT 1's action for it).
+the emergency level then keeps the return (RTL is COM_LOW_BAT_ACT 1's action for it). And a takeoff
+above GF_MAX_VER_DIST with GF_ACTION 5: LAND before the vehicle reaches the ceiling.
 """
 
 from __future__ import annotations
@@ -200,3 +201,39 @@ def test_pymavlink_battery_failsafe_returns_to_the_rally_point_and_lands(tmp_pat
     down = first(log, "Landed: disarmed")
     end = p[np.searchsorted(t, down)]
     assert np.linalg.norm(end[:2] - RALLY_EN) < 0.3 and end[2] < 0.05, end
+
+
+CEILING_M = 3.0
+
+
+def takeoff_through_the_ceiling(port: int) -> None:
+    station = GroundStation(f"udpin:127.0.0.1:{port}")
+    station.wait_heartbeat(120)
+    station.wait_armable(60)
+    station.param_set("GF_MAX_VER_DIST", CEILING_M)
+    station.param_set("GF_ACTION", 5)  # land
+    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 5.0)
+    deadline = time.monotonic() + 200
+    while time.monotonic() < deadline:  # until it has landed by itself
+        hb = station.recv("HEARTBEAT", timeout=1.0)
+        if hb is not None and hb.get_srcComponent() == 1 and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+            return
+    raise AssertionError("still armed 200 s after takeoff")
+
+
+def test_pymavlink_ceiling_lands_before_gf_max_ver_dist(tmp_path):
+    with running_sitl(tmp_path, 175) as (instance, proc):
+        try:
+            takeoff_through_the_ceiling(ports(instance).api)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events"])
+    t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
+    breach = first(log, "Geofence: breach ahead, above GF_MAX_VER_DIST 3 m: failsafe LAND")
+    assert mode_at(log, breach + 0.1) == "LAND"
+    assert 1.5 < p[:, 2].max() < CEILING_M, p[:, 2].max()  # turned down before the ceiling
+    down = first(log, "Landed: disarmed")
+    assert p[np.searchsorted(t, down), 2] < 0.05
