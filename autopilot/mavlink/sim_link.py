@@ -23,11 +23,13 @@ step already answered means the
 answer was lost: it is sent again, unchanged.
 
 Sensors the simulator does not send (only accel and gyro, say) are synthesised from its
-HIL_STATE_QUATERNION (estimation/synthetic.py, PX4's SENS_EN_*SIM). Home is the first position fix,
-real or synthesised: the shared projection is moved there before the fix is published. A fix whose
-height is imprecise (a standard receiver) does not start the estimator's height, which starts at 0
-where the vehicle stands (estimation/node.py, PX4's baro height reference): the truth's heights are
-then taken from there too, or the log would carry that fix's height error (metres) as an offset.
+HIL_STATE_QUATERNION (estimation/synthetic.py, PX4's SENS_EN_*SIM). Every sample, real or synthesised,
+passes the injected failures (failure_injection.py: MAV_CMD_INJECT_FAILURE) on its way to the bus.
+Home is the first position fix, real or synthesised: the shared projection is moved there before the
+fix is published. A fix whose height is imprecise (a standard receiver) does not start the
+estimator's height, which starts at 0 where the vehicle stands (estimation/node.py, PX4's baro height
+reference): the truth's heights are then taken from there too, or the log would carry that fix's
+height error (metres) as an offset.
 
 Truth, for the log and `--estimator truth` only (the EKF never reads it): the simulator's
 HIL_STATE_QUATERNION, with body rates from the step's gyro; or, when the simulator sends them (ours
@@ -63,8 +65,9 @@ class _Candidate:
 
 
 class SimLink:
-    def __init__(self, bus, link, projection: LocalProjection, params, log=print):
+    def __init__(self, bus, link, projection: LocalProjection, params, log=print, failures=None):
         self.bus = bus
+        self.failures = failures  # a FailureInjector, or None
         self.link = link
         self.projection = projection
         self.log = log
@@ -189,17 +192,23 @@ class SimLink:
         for topic, msg in fixes:
             if msg.t > self._last_t.get(topic, -1.0):
                 self._last_t[topic] = msg.t
-                bus.publish(topic, msg)
+                self._publish_sample(topic, msg)
         self._queue.clear()
         for topic, msg in [(topic, msg) for topic, msg in synthetic if topic != "/sensors/gnss"] + [
                 ("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
                 ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))]:
             if msg is not None:
-                bus.publish(topic, msg)
+                self._publish_sample(topic, msg)
         self.time_usec = sensor.time_usec
-        bus.publish("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
+        self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
         self._reply = hil_bridge.actuator_message(self._command, sensor.time_usec)
         self.link.send(self._reply, self.peer)
+
+    def _publish_sample(self, topic: str, msg) -> None:
+        if self.failures is not None:
+            msg = self.failures.sensor(topic, msg)
+        if msg is not None:
+            self.bus.publish(topic, msg)
 
     def _set_home(self, fixes) -> None:
         for topic, fix in fixes:
