@@ -20,6 +20,7 @@ records the library's sha256: a half-written, stale or corrupt entry is rebuilt,
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import inspect
 import json
 import os
@@ -143,6 +144,17 @@ def _generate(config: ocp.OcpConfig, solver: str, tmp: Path) -> list[str]:
     return [str(tmp / "nmpc.c")]
 
 
+def _check_casadi() -> None:
+    """comma-deps-acados (the bench extra) ships a slimmed casadi (no HPIPM, no IPOPT) into casadi's own
+    folder: installed after the real one, it replaces it. Say so, and how to undo it, before a build
+    fails on what is missing."""
+    installed = importlib.metadata.version("casadi")
+    if ca.__version__ != installed:
+        raise CodegenError(f"the casadi in {Path(ca.__file__).parent} is {ca.__version__}, not the installed "
+                           f"{installed}: comma-deps-acados (the bench extra) wrote its copy over it; restore it "
+                           f"with `pip install --force-reinstall --no-deps casadi=={installed}`")
+
+
 def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir: Path | None = None,
                   log=print) -> Library:
     """Return the compiled solver for `config`, generating and compiling it on first use."""
@@ -157,6 +169,7 @@ def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir
         log(f"nmpc: cache entry {entry} is incomplete or corrupt; rebuilding")
         shutil.rmtree(entry, ignore_errors=True)
 
+    _check_casadi()
     cache_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=cache_dir, prefix=f".build-{key}-") as tmp:
