@@ -136,7 +136,10 @@ def _hostile(port: int, stop: threading.Event) -> None:
 
 
 def _short_mission(path: Path) -> Path:
-    items = load_mission(MISSIONS / "square.plan").items[:3]
+    """The square's start and its LAND: a flight that ends by its own item, not by the ground station's
+    land command on "mission complete", whose wall-clock round trip would land it a step early or late."""
+    items = load_mission(MISSIONS / "square.plan").items
+    items = items[:4] + items[-1:]
     save_plan(path, items, DEFAULT_HOME)
     return path
 
