@@ -101,7 +101,6 @@ def _short_mission(path: Path) -> Path:
 # driven), the reports of what was dropped (/events, /log) and the solver's wall-clock solve time.
 NOT_COMPARED = {"/mavlink/gcs", "/mavlink/sim", "/events", "/log"}
 DROP_REPORTS = ("Signing: ", "Simulator link: ")
-NO_START_BYTES = bytes.maketrans(b"\xfd\xfe", b"\x00\x00")  # MAVLink 2 and 1 frame starts
 
 
 class Sprayer:
@@ -170,13 +169,8 @@ class Sprayer:
                 targets = dict(self.fixed, sim=self.sim_address)
                 junk = bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8))
                 for name, address in targets.items():
-                    if name == "ground station":
-                        # without start bytes: the station's pymavlink parser is one stream over all
-                        # datagrams, so a cut frame there swallows the autopilot's next frames (open)
-                        s.sendto(junk.translate(NO_START_BYTES), address)
-                    else:
-                        s.sendto(junk, address)
-                        s.sendto(b"\xfd\xff" + junk[:10], address)
+                    s.sendto(junk, address)
+                    s.sendto(b"\xfd\xff" + junk[:10], address)
                     frames = hostile[name]
                     s.sendto(frames[n % len(frames)], address)
                 n += 1

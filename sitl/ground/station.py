@@ -7,6 +7,7 @@ Exit codes of the `gcs` commands: 0 done; 1 the vehicle refused, did not answer,
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -62,6 +63,29 @@ def param_value(msg) -> float:
     return decode(msg.param_value, _kind(msg))
 
 
+def _recv_datagram_msg(conn):
+    """mavudp.recv_msg, with each datagram parsed on its own: pymavlink parses UDP as one stream, so a
+    datagram holding a cut frame would swallow the start of the next datagram's frames. A frame never
+    spans datagrams, so what is left unparsed when the next one arrives is dropped (and counted)."""
+    conn.pre_message()
+    m = conn.mav.parse_char(b"")  # a frame the last datagram still holds whole
+    if m is None:
+        s = conn.recv()
+        if not s:
+            return None
+        if conn.first_byte:
+            conn.auto_mavlink_version(s)
+        mav = conn.mav
+        if mav.buf_len():
+            mav.total_receive_errors += 1
+        mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavutil.mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+        m = mav.parse_char(s)
+    if m is not None:
+        conn.post_message(m)
+    return m
+
+
 class GroundStation:
     """`signing_key`: a key file (autopilot/mavlink/signing.py): everything sent is signed, and only
     validly signed messages (and PX4's unsigned allowlist) are taken."""
@@ -79,6 +103,8 @@ class GroundStation:
             self.conn = mavutil.mavlink_connection(connect, source_system=255, source_component=190)
         except Exception as exc:
             raise GcsError(f"cannot open {connect}: {exc}") from None
+        if isinstance(self.conn, mavutil.mavudp):
+            self.conn.recv_msg = functools.partial(_recv_datagram_msg, self.conn)
         if stored is not None:
             self.conn.setup_signing(stored[0], sign_outgoing=True,
                                     allow_unsigned_callback=lambda _mav, msg_id: msg_id in ALLOWED_UNSIGNED)
