@@ -7,9 +7,12 @@ accelerometer's body-z specific force is what the rotors give, T/m; on the groun
 the weight that low thrust does not, so the accelerometer reads about g while T/m is well below it.
 
 Each IMU sample (no I/O, the commander node feeds it):
-- supported: a descent is commanded (the landing phase), the vertical acceleration is small and the
-  specific force exceeds T/m by GROUND_MISMATCH_M_S2 (the estimator then knows the vehicle is not
-  sinking: estimation/node.py fuses zero vertical velocity);
+- supported: a descent is commanded (the landing phase), the vehicle is not climbing by its estimate
+  (as PX4's ground contact requires no vertical movement; a sinking estimate is what support corrects),
+  the vertical acceleration is small and the specific force exceeds T/m by GROUND_MISMATCH_M_S2 (the
+  estimator then knows the vehicle is not sinking: estimation/node.py fuses zero vertical velocity).
+  T passes through the same low-pass as the specific force: a thrust cut (LAND while climbing) would
+  otherwise read, for the filter's lag, as a mismatch in the air;
 - ground contact: supported, and the estimated vertical speed is small;
 - maybe landed: ground contact with low thrust (below LOW_THRUST_FRACTION of hover) and no rotation;
 - landed: maybe landed without a break for DWELL_S, the touchdown the commander disarms on.
@@ -42,6 +45,7 @@ class LandDetector:
 
     def __post_init__(self):
         self.thrust_n: float | None = None  # the rotors' thrust, lagged (from the first command)
+        self.thrust_f_n: float | None = None  # that thrust through the specific force's low-pass
         self.command_n = 0.0
         self.f_z: float | None = None  # filtered body-z specific force (from the first sample)
         self._t: float | None = None
@@ -57,15 +61,19 @@ class LandDetector:
         self._t = t
         a = self.airframe
         if self.thrust_n is None:
-            self.thrust_n, self.f_z = self.command_n, imu.accel_m_s2[2]
+            self.thrust_n = self.thrust_f_n = self.command_n
+            self.f_z = imu.accel_m_s2[2]
         self.thrust_n += (self.command_n - self.thrust_n) * min(1.0, dt / a.motor_time_constant_s)
-        self.f_z += (imu.accel_m_s2[2] - self.f_z) * min(1.0, dt / ACCEL_FILTER_S)
+        smoothing = min(1.0, dt / ACCEL_FILTER_S)
+        self.thrust_f_n += (self.thrust_n - self.thrust_f_n) * smoothing
+        self.f_z += (imu.accel_m_s2[2] - self.f_z) * smoothing
         # vertical acceleration in the world: R f - g, with the filtered body-z force (level enough here)
         w, x, y, _ = vehicle.quaternion
         cos_tilt = 1.0 - 2.0 * (x * x + y * y)
         accel_up = self.f_z * cos_tilt - GRAVITY
-        supported = (descending and abs(accel_up) < VERTICAL_ACCEL_MAX_M_S2
-                     and self.f_z - self.thrust_n / a.mass_kg > GROUND_MISMATCH_M_S2)
+        supported = (descending and vehicle.velocity[2] < VERTICAL_SPEED_MAX_M_S
+                     and abs(accel_up) < VERTICAL_ACCEL_MAX_M_S2
+                     and self.f_z - self.thrust_f_n / a.mass_kg > GROUND_MISMATCH_M_S2)
         contact = supported and abs(vehicle.velocity[2]) < VERTICAL_SPEED_MAX_M_S
         rates = float(np.linalg.norm(vehicle.angular_velocity))
         maybe = contact and self.thrust_n < LOW_THRUST_FRACTION * a.hover_thrust_n and rates < ROTATION_MAX_RAD_S

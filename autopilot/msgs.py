@@ -196,7 +196,7 @@ class LandDetected:
     the one before."""
 
     t: float
-    supported: bool  # descending, and the ground carries weight the rotors do not (no estimate used)
+    supported: bool  # descending, not climbing (estimate), and the ground carries weight the rotors do not
     ground_contact: bool  # supported, and the estimated vertical speed is small
     maybe_landed: bool  # ground contact with low thrust and no rotation
     landed: bool  # maybe landed for the dwell time: touchdown

@@ -8,6 +8,9 @@ pymavlink (our ground station): a small pack (BAT1_CAPACITY) and a rally point: 
 critical returns (COM_LOW_BAT_ACT 1) to the rally point, nearer than home, and lands there;
 the emergency level then keeps the return (RTL is COM_LOW_BAT_ACT 1's action for it). And a takeoff
 above GF_MAX_VER_DIST with GF_ACTION 5: LAND before the vehicle reaches the ceiling.
+GPS garbage (pymavlink MAV_CMD_INJECT_FAILURE) in a hover: the EKF never believes it, dead-reckons,
+and the position-loss failsafe lands the vehicle under control. LAND sent mid-climb: the land
+detector never infers ground contact in the air.
 """
 
 from __future__ import annotations
@@ -235,5 +238,93 @@ def test_pymavlink_ceiling_lands_before_gf_max_ver_dist(tmp_path):
     breach = first(log, "Geofence: breach ahead, above GF_MAX_VER_DIST 3 m: failsafe LAND")
     assert mode_at(log, breach + 0.1) == "LAND"
     assert 1.5 < p[:, 2].max() < CEILING_M, p[:, 2].max()  # turned down before the ceiling
+    down = first(log, "Landed: disarmed")
+    assert p[np.searchsorted(t, down), 2] < 0.05
+
+
+def wait_disarmed(station: GroundStation, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        hb = station.recv("HEARTBEAT", timeout=1.0)
+        if hb is not None and hb.get_srcComponent() == 1 and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+            return
+    raise AssertionError(f"still armed {timeout_s:.0f} s after takeoff")
+
+
+def take_off_to(station: GroundStation, altitude_m: float, reached_m: float) -> None:
+    station.wait_heartbeat(120)
+    station.wait_armable(60)
+    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m)
+    while -station.local_position()[2] < reached_m:
+        pass
+
+
+def gps_garbage_in_a_hover(port: int) -> None:
+    station = GroundStation(f"udpin:127.0.0.1:{port}")
+    station.wait_heartbeat(120)
+    station.param_set("SYS_FAILURE_EN", 1)
+    take_off_to(station, ALT, ALT - 0.05)
+    boot_ms = station.wait_for("LOCAL_POSITION_NED", 3.0).time_boot_ms
+    while station.wait_for("LOCAL_POSITION_NED", 3.0).time_boot_ms < boot_ms + 2000:  # 2 s of hover
+        pass
+    station.command(mav.MAV_CMD_INJECT_FAILURE, mav.FAILURE_UNIT_SENSOR_GPS, mav.FAILURE_TYPE_GARBAGE, 0)
+    wait_disarmed(station, 200)
+
+
+def test_pymavlink_gps_garbage_is_never_believed_position_loss_lands(tmp_path):
+    with running_sitl(tmp_path, 180) as (instance, proc):
+        try:
+            gps_garbage_in_a_hover(ports(instance).api)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events"])
+    t, p, v = (log.array("/vehicle/truth", k) for k in ("t", "position", "velocity"))
+    garbage = first(log, "Failure injected: gps garbage")
+    after = [text for ts, text in events(log) if ts >= garbage]
+    assert not [text for text in after if "reset to gnss" in text], after  # never believed
+    assert "EKF: GNSS quality check failed" in " ".join(after)
+    lost = first(log, "Position lost")
+    assert 1.4 < lost - garbage < 2.0, lost - garbage  # dead reckoning from 0.5 s, COM_POS_FS_DELAY 1 s
+    assert mode_at(log, lost + 0.1) == "LAND"
+    down = first(log, "Landed: disarmed")
+    flight = (t >= garbage) & (t <= down)
+    assert v[flight, 2].min() > -1.0, v[flight, 2].min()  # descended under control, never fell
+    start = p[np.searchsorted(t, garbage), :2]
+    drift = np.linalg.norm(p[flight, :2] - start, axis=1).max()
+    assert drift < 1.0, drift  # dead reckoning holds the vehicle near where GPS went bad
+    assert p[np.searchsorted(t, down), 2] < 0.05
+
+
+def land_mid_climb(port: int) -> None:
+    station = GroundStation(f"udpin:127.0.0.1:{port}")
+    take_off_to(station, 5.0, 2.0)  # still climbing
+    station.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, 0)
+    wait_disarmed(station, 200)
+
+
+def test_pymavlink_land_mid_climb_no_ground_contact_in_the_air(tmp_path):
+    with running_sitl(tmp_path, 185) as (instance, proc):
+        try:
+            land_mid_climb(ports(instance).api)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events",
+                                                         "/vehicle/land_detected"])
+    t, p, v = (log.array("/vehicle/truth", k) for k in ("t", "position", "velocity"))
+    land = next(ts for ts, mode in zip(log.array("/vehicle/status", "t"), log.array("/vehicle/status", "mode"))
+                if mode == "LAND")
+    assert v[np.searchsorted(t, land), 2] > 0.3  # LAND began during the climb
+    # /vehicle/land_detected is published on change: each truth sample under the state last published
+    latest = np.searchsorted(log.array("/vehicle/land_detected", "t"), t, side="right") - 1
+    for flag in ("supported", "ground_contact", "maybe_landed"):
+        on = np.asarray(log.array("/vehicle/land_detected", flag), dtype=bool)[latest] & (latest >= 0)
+        assert on.any() and p[on, 2].max() < 0.2, (flag, p[on, 2].max() if on.any() else None)
+    said = [text for _, text in events(log)]
+    assert not [text for text in said if "reset to" in text or "rest_vz rejected" in text], said
     down = first(log, "Landed: disarmed")
     assert p[np.searchsorted(t, down), 2] < 0.05

@@ -24,9 +24,16 @@ mean field for the heading) once a position source has been heard; height starts
 (with its offset estimated) holds the height from there, as PX4's ekf2 does with its origin; the
 height of such an imprecise fix is then not fused at all (PX4's EKF2_HGT_REF = baro).
 
+GNSS quality (PX4's EKF2_GPS_CHECK, on what HIL_GPS carries): a fix is used only with a 3D fix, finite
+values and its reported accuracy within EKF2_REQ_EPH / EKF2_REQ_EPV; a receiver that fails this
+(a broken one, FAILURE_TYPE_GARBAGE) is not fused at all, said once on /events.
+
 Dead reckoning: without position fixes the filter runs on the IMU, barometer and magnetometer, its
-position uncertainty growing, so fixes that return pass the gate. A position fix rejected for
-RESET_AFTER_S in a row resets the position to it (PX4 does the same after its no-aiding timeout).
+position uncertainty growing, so fixes that return pass the gate. A position (velocity) source
+rejected for RESET_AFTER_S in a row resets the state to it (PX4 does the same after its no-aiding
+timeout), but only if its fixes have agreed with each other for as long (`_Consistency`): positions
+that move as their velocities say, velocities that change no faster than a vehicle can. Random fixes
+never reset the filter; the vehicle dead-reckons and the position-loss failsafe acts.
 """
 
 from __future__ import annotations
@@ -47,8 +54,15 @@ STATUS_RATE_HZ = 10.0
 INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
 AIDING_LOST_S = 0.5  # no position fix for this long: dead reckoning
-PRECISE_HEIGHT_M = 0.3
-TOUCHDOWN_ZONE_M = 1.0  # height below which a landing expects the ground  # a fix whose vertical accuracy is better starts the height
+PRECISE_HEIGHT_M = 0.3  # a fix whose vertical accuracy is better starts the height
+GNSS_EPH_MAX_M = 3.0  # PX4's EKF2_REQ_EPH
+GNSS_EPV_MAX_M = 5.0  # PX4's EKF2_REQ_EPV
+CONSISTENT_SIGMAS = 5.0  # two successive fixes agree within this many of their combined standard deviations
+ACCEL_MAX_M_S2 = 20.0  # between two velocity fixes: faster than this, no multicopter changes speed
+CONSISTENCY_GAP_S = 0.5  # fixes further apart than this do not continue a run of agreeing ones
+GNSS_PASS_S = 1.0  # a receiver that failed the quality check is used again once it has passed this long
+SPEED_MAX_M_S = 30.0  # between two position (height) fixes without velocity: external vision, baro
+TOUCHDOWN_ZONE_M = 1.0  # height below which a landing expects the ground
 
 
 @dataclass(frozen=True)
@@ -63,6 +77,38 @@ class ConvergenceCheck:
     yaw_deg: float = 3.0
     gyro_bias_deg_s: float = 0.5  # roll and pitch axes: half the initial uncertainty, being learnt
     quiet_s: float = 1.0  # no rejected measurement for this long
+
+
+class _Consistency:
+    """How long a source's rejected fixes have agreed with each other (the condition for a reset to them)."""
+
+    def __init__(self):
+        self.since = math.nan
+        self._last: tuple[float, np.ndarray, np.ndarray | None, np.ndarray] | None = None
+
+    def agreed_for(self, t: float, value: np.ndarray, std: np.ndarray, rate: np.ndarray | None,
+                   rate_max: float) -> float:
+        """Add a fix (value with per-axis std, and its rate of change if known, else at most rate_max);
+        return for how long the run of successive agreeing fixes has lasted."""
+        last, self._last = self._last, (t, value, rate, std)
+        if last is None or not 0.0 < t - last[0] <= CONSISTENCY_GAP_S:
+            self.since = t
+            return 0.0
+        t0, v0, r0, s0 = last
+        dt = t - t0
+        step = value - v0
+        if rate is not None and r0 is not None:
+            step = step - 0.5 * (rate + r0) * dt
+            slack = 0.0
+        else:
+            slack = rate_max * dt
+        bound = CONSISTENT_SIGMAS * np.sqrt(np.square(std) + np.square(s0)) + slack
+        if not np.all(np.abs(step) <= bound):
+            self.since = t
+        return t - self.since
+
+    def clear(self) -> None:
+        self._last = None
 
 
 class EstimatorNode:
@@ -85,6 +131,9 @@ class EstimatorNode:
         self._init_fix: tuple[np.ndarray, tuple[float, float]] | None = None
         self._t0 = math.nan  # first IMU sample
         self._rejecting_since: dict[str, float] = {}
+        self._consistency = {sensor: _Consistency() for sensor in ("gnss_pos", "gnss_vel", "vision_pos", "baro")}
+        self._gnss_failed_t = -math.inf  # the last fix that failed the quality check
+        self._gnss_usable_said = True
         self._last_reject_t = -math.inf
         self._last_aiding_t = -math.inf
         self._aiding_lost = False
@@ -193,18 +242,44 @@ class EstimatorNode:
     def _fuse_gnss(self, fix: GnssFix) -> None:
         if fix.fix_type < 3:
             return
+        if not self._gnss_usable(fix):
+            return
         c = self.config
         pos = self.projection.to_enu(fix.lat_deg, fix.lon_deg, fix.alt_m)
+        vel = np.array(fix.velocity, dtype=float)
         h, v = max(_finite(fix.eph_m, 2.0), c.gnss_pos_min), max(_finite(fix.epv_m, 3.0), c.gnss_pos_min)
         # Height from a standard receiver is not fused: its error wanders (metres, over a minute), and
         # fused as white noise it would drag the baro-held height with it. RTK heights are fused.
         axes = (0, 1, 2) if v <= PRECISE_HEIGHT_M else (0, 1)
-        self._position_fix("gnss_pos", fix.t, pos, np.array([h, h, v]), c.gnss_pos_gate, axes)
+        self._position_fix("gnss_pos", fix.t, pos, np.array([h, h, v]), c.gnss_pos_gate, axes, vel)
         std = np.full(3, c.gnss_vel_noise)
-        res = self.ekf.fuse_velocity(fix.t, fix.velocity, std, c.gnss_vel_gate)
-        if self._record("gnss_vel", fix.t, res) and self._rejected_for("gnss_vel", fix.t) >= RESET_AFTER_S:
-            self.ekf.reset_velocity(fix.velocity, std)
+        res = self.ekf.fuse_velocity(fix.t, vel, std, c.gnss_vel_gate)
+        if self._record("gnss_vel", fix.t, res) and self._may_reset("gnss_vel", fix.t, vel, std, None, ACCEL_MAX_M_S2):
+            self.ekf.reset_velocity(vel, std)
             self._reset_said("gnss_vel", "velocity")
+
+    def _gnss_usable(self, fix: GnssFix) -> bool:
+        """PX4's GNSS quality check: finite values, accuracy reported within EKF2_REQ_EPH/EPV (NaN: none
+        reported); after a failure, passed for GNSS_PASS_S before the fixes are used again."""
+        values = (fix.lat_deg, fix.lon_deg, fix.alt_m, *fix.velocity)
+        eph, epv = _finite(fix.eph_m, 0.0), _finite(fix.epv_m, 0.0)
+        why = ("non-finite fix" if not all(math.isfinite(x) for x in values)
+               else f"eph {eph:.2f} m" if not 0.0 <= eph <= GNSS_EPH_MAX_M
+               else f"epv {epv:.2f} m" if not 0.0 <= epv <= GNSS_EPV_MAX_M else None)
+        if why is not None:
+            self._gnss_failed_t = fix.t
+            for sensor in ("gnss_pos", "gnss_vel"):  # a reset needs an unbroken run of good fixes
+                self._consistency[sensor].clear()
+            if self._gnss_usable_said:
+                self._gnss_usable_said = False
+                self._say("warning", f"EKF: GNSS quality check failed ({why}): not fused")
+            return False
+        if fix.t - self._gnss_failed_t < GNSS_PASS_S:
+            return False
+        if not self._gnss_usable_said:
+            self._gnss_usable_said = True
+            self._say("info", f"EKF: GNSS quality check passed for {GNSS_PASS_S:g} s: fused again")
+        return True
 
     def _fuse_vision(self, ext: ExternalPosition) -> None:
         c = self.config
@@ -212,12 +287,13 @@ class EstimatorNode:
         self._position_fix("vision_pos", ext.t, np.array(ext.position), std, c.vision_gate)
 
     def _position_fix(self, sensor: str, t: float, pos: np.ndarray, std: np.ndarray, gate: float,
-                      axes=(0, 1, 2)) -> None:
+                      axes=(0, 1, 2), vel: np.ndarray | None = None) -> None:
         res = self.ekf.fuse_position(t, pos, std, gate, axes)
         rejected = self._record(sensor, t, res)
         if not rejected:
             self._aiding(t)
-        elif self._rejected_for(sensor, t) >= RESET_AFTER_S:
+        elif self._may_reset(sensor, t, pos[list(axes)], std[list(axes)],
+                             None if vel is None else vel[list(axes)], SPEED_MAX_M_S):
             if len(axes) < 3:
                 pos, std = np.append(pos[:2], self.ekf.p[2]), np.append(std[:2], self.ekf.std()[2])
             self.ekf.reset_position(pos, std)
@@ -234,7 +310,8 @@ class EstimatorNode:
         c = self.config
         height = baro.altitude_m - self.projection.alt_m
         res = self.ekf.fuse_baro(height, c.baro_noise, c.baro_gate)
-        if self._record("baro", baro.t, res) and self._rejected_for("baro", baro.t) >= RESET_AFTER_S:
+        if self._record("baro", baro.t, res) and self._may_reset("baro", baro.t, np.array([height]),
+                                                                 np.array([c.baro_noise]), None, SPEED_MAX_M_S):
             self.ekf.bb = height - self.ekf.p[2]  # the baro jumped: take its new offset
             self._reset_said("baro", "baro offset")
 
@@ -252,6 +329,8 @@ class EstimatorNode:
                          float(res.test_ratio), res.accepted)
         self.bus.publish(f"/estimator/innovation/{sensor}", msg)
         if res.accepted:
+            if sensor in self._consistency:
+                self._consistency[sensor].clear()
             since = self._rejecting_since.pop(sensor, None)
             if since is not None:
                 self._say("info", f"EKF: {sensor} accepted again after {t - since:.1f} s")
@@ -263,8 +342,11 @@ class EstimatorNode:
             self._say("warning", f"EKF: {sensor} rejected (test ratio {res.test_ratio:.1f})")
         return True
 
-    def _rejected_for(self, sensor: str, t: float) -> float:
-        return t - self._rejecting_since.get(sensor, t)
+    def _may_reset(self, sensor: str, t: float, value: np.ndarray, std: np.ndarray, rate: np.ndarray | None,
+                   rate_max: float) -> bool:
+        """A rejected fix: reset to it once the source has been rejected, and self-consistent, for RESET_AFTER_S."""
+        agreed = self._consistency[sensor].agreed_for(t, value, std, rate, rate_max)
+        return min(agreed, t - self._rejecting_since.get(sensor, t)) >= RESET_AFTER_S
 
     def _reset_said(self, sensor: str, what: str) -> None:
         since = self._rejecting_since.pop(sensor)
