@@ -7,11 +7,13 @@ import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.bus import Bus
 from autopilot.commander import DENIED, Commander
 from autopilot.estimation.ekf import EkfConfig, ErrorStateEkf
 from autopilot.estimation.node import EstimatorNode
+from autopilot.failure_injection import FailureInjector
 from autopilot.geometry import DEFAULT_HOME, LocalProjection, enu_to_ned, quat_mul, quat_to_rot
 from autopilot.magnetic_field import field_ned_gauss
 from autopilot.msgs import BaroSample, GnssFix, ImuSample, MagSample
@@ -81,7 +83,8 @@ class Flight:
         lat, lon, alt = self.projection.to_global(p)
         return GnssFix(t_valid, lat, lon, alt, tuple(v), 6, h, vert)
 
-    def fly(self, bus: Bus, t_end: float, t_start: float = 0.0, gnss=lambda t: True, gnss_offset=None):
+    def fly(self, bus: Bus, t_end: float, t_start: float = 0.0, gnss=lambda t: True, gnss_offset=None,
+            gnss_fault=lambda fix: fix):
         """Publish every sample from t_start to t_end, as main.py does (others first, IMU last)."""
         n0, n1 = round(t_start * RATE), round(t_end * RATE)
         for k in range(n0, n1):
@@ -92,7 +95,7 @@ class Flight:
                     lat, lon, alt = self.projection.to_global(self.projection.to_enu(fix.lat_deg, fix.lon_deg,
                                                                                      fix.alt_m) + gnss_offset)
                     fix = GnssFix(fix.t, lat, lon, alt, fix.velocity, fix.fix_type, fix.eph_m, fix.epv_m)
-                bus.publish("/sensors/gnss", fix)
+                bus.publish("/sensors/gnss", gnss_fault(fix))
             if k % 4 == 0:
                 bus.publish("/sensors/mag", self.mag(t))
             if k % 8 == 0:
@@ -189,6 +192,24 @@ def test_a_fix_rejected_for_a_second_resets_the_position_to_it():
     flight.fly(bus, 10.0, t_start=8.0, gnss_offset=offset)
     assert np.linalg.norm(node.ekf.p - (flight.truth(node.ekf.t)[0] + offset)) < 0.1
     assert any("position reset to gnss_pos" in ev.text for ev in seen["/events"])
+
+
+def test_gnss_garbage_is_never_believed_the_filter_dead_reckons():
+    """FAILURE_TYPE_GARBAGE as failure_injection.py makes it: random fixes fail the quality check or the
+    gate and never agree with each other, so no run of rejections resets the state to them."""
+    flight = Flight(height=2.0)
+    bus, node, seen = make_node(flight)
+    flight.fly(bus, 8.0)
+    injector = FailureInjector(bus, {"SYS_FAILURE_EN": 1})
+    assert injector.inject(mavlink.FAILURE_UNIT_SENSOR_GPS, mavlink.FAILURE_TYPE_GARBAGE, 0) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    flight.fly(bus, 14.0, t_start=8.0, gnss_fault=lambda fix: injector.sensor("/sensors/gnss", fix))
+    texts = [ev.text for ev in seen["/events"]]
+    assert not [t for t in texts if "reset to" in t], texts
+    assert any("GNSS quality check failed" in t for t in texts) and any("dead reckoning" in t for t in texts)
+    e = node.ekf
+    p, v, _, _ = flight.truth(e.t)
+    assert np.linalg.norm(e.p[:2] - p[:2]) < 0.5 and abs(e.p[2] - p[2]) < 0.2 and np.linalg.norm(e.v - v) < 0.2
 
 
 def test_dead_reckoning_through_a_5_s_dropout_and_recovery_after_it():
