@@ -235,6 +235,7 @@ def test_heading_only_magnetometer_fusion_also_works():
     assert attitude_error_deg(node.ekf.q, flight.truth(node.ekf.t)[3]) < 0.3
 
 
+@pytest.mark.benchmark
 def test_propagation_is_cheap_enough_for_400_hz_in_python():
     ekf = ErrorStateEkf()
     ekf.initialise(0.0, (0, 0, G), tuple(FIELD_ENU), np.zeros(3), (0.01, 0.01), 0.0)
@@ -244,7 +245,8 @@ def test_propagation_is_cheap_enough_for_400_hz_in_python():
     for _ in range(n):
         ekf.predict(f, (0.001, 0.0, 0.0), DT)
     per_call_us = (time.perf_counter() - start) / n * 1e6
-    assert per_call_us < 150, per_call_us  # ~20 us here; loose for a loaded CI machine
+    print(f"ErrorStateEkf.predict: {per_call_us:.1f} us per call (400 Hz in Python needs well under 2500)")
+    assert per_call_us < 150, per_call_us  # ~20 us on a quiet core
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])

@@ -354,6 +354,7 @@ def test_phases_and_current_seq(square):
     assert square.current_seq(square.end_time + 10.0) == 7
 
 
+@pytest.mark.benchmark
 def test_sample_speed():
     plan = plan_of(square_items())
     times = np.linspace(15.0, 17.0, 21)
