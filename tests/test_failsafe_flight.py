@@ -38,6 +38,7 @@ from mavsdk.asyncio.plugins.geofence import (Circle, FenceType, GeofenceAsync, G
                                              Polygon)
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+from test_mavsdk import until  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 mav = mavutil.mavlink
@@ -51,17 +52,6 @@ RALLY_EN = (-2.0, 1.5)
 def geo(east: float, north: float) -> tuple[float, float]:
     lat, lon, _ = PROJ.to_global((east, north, 0.0))
     return lat, lon
-
-
-async def until(aiter, predicate, timeout: float, what: str):
-    async def first():
-        async for value in aiter:
-            if predicate(value):
-                return value
-    try:
-        return await asyncio.wait_for(first(), timeout)
-    except asyncio.TimeoutError:
-        raise AssertionError(f"MAVSDK: {what} not seen within {timeout:.0f} s") from None
 
 
 async def take_off(action, telemetry) -> None:
