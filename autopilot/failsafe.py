@@ -11,7 +11,9 @@ consults `check` on every state estimate and acts, says it (STATUSTEXT) and logs
   (/reference/horizon), the NMPC's predicted trajectory (/nmpc/prediction) and the point the vehicle
   would stop at braking at MPC_ACC_HOR (PX4's predictive GF_PREDICT). GF_ACTION: 0 none, 1 warn,
   2 hold, 3 return, 4 terminate, 5 land; once per breach (again after the prediction is clear).
-- Position loss: the estimator dead reckoning (/estimator/status) for COM_POS_FS_DELAY in flight: land.
+- Position loss: as PX4, the position is invalid once the estimator (/estimator/status) has dead
+  reckoned for EKF2_NOAID_TOUT or its horizontal accuracy is worse than COM_POS_FS_EPH; invalid for
+  COM_POS_FS_DELAY in flight: land. A short GNSS dropout is flown through on the inertial estimate.
 - Before arming (`arm_check`, with the estimator's): a battery at BAT_LOW_THR or below, or a vehicle
   outside the geofence, refuses arming, as PX4's pre-arm checks do.
 - Motor failure: a motor whose output (/actuator/command, the ESC) is stopped while the mixer asks it
@@ -48,7 +50,11 @@ PARAMS = (
               "action before a predicted geofence breach: 0 none, 1 warn, 2 hold, 3 return, 4 terminate, 5 land",
               choices=FENCE_ACTIONS),
     ParamSpec("COM_POS_FS_DELAY", 1.0, 0.0, 100.0, FLOAT, "s", "failsafe",
-              "dead reckoning this long in flight counts as a lost position: land"),
+              "a position invalid this long in flight is lost: land"),
+    ParamSpec("COM_POS_FS_EPH", 5.0, 0.0, 1000.0, FLOAT, "m", "failsafe",
+              "horizontal position accuracy (1 sigma) worse than this makes the position invalid"),
+    ParamSpec("EKF2_NOAID_TOUT", 5000000, 500000, 10000000, INT, "us", "failsafe",
+              "dead reckoning (no position aiding) longer than this makes the position invalid"),
     ParamSpec("FD_ACT_MOT_TOUT", 100.0, 10.0, 10000.0, INT, "ms", "failsafe",
               "a motor stopped this long while asked to turn counts as failed: land"),
 )
@@ -69,7 +75,8 @@ class Failsafe:
         self._battery_level = 0  # 0 ok, 1 low, 2 critical, 3 emergency: said and acted on once each
         self._breach: str | None = None
         self._fence_tick: float | None = -1.0  # the horizon time the fence was last checked at
-        self._lost_since: float | None = None
+        self._reckoning_since: float | None = None  # dead reckoning since
+        self._invalid_since: float | None = None  # the position invalid since
         self._position_done = False
         self._stopped_since: dict[int, float] = {}
         self._motor_done = False
@@ -85,7 +92,8 @@ class Failsafe:
         latest = self.bus.latest
         out = self._battery(latest.get("/power"))
         if not flying:
-            self._breach, self._lost_since, self._position_done, self._fence_tick = None, None, False, -1.0
+            self._breach, self._position_done, self._fence_tick = None, False, -1.0
+            self._reckoning_since = self._invalid_since = None
             self._stopped_since.clear()
             self._motor_done = False
             return out
@@ -153,13 +161,18 @@ class Failsafe:
 
     def _position(self, t: float, status) -> list[Action]:
         if status is None or not status.dead_reckoning:
-            self._lost_since = None
+            self._reckoning_since = self._invalid_since = None
             return []
-        since = self._lost_since = t if self._lost_since is None else self._lost_since
+        self._reckoning_since = t if self._reckoning_since is None else self._reckoning_since
+        eph = float(np.hypot(*status.position_std_m[:2]))
+        if t - self._reckoning_since < 1e-6 * self.params["EKF2_NOAID_TOUT"] and eph <= self.params["COM_POS_FS_EPH"]:
+            return []
+        since = self._invalid_since = t if self._invalid_since is None else self._invalid_since
         if self._position_done or t - since < self.params["COM_POS_FS_DELAY"]:
             return []
         self._position_done = True
-        return [Action("land", f"Position lost: dead reckoning for {t - since:.1f} s")]
+        return [Action("land", f"Position lost: dead reckoning for {t - self._reckoning_since:.1f} s "
+                               f"(accuracy {eph:.1f} m)")]
 
     def _motors(self, t: float, control, command) -> list[Action]:
         if control is None or command is None or self._motor_done:

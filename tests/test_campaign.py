@@ -128,9 +128,11 @@ def _ray_worker_flying(seeds: set[int]) -> int | None:
 
 
 def run_campaign(out: Path, *extra: str) -> subprocess.Popen:
+    # SIGINT as a terminal's: a pytest started in the background (`pytest &`) has it ignored, and a
+    # child would inherit that, so the Ctrl-C test would see no Ctrl-C
     return subprocess.Popen([sys.executable, "-m", "sitl.cli", "campaign", str(SMOKE), "--out", str(out),
                              "--workers", "2", *extra], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def rows(out: Path) -> list[dict]:

@@ -38,9 +38,9 @@ def square(half: float, command=mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSI
     return [at(e, n, command, k, param1=4.0) for k, (e, n) in enumerate(corners)]
 
 
-def status(t: float, dead_reckoning: bool) -> EstimatorStatus:
+def status(t: float, dead_reckoning: bool, position_std_m: float = 0.0) -> EstimatorStatus:
     z3 = (0.0, 0.0, 0.0)
-    return EstimatorStatus(t, True, dead_reckoning, (), z3, z3, z3, z3, z3, 0.0, 0.0)
+    return EstimatorStatus(t, True, dead_reckoning, (), (position_std_m, 0.0, 0.0), z3, z3, z3, z3, 0.0, 0.0)
 
 
 @pytest.fixture
@@ -114,12 +114,21 @@ def test_geofence_acts_on_the_prediction_before_the_breach_once_per_breach(rig):
 
 def test_position_loss_lands_after_com_pos_fs_delay_and_a_stopped_motor_lands(rig):
     bus, params, fs = rig
+    # dead reckoning alone: flown through for EKF2_NOAID_TOUT (5 s), then invalid; lost after COM_POS_FS_DELAY
     bus.publish("/estimator/status", status(1.0, True))
     assert fs.check(1.0, True, state()) == []
-    assert fs.check(1.9, True, state()) == []
-    (ask,) = fs.check(2.0, True, state())
+    assert fs.check(5.9, True, state()) == []
+    assert fs.check(6.0, True, state()) == []
+    assert fs.check(6.9, True, state()) == []
+    (ask,) = fs.check(7.0, True, state())
     assert ask.action == "land" and ask.reason.startswith("Position lost")
-    assert fs.check(3.0, True, state()) == []
+    assert fs.check(8.0, True, state()) == []
+    # aiding back, then dead reckoning with an accuracy past COM_POS_FS_EPH: invalid at once
+    fs.check(8.5, False, state())
+    bus.publish("/estimator/status", status(9.0, True, position_std_m=6.0))
+    assert fs.check(9.0, True, state()) == [] and fs.check(9.9, True, state()) == []
+    (ask,) = fs.check(10.0, True, state())
+    assert ask.action == "land" and "accuracy 6.0 m" in ask.reason
     speeds = (500.0, 500.0, 500.0, 500.0)
     bus.publish("/control/input", ControlInput(3.0, 10.0, (0, 0, 0), speeds, "nmpc", (2.5,) * 4, (2.5,) * 4,
                                                (False,) * 4))

@@ -2,7 +2,8 @@
 
 MAVSDK (geofence, failure and param plugins): an inclusion polygon uploaded, a goto beyond it: the
 vehicle holds before the fence (the predicted trajectory crosses it first) and never leaves it; then
-GPS off (failure injection, SYS_FAILURE_EN 1): dead reckoning, LAND after COM_POS_FS_DELAY, touchdown.
+GPS off (failure injection, SYS_FAILURE_EN 1): dead reckoning, LAND once the position is invalid
+(EKF2_NOAID_TOUT) for COM_POS_FS_DELAY, touchdown.
 Re-armed, a motor stopped: LAND at once (FD_ACT_MOT_TOUT).
 pymavlink (our ground station): a small pack (BAT1_CAPACITY) and a rally point: low battery warns,
 critical returns (COM_LOW_BAT_ACT 1) to the rally point, nearer than home, and lands there;
@@ -128,9 +129,9 @@ def test_mavsdk_geofence_holds_before_the_fence_gps_loss_lands_motor_failure_lan
     assert mode_at(log, breach + 0.1) == "HOLD"
     held = (t > gps_off - 0.5) & (t < gps_off)
     assert np.ptp(p[held, 0]) < 0.2 and p[held, 0].max() > FENCE_EAST_M - 1.5  # stopped near the fence, inside
-    # GPS off: LAND once dead reckoning has lasted COM_POS_FS_DELAY (1 s; dead reckoning starts 0.5 s in)
+    # GPS off: dead reckoning from 0.5 s, invalid after EKF2_NOAID_TOUT (5 s), LAND COM_POS_FS_DELAY (1 s) later
     lost = first(log, "Position lost")
-    assert 1.4 < lost - gps_off < 2.0, lost - gps_off
+    assert 6.4 < lost - gps_off < 7.0, lost - gps_off
     assert mode_at(log, lost + 0.1) == "LAND"
     down = first(log, "Landed: disarmed")
     assert down > lost and p[np.searchsorted(t, down), 2] < 0.05
@@ -277,7 +278,7 @@ def test_pymavlink_gps_garbage_is_never_believed_position_loss_lands(tmp_path):
     assert not [text for text in after if "reset to gnss" in text], after  # never believed
     assert "EKF: GNSS quality check failed" in " ".join(after)
     lost = first(log, "Position lost")
-    assert 1.4 < lost - garbage < 2.0, lost - garbage  # dead reckoning from 0.5 s, COM_POS_FS_DELAY 1 s
+    assert 6.4 < lost - garbage < 7.0, lost - garbage  # dead reckoning from 0.5 s, EKF2_NOAID_TOUT 5 s, COM_POS_FS_DELAY 1 s
     assert mode_at(log, lost + 0.1) == "LAND"
     down = first(log, "Landed: disarmed")
     flight = (t >= garbage) & (t <= down)

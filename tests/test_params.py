@@ -40,7 +40,7 @@ def test_table_gathers_the_owners_in_a_stable_order():
         "MPC_TKO_SPEED", "MPC_Z_VEL_MAX_DN", "MPC_XY_VEL_MAX", "RTL_RETURN_ALT", "MIS_DIST_1WP", "MPC_JERK_AUTO",
         *px4.PARAM_NAMES, "SENS_EN_GPSSIM", "SENS_EN_BAROSIM", "SENS_EN_MAGSIM", "MAV_SYS_ID",
         "BAT1_CAPACITY", "BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "COM_LOW_BAT_ACT", "GF_ACTION",
-        "COM_POS_FS_DELAY", "FD_ACT_MOT_TOUT", "SYS_FAILURE_EN"]
+        "COM_POS_FS_DELAY", "COM_POS_FS_EPH", "EKF2_NOAID_TOUT", "FD_ACT_MOT_TOUT", "SYS_FAILURE_EN"]
     assert navigator.config_from_params(ParamStore()) == navigator.NavigatorConfig()
 
 
