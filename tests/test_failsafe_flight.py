@@ -50,6 +50,19 @@ GOTO_EAST_M = 6.0
 RALLY_EN = (-2.0, 1.5)
 
 
+def flown(tmp_path, first_instance: int, script, topics: list[str]):
+    """Run `script(port)` (a ground station on the API port) against a running `quadpilot sitl`; the
+    flight's log, read back (`topics` only). The SITL output is printed if the script fails."""
+    with running_sitl(tmp_path, first_instance) as (instance, proc):
+        try:
+            script(ports(instance).api)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    return read_log(tmp_path / f"sitl-{instance}.mcap", topics)
+
+
 def geo(east: float, north: float) -> tuple[float, float]:
     lat, lon, _ = PROJ.to_global((east, north, 0.0))
     return lat, lon
@@ -109,14 +122,8 @@ def mode_at(log, t: float) -> str:
 
 
 def test_mavsdk_geofence_holds_before_the_fence_gps_loss_lands_motor_failure_lands(tmp_path):
-    with running_sitl(tmp_path, 160) as (instance, proc):
-        try:
-            asyncio.run(asyncio.wait_for(fence_gps_and_motor(ports(instance).api), 400))
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
-    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events"])
+    log = flown(tmp_path, 160, lambda port: asyncio.run(asyncio.wait_for(fence_gps_and_motor(port), 400)),
+                ["/vehicle/truth", "/vehicle/status", "/events"])
     t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
     said = [text for _, text in events(log)]
     assert "Geofence accepted: 5 items" in said and "Failure injected: gps off" in said
@@ -173,14 +180,7 @@ GOTO_EN = (-3.0, 2.5)
 
 
 def test_pymavlink_battery_failsafe_returns_to_the_rally_point_and_lands(tmp_path):
-    with running_sitl(tmp_path, 170) as (instance, proc):
-        try:
-            battery_and_rally(ports(instance).api)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
-    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events", "/power"])
+    log = flown(tmp_path, 170, battery_and_rally, ["/vehicle/truth", "/vehicle/status", "/events", "/power"])
     t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
     low, critical = first(log, "Low battery level"), first(log, "Critical battery level")
     assert low < critical
@@ -217,14 +217,7 @@ def takeoff_through_the_ceiling(port: int) -> None:
 
 
 def test_pymavlink_ceiling_lands_before_gf_max_ver_dist(tmp_path):
-    with running_sitl(tmp_path, 175) as (instance, proc):
-        try:
-            takeoff_through_the_ceiling(ports(instance).api)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
-    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events"])
+    log = flown(tmp_path, 175, takeoff_through_the_ceiling, ["/vehicle/truth", "/vehicle/status", "/events"])
     t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
     breach = first(log, "Geofence: breach ahead, above GF_MAX_VER_DIST 3 m: failsafe LAND")
     assert mode_at(log, breach + 0.1) == "LAND"
@@ -264,14 +257,7 @@ def gps_garbage_in_a_hover(port: int) -> None:
 
 
 def test_pymavlink_gps_garbage_is_never_believed_position_loss_lands(tmp_path):
-    with running_sitl(tmp_path, 180) as (instance, proc):
-        try:
-            gps_garbage_in_a_hover(ports(instance).api)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
-    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events"])
+    log = flown(tmp_path, 180, gps_garbage_in_a_hover, ["/vehicle/truth", "/vehicle/status", "/events"])
     t, p, v = (log.array("/vehicle/truth", k) for k in ("t", "position", "velocity"))
     garbage = first(log, "Failure injected: gps garbage")
     after = [text for ts, text in events(log) if ts >= garbage]
@@ -297,14 +283,7 @@ def land_mid_climb(port: int) -> None:
 
 
 def test_pymavlink_land_mid_climb_no_ground_contact_in_the_air(tmp_path):
-    with running_sitl(tmp_path, 185) as (instance, proc):
-        try:
-            land_mid_climb(ports(instance).api)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
-    log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/events",
+    log = flown(tmp_path, 185, land_mid_climb, ["/vehicle/truth", "/vehicle/status", "/events",
                                                          "/vehicle/land_detected"])
     t, p, v = (log.array("/vehicle/truth", k) for k in ("t", "position", "velocity"))
     land = next(ts for ts, mode in zip(log.array("/vehicle/status", "t"), log.array("/vehicle/status", "mode"))
