@@ -59,7 +59,9 @@ class _Session:
 def render(page: Path, expression: str, width: int = 1250, height: int = 3000, settle_s: float = 2.0) -> Rendered:
     """Open `page` in a fresh headless Chromium, evaluate `expression` once it has loaded and
     settled, and screenshot the viewport."""
-    with tempfile.TemporaryDirectory(prefix="chromium-") as profile:
+    # Chromium's helper processes can still be writing into the profile when the browser has exited
+    # and the folder is removed: what they leave is only a temporary profile, so it is not an error
+    with tempfile.TemporaryDirectory(prefix="chromium-", ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen([find_chromium(), *FLAGS, "--remote-debugging-port=0", f"--user-data-dir={profile}",
                                  f"--window-size={width},{height}", "about:blank"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
