@@ -134,7 +134,13 @@ class ParamStore:
             return
         changed = {s.name: self._values[s.name] for s in self.specs if self._values[s.name] != self._baseline[s.name]}
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".params-", dir=self.path.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump(changed, f, indent=1, sort_keys=True)
-        os.replace(tmp, self.path)  # atomic: a crash leaves the old file or the new, never half of one
+        replace_file(self.path, json.dumps(changed, indent=1, sort_keys=True).encode())
+
+
+def replace_file(path: Path, data: bytes) -> None:
+    """Write `path` whole or not at all (a crash leaves the old file or the new, never half of one),
+    readable by its owner only (mkstemp's 0600): the parameter file and the signing key."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Callable
 
 from autopilot.mavlink.link import mavlink
+from autopilot.param_store import replace_file
 
 KEY_FILE_NAME = "mavlink-signing-key.bin"  # PX4's name for it
 _KEY_FILE = struct.Struct("<32sQ")
@@ -60,12 +61,7 @@ def save_key(path: str | Path, key: bytes, timestamp: int) -> None:
     """Write the key file, readable by its owner only (0600; a new folder 0700)."""
     path = Path(path)
     path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    try:
-        os.fchmod(fd, 0o600)  # an existing file keeps its mode through O_CREAT: set it
-        os.write(fd, _KEY_FILE.pack(key, timestamp))
-    finally:
-        os.close(fd)
+    replace_file(path, _KEY_FILE.pack(key, timestamp))  # a crash mid-write must not leave half a key
 
 
 def create_key(path: str | Path) -> bytes:
