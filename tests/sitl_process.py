@@ -41,9 +41,23 @@ def running_sitl(tmp_path: Path, first_instance: int, speed: str = "max", params
         out.close()
 
 
+def against_sitl(tmp_path: Path, first_instance: int, client, **sitl_args):
+    """Run `client(instance)` (a ground station's script) against a running `quadpilot sitl`; return
+    (instance, what the client returned). The SITL's output is printed if the client fails, and the
+    SITL must have survived it."""
+    with running_sitl(tmp_path, first_instance, **sitl_args) as (instance, proc):
+        try:
+            result = client(instance)
+        except BaseException:
+            print(sitl_output(tmp_path, instance))
+            raise
+        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    return instance, result
+
+
 def sitl_output(tmp_path: Path, instance: int) -> str:
     path = tmp_path / f"sitl-{instance}.out"
     return path.read_text()[-4000:] if path.exists() else ""
 
 
-__all__ = ["ROOT", "running_sitl", "sitl_output"]
+__all__ = ["ROOT", "against_sitl", "running_sitl", "sitl_output"]

@@ -59,9 +59,9 @@ def test_minimum_snap_pieces_by_hand():
     T = np.array([1.0, 2.0])
     c = minimum_snap_coefficients([[0, 0, 0], [1, 1, 0], [3, 0, 1]], T)
     from autopilot.navigator import _FALLING
-    for m in range(7):
-        left = (c[0] * _FALLING[m]).sum(axis=1) / T[0] ** m
-        right = c[1][:, m] * _FALLING[m][m] / T[1] ** m
+    for d in range(7):
+        left = (c[0] * _FALLING[d]).sum(axis=1) / T[0] ** d
+        right = c[1][:, d] * _FALLING[d][d] / T[1] ** d
         np.testing.assert_allclose(left, right, atol=1e-8)
 
 

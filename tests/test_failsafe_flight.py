@@ -29,17 +29,16 @@ from autopilot.mavlink.ports import ports
 from autopilot.mission import MissionItem
 from sitl.ground.mission_client import upload_mission
 from sitl.ground.station import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, GroundStation, mavutil
-from sitl_process import running_sitl, sitl_output
+from sitl_process import against_sitl
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit  # noqa: E402
 from mavsdk.asyncio.plugins.geofence import (Circle, FenceType, GeofenceAsync, GeofenceData, Point,  # noqa: E402
                                              Polygon)
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
-from test_mavsdk import until  # noqa: E402
+from test_mavsdk import autopilot, until  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 mav = mavutil.mavlink
@@ -53,13 +52,7 @@ RALLY_EN = (-2.0, 1.5)
 def flown(tmp_path, first_instance: int, script, topics: list[str]):
     """Run `script(port)` (a ground station on the API port) against a running `quadpilot sitl`; the
     flight's log, read back (`topics` only). The SITL output is printed if the script fails."""
-    with running_sitl(tmp_path, first_instance) as (instance, proc):
-        try:
-            script(ports(instance).api)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    instance, _ = against_sitl(tmp_path, first_instance, lambda instance: script(ports(instance).api))
     return read_log(tmp_path / f"sitl-{instance}.mcap", topics)
 
 
@@ -76,11 +69,7 @@ async def take_off(action, telemetry) -> None:
 
 
 async def fence_gps_and_motor(port: int) -> None:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-        system = await sdk.first_autopilot(timeout_s=120.0)
-        assert system is not None, "MAVSDK discovered no autopilot"
+    async with autopilot(port) as system:
         telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
         geofence = GeofenceAsync(system)
         await param.set_param_int("SYS_FAILURE_EN", 1)

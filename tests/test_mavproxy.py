@@ -26,7 +26,7 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mavlink.ports import ports
 from autopilot.params import PARAMS
 from sitl.ground.mission_file import load_mission, save_waypoints
-from sitl_process import running_sitl, sitl_output
+from sitl_process import against_sitl
 
 pytestmark = pytest.mark.sitl
 MAVPROXY = shutil.which("mavproxy.py")
@@ -91,6 +91,17 @@ class MavProxy:
                 self.proc.wait()
 
 
+def with_mavproxy(tmp_path, first_instance: int, script) -> None:
+    """Run script(mp) with MAVProxy on a running SITL's QGroundControl port."""
+    def client(instance):
+        mp = MavProxy(ports(instance).qgc, tmp_path)
+        try:
+            script(mp)
+        finally:
+            mp.close()
+    against_sitl(tmp_path, first_instance, client)
+
+
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install '.[test]')")
 def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
     x, y = e7(1.0, 0.5)
@@ -100,36 +111,30 @@ def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
     path = tmp_path / "short.waypoints"
     save_waypoints(path, items, DEFAULT_HOME)  # row 0 home, rows 1..3 the items
 
-    with running_sitl(tmp_path, 40) as (instance, proc):
-        mp = MavProxy(ports(instance).qgc, tmp_path)
-        try:
-            mp.expect("Detected vehicle 1:1", 120)  # the first run compiles the NMPC
-            mp.expect(f"Received {len(PARAMS)} parameters", 30)  # MAVProxy fetches the parameter list on connect
-            mp.send(f"wp load {path}")
-            mp.expect("Sent all 4 waypoints", 20)
-            mp.expect("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)
-            for attempt in range(6):  # DENIED until the estimator has converged (slow on a loaded machine)
-                mp.send("arm throttle")
-                try:
-                    mp.expect("ARMED", 10)
-                    break
-                except AssertionError:
-                    if attempt == 5:
-                        raise
-            mp.send("long MISSION_START")
-            mp.expect("MISSION_START: ACCEPTED", 10)
-            for seq in range(3):  # the home row first, at once
-                mp.expect(f"Mission item {seq} reached", 60)
-            # The landing item is reached on touchdown, when the vehicle also disarms: any order.
-            mp.expect_all(["Mission item 3 reached", "Landed: disarmed", "DISARMED"], 60)
-            mp.send(f"wp save {tmp_path / 'down.waypoints'}")  # download, and write what came down
-            mp.expect("Saved 4 waypoints", 20)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        finally:
-            mp.close()
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    def script(mp):
+        mp.expect("Detected vehicle 1:1", 120)  # the first run compiles the NMPC
+        mp.expect(f"Received {len(PARAMS)} parameters", 30)  # MAVProxy fetches the parameter list on connect
+        mp.send(f"wp load {path}")
+        mp.expect("Sent all 4 waypoints", 20)
+        mp.expect("Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 10)
+        for attempt in range(6):  # DENIED until the estimator has converged (slow on a loaded machine)
+            mp.send("arm throttle")
+            try:
+                mp.expect("ARMED", 10)
+                break
+            except AssertionError:
+                if attempt == 5:
+                    raise
+        mp.send("long MISSION_START")
+        mp.expect("MISSION_START: ACCEPTED", 10)
+        for seq in range(3):  # the home row first, at once
+            mp.expect(f"Mission item {seq} reached", 60)
+        # The landing item is reached on touchdown, when the vehicle also disarms: any order.
+        mp.expect_all(["Mission item 3 reached", "Landed: disarmed", "DISARMED"], 60)
+        mp.send(f"wp save {tmp_path / 'down.waypoints'}")  # download, and write what came down
+        mp.expect("Saved 4 waypoints", 20)
+
+    with_mavproxy(tmp_path, 40, script)
     down = load_mission(tmp_path / "down.waypoints")  # row 0 (our home row, as uploaded) is home again
     assert [i.command for i in down.items] == [i.command for i in items]
     for a, b in zip(down.items, items):  # MAVProxy writes degrees with 6 decimals: 1e-6 deg = 10 units
@@ -139,25 +144,19 @@ def test_mavproxy_loads_waypoints_starts_the_mission_and_sees_it_land(tmp_path):
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install '.[test]')")
 def test_mavproxy_sets_and_shows_an_integer_parameter(tmp_path):
     """PX4's bytewise integers: MAVProxy decodes them for a PX4 heartbeat and encodes its PARAM_SET so."""
-    with running_sitl(tmp_path, 142) as (instance, proc):
-        mp = MavProxy(ports(instance).qgc, tmp_path)
-        try:
-            mp.expect("Detected vehicle 1:1", 120)
-            mp.expect(f"Received {len(PARAMS)} parameters", 30)
-            mp.send("param show QP_TRAJ_TYPE")
-            mp.expect("QP_TRAJ_TYPE     0", 10)
-            mp.send("param set NAV_DLL_ACT 2")
-            time.sleep(2.0)  # MAVProxy shows its cache: let the autopilot's PARAM_VALUE in
-            mp.send("param show NAV_DLL_ACT")
-            mp.expect("NAV_DLL_ACT      2", 10)
-            mp.send("param set NAV_DLL_ACT 7")  # out of range: refused, the autopilot says why
-            mp.expect("NAV_DLL_ACT: 7 is outside 0..3", 10)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        finally:
-            mp.close()
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    def script(mp):
+        mp.expect("Detected vehicle 1:1", 120)
+        mp.expect(f"Received {len(PARAMS)} parameters", 30)
+        mp.send("param show QP_TRAJ_TYPE")
+        mp.expect("QP_TRAJ_TYPE     0", 10)
+        mp.send("param set NAV_DLL_ACT 2")
+        time.sleep(2.0)  # MAVProxy shows its cache: let the autopilot's PARAM_VALUE in
+        mp.send("param show NAV_DLL_ACT")
+        mp.expect("NAV_DLL_ACT      2", 10)
+        mp.send("param set NAV_DLL_ACT 7")  # out of range: refused, the autopilot says why
+        mp.expect("NAV_DLL_ACT: 7 is outside 0..3", 10)
+
+    with_mavproxy(tmp_path, 142, script)
     assert json.loads((tmp_path / "params.json").read_text())["NAV_DLL_ACT"] == 2
 
 
@@ -165,23 +164,17 @@ def test_mavproxy_sets_and_shows_an_integer_parameter(tmp_path):
 def test_mavproxy_signing_setup_sets_the_key_and_signed_commands_are_obeyed(tmp_path):
     """`signing setup PASSPHRASE` (SETUP_SIGNING, unsigned: no key yet): the key is sha256 of the
     passphrase, kept beside the parameter file (0600); MAVProxy then signs, and is still obeyed."""
-    with running_sitl(tmp_path, 142) as (instance, proc):
-        mp = MavProxy(ports(instance).qgc, tmp_path)
-        try:
-            mp.expect("Detected vehicle 1:1", 120)
-            mp.send("signing setup correct-horse")
-            mp.expect("Signing: key set", 10)
-            mp.expect(f"Received {len(PARAMS)} parameters", 30)
-            mp.send("param set NAV_DLL_ACT 3")
-            time.sleep(2.0)
-            mp.send("param show NAV_DLL_ACT")
-            mp.expect("NAV_DLL_ACT      3", 10)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        finally:
-            mp.close()
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    def script(mp):
+        mp.expect("Detected vehicle 1:1", 120)
+        mp.send("signing setup correct-horse")
+        mp.expect("Signing: key set", 10)
+        mp.expect(f"Received {len(PARAMS)} parameters", 30)
+        mp.send("param set NAV_DLL_ACT 3")
+        time.sleep(2.0)
+        mp.send("param show NAV_DLL_ACT")
+        mp.expect("NAV_DLL_ACT      3", 10)
+
+    with_mavproxy(tmp_path, 142, script)
     key = tmp_path / "mavlink-signing-key.bin"
     assert key.read_bytes()[:32] == hashlib.sha256(b"correct-horse").digest()
     assert stat.S_IMODE(key.stat().st_mode) == 0o600

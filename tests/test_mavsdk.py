@@ -10,13 +10,14 @@ and compare.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 
 import pytest
 
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.mavlink.ports import ports
-from sitl_process import running_sitl, sitl_output
+from sitl_process import against_sitl
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -47,6 +48,17 @@ async def until(aiter, predicate, timeout: float, what: str):
         raise AssertionError(f"MAVSDK: {what} not seen within {timeout:.0f} s") from None
 
 
+@contextlib.asynccontextmanager
+async def autopilot(port: int, timeout_s: float = 120.0):
+    """MAVSDK as a ground station listening on `port`: the first autopilot it discovers."""
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        system = await sdk.first_autopilot(timeout_s=timeout_s)
+        assert system is not None, "MAVSDK discovered no autopilot"
+        yield system
+
+
 async def recorded(modes: list, mode, timeout: float) -> None:
     """Wait until `mode` is the latest flight mode the recorder saw."""
     deadline = asyncio.get_running_loop().time() + timeout
@@ -57,11 +69,7 @@ async def recorded(modes: list, mode, timeout: float) -> None:
 
 
 async def fly(port: int) -> dict:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-        system = await sdk.first_autopilot(timeout_s=120.0)  # the first run compiles the NMPC
-        assert system is not None, "MAVSDK discovered no autopilot"
+    async with autopilot(port) as system:  # the first run compiles the NMPC
         telemetry, action, mission, param = (TelemetryAsync(system), ActionAsync(system),
                                              MissionAsync(system), ParamAsync(system))
         await until(telemetry.subscribe_health(),
@@ -112,13 +120,7 @@ async def fly(port: int) -> dict:
 
 
 def test_mavsdk_flies_a_mission_from_the_ground_returns_and_lands(tmp_path):
-    with running_sitl(tmp_path, 30) as (instance, proc):
-        try:
-            result = asyncio.run(asyncio.wait_for(fly(ports(instance).api), 240))
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    _, result = against_sitl(tmp_path, 30, lambda instance: asyncio.run(asyncio.wait_for(fly(ports(instance).api), 240)))
 
     modes = result["modes"]  # as heartbeats (1 Hz) reported them until progress reached the end
     if modes[-1] == FlightMode.HOLD:

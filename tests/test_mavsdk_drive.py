@@ -16,15 +16,14 @@ import pytest
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
-from sitl_process import running_sitl, sitl_output
+from sitl_process import against_sitl
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync, OrbitYawBehavior  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from test_mavsdk import until  # noqa: E402
+from test_mavsdk import autopilot, until  # noqa: E402
 
 pytestmark = pytest.mark.sitl
 PROJ = LocalProjection(*DEFAULT_HOME)
@@ -61,11 +60,7 @@ class Lap:
 
 
 async def drive(port: int) -> dict:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
-        system = await sdk.first_autopilot(timeout_s=120.0)
-        assert system is not None, "MAVSDK discovered no autopilot"
+    async with autopilot(port) as system:
         discovered = time.monotonic()
         telemetry, action, param, offboard = (TelemetryAsync(system), ActionAsync(system), ParamAsync(system),
                                               OffboardAsync(system))
@@ -126,13 +121,8 @@ def windows(log, mode: str):
 
 
 def test_mavsdk_params_home_goto_orbit_and_offboard(tmp_path):
-    with running_sitl(tmp_path, 140, speed="1") as (instance, proc):
-        try:
-            result = asyncio.run(asyncio.wait_for(drive(ports(instance).api), 300))
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    instance, result = against_sitl(tmp_path, 140, lambda instance: asyncio.run(asyncio.wait_for(drive(ports(instance).api), 300)),
+                                    speed="1")
     assert result["dll"] == 2 and result["rtl_alt"] == pytest.approx(4.0)
     assert result["home_after_s"] < 1.0 and result["home"].latitude_deg == pytest.approx(DEFAULT_HOME[0], abs=1e-6)
 

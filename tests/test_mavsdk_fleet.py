@@ -15,7 +15,7 @@ import pytest
 from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
-from sitl_process import running_sitl, sitl_output
+from sitl_process import against_sitl
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -74,13 +74,8 @@ async def fleet(first_port: int) -> list[int]:
 
 
 def test_three_vehicles_fly_missions_with_a_loiter_and_a_camera_item_at_once(tmp_path):
-    with running_sitl(tmp_path, 146, vehicles=VEHICLES) as (instance, proc):
-        try:
-            ids = asyncio.run(asyncio.wait_for(fleet(ports(instance).api), 420))
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    instance, ids = against_sitl(tmp_path, 146, lambda instance: asyncio.run(asyncio.wait_for(fleet(ports(instance).api), 420)),
+                                 vehicles=VEHICLES)
     assert ids == [1, 2, 3]
     for k in range(VEHICLES):
         name = f"sitl-{instance}.mcap" if k == 0 else f"sitl-{instance}-{k + 1}.mcap"

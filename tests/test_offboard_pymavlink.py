@@ -18,7 +18,7 @@ from autopilot.mavlink.ports import ports
 from autopilot.mavlink.telemetry import MESSAGE_IDS
 from sitl.ground.station import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, MAV_CMD_NAV_TAKEOFF,
                                  OFFBOARD_MAIN_MODE, OFFBOARD_POSITION_MASK, GcsError, GroundStation, mavutil)
-from sitl_process import running_sitl, sitl_output
+from sitl_process import against_sitl
 
 pytestmark = pytest.mark.sitl
 mav = mavutil.mavlink
@@ -76,13 +76,7 @@ def fly(port: int) -> dict:
 
 
 def test_request_message_offboard_stream_bad_setpoint_and_loss_failsafe(tmp_path):
-    with running_sitl(tmp_path, 144, speed="1") as (instance, proc):
-        try:
-            result = fly(ports(instance).qgc)
-        except BaseException:
-            print(sitl_output(tmp_path, instance))
-            raise
-        assert proc.poll() is None, sitl_output(tmp_path, instance)
+    instance, result = against_sitl(tmp_path, 144, lambda instance: fly(ports(instance).qgc), speed="1")
     assert all(result["requested"].values()), result["requested"]
     assert "x not a number" in result["refusal"]
     assert (6 << 16) in result["modes"] and ((6 << 24) | (4 << 16)) in result["modes"]  # OFFBOARD, then LAND

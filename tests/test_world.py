@@ -3,7 +3,6 @@ RotorPy's Multirotor where RotorPy models the effect, against hand-computed valu
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
