@@ -29,6 +29,7 @@ from autopilot.mavlink.ports import ports
 from autopilot.mission import MissionItem
 from sitl.ground.mission_client import upload_mission
 from sitl.ground.station import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, GroundStation, mavutil
+from sitl.vehicle.sensors import MEMS_IMU
 from sitl_process import against_sitl
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
@@ -260,7 +261,12 @@ def test_pymavlink_gps_garbage_is_never_believed_position_loss_lands(tmp_path):
     assert v[flight, 2].min() > -1.0, v[flight, 2].min()  # descended under control, never fell
     start = p[np.searchsorted(t, garbage), :2]
     drift = np.linalg.norm(p[flight, :2] - start, axis=1).max()
-    assert drift < 1.0, drift  # dead reckoning holds the vehicle near where GPS went bad
+    # Dead reckoning holds the vehicle near where GPS went bad. In a hover the accelerometer's turn-on
+    # bias cannot be told from tilt, so the vehicle drifts as 0.5 b t^2, b ~ sqrt(2) x the 1-sigma
+    # 2 mg per axis (1.1-1.4 m by touchdown here, with when the failure lands varying with the load);
+    # a garbage fix believed would move it kilometres.
+    bound = 0.5 * math.sqrt(2.0) * MEMS_IMU.accel_turn_on * (down - garbage) ** 2
+    assert drift < bound, (drift, bound)
     assert p[np.searchsorted(t, down), 2] < 0.05
 
 
