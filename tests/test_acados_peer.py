@@ -55,7 +55,7 @@ def test_acados_and_ours_reach_the_same_solution(acados, ours, case):
     np.testing.assert_allclose(a.thrusts, b.thrusts, atol=1e-3, rtol=0)
     assert a.cost == pytest.approx(b.cost, rel=1e-6)
     if case == "outside_velocity_box":
-        assert b.qp == "hpipm" and b.states[1, 3] > CONFIG.velocity_max_m_s + 0.5  # the box is violated, softly
+        assert b.qp == "riccati" and b.states[1, 3] > CONFIG.velocity_max_m_s + 0.5  # the box is violated, softly
 
 
 def test_bench_solver_has_the_acados_row_and_no_failed_tick(acados):

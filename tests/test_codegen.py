@@ -183,7 +183,7 @@ void *calloc(size_t n, size_t m) { return fail_now() ? NULL : __libc_calloc(n, m
 int rti_dims(int *nx, int *nu, int *n, int *nbx);
 void *rti_create(const double *, const double *, const double *, const double *, double, double,
                  const double *, const double *, const int *, const double *, const double *, const double *,
-                 const double *, int, double, int *, char *, int);
+                 const double *, int, int, double, int *, char *, int);
 void rti_free(void *);
 int main(void) {
     int nx, nu, n, nbx;
@@ -194,7 +194,7 @@ int main(void) {
         int err;
         char msg[128];
         countdown = k;
-        void *h = rti_create(z, z, z, z, 0.0, 0.0, z, z, idx, z, z, z, z, 10, 1e-6, &err, msg, sizeof msg);
+        void *h = rti_create(z, z, z, z, 0.0, 0.0, z, z, idx, z, z, z, z, 6, 10, 1e-6, &err, msg, sizeof msg);
         countdown = -1;
         if (h) { rti_free(h); printf("created\n"); return 0; }
         printf("%d %s\n", err, msg);

@@ -26,6 +26,12 @@ def rti():
 
 
 @pytest.fixture(scope="module")
+def rti_hpipm():
+    """The same library with every QP sent to HPIPM (no Riccati sweep)."""
+    return solver.HpipmRtiSolver(CONFIG, codegen.build_library(CONFIG), riccati_sweeps=0)
+
+
+@pytest.fixture(scope="module")
 def ipopt():
     return solver.IpoptSolver(CONFIG, tol=1e-10)
 
@@ -71,8 +77,39 @@ def test_rti_converges_to_the_ipopt_optimum(rti, ipopt, case):
     if case == "thrust_limits":
         assert thrusts.max() == pytest.approx(CONFIG.airframe.rotor_thrust_max_n, abs=1e-6)
     if case == "velocity_limit":
-        assert a.qp == "hpipm"  # state boxes are HPIPM's job
+        assert a.qp == "riccati"  # the velocity box held in the active set
         assert np.abs(a.states[1:, 3]).max() <= CONFIG.velocity_max_m_s + 1e-6
+
+
+@pytest.mark.parametrize("case", ["at_the_velocity_box", "past_the_velocity_box", "past_the_tilt_box"])
+def test_state_boxes_on_the_riccati_path_reach_hpipms_solution(rti, rti_hpipm, case):
+    """The active-set loop's path boxes (held at the bound or with the slack open) solve the same QP
+    as HPIPM's interior point."""
+    x = hover()
+    ref = np.tile(x, (CONFIG.horizon + 1, 1))
+    if case == "past_the_tilt_box":
+        ref[:, 1] = 3.0  # a 3 m step sideways: q_x a little past sin(tilt_max / 2)
+    else:  # 5 m/s allowed, 6 m/s asked, 4.8 m/s now or 6 already (stage 1 cannot be inside then)
+        x[3] = 4.8 if case == "at_the_velocity_box" else 6.0
+        ref[:, 0] = np.linspace(0, 6.0, CONFIG.horizon + 1)
+        ref[:, 3] = 6.0
+    a, b = converge(rti, x, ref), converge(rti_hpipm, x, ref)
+    assert (a.qp, b.qp) == ("riccati", "hpipm")
+    np.testing.assert_allclose(a.states, b.states, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(a.thrusts, b.thrusts, atol=1e-4, rtol=0)
+    assert a.cost == pytest.approx(b.cost, rel=1e-6)
+    v_max, q_max = CONFIG.velocity_max_m_s, np.sin(np.radians(CONFIG.tilt_max_deg) / 2)
+    if case == "at_the_velocity_box":
+        assert a.states[1:, 3].max() == pytest.approx(v_max, abs=1e-6)
+    elif case == "past_the_velocity_box":
+        assert a.states[1, 3] > v_max + 0.5
+    else:
+        assert np.abs(a.states[1:, 7]).max() > q_max + 1e-3
+
+
+def test_a_negative_sweep_limit_is_refused():
+    with pytest.raises(RuntimeError, match="sweeps_max below 0"):
+        solver.HpipmRtiSolver(CONFIG, codegen.build_library(CONFIG), riccati_sweeps=-1)
 
 
 def test_bench_solver_runs_and_prints_json():

@@ -1,14 +1,16 @@
 /* One real-time iteration of the NMPC: linearise every shooting interval with the CasADi-generated
  * function qp_stage, then solve the structured QP.
  *
- * The QP solver is a Riccati recursion inside a primal active-set loop over the rotor-thrust boxes,
- * warm-started with the previous tick's active set: in flight the boxes are rarely active, so most
- * ticks cost one linearisation and one or two Riccati sweeps (O(N nx^3), no iterations of an
- * interior point method). When a sweep's solution leaves a state box (no thrust active set mends
- * that: further sweeps were wasted, up to AS_ITER_MAX of them) or the active set does not settle
- * within AS_ITER_MAX sweeps, the same QP goes to HPIPM's interior point method, which handles every
- * constraint; HPIPM ships with CasADi. Its solution's thrusts at their bounds are the next tick's
- * active set.
+ * The QP solver is a Riccati recursion inside an active-set loop over the rotor-thrust boxes and the
+ * soft path boxes, warm-started with the previous tick's active sets: in flight the boxes are rarely
+ * active, so most ticks cost one linearisation and one or two Riccati sweeps (O(N nx^3), no
+ * iterations of an interior point method). A path box enters a sweep as a quadratic term of its
+ * stage's cost: held at its bound (a stiff penalty) or past it (the slack's own penalty), so a sweep
+ * stays a sweep; from the constrained start, where a velocity or tilt box is active along the
+ * horizon for 0.84 s, the sets settle in 1-5 sweeps. When they do not settle within sweeps_max
+ * sweeps (rti_create's; 0 sends every QP there), the same QP goes to HPIPM's interior point method,
+ * which handles every constraint; HPIPM ships with CasADi. Its solution's boxes at or past their
+ * bounds are the next tick's active sets.
  *
  * The QP, in HPIPM's stage-wise form with absolute variables:
  *   min  sum_k 0.5 e_k'Q e_k + 0.5 t_k'R t_k + r't_k + c + E(t_k)  +  0.5 e_N'Q_N e_N,  e_k = x_k - x_ref,k
@@ -41,7 +43,11 @@ int qp_stage_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, cas
 int qp_energy(const double **arg, double **res, casadi_int *iw, double *w, int mem);
 int qp_energy_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 
-#define AS_ITER_MAX 6
+/* A path box held at its bound enters the sweep as the stiff penalty 0.5 BOX_RHO (x - bound)^2: the
+ * state sits at most z / BOX_RHO past the bound, its multiplier is BOX_RHO times that. By measurement
+ * against HPIPM on the constrained start's QPs (median state difference: 1e9 5e-5, 1e10 2e-5, 1e11
+ * 1e-5, 1e12 2e-5 as rounding sets in). */
+#define BOX_RHO 1e11
 /* HPIPM's settings, by measurement on bench solver's constrained start (mean interior-point
  * iterations per QP: SPEED 27, BALANCE 39, ROBUST 26, SPEED_ABS 17; SPEED_ABS with mu0 1e3: 14; a
  * warm start from the previous tick's solution made it fail on min_step). mu0: this QP's cost is in
@@ -73,6 +79,9 @@ typedef struct {
     /* Riccati: cost-to-go V_k(x) = 0.5 x'P_k x + p_k'x, policy t_k = K_k x_k + k_k */
     double P[QP_N + 1][QP_NX * QP_NX], p[QP_N + 1][QP_NX], K[QP_N][QP_NU * QP_NX], kff[QP_N][QP_NU];
     signed char active[QP_N][QP_NU]; /* 0 free, -1 at lower bound, +1 at upper bound */
+    /* the path boxes of stages 1..N: 0 inside, -1/+1 held at the lower/upper bound, -2/+2 past it */
+    signed char sbox[QP_N + 1][QP_NBX_PATH];
+    int sweeps_max; /* Riccati sweeps before a QP goes to HPIPM */
     casadi_int *iw;
     double *w;
 } rti_t;
@@ -106,17 +115,19 @@ static void *fail(rti_t *s, int code, const char *what, int *err, char *msg, int
 
 /* A new solver for the QP described in the header (ocp.qp_description), matrices column-major:
  * Q, QN: QP_NX x QP_NX; R: QP_NU x QP_NU; r, lbu, ubu: QP_NU; idx_path, lbx_path, ubx_path, Z_path,
- * z_path: QP_NBX_PATH; iter_max, tol: HPIPM's. The arrays are copied. NULL on failure, with *err an RTI_E*
- * code and msg (msg_size bytes) the reason; free a solver with rti_free. */
+ * z_path: QP_NBX_PATH; sweeps_max: the active-set loop's limit; iter_max, tol: HPIPM's. The arrays
+ * are copied. NULL on failure, with *err an RTI_E* code and msg (msg_size bytes) the reason; free a
+ * solver with rti_free. */
 void *rti_create(const double *Q, const double *QN, const double *R, const double *r, double c,
                  double energy_a, const double *lbu, const double *ubu, const int *idx_path,
                  const double *lbx_path, const double *ubx_path, const double *Z_path, const double *z_path,
-                 int iter_max, double tol,
+                 int sweeps_max, int iter_max, double tol,
                  int *err, char *msg, int msg_size) {
     *err = 0;
     for (int i = 0; i < QP_NBX_PATH; i++)
         if (idx_path[i] < 0 || idx_path[i] >= QP_NX)
             return fail(NULL, RTI_EINVAL, "path box index outside the state", err, msg, msg_size);
+    if (sweeps_max < 0) return fail(NULL, RTI_EINVAL, "sweeps_max below 0", err, msg, msg_size);
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
     qp_energy_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
     if (sz_iw > 0 || sz_w > 0) /* energy() calls it without work arrays */
@@ -173,6 +184,7 @@ void *rti_create(const double *Q, const double *QN, const double *R, const doubl
     memcpy(s->R, R, sizeof s->R);
     memcpy(s->r_u, r, sizeof s->r_u);
     s->c_u = c;
+    s->sweeps_max = sweeps_max;
     s->energy_a = energy_a;
     memcpy(s->lbu, lbu, sizeof s->lbu);
     memcpy(s->ubu, ubu, sizeof s->ubu);
@@ -216,6 +228,34 @@ static void solve_free(const double *H, const signed char *act, double *rhs_cols
     }
 }
 
+/* Path box i's term in stage k's cost for the current active set, as the diagonal Hessian entry h and
+ * the gradient g at x = 0: nothing inside the box, the stiff penalty at the bound, and past it the
+ * slack's own penalty 0.5 Z s^2 + z s (s = x - ub or lb - x). */
+static void box_term(const rti_t *s, int k, int i, double *h, double *g) {
+    const int m = s->sbox[k][i];
+    const double bound = m > 0 ? s->ubx_path[i] : s->lbx_path[i];
+    if (m == 0) {
+        *h = *g = 0.0;
+    } else if (m == 1 || m == -1) {
+        *h = BOX_RHO;
+        *g = -BOX_RHO * bound;
+    } else {
+        *h = s->Z_path[i];
+        *g = (m > 0 ? s->z_path[i] : -s->z_path[i]) - s->Z_path[i] * bound;
+    }
+}
+
+/* Add the path boxes' terms of stage k to its cost-to-go (P, p) in place. */
+static void add_box_terms(const rti_t *s, int k, double *P, double *p) {
+    for (int i = 0; i < QP_NBX_PATH; i++) {
+        double h, g;
+        box_term(s, k, i, &h, &g);
+        const int j = s->idx_path[i];
+        P[j * QP_NX + j] += h;
+        p[j] += g;
+    }
+}
+
 /* One backward and forward sweep for the current active set; fills xs, ts. The policy of stage k
  * minimises over the free thrusts with the active ones held at their bounds; the cost-to-go then
  * simplifies to P = Q + A'PA + G'K and p = q + A'(P b + p) + G'k (the optimality of the free part
@@ -224,6 +264,7 @@ static void riccati_sweep(rti_t *s, const double *x_hat, double *xs, double *ts)
     const int nx = QP_NX, nu = QP_NU;
     memcpy(s->P[QP_N], s->QN, sizeof s->QN);
     memcpy(s->p[QP_N], s->q[QP_N], sizeof s->q[QP_N]);
+    add_box_terms(s, QP_N, s->P[QP_N], s->p[QP_N]);
     for (int k = QP_N - 1; k >= 0; k--) {
         const double *A = s->A[k], *B = s->B[k], *P1 = s->P[k + 1], *p1 = s->p[k + 1];
         double PA[QP_NX * QP_NX], PB[QP_NX * QP_NU], H[QP_NU * QP_NU], G[QP_NU * QP_NX], g[QP_NU], Pbp[QP_NX];
@@ -291,6 +332,7 @@ static void riccati_sweep(rti_t *s, const double *x_hat, double *xs, double *ts)
             for (int l = 0; l < nu; l++) v += G[i * nu + l] * kk[l];
             p[i] = v;
         }
+        if (k > 0) add_box_terms(s, k, P, p);
     }
     memcpy(xs, x_hat, sizeof(double) * nx);
     for (int k = 0; k < QP_N; k++) {
@@ -347,13 +389,28 @@ static int update_active_set(rti_t *s, const double *xs, const double *ts) {
     return changes;
 }
 
-static int state_boxes_hold(const rti_t *s, const double *xs) {
+/* The same for the path boxes, a semismooth Newton step on their exact penalty: a state past a box
+ * it was inside is held at the bound; a held one leaves when its multiplier turns negative (the
+ * state came back inside) or grows past the L1 weight z (the slack opens); an open slack closes
+ * when the state comes back inside. Returns the number of changes. */
+static int update_state_boxes(rti_t *s, const double *xs) {
+    int changes = 0;
+    const double eps = 1e-9, release = 1e-12;
     for (int k = 1; k <= QP_N; k++)
         for (int i = 0; i < QP_NBX_PATH; i++) {
-            double v = xs[k * QP_NX + s->idx_path[i]];
-            if (v < s->lbx_path[i] - 1e-9 || v > s->ubx_path[i] + 1e-9) return 0;
+            const double v = xs[k * QP_NX + s->idx_path[i]], lb = s->lbx_path[i], ub = s->ubx_path[i];
+            const double z = s->z_path[i];
+            signed char *m = &s->sbox[k][i], was = *m;
+            switch (was) {
+            case 0: *m = v > ub + eps ? 1 : v < lb - eps ? -1 : 0; break;
+            case 1: *m = v < ub - release ? 0 : BOX_RHO * (v - ub) > z ? 2 : 1; break;
+            case -1: *m = v > lb + release ? 0 : BOX_RHO * (lb - v) > z ? -2 : -1; break;
+            case 2: *m = v < ub ? 1 : 2; break;
+            default: *m = v > lb ? -1 : -2; break;
+            }
+            changes += *m != was;
         }
-    return 1;
+    return changes;
 }
 
 static int hpipm_solve(rti_t *s, const double *x_hat, double *xs, double *ts, int *iter);
@@ -407,11 +464,11 @@ int rti_solve(void *handle, const double *x_hat, const double *x_ref, const doub
             }
         }
     }
-    int status = 0, iter = 0, settled = 0, boxes_hold = 1;
-    for (iter = 1; iter <= AS_ITER_MAX && boxes_hold; iter++) {
+    int status = 0, iter = 0, settled = 0;
+    for (iter = 1; iter <= s->sweeps_max; iter++) {
         riccati_sweep(s, x_hat, xs, ts);
-        boxes_hold = state_boxes_hold(s, xs);
-        if (boxes_hold && update_active_set(s, xs, ts) == 0) {
+        const int changes = update_active_set(s, xs, ts) + update_state_boxes(s, xs);
+        if (changes == 0) {
             settled = 1;
             break;
         }
@@ -423,6 +480,12 @@ int rti_solve(void *handle, const double *x_hat, const double *x_ref, const doub
             for (int i = 0; i < QP_NU; i++) {
                 double t = ts[k * QP_NU + i];
                 s->active[k][i] = status != 0 ? 0 : t <= s->lbu[i] + 1e-6 ? -1 : t >= s->ubu[i] - 1e-6 ? 1 : 0;
+            }
+        for (int k = 1; k <= QP_N; k++) /* and its path boxes at or past their bounds */
+            for (int i = 0; i < QP_NBX_PATH; i++) {
+                const double v = xs[k * QP_NX + s->idx_path[i]], lb = s->lbx_path[i], ub = s->ubx_path[i];
+                s->sbox[k][i] = status != 0 ? 0 : v > ub + 1e-6 ? 2 : v >= ub - 1e-6 ? 1
+                              : v < lb - 1e-6 ? -2 : v <= lb + 1e-6 ? -1 : 0;
             }
     }
     /* Keep unit quaternions in the new linearisation point (the model preserves the norm only

@@ -22,6 +22,9 @@ from autopilot.control import codegen, ocp
 
 NX, NU = ocp.NX, ocp.NU
 GAP_TOLERANCE = 1.0  # max |x_{k+1} - F(x_k, t_k)| the new iterate may leave; larger: a bad step
+# Riccati sweeps of the active-set loop before a QP goes to HPIPM: from bench solver's constrained
+# start the active sets settle in 1-5 (the thrust and the velocity and tilt boxes)
+RICCATI_SWEEPS = 6
 HPIPM_ITER_MAX = 50  # a QP with active state boxes takes 20-30 interior-point iterations
 HPIPM_TOL = 1e-6
 
@@ -84,7 +87,7 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.rti_dims.argtypes = [ip] * 4
     lib.rti_dims.restype = ctypes.c_int
     lib.rti_create.argtypes = ([dp] * 4 + [ctypes.c_double] * 2 + [dp, dp, ip, dp, dp, dp, dp]
-                               + [ctypes.c_int, ctypes.c_double, ip, ctypes.c_char_p, ctypes.c_int])
+                               + [ctypes.c_int, ctypes.c_int, ctypes.c_double, ip, ctypes.c_char_p, ctypes.c_int])
     lib.rti_create.restype = ctypes.c_void_p
     lib.rti_solve.argtypes = [ctypes.c_void_p] + [dp] * 5
     lib.rti_solve.restype = ctypes.c_int
@@ -107,14 +110,14 @@ def check_dims(lib: ctypes.CDLL, config: ocp.OcpConfig, path) -> None:
 
 class HpipmRtiSolver(_Base):
     """One independent solver in the compiled library (rti_create); close() or garbage collection
-    frees it."""
+    frees it. riccati_sweeps: the active-set loop's limit before a QP goes to HPIPM (0: every QP)."""
 
     HPIPM_STATUS = {0: "ok", 1: "max_iter", 2: "min_step", 3: "nan"}
     RTI_ENOMEM = 1  # rti_create's code for a failed allocation
 
     def __init__(self, config: ocp.OcpConfig, library: codegen.Library,
                  state_weights=ocp.DEFAULT_STATE_WEIGHTS, input_weights=ocp.DEFAULT_INPUT_WEIGHTS,
-                 energy_weight: float = 0.0):
+                 energy_weight: float = 0.0, riccati_sweeps: int = RICCATI_SWEEPS):
         super().__init__(config, state_weights, input_weights, energy_weight)
         self._handle = None
         self._lib = _declare(ctypes.CDLL(str(library.path)))
@@ -128,7 +131,7 @@ class HpipmRtiSolver(_Base):
         err, msg = ctypes.c_int(), ctypes.create_string_buffer(256)
         handle = self._lib.rti_create(*(a.ctypes.data_as(dp) for a in doubles), qp.c, qp.energy_a,
                                       *(a.ctypes.data_as(dp) for a in bounds), idx.ctypes.data_as(ip),
-                                      *(a.ctypes.data_as(dp) for a in path), HPIPM_ITER_MAX, HPIPM_TOL,
+                                      *(a.ctypes.data_as(dp) for a in path), riccati_sweeps, HPIPM_ITER_MAX, HPIPM_TOL,
                                       ctypes.byref(err), msg, len(msg))
         if not handle:
             reason = f"rti_create failed: {msg.value.decode()} (code {err.value})"
