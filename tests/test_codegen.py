@@ -1,6 +1,7 @@
 """Code generation and its on-disk cache (autopilot/control/codegen.py), and solves through the
 loaded solver. The "plain" OCP is built once per module (~7 s) into a private tmp cache; the
-corrupt-entry test rebuilds once more (the only other build in this file)."""
+corrupt-entry test rebuilds once more, and the generic-build test builds an -O2 library (the only
+other builds in this file)."""
 
 import ctypes
 import json
@@ -153,6 +154,28 @@ def test_cache_key_stable_and_sensitive_to_the_config():
     keys = [codegen.cache_key(c) for c in changed]
     assert key not in keys
     assert len(set(keys)) == len(keys)
+
+
+def test_cache_key_covers_the_cpu_compiled_for(monkeypatch):
+    key = codegen.cache_key(CONFIG)
+    assert codegen.native_target() and "native" not in codegen.native_target()  # resolved, not the word
+    monkeypatch.setattr(codegen, "native_target", lambda: "-march=x86-64 -mno-avx2")
+    assert codegen.cache_key(CONFIG) != key
+
+
+def test_the_native_build_computes_what_a_generic_build_does(library, tmp_path, monkeypatch):
+    """-march=native without fused multiply-adds: the constrained start (thrust and state boxes, the
+    Riccati loop and HPIPM) flies bit for bit as with a generic -O2 library, so flight figures do not
+    depend on the CPU."""
+    from sitl.tools import bench
+
+    monkeypatch.setattr(codegen, "CFLAGS", ("-O2", "-fPIC", "-shared"))
+    generic = codegen.build_library(CONFIG, cache_dir=tmp_path, log=lambda *_: None)
+    assert generic.key != library.key
+    runs = [bench.fly("hpipm-rti", CONFIG.variant, 120, "constrained", make=solver.load_solver(CONFIG, lib))
+            for lib in (library, generic)]
+    assert set(runs[0]["qp"]) == {"riccati", "hpipm"}
+    np.testing.assert_array_equal(runs[0]["error_m"], runs[1]["error_m"])
 
 
 def test_cache_key_covers_the_c_solver(tmp_path, monkeypatch):

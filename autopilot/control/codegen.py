@@ -11,19 +11,22 @@ Hessian, warm-started from the previous solution:
 (IPOPT, the paper's solver, cannot be generated; the benchmark runs it in-process.)
 
 Cache layout: <cache>/<key>/{*.c, nmpc.so, manifest.json}. The key is a hash of the OCP
-description, the solver kind and options, the CasADi version, the compiler flags and the source of
-the modules that shape the generated code, so any change to those builds a new library. A build
-happens in a temporary directory that is renamed into place only when complete, and the manifest
-records the library's sha256: a half-written, stale or corrupt entry is rebuilt, never loaded.
+description, the solver kind and options, the CasADi version, the compiler flags, the CPU they
+compile for (native_target) and the source of the modules that shape the generated code, so any
+change to those builds a new library. A build happens in a temporary directory that is renamed into
+place only when complete, and the manifest records the library's sha256: a half-written, stale or
+corrupt entry is rebuilt, never loaded.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import inspect
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -40,7 +43,11 @@ FUNCTION_NAME = "nmpc_step"
 SOLVERS = ("hpipm-rti", "qrqp-rti")
 DEFAULT_SOLVER = "hpipm-rti"
 CC = os.environ.get("CC", "gcc")
-CFLAGS = ("-O2", "-fPIC", "-shared")
+# -march=native: the generated C and the Riccati sweeps vectorised for this CPU (a third off the
+# solve's median and p99 on bench solver, measured); -ffp-contract=off: no fused multiply-adds, so
+# the library computes bit for bit what a generic -O2 build does (flight figures stay the same on
+# every machine). The cache key holds what -march=native resolves to (native_target).
+CFLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared")
 RTI_SOURCE = Path(__file__).with_name("rti_hpipm.c")
 CASADI_DIR = Path(ca.__file__).parent
 
@@ -72,12 +79,35 @@ def default_cache_dir() -> Path:
     return Path(base) / "quadpilot"
 
 
+@functools.cache
+def native_target() -> str:
+    """What -march=native means to CC on this machine: the CPU model and instruction sets it resolves
+    to (gcc's -m flags, clang's -target-cpu/-target-feature), so a cache shared by machines with
+    different CPUs never hands one a library built for another."""
+    cmd = [CC, "-march=native", "-###", "-x", "c", "-c", os.devnull, "-o", os.devnull]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=30).stderr
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise CodegenError(f"cannot run the C compiler {CC!r}: {exc}") from exc
+    flags = []
+    for line in out.splitlines():
+        tokens = shlex.split(line) if "-march=" in line or "-target-cpu" in line else []
+        for i, tok in enumerate(tokens):
+            if tok.startswith("-m") and tok != "-main-file-name":
+                flags.append(tok)
+            elif tok in ("-target-cpu", "-target-feature") and i + 1 < len(tokens):
+                flags.append(f"{tok}={tokens[i + 1]}")
+    if not flags:
+        raise CodegenError(f"{CC!r} did not say what -march=native means here ({' '.join(cmd)})")
+    return " ".join(flags)
+
+
 def cache_key(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER) -> str:
     sources = "".join(inspect.getsource(mod) for mod in (model, ocp, sys.modules[__name__]))
     sources += RTI_SOURCE.read_text()
     blob = json.dumps(
         {"ocp": config.describe(), "solver": solver, "options": SOLVER_OPTIONS, "casadi": ca.__version__,
-         "cc": CC, "cflags": CFLAGS, "sources": hashlib.sha256(sources.encode()).hexdigest()},
+         "cc": CC, "cflags": CFLAGS, "target": native_target(), "sources": hashlib.sha256(sources.encode()).hexdigest()},
         sort_keys=True, default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -184,7 +214,7 @@ def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir
             raise CodegenError(f"compiling the NMPC failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
         seconds = time.perf_counter() - start
         manifest = {"key": key, "solver": solver, "casadi": ca.__version__,
-                    "ocp": config.describe(), "options": SOLVER_OPTIONS, "cflags": CFLAGS,
+                    "ocp": config.describe(), "options": SOLVER_OPTIONS, "cflags": CFLAGS, "target": native_target(),
                     "build_seconds": round(seconds, 2), "sha256": _sha256(tmp / "nmpc.so")}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
         try:
