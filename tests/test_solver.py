@@ -128,6 +128,9 @@ def test_bench_solver_runs_and_prints_json():
     assert helix["failed_ticks"] == 0
     assert constrained["failed_ticks"] == 0  # soft state boxes: ~26 ticks ended in min_step before
     assert constrained["rmse_m"] < 0.2  # the 3 m start-up transient is not in the tracking figure
+    # the state boxes active for the first 0.84 s settle in the Riccati loop: HPIPM takes the cold start
+    # and a tick or two where the sets do not settle (all 84 of those ticks went to HPIPM before)
+    assert helix["interior_point_ticks"] == 0 and 0 < constrained["interior_point_ticks"] <= 5
 
 
 def step_problem():
