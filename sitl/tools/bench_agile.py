@@ -68,21 +68,33 @@ def _failure(figures: dict, log, n_items: int) -> str | None:
     return None
 
 
-def run_row(mission: str, controller: str, seed: int, world: str | None, result: dict) -> dict:
-    """A table row from a campaign result (sitl.tools.campaign) and the flight's log."""
+def run_row(mission: str, controller: str, seed: int, world: str | None, result: dict) -> tuple[dict, dict | None]:
+    """A table row from a campaign result (sitl.tools.campaign) and the flight's log, and what the plots
+    draw of the flight (None if it has no log). The log is read once, without its raw MAVLink frames
+    (most of its records, and no figure here needs them)."""
     row = {"mission": mission, "world": world or "default", "controller": controller, "seed": seed,
            "completed": False, "failure": None, "rmse_m": None, "max_error_m": None, "energy_j": None,
            "power_eq8_mean": None, "input_rate_rms": None, "solve_ms_median": None, "log": result["log"]}
     if result["outcome"] != "ok" or not result["log"]:
-        return row | {"failure": result["reason"] or "no log"}
-    log = read_log(result["log"])
+        return row | {"failure": result["reason"] or "no log"}, None
+    log = read_log(result["log"], lambda topic: not topic.startswith(summary.MAVLINK_PREFIX))
     figures = summary.figures(log)
     solve = log.array("/nmpc/status", "solve_time_ms") if "/nmpc/status" in log.topics else np.array([])
     row |= {k: figures.get(k) for k in ("rmse_m", "max_error_m", "energy_j", "power_eq8_mean")}
     row |= {"input_rate_rms": input_rate_rms(log),
             "solve_ms_median": float(np.median(solve)) if len(solve) else None}
     failure = _failure(figures, log, len(load_mission(bundled(f"{mission}.plan")).items))
-    return row | {"completed": failure is None, "failure": failure}
+    return row | {"completed": failure is None, "failure": failure}, _trace(log) if row["rmse_m"] is not None else None
+
+
+def _trace(log) -> dict:
+    """The flight as the plots draw it: top-view paths, and the error and reference speed in the mission."""
+    t, err = summary.tracking_error(log)
+    mission = summary.phase_at(log, t) == "mission"
+    return {"reference_xy": log.array("/reference", "position")[:, :2],
+            "truth_xy": log.array("/vehicle/truth", "position")[:, :2],
+            "speed": np.linalg.norm(log.array("/reference", "velocity"), axis=1)[mission],
+            "error": np.linalg.norm(err, axis=1)[mission]}
 
 
 def verdict(rows: list[dict]) -> list[dict]:
@@ -129,7 +141,8 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out_dir: Path, result: dict) -> None:
+def write_outputs(out_dir: Path, result: dict, traces: list[dict | None]) -> None:
+    """The table (Markdown, CSV, JSON) and the plots; traces[i] is what run_row drew of row i."""
     rows = result["rows"]
     campaign_report.write_csv(out_dir / "table.csv", rows)
     (out_dir / "table.md").write_text("```\n" + format_table(result) + "\n```\n")
@@ -139,19 +152,17 @@ def write_outputs(out_dir: Path, result: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    flown = [r for r in rows if r["rmse_m"] is not None]
-    for mission, world in dict.fromkeys((r["mission"], r["world"]) for r in flown):
+    flown = [(r, trace) for r, trace in zip(rows, traces) if trace is not None]
+    for mission, world in dict.fromkeys((r["mission"], r["world"]) for r, _ in flown):
         fig, ax = plt.subplots(figsize=(7, 6))
         reference_drawn = False
-        for r in flown:
-            if (r["mission"], r["world"], r["seed"]) != (mission, world, min(x["seed"] for x in flown)):
+        for r, trace in flown:
+            if (r["mission"], r["world"], r["seed"]) != (mission, world, min(x["seed"] for x, _ in flown)):
                 continue
-            log = read_log(r["log"])
             if not reference_drawn:
-                ax.plot(*log.array("/reference", "position")[:, :2].T, "k--", lw=1, label="reference")
+                ax.plot(*trace["reference_xy"].T, "k--", lw=1, label="reference")
                 reference_drawn = True
-            ax.plot(*log.array("/vehicle/truth", "position")[:, :2].T, lw=1, label=f"{r['controller']} "
-                    f"({r['rmse_m']:.3f} m)")
+            ax.plot(*trace["truth_xy"].T, lw=1, label=f"{r['controller']} ({r['rmse_m']:.3f} m)")
         ax.set_aspect("equal")
         ax.set_xlabel("E (m)")
         ax.set_ylabel("N (m)")
@@ -162,15 +173,9 @@ def write_outputs(out_dir: Path, result: dict) -> None:
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(8, 5))
     bins = np.arange(0.0, 12.5, 0.5)
-    for ctrl in dict.fromkeys(r["controller"] for r in flown):
-        speed, error = [], []
-        for r in (r for r in flown if r["controller"] == ctrl):
-            log = read_log(r["log"])
-            t, err = summary.tracking_error(log)
-            mission = summary.phase_at(log, t) == "mission"
-            speed.append(np.linalg.norm(log.array("/reference", "velocity"), axis=1)[mission])
-            error.append(np.linalg.norm(err, axis=1)[mission])
-        speed, error = np.concatenate(speed), np.concatenate(error)
+    for ctrl in dict.fromkeys(r["controller"] for r, _ in flown):
+        mine = [trace for r, trace in flown if r["controller"] == ctrl]
+        speed, error = np.concatenate([t["speed"] for t in mine]), np.concatenate([t["error"] for t in mine])
         which = np.digitize(speed, bins)
         centres = [(bins[i - 1] + 0.25, np.sqrt(np.mean(error[which == i] ** 2))) for i in np.unique(which)]
         ax.plot(*zip(*centres), "o-", label=ctrl)
@@ -211,12 +216,17 @@ def bench_agile(missions: str, controller_names: str, world: str | None, seeds: 
     flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field) for mission, ctrl, seed in runs]
     names = [f"{mission}-{ctrl}-{world or 'default'}-s{seed}" for mission, ctrl, seed in runs]
     results = campaign.run_named(flights, out_dir, names, "bench agile")
-    rows = [run_row(mission, ctrl, seed, world, result) for (mission, ctrl, seed), result in zip(runs, results)]
+    rows, traces = [], []
+    for k, ((mission, ctrl, seed), result) in enumerate(zip(runs, results), 1):
+        print(f"bench agile: reading log {k}/{len(runs)} ({mission} with {ctrl}, seed {seed})", file=sys.stderr)
+        row, trace = run_row(mission, ctrl, seed, world, result)
+        rows.append(row)
+        traces.append(trace)
     for row in rows:
         if not row["completed"]:
             print(f"bench agile: {row['mission']} with {row['controller']}: {row['failure']}", file=sys.stderr)
     result = {"rows": rows, "verdict": verdict(rows)}
-    write_outputs(out_dir, result)
+    write_outputs(out_dir, result, traces)
     print(json.dumps(result, indent=2) if as_json else format_table(result) + f"\n\ntables and plots in {out_dir}")
     return 0
 
