@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -59,11 +60,16 @@ def test_bench_agile_flies_on_the_campaign_runner_and_judges_from_the_logs(tmp_p
     from autopilot.logging.reader import read_log
 
     out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "agile", "--missions", "helical",
-                          "--controllers", "nmpc,px4", "--json", "--out", str(tmp_path)],
+                          "--controllers", "nmpc-aero,px4", "--json", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=1200)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout)
-    assert [(r["controller"], r["completed"]) for r in result["rows"]] == [("nmpc", True), ("px4", True)]
+    assert [(r["controller"], r["completed"]) for r in result["rows"]] == [("nmpc-aero", True), ("px4", True)]
+    # nmpc-aero flew the model the bench identified in this world (the realistic world's rotor drag)
+    model = result["identified_model"]
+    assert json.loads(Path(model["path"]).read_text())["model"]["rotor_drag_xy"] > 0
+    runs = [read_log(r["log"], ()).metadata["quadpilot"].get("model") for r in result["rows"]]
+    assert runs == [model["path"], ""]
     for r in result["rows"]:
         assert 0.0 < r["rmse_m"] < 0.5 and r["energy_j"] > 1000 and r["input_rate_rms"] > 0
         log = read_log(r["log"])

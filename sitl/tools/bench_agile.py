@@ -8,6 +8,10 @@ flown on the campaign runner (local Ray, a flight per core) and judged from its 
 QP_TRAJ_TYPE=1), whose acceleration and jerk are what the cascade and the SE(3) controller feed
 forward; the paper's piecewise-linear legs have none to give them.
 
+nmpc-aero flies the model identified in the bench's world (sitl.tools.identify): first the README's
+two identification flights (lemniscate and helical_3x, no turbulence), then the fit, written to
+DIR/model.json. If they cannot give one, nmpc-aero flies the paper's model and the JSON says why.
+
 A flight that fails (the fly command errs, a mission item is missed, the vehicle flips) is a row with
 its reason, and the bench goes on. The verdict compares, per mission and world where all three
 completed, nmpc-aero's RMSE with the better of px4 and se3 (target: at most half) and its energy
@@ -29,7 +33,7 @@ from autopilot import controllers
 from autopilot.geometry import tilt_of
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import MissionFileError, bundled, load_mission
-from sitl.tools import campaign, campaign_report, summary
+from sitl.tools import campaign, campaign_report, identify, summary
 from sitl.tools.campaign_spec import flight
 
 MISSIONS = ("helical", "helical_3x", "crop_3x", "lemniscate", "circle_fast")
@@ -37,6 +41,8 @@ CONTROLLERS = ("nmpc-aero", "nmpc", "px4", "se3", "lqi")
 WORLDS = ("ideal", "realistic")
 PARAMS = ["QP_TRAJ_TYPE=1"]  # minimum-jerk legs: a reference with acceleration and jerk
 RMSE_TARGET, ENERGY_TARGET = 0.5, 1.03
+# The identification flights (mission, seed): fast legs in every direction, in calm air (README)
+IDENTIFICATION = (("lemniscate", 1), ("helical_3x", 2))
 
 
 def available_missions() -> list[str]:
@@ -66,6 +72,25 @@ def _failure(figures: dict, log, n_items: int) -> str | None:
     if missed:
         return f"mission items missed: {missed}"
     return None
+
+
+def identified_model(out_dir: Path, world: str | None) -> dict:
+    """Fly the identification flights in `world` and fit a model: {"path", "fit"} or {"error"}."""
+    world_field = {"world": world} if world else {}
+    rows = [flight(bundled(f"{mission}.plan"), "nmpc-aero", seed, turbulence="none", **world_field)
+            for mission, seed in IDENTIFICATION]
+    names = [f"identify-{mission}-{world or 'default'}-s{seed}" for mission, seed in IDENTIFICATION]
+    results = campaign.run_named(rows, out_dir, names, "bench agile: identification")
+    failed = [f"{name}: {r['reason'] or 'no log'}" for name, r in zip(names, results) if r["outcome"] != "ok" or not r["log"]]
+    if failed:
+        return {"error": "identification flight failed: " + "; ".join(failed)}
+    try:
+        fit = identify.identify([r["log"] for r in results])
+    except (identify.IdentifyError, OSError, KeyError, ValueError) as exc:
+        return {"error": f"identification: {exc}"}
+    path = out_dir / "model.json"
+    path.write_text(json.dumps(fit, indent=2) + "\n", encoding="utf-8")
+    return {"path": str(path.resolve()), "fit": fit["model"] | {"translational_lift": fit["translational_lift"]}}
 
 
 def run_row(mission: str, controller: str, seed: int, world: str | None, result: dict) -> tuple[dict, dict | None]:
@@ -130,6 +155,10 @@ def format_table(result: dict) -> str:
                      f"{_fmt(r['max_error_m'], '6.3f')} {_fmt(r['energy_j'], '7.0f')} {_fmt(r['power_eq8_mean'], '6.0f')} "
                      f"{_fmt(r['input_rate_rms'], '7.2f')} {_fmt(r['solve_ms_median'], '8.3f')}  "
                      f"{'ok' if r['completed'] else r['failure']}")
+    model = result.get("identified_model")
+    if model:
+        lines += ["", f"nmpc-aero flew the model identified in this world ({model['path']})" if "path" in model
+                  else f"nmpc-aero flew the paper's model: {model['error']}"]
     lines += ["", f"Targets (nmpc-aero): RMSE <= {RMSE_TARGET} x min(px4, se3), energy <= px4's x {ENERGY_TARGET}"]
     for v in result["verdict"]:
         if not v["compared"]:
@@ -212,8 +241,13 @@ def bench_agile(missions: str, controller_names: str, world: str | None, seeds: 
     out_dir = Path(out or "logs/bench-agile")
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = [(mission, ctrl, seed) for mission in chosen_missions for seed in range(seeds) for ctrl in chosen_controllers]
+    model = identified_model(out_dir, world) if "nmpc-aero" in chosen_controllers else None
+    if model and "error" in model:
+        print(f"bench agile: nmpc-aero flies the paper's model: {model['error']}", file=sys.stderr)
     world_field = {"world": world} if world else {}
-    flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field) for mission, ctrl, seed in runs]
+    flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field,
+                      **({"model": model["path"]} if ctrl == "nmpc-aero" and model and "path" in model else {}))
+               for mission, ctrl, seed in runs]
     names = [f"{mission}-{ctrl}-{world or 'default'}-s{seed}" for mission, ctrl, seed in runs]
     results = campaign.run_named(flights, out_dir, names, "bench agile")
     rows, traces = [], []
@@ -225,7 +259,7 @@ def bench_agile(missions: str, controller_names: str, world: str | None, seeds: 
     for row in rows:
         if not row["completed"]:
             print(f"bench agile: {row['mission']} with {row['controller']}: {row['failure']}", file=sys.stderr)
-    result = {"rows": rows, "verdict": verdict(rows)}
+    result = {"rows": rows, "verdict": verdict(rows)} | ({"identified_model": model} if model else {})
     write_outputs(out_dir, result, traces)
     print(json.dumps(result, indent=2) if as_json else format_table(result) + f"\n\ntables and plots in {out_dir}")
     return 0

@@ -43,6 +43,7 @@ FLY_OPTIONS = {
     "push": "--push",
     "energy_weight": "--energy-weight",
     "no_disturbance_estimate": "--no-disturbance-estimate",
+    "model": "--model",  # an identified model's JSON (quadpilot identify): a path every worker can read
 }
 FIELDS = ("mission", "controller", *FLY_OPTIONS)
 CAMPAIGN_KEYS = {"name": str, "seed": int, "retries": int, "timeout_s": (int, float), "keep_logs": bool}
