@@ -8,6 +8,10 @@ flown on the campaign runner (local Ray, a flight per core) and judged from its 
 QP_TRAJ_TYPE=1), whose acceleration and jerk are what the cascade and the SE(3) controller feed
 forward; the paper's piecewise-linear legs have none to give them.
 
+nmpc-aero flies the model identified in the bench's world (sitl.tools.identify): first the README's
+two identification flights (lemniscate and helical_3x, no turbulence), then the fit, written to
+DIR/model.json. If they cannot give one, nmpc-aero flies the paper's model and the JSON says why.
+
 A flight that fails (the fly command errs, a mission item is missed, the vehicle flips) is a row with
 its reason, and the bench goes on. The verdict compares, per mission and world where all three
 completed, nmpc-aero's RMSE with the better of px4 and se3 (target: at most half) and its energy
@@ -29,7 +33,7 @@ from autopilot import controllers
 from autopilot.geometry import tilt_of
 from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import MissionFileError, bundled, load_mission
-from sitl.tools import campaign, campaign_report, summary
+from sitl.tools import campaign, campaign_report, identify, summary
 from sitl.tools.campaign_spec import flight
 
 MISSIONS = ("helical", "helical_3x", "crop_3x", "lemniscate", "circle_fast")
@@ -37,6 +41,8 @@ CONTROLLERS = ("nmpc-aero", "nmpc", "px4", "se3", "lqi")
 WORLDS = ("ideal", "realistic")
 PARAMS = ["QP_TRAJ_TYPE=1"]  # minimum-jerk legs: a reference with acceleration and jerk
 RMSE_TARGET, ENERGY_TARGET = 0.5, 1.03
+# The identification flights (mission, seed): fast legs in every direction, in calm air (README)
+IDENTIFICATION = (("lemniscate", 1), ("helical_3x", 2))
 
 
 def available_missions() -> list[str]:
@@ -68,21 +74,52 @@ def _failure(figures: dict, log, n_items: int) -> str | None:
     return None
 
 
-def run_row(mission: str, controller: str, seed: int, world: str | None, result: dict) -> dict:
-    """A table row from a campaign result (sitl.tools.campaign) and the flight's log."""
+def identified_model(out_dir: Path, world: str | None) -> dict:
+    """Fly the identification flights in `world` and fit a model: {"path", "fit"} or {"error"}."""
+    world_field = {"world": world} if world else {}
+    rows = [flight(bundled(f"{mission}.plan"), "nmpc-aero", seed, turbulence="none", **world_field)
+            for mission, seed in IDENTIFICATION]
+    names = [f"identify-{mission}-{world or 'default'}-s{seed}" for mission, seed in IDENTIFICATION]
+    results = campaign.run_named(rows, out_dir, names, "bench agile: identification")
+    failed = [f"{name}: {r['reason'] or 'no log'}" for name, r in zip(names, results) if r["outcome"] != "ok" or not r["log"]]
+    if failed:
+        return {"error": "identification flight failed: " + "; ".join(failed)}
+    try:
+        fit = identify.identify([r["log"] for r in results])
+    except (identify.IdentifyError, OSError, KeyError, ValueError) as exc:
+        return {"error": f"identification: {exc}"}
+    path = out_dir / "model.json"
+    path.write_text(json.dumps(fit, indent=2) + "\n", encoding="utf-8")
+    return {"path": str(path.resolve()), "fit": fit["model"] | {"translational_lift": fit["translational_lift"]}}
+
+
+def run_row(mission: str, controller: str, seed: int, world: str | None, result: dict) -> tuple[dict, dict | None]:
+    """A table row from a campaign result (sitl.tools.campaign) and the flight's log, and what the plots
+    draw of the flight (None if it has no log). The log is read once, without its raw MAVLink frames
+    (most of its records, and no figure here needs them)."""
     row = {"mission": mission, "world": world or "default", "controller": controller, "seed": seed,
            "completed": False, "failure": None, "rmse_m": None, "max_error_m": None, "energy_j": None,
            "power_eq8_mean": None, "input_rate_rms": None, "solve_ms_median": None, "log": result["log"]}
     if result["outcome"] != "ok" or not result["log"]:
-        return row | {"failure": result["reason"] or "no log"}
-    log = read_log(result["log"])
+        return row | {"failure": result["reason"] or "no log"}, None
+    log = read_log(result["log"], lambda topic: not topic.startswith(summary.MAVLINK_PREFIX))
     figures = summary.figures(log)
     solve = log.array("/nmpc/status", "solve_time_ms") if "/nmpc/status" in log.topics else np.array([])
     row |= {k: figures.get(k) for k in ("rmse_m", "max_error_m", "energy_j", "power_eq8_mean")}
     row |= {"input_rate_rms": input_rate_rms(log),
             "solve_ms_median": float(np.median(solve)) if len(solve) else None}
     failure = _failure(figures, log, len(load_mission(bundled(f"{mission}.plan")).items))
-    return row | {"completed": failure is None, "failure": failure}
+    return row | {"completed": failure is None, "failure": failure}, _trace(log) if row["rmse_m"] is not None else None
+
+
+def _trace(log) -> dict:
+    """The flight as the plots draw it: top-view paths, and the error and reference speed in the mission."""
+    t, err = summary.tracking_error(log)
+    mission = summary.phase_at(log, t) == "mission"
+    return {"reference_xy": log.array("/reference", "position")[:, :2],
+            "truth_xy": log.array("/vehicle/truth", "position")[:, :2],
+            "speed": np.linalg.norm(log.array("/reference", "velocity"), axis=1)[mission],
+            "error": np.linalg.norm(err, axis=1)[mission]}
 
 
 def verdict(rows: list[dict]) -> list[dict]:
@@ -118,6 +155,10 @@ def format_table(result: dict) -> str:
                      f"{_fmt(r['max_error_m'], '6.3f')} {_fmt(r['energy_j'], '7.0f')} {_fmt(r['power_eq8_mean'], '6.0f')} "
                      f"{_fmt(r['input_rate_rms'], '7.2f')} {_fmt(r['solve_ms_median'], '8.3f')}  "
                      f"{'ok' if r['completed'] else r['failure']}")
+    model = result.get("identified_model")
+    if model:
+        lines += ["", f"nmpc-aero flew the model identified in this world ({model['path']})" if "path" in model
+                  else f"nmpc-aero flew the paper's model: {model['error']}"]
     lines += ["", f"Targets (nmpc-aero): RMSE <= {RMSE_TARGET} x min(px4, se3), energy <= px4's x {ENERGY_TARGET}"]
     for v in result["verdict"]:
         if not v["compared"]:
@@ -129,7 +170,8 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out_dir: Path, result: dict) -> None:
+def write_outputs(out_dir: Path, result: dict, traces: list[dict | None]) -> None:
+    """The table (Markdown, CSV, JSON) and the plots; traces[i] is what run_row drew of row i."""
     rows = result["rows"]
     campaign_report.write_csv(out_dir / "table.csv", rows)
     (out_dir / "table.md").write_text("```\n" + format_table(result) + "\n```\n")
@@ -139,19 +181,17 @@ def write_outputs(out_dir: Path, result: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    flown = [r for r in rows if r["rmse_m"] is not None]
-    for mission, world in dict.fromkeys((r["mission"], r["world"]) for r in flown):
+    flown = [(r, trace) for r, trace in zip(rows, traces) if trace is not None]
+    for mission, world in dict.fromkeys((r["mission"], r["world"]) for r, _ in flown):
         fig, ax = plt.subplots(figsize=(7, 6))
         reference_drawn = False
-        for r in flown:
-            if (r["mission"], r["world"], r["seed"]) != (mission, world, min(x["seed"] for x in flown)):
+        for r, trace in flown:
+            if (r["mission"], r["world"], r["seed"]) != (mission, world, min(x["seed"] for x, _ in flown)):
                 continue
-            log = read_log(r["log"])
             if not reference_drawn:
-                ax.plot(*log.array("/reference", "position")[:, :2].T, "k--", lw=1, label="reference")
+                ax.plot(*trace["reference_xy"].T, "k--", lw=1, label="reference")
                 reference_drawn = True
-            ax.plot(*log.array("/vehicle/truth", "position")[:, :2].T, lw=1, label=f"{r['controller']} "
-                    f"({r['rmse_m']:.3f} m)")
+            ax.plot(*trace["truth_xy"].T, lw=1, label=f"{r['controller']} ({r['rmse_m']:.3f} m)")
         ax.set_aspect("equal")
         ax.set_xlabel("E (m)")
         ax.set_ylabel("N (m)")
@@ -162,15 +202,9 @@ def write_outputs(out_dir: Path, result: dict) -> None:
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(8, 5))
     bins = np.arange(0.0, 12.5, 0.5)
-    for ctrl in dict.fromkeys(r["controller"] for r in flown):
-        speed, error = [], []
-        for r in (r for r in flown if r["controller"] == ctrl):
-            log = read_log(r["log"])
-            t, err = summary.tracking_error(log)
-            mission = summary.phase_at(log, t) == "mission"
-            speed.append(np.linalg.norm(log.array("/reference", "velocity"), axis=1)[mission])
-            error.append(np.linalg.norm(err, axis=1)[mission])
-        speed, error = np.concatenate(speed), np.concatenate(error)
+    for ctrl in dict.fromkeys(r["controller"] for r, _ in flown):
+        mine = [trace for r, trace in flown if r["controller"] == ctrl]
+        speed, error = np.concatenate([t["speed"] for t in mine]), np.concatenate([t["error"] for t in mine])
         which = np.digitize(speed, bins)
         centres = [(bins[i - 1] + 0.25, np.sqrt(np.mean(error[which == i] ** 2))) for i in np.unique(which)]
         ax.plot(*zip(*centres), "o-", label=ctrl)
@@ -207,16 +241,26 @@ def bench_agile(missions: str, controller_names: str, world: str | None, seeds: 
     out_dir = Path(out or "logs/bench-agile")
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = [(mission, ctrl, seed) for mission in chosen_missions for seed in range(seeds) for ctrl in chosen_controllers]
+    model = identified_model(out_dir, world) if "nmpc-aero" in chosen_controllers else None
+    if model and "error" in model:
+        print(f"bench agile: nmpc-aero flies the paper's model: {model['error']}", file=sys.stderr)
     world_field = {"world": world} if world else {}
-    flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field) for mission, ctrl, seed in runs]
+    flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field,
+                      **({"model": model["path"]} if ctrl == "nmpc-aero" and model and "path" in model else {}))
+               for mission, ctrl, seed in runs]
     names = [f"{mission}-{ctrl}-{world or 'default'}-s{seed}" for mission, ctrl, seed in runs]
     results = campaign.run_named(flights, out_dir, names, "bench agile")
-    rows = [run_row(mission, ctrl, seed, world, result) for (mission, ctrl, seed), result in zip(runs, results)]
+    rows, traces = [], []
+    for k, ((mission, ctrl, seed), result) in enumerate(zip(runs, results), 1):
+        print(f"bench agile: reading log {k}/{len(runs)} ({mission} with {ctrl}, seed {seed})", file=sys.stderr)
+        row, trace = run_row(mission, ctrl, seed, world, result)
+        rows.append(row)
+        traces.append(trace)
     for row in rows:
         if not row["completed"]:
             print(f"bench agile: {row['mission']} with {row['controller']}: {row['failure']}", file=sys.stderr)
-    result = {"rows": rows, "verdict": verdict(rows)}
-    write_outputs(out_dir, result)
+    result = {"rows": rows, "verdict": verdict(rows)} | ({"identified_model": model} if model else {})
+    write_outputs(out_dir, result, traces)
     print(json.dumps(result, indent=2) if as_json else format_table(result) + f"\n\ntables and plots in {out_dir}")
     return 0
 
