@@ -15,6 +15,7 @@ description, the solver kind and options, the CasADi version, the compiler flags
 the modules that shape the generated code, so any change to those builds a new library. A build
 happens in a temporary directory that is renamed into place only when complete, and the manifest
 records the library's sha256: a half-written, stale or corrupt entry is rebuilt, never loaded.
+`build_cached` is that build step for any generated C (the EKF's, autopilot/estimation/ekf.py, too).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import casadi as ca
 from autopilot.control import model, ocp
 
 FUNCTION_NAME = "nmpc_step"
+LIB_NAME = "nmpc.so"
 SOLVERS = ("hpipm-rti", "qrqp-rti")
 DEFAULT_SOLVER = "hpipm-rti"
 CC = os.environ.get("CC", "gcc")
@@ -72,15 +74,18 @@ def default_cache_dir() -> Path:
     return Path(base) / "quadpilot"
 
 
-def cache_key(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER) -> str:
-    sources = "".join(inspect.getsource(mod) for mod in (model, ocp, sys.modules[__name__]))
-    sources += RTI_SOURCE.read_text()
-    blob = json.dumps(
-        {"ocp": config.describe(), "solver": solver, "options": SOLVER_OPTIONS, "casadi": ca.__version__,
-         "cc": CC, "cflags": CFLAGS, "sources": hashlib.sha256(sources.encode()).hexdigest()},
-        sort_keys=True, default=str,
-    )
+def content_key(description: dict, modules, extra_source: str = "") -> str:
+    """A cache key: a hash of `description`, the CasADi version, the compiler and its flags and the
+    source of `modules` (the code that shapes the generated C) plus `extra_source`."""
+    sources = "".join(inspect.getsource(mod) for mod in modules) + extra_source
+    blob = json.dumps({**description, "casadi": ca.__version__, "cc": CC, "cflags": CFLAGS,
+                       "sources": hashlib.sha256(sources.encode()).hexdigest()}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def cache_key(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER) -> str:
+    return content_key({"ocp": config.describe(), "solver": solver, "options": SOLVER_OPTIONS},
+                       (model, ocp, sys.modules[__name__]), RTI_SOURCE.read_text())
 
 
 def sqp_function(config: ocp.OcpConfig) -> ca.Function:
@@ -118,8 +123,8 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _valid_entry(entry: Path) -> bool:
-    manifest, lib = entry / "manifest.json", entry / "nmpc.so"
+def _valid_entry(entry: Path, lib_name: str = LIB_NAME) -> bool:
+    manifest, lib = entry / "manifest.json", entry / lib_name
     try:
         meta = json.loads(manifest.read_text())
         return lib.is_file() and meta.get("sha256") == _sha256(lib)
@@ -160,13 +165,25 @@ def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir
     """Return the compiled solver for `config`, generating and compiling it on first use."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose from {SOLVERS}")
-    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     key = cache_key(config, solver)
+    path, seconds = build_cached(key, "nmpc", f"the {config.variant} OCP (N={config.horizon}, {solver})",
+                                 lambda tmp: _generate(config, solver, tmp),
+                                 {"solver": solver, "ocp": config.describe(), "options": SOLVER_OPTIONS},
+                                 cache_dir, log)
+    return Library(path, key, solver, seconds)
+
+
+def build_cached(key: str, tag: str, what: str, generate, manifest: dict, cache_dir: Path | None = None,
+                 log=print, lib_name: str = LIB_NAME) -> tuple[Path, float | None]:
+    """The library <cache>/<key>/<lib_name>, built on first use: generate(tmp) writes the C sources into
+    tmp and returns the compiler arguments that build them. Returns its path and the build's seconds
+    (None when it came from the cache). `tag` prefixes the progress lines, `what` names the code."""
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     entry = cache_dir / key
-    if _valid_entry(entry):
-        return Library(entry / "nmpc.so", key, solver, None)
+    if _valid_entry(entry, lib_name):
+        return entry / lib_name, None
     if entry.exists():
-        log(f"nmpc: cache entry {entry} is incomplete or corrupt; rebuilding")
+        log(f"{tag}: cache entry {entry} is incomplete or corrupt; rebuilding")
         shutil.rmtree(entry, ignore_errors=True)
 
     _check_casadi()
@@ -174,25 +191,24 @@ def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=cache_dir, prefix=f".build-{key}-") as tmp:
         tmp = Path(tmp)
-        log(f"nmpc: generating C for the {config.variant} OCP (N={config.horizon}, {solver}) ...")
-        sources = _generate(config, solver, tmp)
+        log(f"{tag}: generating C for {what} ...")
+        sources = generate(tmp)
         size = sum(f.stat().st_size for f in tmp.glob("*.c"))
-        log(f"nmpc: compiling {size / 1e3:.0f} kB of C with {CC} (first build only; cached in {cache_dir}) ...")
-        cmd = [CC, *CFLAGS, *sources, "-o", str(tmp / "nmpc.so"), "-lm"]
+        log(f"{tag}: compiling {size / 1e3:.0f} kB of C with {CC} (first build only; cached in {cache_dir}) ...")
+        cmd = [CC, *CFLAGS, *sources, "-o", str(tmp / lib_name), "-lm"]
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:
-            raise CodegenError(f"compiling the NMPC failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
+            raise CodegenError(f"compiling {what} failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
         seconds = time.perf_counter() - start
-        manifest = {"key": key, "solver": solver, "casadi": ca.__version__,
-                    "ocp": config.describe(), "options": SOLVER_OPTIONS, "cflags": CFLAGS,
-                    "build_seconds": round(seconds, 2), "sha256": _sha256(tmp / "nmpc.so")}
+        manifest = {"key": key, **manifest, "casadi": ca.__version__, "cflags": CFLAGS,
+                    "build_seconds": round(seconds, 2), "sha256": _sha256(tmp / lib_name)}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
         try:
             os.replace(tmp, entry)  # atomic: a concurrent builder that won leaves its entry intact
         except OSError:
-            if not _valid_entry(entry):
+            if not _valid_entry(entry, lib_name):
                 raise
         # TemporaryDirectory cleanup tolerates the directory having been renamed away.
         os.makedirs(tmp, exist_ok=True)
-    log(f"nmpc: built {entry / 'nmpc.so'} in {seconds:.1f} s")
-    return Library(entry / "nmpc.so", key, solver, seconds)
+    log(f"{tag}: built {entry / lib_name} in {seconds:.1f} s")
+    return entry / lib_name, seconds

@@ -1,9 +1,9 @@
 """Error-state extended Kalman filter: IMU-propagated, corrected by position, velocity, height and heading.
 
-Plain math, no bus and no MAVLink (the node, `estimation/node.py`, feeds it). Frames as everywhere in
+Math, no bus and no MAVLink (the node, `estimation/node.py`, feeds it). Frames as everywhere in
 the autopilot: world ENU (z up, gravity [0, 0, -g]), body FLU, quaternion [w, x, y, z] body to world.
 
-Nominal state (kept as plain arrays): position p, velocity v, attitude q, accelerometer bias b_a
+Nominal state (one vector x, N_NOMINAL = 17): position p, velocity v, attitude q, accelerometer bias b_a
 (m/s^2, body), gyro bias b_g (rad/s, body), barometer offset b_b (m: baro height minus true height).
 
 Error state, N_ERR = 16 (the usual 15 of an INS plus the baro offset, which PX4's ekf2 also estimates):
@@ -20,9 +20,14 @@ dth[2] whatever the tilt. Continuous error dynamics, with f = f_meas - b_a and w
 
 discretised to first order per IMU interval (F = I + A dt, Q = diag(q) dt). A measurement is fused
 by `update`: innovation y, its covariance S = H P H^T + R, a per-axis test ratio y_i^2 / (gate^2 S_ii)
-as PX4 ekf2 defines it (above 1: the measurement is rejected and nothing changes), the Joseph-form
-covariance update, and the error injected into the nominal state (the reset Jacobian of the
-attitude error is taken as identity, as is usual for small corrections).
+as PX4 ekf2 defines it (above 1, or NaN: the measurement is rejected and nothing changes), the
+covariance update P - K S K^T (symmetrised), and the error injected into the nominal state (the reset
+Jacobian of the attitude error is taken as identity, as is usual for small corrections).
+
+These formulas are written once, below, as CasADi expressions, generated to C and compiled into the
+solver cache (codegen.build_cached), and called through ctypes on arrays bound once: the filter's
+state and covariance live in those arrays. tests/test_ekf_compiled.py checks them against the same
+formulas in numpy.
 
 Delayed measurements (GNSS arrives ~0.1 s after its time of validity): the filter keeps a short ring
 buffer of past positions and velocities; the innovation is formed against the state at the
@@ -33,12 +38,17 @@ horizon with an output predictor and, for latencies of a few tenths of a second,
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
+import sys
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from autopilot import magnetic_field
+from autopilot.control import codegen
 from autopilot.geometry import DEFAULT_HOME, quat_to_rot
 
 N_ERR = 16
@@ -46,6 +56,10 @@ P, V, TH, BA, BG, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slic
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "thx", "thy", "thz",
                "bax", "bay", "baz", "bgx", "bgy", "bgz", "bb")
 HISTORY = 256  # IMU intervals kept for delayed measurements: 0.64 s at 400 Hz
+# The nominal state as one vector x (what the generated functions take): p, v, q, b_a, b_g, b_b.
+N_NOMINAL = 17
+XP, XV, XQ, XBA, XBG, XBB = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16), 16
+MAX_ROWS = 3  # measurement sizes with a generated update: 1 to 3 rows
 
 
 @dataclass(frozen=True)
@@ -98,62 +112,216 @@ class Fusion:
     accepted: bool
 
 
-def _skew(a) -> np.ndarray:
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
-def _quat_mul(a, b) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
-def _quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
-    """Quaternion of the rotation vector r (rad)."""
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-9:
-        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)
-    s = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), rx * s, ry * s, rz * s)
-
-
-def _normalised(q) -> tuple[float, float, float, float]:
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    w, x, y, z = (c / n for c in q)
-    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
-
-
 def wrap_pi(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+# -- the filter's formulas ------------------------------------------------------------------------
+# Written once, in CasADi symbols, and generated to C (compiled into the solver cache by
+# codegen.build_cached): a predict is ~3 us in C against ~50 us of numpy on 16x16 matrices.
+
+def _skew(a):
+    return ca.vertcat(ca.horzcat(0, -a[2], a[1]), ca.horzcat(a[2], 0, -a[0]), ca.horzcat(-a[1], a[0], 0))
+
+
+def _quat_mul(a, b):
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return ca.vertcat(aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                      aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _quat_exp(r):
+    """Quaternion of the rotation vector r (rad)."""
+    angle = ca.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    small = angle < 1e-9
+    return ca.vertcat(ca.if_else(small, 1.0, ca.cos(0.5 * angle)),
+                      r * ca.if_else(small, 0.5, ca.sin(0.5 * angle) / angle))
+
+
+def _normalised(q):
+    """Unit norm, w >= 0."""
+    n = ca.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q * ca.if_else(q[0] / n >= 0, 1.0 / n, -1.0 / n)
+
+
+def _rotation(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+                      ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+                      ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+def _symmetric(M):
+    """The symmetric matrix of M's upper triangle (only that half is computed, the rest mirrors it)."""
+    return ca.densify(ca.triu(M) + ca.triu(M, False).T)
+
+
+def _max_nan(values):
+    """The largest value, NaN if any is NaN (as numpy's max; C's fmax would drop the NaN and accept)."""
+    m = values[0]
+    for k in range(1, values.numel()):
+        v = values[k]
+        m = ca.if_else(m >= v, m, ca.if_else(v > m, v, m + v))
+    return m
+
+
+def predict_function() -> ca.Function:
+    """ekf_predict(x, P, imu, model) -> (x, P): the nominal state and the error covariance over one
+    IMU interval. imu = [specific force (3, m/s^2), rate (3, rad/s), dt (s)], body FLU;
+    model = [noise densities squared (N_ERR), gravity (m/s^2)]. F = I + A dt with A of the error
+    dynamics above, taken at the interval's start; P' = F P F^T + diag(q) dt."""
+    x, Pin = ca.SX.sym("x", N_NOMINAL), ca.SX.sym("P", N_ERR, N_ERR)
+    imu, model = ca.SX.sym("imu", 7), ca.SX.sym("model", N_ERR + 1)
+    p, v, q, ba, bg = x[XP], x[XV], x[XQ], x[XBA], x[XBG]
+    accel, gyro, dt = imu[0:3], imu[3:6], imu[6]
+    R = _rotation(q)
+    f_w = R @ (accel - ba)
+    a = f_w + ca.vertcat(0, 0, -model[N_ERR])
+    x_next = ca.vertcat(p + v * dt + (0.5 * dt * dt) * a, v + a * dt, _normalised(_quat_mul(q, _quat_exp((gyro - bg) * dt))),
+                        x[XBA.start:])
+    F = ca.SX.eye(N_ERR)
+    F[P, V] = dt * ca.SX.eye(3)
+    F[V, TH] = -_skew(dt * f_w)
+    F[V, BA] = -dt * R
+    F[TH, BG] = -dt * R
+    P_next = F @ _symmetric(Pin) @ F.T + ca.diag(model[:N_ERR] * dt)
+    return ca.Function("ekf_predict", [x, Pin, imu, model], [x_next, _symmetric(P_next)],
+                       ["x", "P", "imu", "model"], ["x_next", "P_next"])
+
+
+def update_function(rows: int) -> ca.Function:
+    """ekf_update<rows>(x, P, y, Ht, r, gate) -> (x, P, dx, s, ratio): fuse innovation y (rows,) with
+    Jacobian H (given transposed, N_ERR x rows: a row-major H as it lies in memory) and measurement
+    variances r. S = H P H^T + R, s its diagonal, ratio the largest y_i^2 / (gate^2 s_i); K = P H^T S^-1,
+    dx = K y, P' = P - K (P H^T)^T (= P - K S K^T) symmetrised, dx injected into the nominal state.
+    The caller keeps x' and P' only when ratio <= 1."""
+    x, Pin = ca.SX.sym("x", N_NOMINAL), ca.SX.sym("P", N_ERR, N_ERR)
+    y, Ht, r, gate = ca.SX.sym("y", rows), ca.SX.sym("Ht", N_ERR, rows), ca.SX.sym("r", rows), ca.SX.sym("gate")
+    Ps = _symmetric(Pin)
+    PHt = Ps @ Ht
+    S = Ht.T @ PHt + ca.diag(r)
+    s = ca.diag(S)
+    ratio = _max_nan(y * y / (gate * gate * s))
+    K = PHt @ ca.inv(S)
+    dx = K @ y
+    P_next = Ps - K @ PHt.T
+    x_next = ca.vertcat(x[XP] + dx[P], x[XV] + dx[V], _normalised(_quat_mul(_quat_exp(dx[TH]), x[XQ])),
+                        x[XBA] + dx[BA], x[XBG] + dx[BG], x[XBB] + dx[BB])
+    return ca.Function(f"ekf_update{rows}", [x, Pin, y, Ht, r, gate],
+                       [x_next, _symmetric(0.5 * (P_next + P_next.T)), dx, s, ratio],
+                       ["x", "P", "y", "Ht", "r", "gate"], ["x_next", "P_next", "dx", "s", "ratio"])
+
+
+def _generate(tmp) -> list[str]:
+    cg = ca.CodeGenerator("ekf.c", {"with_header": False, "casadi_int": "long long int"})
+    cg.add(predict_function())
+    for rows in range(1, MAX_ROWS + 1):
+        cg.add(update_function(rows))
+    cg.generate(str(tmp) + "/")
+    return [str(tmp / "ekf.c")]
+
+
+@functools.cache
+def library(cache_dir=None, log=print) -> ctypes.CDLL:
+    """The compiled filter functions, built into the solver cache on first use (keyed by this module's
+    and codegen's source, the CasADi version and the compiler flags)."""
+    key = codegen.content_key({"ekf": N_NOMINAL}, (sys.modules[__name__], codegen))
+    path, _ = codegen.build_cached(key, "ekf", "the EKF's predict and update", _generate,
+                                   {"functions": ["ekf_predict"] + [f"ekf_update{m}" for m in range(1, MAX_ROWS + 1)]},
+                                   cache_dir, log, lib_name="ekf.so")
+    return ctypes.CDLL(str(path))
+
+
+class _Bound:
+    """A generated function bound to fixed arrays: its argument and result pointers are computed once,
+    so a call allocates nothing. The arrays' sizes are checked against the library's sparsities."""
+
+    def __init__(self, lib: ctypes.CDLL, name: str, inputs: list[np.ndarray], outputs: list[np.ndarray]):
+        ll, dp = ctypes.c_longlong, ctypes.POINTER(ctypes.c_double)
+        for kind, arrays in (("in", inputs), ("out", outputs)):
+            count = getattr(lib, f"{name}_n_{kind}")
+            count.restype = ll
+            if count() != len(arrays):
+                raise codegen.CodegenError(f"{name}: {count()} {kind}puts in the library, {len(arrays)} bound")
+            sparsity = getattr(lib, f"{name}_sparsity_{kind}")
+            sparsity.restype, sparsity.argtypes = ctypes.POINTER(ll), [ll]
+            for i, a in enumerate(arrays):
+                sp = sparsity(i)  # nrow, ncol, 1 when dense
+                if (sp[0] * sp[1], sp[2]) != (a.size, 1) or a.dtype != np.float64 or not a.flags.c_contiguous:
+                    raise codegen.CodegenError(f"{name}: {kind}put {i} is {sp[0]}x{sp[1]}, bound to {a.shape}")
+        sizes = [ll() for _ in range(4)]
+        getattr(lib, f"{name}_work")(*(ctypes.byref(n) for n in sizes))
+        n_arg, n_res, n_iw, n_w = (max(n.value, 1) for n in sizes)
+        self._arrays = (inputs, outputs)  # the pointers below point into these
+        self._arg = (dp * n_arg)(*(a.ctypes.data_as(dp) for a in inputs))
+        self._res = (dp * n_res)(*(a.ctypes.data_as(dp) for a in outputs))
+        self._iw, self._w = (ll * n_iw)(), (ctypes.c_double * n_w)()
+        self._fn = getattr(lib, name)
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [type(self._arg), type(self._res), type(self._iw), type(self._w), ctypes.c_int]
+        self.name = name
+
+    def __call__(self) -> None:
+        if self._fn(self._arg, self._res, self._iw, self._w, 0):
+            raise RuntimeError(f"{self.name} failed")
+
+
+class _Update:
+    """Buffers and the bound ekf_update<rows> for measurements of `rows` rows."""
+
+    def __init__(self, lib, rows: int, x: np.ndarray, P: np.ndarray):
+        self.y, self.H, self.r, self.gate = np.zeros(rows), np.zeros((rows, N_ERR)), np.zeros(rows), np.zeros(1)
+        self.x, self.P, self.dx = np.zeros(N_NOMINAL), np.zeros((N_ERR, N_ERR)), np.zeros(N_ERR)
+        self.s, self.ratio = np.zeros(rows), np.zeros(1)
+        self.call = _Bound(lib, f"ekf_update{rows}", [x, P, self.y, self.H, self.r, self.gate],
+                           [self.x, self.P, self.dx, self.s, self.ratio])
 
 
 class ErrorStateEkf:
     def __init__(self, config: EkfConfig = EkfConfig()):
         self.config = config
         c = config
-        self.gravity = np.array([0.0, 0.0, -c.gravity])
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
-        self.q = (1.0, 0.0, 0.0, 0.0)
-        self.R = np.eye(3)
-        self.ba = np.zeros(3)
-        self.bg = np.zeros(3)
-        self.bb = 0.0
-        self.P = np.zeros((N_ERR, N_ERR))
+        self._x = np.zeros(N_NOMINAL)
+        self._x[XQ.start] = 1.0
+        self._P = np.zeros((N_ERR, N_ERR))
         self.t = 0.0
-        self._F = np.eye(N_ERR)
-        self._q_density = np.array([0.0] * 3 + [c.accel_noise ** 2] * 3 + [c.gyro_noise ** 2] * 3
-                                   + [c.accel_bias_rw ** 2] * 3 + [c.gyro_bias_rw ** 2] * 3 + [c.baro_bias_rw ** 2])
-        self._q_dt = -1.0
-        self._Qd = np.zeros(N_ERR)
-        self._diag = np.arange(N_ERR)
+        lib = library()
+        self._imu = np.zeros(7)
+        model = np.array([0.0] * 3 + [c.accel_noise ** 2] * 3 + [c.gyro_noise ** 2] * 3 + [c.accel_bias_rw ** 2] * 3
+                         + [c.gyro_bias_rw ** 2] * 3 + [c.baro_bias_rw ** 2] + [c.gravity])
+        self._x_next, self._P_next = np.zeros(N_NOMINAL), np.zeros((N_ERR, N_ERR))
+        self._predict = _Bound(lib, "ekf_predict", [self._x, self._P, self._imu, model], [self._x_next, self._P_next])
+        self._updates = {rows: _Update(lib, rows, self._x, self._P) for rows in range(1, MAX_ROWS + 1)}
         self._hist_t = np.full(HISTORY, -np.inf)
-        self._hist_p = np.zeros((HISTORY, 3))
-        self._hist_v = np.zeros((HISTORY, 3))
+        self._hist_pv = np.zeros((HISTORY, 6))  # position and velocity (x[0:6])
         self._hist_i = 0
         self.set_magnetic_field(*magnetic_field.declination_inclination_deg(*DEFAULT_HOME))
-        self._eye = np.eye(N_ERR)
+
+    # The state lives in the arrays the compiled functions are bound to: read-only views, changed in place.
+    p = property(lambda self: self._x[XP], doc="position (m, ENU)")
+    v = property(lambda self: self._x[XV], doc="velocity (m/s, ENU)")
+    ba = property(lambda self: self._x[XBA], doc="accelerometer bias (m/s^2, body)")
+    bg = property(lambda self: self._x[XBG], doc="gyro bias (rad/s, body)")
+    P = property(lambda self: self._P, doc="error covariance (N_ERR x N_ERR), symmetric")
+
+    @property
+    def q(self) -> tuple[float, float, float, float]:
+        """Attitude, body to world [w, x, y, z]."""
+        return tuple(self._x[XQ].tolist())
+
+    @property
+    def R(self) -> np.ndarray:
+        return quat_to_rot(self._x[XQ])
+
+    @property
+    def bb(self) -> float:
+        """Barometer offset (m)."""
+        return float(self._x[XBB])
+
+    @bb.setter
+    def bb(self, value: float) -> None:
+        self._x[XBB] = value
 
     def set_magnetic_field(self, declination_deg: float, inclination_deg: float) -> None:
         """The Earth field's direction at home (the node looks it up by position before initialising)."""
@@ -161,6 +329,7 @@ class ErrorStateEkf:
         # Earth field direction, ENU: north component along +y, down along -z.
         self.mag_ref = np.array([math.cos(inc) * math.sin(dec), math.cos(inc) * math.cos(dec), -math.sin(inc)])
         self.mag_ref_heading = math.atan2(self.mag_ref[1], self.mag_ref[0])
+        self._mag_ref_skew = np.array(_skew(self.mag_ref))
 
     # -- start ----------------------------------------------------------------------------------
     def initialise(self, t: float, accel_mean, mag_mean, position, pos_std, baro_height: float | None) -> None:
@@ -171,19 +340,16 @@ class ErrorStateEkf:
         pitch = math.atan2(-f[0], math.hypot(f[1], f[2]))
         q_tilt = _quat_mul((math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0),
                            (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0))
-        m_w = quat_to_rot(q_tilt) @ np.asarray(mag_mean, dtype=float)  # field levelled, heading still unknown
+        m_w = quat_to_rot(np.array(q_tilt).ravel()) @ np.asarray(mag_mean, dtype=float)  # levelled, heading unknown
         yaw = wrap_pi(self.mag_ref_heading - math.atan2(m_w[1], m_w[0]))
-        self.q = _normalised(_quat_mul((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), q_tilt))
-        self.R = quat_to_rot(self.q)
-        self.p = np.array(position, dtype=float)
-        self.v = np.zeros(3)
-        self.ba = np.zeros(3)
-        self.bg = np.zeros(3)
+        self._x[:] = 0.0
+        self._x[XP] = position
+        self._x[XQ] = np.array(_normalised(_quat_mul((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), q_tilt))).ravel()
         self.bb = 0.0 if baro_height is None else float(baro_height - self.p[2])
         h, vstd = pos_std
         sig = np.array([h, h, vstd] + [c.init_vel] * 3 + [c.init_tilt] * 2 + [c.init_yaw]
                        + [c.init_accel_bias] * 3 + [c.init_gyro_bias] * 3 + [c.init_baro_bias])
-        self.P = np.diag(sig ** 2)
+        self._P[:] = np.diag(sig ** 2)
         self.t = t
         self._hist_t[:] = -np.inf
         self._record()
@@ -191,70 +357,46 @@ class ErrorStateEkf:
     # -- propagation ----------------------------------------------------------------------------
     def predict(self, accel, gyro, dt: float) -> None:
         """Propagate over dt with the specific force (m/s^2) and rate (rad/s) measured in body FLU."""
-        f = accel - self.ba
-        bg = self.bg
-        R = self.R
-        f_w = R @ f
-        a = f_w + self.gravity
-        self.p += self.v * dt + (0.5 * dt * dt) * a
-        self.v += a * dt
-        self.q = _normalised(_quat_mul(self.q, _quat_exp((gyro[0] - bg[0]) * dt, (gyro[1] - bg[1]) * dt,
-                                                         (gyro[2] - bg[2]) * dt)))
-        self.R = quat_to_rot(self.q)
-        F = self._F
-        if dt != self._q_dt:
-            self._q_dt, self._Qd = dt, self._q_density * dt
-            F[0, 3] = F[1, 4] = F[2, 5] = dt
-        fx, fy, fz = (dt * f_w).tolist()
-        F[3:6, 6:9] = ((0.0, fz, -fy), (-fz, 0.0, fx), (fy, -fx, 0.0))  # -[dt f_w]x
-        F[3:6, 9:12] = F[6:9, 12:15] = -dt * R
-        P = F @ self.P @ F.T
-        P.flat[::N_ERR + 1] += self._Qd
-        self.P = P
+        imu = self._imu
+        imu[0:3] = accel
+        imu[3:6] = gyro
+        imu[6] = dt
+        self._predict()
+        self._x[:] = self._x_next
+        self._P[:] = self._P_next
         self.t += dt
         self._record()
 
     def _record(self) -> None:
         i = self._hist_i = (self._hist_i + 1) % HISTORY
         self._hist_t[i] = self.t
-        self._hist_p[i] = self.p
-        self._hist_v[i] = self.v
+        self._hist_pv[i] = self._x[0:6]
 
     def past(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity at time t (the nearest recorded instant; now if t is in the future)."""
         if t >= self.t - 1e-9:
             return self.p, self.v
         i = int(np.argmin(np.abs(self._hist_t - t)))
-        return self._hist_p[i], self._hist_v[i]
+        return self._hist_pv[i, 0:3], self._hist_pv[i, 3:6]
 
     # -- measurements ---------------------------------------------------------------------------
     def update(self, y, H: np.ndarray, r_var, gate: float) -> Fusion:
         """Fuse innovation y (m,) with Jacobian H (m, N_ERR) and measurement variances r_var (m,)."""
-        y = np.atleast_1d(np.asarray(y, dtype=float))
-        r_var = np.atleast_1d(np.asarray(r_var, dtype=float))
-        PHt = self.P @ H.T
-        S = H @ PHt + np.diag(r_var)
-        s_diag = np.diag(S).copy()
-        ratio = float(np.max(y * y / (gate * gate * s_diag)))
-        if not (ratio <= 1.0):
-            return Fusion(y, s_diag, ratio, False)
-        K = PHt @ np.linalg.inv(S)
-        dx = K @ y
-        P = self.P - K @ PHt.T  # P - K S K^T
-        self.P = 0.5 * (P + P.T)
-        self._inject(dx)
-        return Fusion(y, s_diag, ratio, True)
-
-    def _inject(self, dx: np.ndarray) -> None:
-        self.p += dx[P]
-        self.v += dx[V]
-        self._hist_p += dx[P]
-        self._hist_v += dx[V]
-        self.q = _normalised(_quat_mul(_quat_exp(*dx[TH]), self.q))
-        self.R = quat_to_rot(self.q)
-        self.ba += dx[BA]
-        self.bg += dx[BG]
-        self.bb += dx[BB]
+        u = self._updates.get(len(H))
+        if u is None:
+            raise ValueError(f"a measurement of {len(H)} rows: the filter fuses 1 to {MAX_ROWS}")
+        u.y[:] = y
+        u.H[:] = H
+        u.r[:] = r_var
+        u.gate[0] = gate
+        u.call()
+        ratio = float(u.ratio[0])
+        accepted = ratio <= 1.0  # NaN: rejected
+        if accepted:
+            self._x[:] = u.x
+            self._P[:] = u.P
+            self._hist_pv += u.dx[0:6]  # the delayed fixes to come see the correction too
+        return Fusion(u.y.copy(), u.s.copy(), ratio, accepted)
 
     def fuse_position(self, t_meas: float, pos, std, gate: float, axes=(0, 1, 2)) -> Fusion:
         """A position fix (m, ENU) valid at t_meas, per-axis standard deviations std (3,); only `axes`."""
@@ -268,11 +410,11 @@ class ErrorStateEkf:
 
     def fuse_vertical_velocity(self, vz: float, std: float, gate: float) -> Fusion:
         """The vertical velocity alone (the ground holds the vehicle: zero)."""
-        return self.update([vz - self.v[2]], _H_VEL[2:3], [std * std], gate)
+        return self.update((vz - self._x[5],), _H_VEL[2:3], (std * std,), gate)
 
     def fuse_baro(self, height: float, std: float, gate: float) -> Fusion:
         """Barometric height (m above home, as the baro sees it: truth + offset b_b)."""
-        return self.update([height - (self.p[2] + self.bb)], _H_BARO, [std * std], gate)
+        return self.update((height - (self._x[2] + self._x[XBB]),), _H_BARO, (std * std,), gate)
 
     def fuse_mag_heading(self, field_body, std: float, gate: float) -> Fusion:
         """Heading of the measured field (body FLU, any unit) against the Earth field's declination.
@@ -288,7 +430,7 @@ class ErrorStateEkf:
         mh2 = mx * mx + my * my
         H = np.zeros((1, N_ERR))
         H[0, 6:9] = (mx * mz / mh2, my * mz / mh2, -1.0)
-        return self.update([y], H, [std * std], gate)
+        return self.update((y,), H, (std * std,), gate)
 
     def fuse_mag_direction(self, field_body, std: float, gate: float) -> Fusion:
         """The measured field's direction (body FLU, any unit) against the Earth field's.
@@ -303,35 +445,33 @@ class ErrorStateEkf:
         Rt = self.R.T
         y = m / norm - Rt @ self.mag_ref
         H = np.zeros((3, N_ERR))
-        H[:, 6:9] = Rt @ _skew(self.mag_ref)
+        H[:, 6:9] = Rt @ self._mag_ref_skew
         return self.update(y, H, np.full(3, std * std), gate)
 
     def reset_position(self, pos, std) -> None:
         """Jump to a position fix (after a long run of rejections): the position's covariance restarts."""
-        dp = np.asarray(pos, dtype=float) - self.p
-        self.p = np.asarray(pos, dtype=float).copy()
-        self._hist_p += dp
+        self._hist_pv[:, 0:3] += np.asarray(pos, dtype=float) - self.p
+        self._x[XP] = pos
         self._reset_block(P, np.square(std))
 
     def reset_velocity(self, vel, std) -> None:
-        dv = np.asarray(vel, dtype=float) - self.v
-        self.v = np.asarray(vel, dtype=float).copy()
-        self._hist_v += dv
+        self._hist_pv[:, 3:6] += np.asarray(vel, dtype=float) - self.v
+        self._x[XV] = vel
         self._reset_block(V, np.square(std))
 
     def reset_vertical_velocity(self, vz: float, std: float) -> None:
-        self._hist_v[:, 2] += vz - self.v[2]
-        self.v[2] = vz
+        self._hist_pv[:, 5] += vz - self._x[5]
+        self._x[5] = vz
         self._reset_block(slice(5, 6), [std * std])
 
     def _reset_block(self, block: slice, var) -> None:
-        self.P[block, :] = 0.0
-        self.P[:, block] = 0.0
-        self.P[block, block] = np.diag(var)
+        self._P[block, :] = 0.0
+        self._P[:, block] = 0.0
+        self._P[block, block] = np.diag(var)
 
     # -- queries --------------------------------------------------------------------------------
     def std(self) -> np.ndarray:
-        return np.sqrt(np.maximum(np.diag(self.P), 0.0))
+        return np.sqrt(np.maximum(np.diag(self._P), 0.0))
 
 
 def _selector(n_rows: int, entries) -> np.ndarray:
