@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from autopilot import controllers
+from autopilot.estimation import ekf
 from autopilot.mavlink.ports import HOST, ports
 from autopilot.mavlink.signing import SigningKeyError, create_key, load_key
 from sitl.ground.mission_file import MissionFileError, load_mission
@@ -145,8 +146,9 @@ def default_log_path(mission_path: Path, controller: str) -> str:
 
 
 def build_solver(controller: str, model_path: str | None = None) -> None:
-    """Compile the NMPC here, with progress, before the children start (they then load the cache)."""
+    """Compile the NMPC and the EKF here, with progress, before the children start (they then load the cache)."""
     controllers.build_library(controller, model_path=model_path)
+    ekf.library()
 
 
 def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, seed: int, timeout_s: float,

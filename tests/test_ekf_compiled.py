@@ -90,13 +90,35 @@ class NumpyEkf(ErrorStateEkf):
         self.bb += dx[15]
         return Fusion(y, s_diag, ratio, True)
 
+    def fuse_mag_direction(self, field_body, std, gate):
+        m = np.asarray(field_body, dtype=float)
+        norm = math.sqrt(float(m @ m))
+        if norm < 1e-6:
+            return Fusion(np.zeros(3), np.full(3, math.inf), math.inf, False)
+        Rt = self.R.T
+        y = m / norm - Rt @ self.mag_ref
+        mx, my, mz = self.mag_ref
+        H = np.zeros((3, N_ERR))
+        H[:, 6:9] = Rt @ np.array([[0.0, -mz, my], [mz, 0.0, -mx], [-my, mx, 0.0]])
+        return self.update(y, H, np.full(3, std * std), gate)
 
-def _twin_nodes(config: EkfConfig):
-    """Two estimator nodes on one bus, the compiled filter and the numpy one; their outputs recorded apart."""
-    bus = Bus()
-    compiled, reference = EstimatorNode(bus, None, config), EstimatorNode(bus, None, config)
-    reference.ekf = NumpyEkf(config)
-    return bus, compiled, reference
+
+class _Twins:
+    """Two estimator nodes, each on its own bus, fed the same messages: the compiled filter and the numpy one."""
+
+    def __init__(self, config: EkfConfig, projection):
+        self.buses = (Bus(), Bus())
+        self.compiled, self.reference = (EstimatorNode(bus, projection, config) for bus in self.buses)
+        self.reference.ekf = NumpyEkf(config)
+        self.fusions, self.events = ([], []), []
+        for bus, out in zip(self.buses, self.fusions):
+            bus.subscribe_all(lambda topic, msg, out=out: out.append(msg) if topic.startswith("/estimator/innov")
+                              else None)
+        self.buses[0].subscribe("/events", lambda _t, ev: self.events.append(ev))
+
+    def publish(self, topic, msg):
+        for bus in self.buses:
+            bus.publish(topic, msg)
 
 
 def _assert_same(a: ErrorStateEkf, b: ErrorStateEkf, where: str) -> None:
@@ -122,27 +144,23 @@ SCENARIOS = {
 def test_compiled_filter_matches_the_numpy_formulas(scenario):
     config, flight_args = SCENARIOS[scenario]
     flight = Flight(seed=3, **flight_args)
-    bus, compiled, reference = _twin_nodes(config)
-    compiled.projection = reference.projection = flight.projection
-    fusions = {id(compiled): [], id(reference): []}
-    for node in (compiled, reference):  # each node's fusions, in order, through its own filter
-        original = node.ekf.update
-        node.ekf.update = lambda y, H, r, g, original=original, out=fusions[id(node)]: out.append(original(y, H, r, g)) \
-            or out[-1]
+    twins = _Twins(config, flight.projection)
+    compiled, reference = twins.compiled, twins.reference
     # at rest on the ground for 2 s (the zero vertical velocity is fused, 1 row), then flying
-    bus.publish("/vehicle/land_detected", LandDetected(0.0, True, True, True, True))
-    flight.fly(bus, 2.0)
-    bus.publish("/vehicle/land_detected", LandDetected(2.0, False, False, False, False))
+    twins.publish("/vehicle/land_detected", LandDetected(0.0, True, True, True, True))
+    flight.fly(twins, 2.0)
+    twins.publish("/vehicle/land_detected", LandDetected(2.0, False, False, False, False))
     for t0, t1, offset in ((2.0, 12.0, None), (12.0, 14.0, np.array([6.0, 0.0, 0.0])), (14.0, 16.0, None)):
         for k in range(round(t0 * 10), round(t1 * 10)):  # compare every 0.1 s
-            flight.fly(bus, (k + 1) / 10, t_start=k / 10, gnss_offset=offset)
+            flight.fly(twins, (k + 1) / 10, t_start=k / 10, gnss_offset=offset)
             assert compiled.initialised == reference.initialised
             if compiled.initialised:
                 _assert_same(compiled.ekf, reference.ekf, f"t = {compiled.ekf.t:.4f}")
-    a, b = fusions[id(compiled)], fusions[id(reference)]
+    a, b = twins.fusions
     assert len(a) == len(b) > 1000
-    assert [f.accepted for f in a] == [f.accepted for f in b]
+    assert [(f.sensor, f.accepted) for f in a] == [(f.sensor, f.accepted) for f in b]
     assert sum(not f.accepted for f in a) > 5  # the jump was gated out before the reset
+    assert any("position reset to gnss_pos" in ev.text for ev in twins.events)
     rows = {len(f.innovation) for f in a}
     assert rows == ({1, 3} if scenario == "rtk" else {1, 2, 3})
     for fa, fb in zip(a, b):

@@ -118,7 +118,7 @@ def wrap_pi(a: float) -> float:
 
 # -- the filter's formulas ------------------------------------------------------------------------
 # Written once, in CasADi symbols, and generated to C (compiled into the solver cache by
-# codegen.build_cached): a predict is ~3 us in C against ~50 us of numpy on 16x16 matrices.
+# codegen.build_cached): a predict costs ~4 us of CPU from Python, against ~20 us as numpy on 16x16 arrays.
 
 def _skew(a):
     return ca.vertcat(ca.horzcat(0, -a[2], a[1]), ca.horzcat(a[2], 0, -a[0]), ca.horzcat(-a[1], a[0], 0))
@@ -213,9 +213,23 @@ def update_function(rows: int) -> ca.Function:
                        ["x", "P", "y", "Ht", "r", "gate"], ["x_next", "P_next", "dx", "s", "ratio"])
 
 
+def mag_direction_function() -> ca.Function:
+    """ekf_mag_direction(x, field, ref) -> (y, Ht): the 3D magnetometer fusion's innovation and Jacobian
+    (transposed, as update_function takes it). With R_true = Exp(dth) R_est the field reads
+    R_est^T Exp(-dth) u_ref ~ R_est^T (u_ref + [u_ref]x dth): y = m / |m| - R^T u_ref, H = R^T [u_ref]x
+    on dth."""
+    x, m, ref = ca.SX.sym("x", N_NOMINAL), ca.SX.sym("field", 3), ca.SX.sym("ref", 3)
+    Rt = _rotation(x[XQ]).T
+    y = m / ca.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) - Rt @ ref
+    Ht = ca.SX.zeros(N_ERR, 3)
+    Ht[TH, :] = (Rt @ _skew(ref)).T
+    return ca.Function("ekf_mag_direction", [x, m, ref], [y, ca.densify(Ht)], ["x", "field", "ref"], ["y", "Ht"])
+
+
 def _generate(tmp) -> list[str]:
     cg = ca.CodeGenerator("ekf.c", {"with_header": False, "casadi_int": "long long int"})
     cg.add(predict_function())
+    cg.add(mag_direction_function())
     for rows in range(1, MAX_ROWS + 1):
         cg.add(update_function(rows))
     cg.generate(str(tmp) + "/")
@@ -228,7 +242,8 @@ def library(cache_dir=None, log=print) -> ctypes.CDLL:
     and codegen's source, the CasADi version and the compiler flags)."""
     key = codegen.content_key({"ekf": N_NOMINAL}, (sys.modules[__name__], codegen))
     path, _ = codegen.build_cached(key, "ekf", "the EKF's predict and update", _generate,
-                                   {"functions": ["ekf_predict"] + [f"ekf_update{m}" for m in range(1, MAX_ROWS + 1)]},
+                                   {"functions": ["ekf_predict", "ekf_mag_direction"]
+                                    + [f"ekf_update{m}" for m in range(1, MAX_ROWS + 1)]},
                                    cache_dir, log, lib_name="ekf.so")
     return ctypes.CDLL(str(path))
 
@@ -293,6 +308,9 @@ class ErrorStateEkf:
         self._x_next, self._P_next = np.zeros(N_NOMINAL), np.zeros((N_ERR, N_ERR))
         self._predict = _Bound(lib, "ekf_predict", [self._x, self._P, self._imu, model], [self._x_next, self._P_next])
         self._updates = {rows: _Update(lib, rows, self._x, self._P) for rows in range(1, MAX_ROWS + 1)}
+        self._field, self._mag_ref = np.zeros(3), np.zeros(3)
+        mag = self._updates[3]  # the 3D magnetometer model writes its y and H straight into the update's
+        self._mag_direction = _Bound(lib, "ekf_mag_direction", [self._x, self._field, self._mag_ref], [mag.y, mag.H])
         self._hist_t = np.full(HISTORY, -np.inf)
         self._hist_pv = np.zeros((HISTORY, 6))  # position and velocity (x[0:6])
         self._hist_i = 0
@@ -329,7 +347,7 @@ class ErrorStateEkf:
         # Earth field direction, ENU: north component along +y, down along -z.
         self.mag_ref = np.array([math.cos(inc) * math.sin(dec), math.cos(inc) * math.cos(dec), -math.sin(inc)])
         self.mag_ref_heading = math.atan2(self.mag_ref[1], self.mag_ref[0])
-        self._mag_ref_skew = np.array(_skew(self.mag_ref))
+        self._mag_ref[:] = self.mag_ref
 
     # -- start ----------------------------------------------------------------------------------
     def initialise(self, t: float, accel_mean, mag_mean, position, pos_std, baro_height: float | None) -> None:
@@ -387,6 +405,10 @@ class ErrorStateEkf:
             raise ValueError(f"a measurement of {len(H)} rows: the filter fuses 1 to {MAX_ROWS}")
         u.y[:] = y
         u.H[:] = H
+        return self._fuse(u, r_var, gate)
+
+    def _fuse(self, u: _Update, r_var, gate: float) -> Fusion:
+        """The update with u's y and H."""
         u.r[:] = r_var
         u.gate[0] = gate
         u.call()
@@ -433,20 +455,15 @@ class ErrorStateEkf:
         return self.update((y,), H, (std * std,), gate)
 
     def fuse_mag_direction(self, field_body, std: float, gate: float) -> Fusion:
-        """The measured field's direction (body FLU, any unit) against the Earth field's.
-
-        With R_true = Exp(dth) R_est the field reads R_est^T Exp(-dth) u_ref ~ R_est^T (u_ref + [u_ref]x dth):
+        """The measured field's direction (body FLU, any unit) against the Earth field's (mag_direction_function):
         its horizontal part gives heading, its dip gives tilt, which tells tilt from accelerometer bias
         even when the vehicle never turns (the heading-only fusion cannot)."""
-        m = np.asarray(field_body, dtype=float)
-        norm = math.sqrt(float(m @ m))
-        if norm < 1e-6:
+        m = self._field
+        m[:] = field_body
+        if m @ m < 1e-12:
             return Fusion(np.zeros(3), np.full(3, math.inf), math.inf, False)
-        Rt = self.R.T
-        y = m / norm - Rt @ self.mag_ref
-        H = np.zeros((3, N_ERR))
-        H[:, 6:9] = Rt @ self._mag_ref_skew
-        return self.update(y, H, np.full(3, std * std), gate)
+        self._mag_direction()
+        return self._fuse(self._updates[3], std * std, gate)
 
     def reset_position(self, pos, std) -> None:
         """Jump to a position fix (after a long run of rejections): the position's covariance restarts."""

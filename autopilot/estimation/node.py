@@ -188,7 +188,7 @@ class EstimatorNode:
         dt = imu.t - prev.t
         if dt > 0:
             a0, a1, g0, g1 = prev.accel_m_s2, imu.accel_m_s2, prev.gyro_rad_s, imu.gyro_rad_s
-            f = np.array((a0[0] + a1[0], a0[1] + a1[1], a0[2] + a1[2])) * 0.5
+            f = ((a0[0] + a1[0]) * 0.5, (a0[1] + a1[1]) * 0.5, (a0[2] + a1[2]) * 0.5)
             w = ((g0[0] + g1[0]) * 0.5, (g0[1] + g1[1]) * 0.5, (g0[2] + g1[2]) * 0.5)
             self.ekf.predict(f, w, dt)
             if self._landing and self.ekf.p[2] < TOUCHDOWN_ZONE_M:
@@ -369,8 +369,9 @@ class EstimatorNode:
     # -- output ---------------------------------------------------------------------------------
     def _publish(self, imu: ImuSample) -> None:
         e = self.ekf
-        rates = np.asarray(imu.gyro_rad_s) - e.bg
-        self.state = VehicleState(imu.t, tuple(e.p.tolist()), tuple(e.v.tolist()), e.q, tuple(rates.tolist()))
+        g, bg = imu.gyro_rad_s, e.bg.tolist()
+        self.state = VehicleState(imu.t, tuple(e.p.tolist()), tuple(e.v.tolist()), e.q,
+                                  (g[0] - bg[0], g[1] - bg[1], g[2] - bg[2]))
         self.bus.publish("/estimator/state", self.state)
         if imu.t + 1e-9 >= self._next_status_t:
             self._next_status_t = imu.t + 1.0 / STATUS_RATE_HZ
