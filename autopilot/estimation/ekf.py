@@ -316,7 +316,8 @@ class ErrorStateEkf:
         self._hist_i = 0
         self.set_magnetic_field(*magnetic_field.declination_inclination_deg(*DEFAULT_HOME))
 
-    # The state lives in the arrays the compiled functions are bound to: read-only views, changed in place.
+    # The state lives in the arrays the compiled functions are bound to: no setters, so they are changed
+    # in place, never replaced.
     p = property(lambda self: self._x[XP], doc="position (m, ENU)")
     v = property(lambda self: self._x[XV], doc="velocity (m/s, ENU)")
     ba = property(lambda self: self._x[XBA], doc="accelerometer bias (m/s^2, body)")
