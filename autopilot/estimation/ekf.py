@@ -48,8 +48,8 @@ import casadi as ca
 import numpy as np
 
 from autopilot import magnetic_field
-from autopilot.control import codegen
-from autopilot.geometry import DEFAULT_HOME, quat_to_rot
+from autopilot.control import codegen, model
+from autopilot.geometry import DEFAULT_HOME, quat_mul_floats, quat_to_rot
 
 N_ERR = 16
 P, V, TH, BA, BG, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
@@ -125,10 +125,7 @@ def _skew(a):
 
 
 def _quat_mul(a, b):
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return ca.vertcat(aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                      aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+    return ca.vertcat(*quat_mul_floats(ca.vertsplit(a), ca.vertsplit(b)))
 
 
 def _quat_exp(r):
@@ -143,13 +140,6 @@ def _normalised(q):
     """Unit norm, w >= 0."""
     n = ca.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return q * ca.if_else(q[0] / n >= 0, 1.0 / n, -1.0 / n)
-
-
-def _rotation(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return ca.vertcat(ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-                      ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-                      ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def _symmetric(M):
@@ -167,27 +157,27 @@ def _max_nan(values):
 
 
 def predict_function() -> ca.Function:
-    """ekf_predict(x, P, imu, model) -> (x, P): the nominal state and the error covariance over one
+    """ekf_predict(x, P, imu, params) -> (x, P): the nominal state and the error covariance over one
     IMU interval. imu = [specific force (3, m/s^2), rate (3, rad/s), dt (s)], body FLU;
-    model = [noise densities squared (N_ERR), gravity (m/s^2)]. F = I + A dt with A of the error
+    params = [noise densities squared (N_ERR), gravity (m/s^2)]. F = I + A dt with A of the error
     dynamics above, taken at the interval's start; P' = F P F^T + diag(q) dt."""
     x, Pin = ca.SX.sym("x", N_NOMINAL), ca.SX.sym("P", N_ERR, N_ERR)
-    imu, model = ca.SX.sym("imu", 7), ca.SX.sym("model", N_ERR + 1)
+    imu, params = ca.SX.sym("imu", 7), ca.SX.sym("params", N_ERR + 1)
     p, v, q, ba, bg = x[XP], x[XV], x[XQ], x[XBA], x[XBG]
     accel, gyro, dt = imu[0:3], imu[3:6], imu[6]
-    R = _rotation(q)
+    R = model.quat_rotation(q)
     f_w = R @ (accel - ba)
-    a = f_w + ca.vertcat(0, 0, -model[N_ERR])
-    x_next = ca.vertcat(p + v * dt + (0.5 * dt * dt) * a, v + a * dt, _normalised(_quat_mul(q, _quat_exp((gyro - bg) * dt))),
-                        x[XBA.start:])
+    a = f_w + ca.vertcat(0, 0, -params[N_ERR])
+    q_next = _normalised(_quat_mul(q, _quat_exp((gyro - bg) * dt)))
+    x_next = ca.vertcat(p + v * dt + (0.5 * dt * dt) * a, v + a * dt, q_next, x[XBA.start:])
     F = ca.SX.eye(N_ERR)
     F[P, V] = dt * ca.SX.eye(3)
     F[V, TH] = -_skew(dt * f_w)
     F[V, BA] = -dt * R
     F[TH, BG] = -dt * R
-    P_next = F @ _symmetric(Pin) @ F.T + ca.diag(model[:N_ERR] * dt)
-    return ca.Function("ekf_predict", [x, Pin, imu, model], [x_next, _symmetric(P_next)],
-                       ["x", "P", "imu", "model"], ["x_next", "P_next"])
+    P_next = F @ _symmetric(Pin) @ F.T + ca.diag(params[:N_ERR] * dt)
+    return ca.Function("ekf_predict", [x, Pin, imu, params], [x_next, _symmetric(P_next)],
+                       ["x", "P", "imu", "params"], ["x_next", "P_next"])
 
 
 def update_function(rows: int) -> ca.Function:
@@ -219,7 +209,7 @@ def mag_direction_function() -> ca.Function:
     R_est^T Exp(-dth) u_ref ~ R_est^T (u_ref + [u_ref]x dth): y = m / |m| - R^T u_ref, H = R^T [u_ref]x
     on dth."""
     x, m, ref = ca.SX.sym("x", N_NOMINAL), ca.SX.sym("field", 3), ca.SX.sym("ref", 3)
-    Rt = _rotation(x[XQ]).T
+    Rt = model.quat_rotation(x[XQ]).T
     y = m / ca.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) - Rt @ ref
     Ht = ca.SX.zeros(N_ERR, 3)
     Ht[TH, :] = (Rt @ _skew(ref)).T
@@ -240,7 +230,7 @@ def _generate(tmp) -> list[str]:
 def library(cache_dir=None, log=print) -> ctypes.CDLL:
     """The compiled filter functions, built into the solver cache on first use (keyed by this module's
     and codegen's source, the CasADi version and the compiler flags)."""
-    key = codegen.content_key({"ekf": N_NOMINAL}, (sys.modules[__name__], codegen))
+    key = codegen.content_key({"ekf": N_NOMINAL}, (sys.modules[__name__], model, codegen))
     path, _ = codegen.build_cached(key, "ekf", "the EKF's predict and update", _generate,
                                    {"functions": ["ekf_predict", "ekf_mag_direction"]
                                     + [f"ekf_update{m}" for m in range(1, MAX_ROWS + 1)]},
@@ -303,10 +293,10 @@ class ErrorStateEkf:
         self.t = 0.0
         lib = library()
         self._imu = np.zeros(7)
-        model = np.array([0.0] * 3 + [c.accel_noise ** 2] * 3 + [c.gyro_noise ** 2] * 3 + [c.accel_bias_rw ** 2] * 3
-                         + [c.gyro_bias_rw ** 2] * 3 + [c.baro_bias_rw ** 2] + [c.gravity])
+        params = np.array([0.0] * 3 + [c.accel_noise ** 2] * 3 + [c.gyro_noise ** 2] * 3 + [c.accel_bias_rw ** 2] * 3
+                          + [c.gyro_bias_rw ** 2] * 3 + [c.baro_bias_rw ** 2] + [c.gravity])
         self._x_next, self._P_next = np.zeros(N_NOMINAL), np.zeros((N_ERR, N_ERR))
-        self._predict = _Bound(lib, "ekf_predict", [self._x, self._P, self._imu, model], [self._x_next, self._P_next])
+        self._predict = _Bound(lib, "ekf_predict", [self._x, self._P, self._imu, params], [self._x_next, self._P_next])
         self._updates = {rows: _Update(lib, rows, self._x, self._P) for rows in range(1, MAX_ROWS + 1)}
         self._field, self._mag_ref = np.zeros(3), np.zeros(3)
         mag = self._updates[3]  # the 3D magnetometer model writes its y and H straight into the update's
@@ -357,13 +347,14 @@ class ErrorStateEkf:
         f = np.asarray(accel_mean, dtype=float)
         roll = math.atan2(f[1], f[2])
         pitch = math.atan2(-f[0], math.hypot(f[1], f[2]))
-        q_tilt = _quat_mul((math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0),
-                           (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0))
-        m_w = quat_to_rot(np.array(q_tilt).ravel()) @ np.asarray(mag_mean, dtype=float)  # levelled, heading unknown
+        q_tilt = quat_mul_floats((math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0),
+                                 (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0))
+        m_w = quat_to_rot(q_tilt) @ np.asarray(mag_mean, dtype=float)  # field levelled, heading still unknown
         yaw = wrap_pi(self.mag_ref_heading - math.atan2(m_w[1], m_w[0]))
         self._x[:] = 0.0
         self._x[XP] = position
-        self._x[XQ] = np.array(_normalised(_quat_mul((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), q_tilt))).ravel()
+        q = quat_mul_floats((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)), q_tilt)
+        self._x[XQ] = np.array(_normalised(ca.DM(q))).ravel()
         self.bb = 0.0 if baro_height is None else float(baro_height - self.p[2])
         h, vstd = pos_std
         sig = np.array([h, h, vstd] + [c.init_vel] * 3 + [c.init_tilt] * 2 + [c.init_yaw]
