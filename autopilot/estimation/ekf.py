@@ -235,7 +235,7 @@ def library(cache_dir=None, log=print) -> ctypes.CDLL:
                                    {"functions": ["ekf_predict", "ekf_mag_direction"]
                                     + [f"ekf_update{m}" for m in range(1, MAX_ROWS + 1)]},
                                    cache_dir, log, lib_name="ekf.so")
-    return ctypes.CDLL(str(path))
+    return ctypes.PyDLL(str(path))  # keeps the GIL: a call of a few us costs less than releasing it
 
 
 class _Bound:
