@@ -246,7 +246,7 @@ def test_propagation_is_cheap_enough_for_400_hz_in_python():
         ekf.predict(f, (0.001, 0.0, 0.0), DT)
     per_call_us = (time.perf_counter() - start) / n * 1e6
     print(f"ErrorStateEkf.predict: {per_call_us:.1f} us per call (400 Hz needs well under 2500)")
-    assert per_call_us < 150, per_call_us  # ~4 us (compiled), ~50 us as numpy
+    assert per_call_us < 150, per_call_us  # ~2.5 us of CPU (compiled), ~20 us as numpy
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])

@@ -118,7 +118,7 @@ def wrap_pi(a: float) -> float:
 
 # -- the filter's formulas ------------------------------------------------------------------------
 # Written once, in CasADi symbols, and generated to C (compiled into the solver cache by
-# codegen.build_cached): a predict costs ~4 us of CPU from Python, against ~20 us as numpy on 16x16 arrays.
+# codegen.build_cached): a predict costs ~2.5 us of CPU from Python, against ~20 us as numpy on 16x16 arrays.
 
 def _skew(a):
     return ca.vertcat(ca.horzcat(0, -a[2], a[1]), ca.horzcat(a[2], 0, -a[0]), ca.horzcat(-a[1], a[0], 0))
