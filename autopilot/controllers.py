@@ -87,7 +87,7 @@ def ocp_config(name: str, model_path: str | None = None) -> ocp.OcpConfig:
                    rotor_drag=(fit.rotor_drag_xy, fit.rotor_drag_z) if variant == "aero" else (0.0, 0.0))
 
 
-def build_library(name: str, solver: str = codegen.DEFAULT_SOLVER, log=print,
+def build_library(name: str, solver: str = codegen.DEFAULT_SOLVER, log=codegen.progress,
                   model_path: str | None = None) -> codegen.Library | None:
     """Generate and compile the controller's solver if it has one (cached on disk)."""
     return codegen.build_library(ocp_config(name, model_path), solver, log=log) if spec(name).solver else None

@@ -191,8 +191,13 @@ def _check_casadi() -> None:
                            f"with `pip install --force-reinstall --no-deps casadi=={installed}`")
 
 
+def progress(text: str) -> None:
+    """A build's progress lines go to stderr: stdout is a command's result (`--json` ones included)."""
+    print(text, file=sys.stderr, flush=True)
+
+
 def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir: Path | None = None,
-                  log=print) -> Library:
+                  log=progress) -> Library:
     """Return the compiled solver for `config`, generating and compiling it on first use."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose from {SOLVERS}")
@@ -205,7 +210,7 @@ def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir
 
 
 def build_cached(key: str, tag: str, what: str, generate, manifest: dict, cache_dir: Path | None = None,
-                 log=print, lib_name: str = LIB_NAME) -> tuple[Path, float | None]:
+                 log=progress, lib_name: str = LIB_NAME) -> tuple[Path, float | None]:
     """The library <cache>/<key>/<lib_name>, built on first use: generate(tmp) writes the C sources into
     tmp and returns the compiler arguments that build them. Returns its path and the build's seconds
     (None when it came from the cache). `tag` prefixes the progress lines, `what` names the code."""

@@ -227,7 +227,7 @@ def _generate(tmp) -> list[str]:
 
 
 @functools.cache
-def library(cache_dir=None, log=print) -> ctypes.CDLL:
+def library(cache_dir=None, log=codegen.progress) -> ctypes.CDLL:
     """The compiled filter functions, built into the solver cache on first use (keyed by this module's
     and codegen's source, the CasADi version and the compiler flags)."""
     key = codegen.content_key({"ekf": N_NOMINAL}, (sys.modules[__name__], model, codegen))
