@@ -20,6 +20,8 @@ import struct
 import time
 from typing import Callable
 
+import fastcrc
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
@@ -28,20 +30,35 @@ MAX_DATAGRAM = 65535
 CONNECT_TIMEOUT_S = 0.5
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
-_CRC = struct.Struct("<H")
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+_crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it with fastcrc
 
 
 class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
-    __slots__ = ("cls", "unpack", "size", "crc_extra", "fields", "plain")
+    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state")
 
     def __init__(self, cls):
-        self.cls, self.unpack, self.size, self.crc_extra = cls, cls.unpacker.unpack, cls.unpacker.size, cls.crc_extra
+        self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
+        self.extra = bytes((cls.crc_extra,))
         lengths = cls.lengths
         # (index into the unpacked tuple, array length or 1) in the constructor's argument order
         self.fields = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
-        self.plain = all(n == 1 for n in lengths) and "char" not in "".join(cls.fieldtypes)
+        # Without text (which its constructor decodes) a message's fields are set directly, picked
+        # from the unpacked tuple by an expression made once: (t[0], list(t[1:5]), t[5], ...).
+        self.direct = "char" not in "".join(cls.fieldtypes)
+        self.names = tuple(cls.fieldnames)
+        picks = ", ".join(f"t[{i}]" if n == 1 else f"list(t[{i}:{i + n}])" for i, n in self.fields)
+        self.pick = eval(f"lambda t: ({picks},)")  # noqa: S307 (our own text, from pymavlink's tables)
+        # What the constructor sets besides the fields (type, field list, instance field...): copied
+        # into each decoded message instead of running the constructor per frame.
+        state = self.cls(*self._args(self.unpack(bytes(self.size)))).__dict__
+        self.state = {k: v for k, v in state.items() if k not in self.names}
+
+    def _args(self, t: tuple) -> list:
+        args = [t[i] if n == 1 or isinstance(t[i], bytes) else list(t[i:i + n]) for i, n in self.fields]
+        return [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
 
 
 _LAYOUTS: dict[int, _Layout] = {}
@@ -62,51 +79,57 @@ def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | No
         return None
     magic, mlen, incompat, compat, seq, sysid, compid, low, high = _V2_HEADER.unpack_from(data, at)
     end = at + 12 + mlen
-    if magic != mavlink.PROTOCOL_MARKER_V2 or incompat != 0 or end > len(data):
+    if magic != _MAGIC_V2 or incompat != 0 or end > len(data):
         return None
     msgid = low | (high << 16)
-    layout = _layout(msgid)
+    layout = _LAYOUTS.get(msgid) or _layout(msgid)
     if layout is None:
         return None
     frame = bytearray(data[at:end])
-    crc = _CRC.unpack_from(frame, 10 + mlen)[0]
-    if mavlink.x25crc(frame[1:10 + mlen] + bytes((layout.crc_extra,))).crc != crc:
+    crc = frame[-2] | (frame[-1] << 8)
+    if _crc16(layout.extra, _crc16(memoryview(frame)[1:-2])) != crc:
         return None
-    payload = frame[10:10 + mlen]
+    payload = frame[10:-2]
     body = payload if mlen >= layout.size else payload + bytes(layout.size - mlen)  # trailing zeros cut
     t = layout.unpack(body[:layout.size])
-    if layout.plain:
-        args = [t[i] for i, _ in layout.fields]
+    if layout.direct:
+        msg = layout.cls.__new__(layout.cls)
+        state = msg.__dict__
+        state.update(layout.state)
+        state.update(zip(layout.names, layout.pick(t)))
     else:
-        args = [t[i] if n == 1 or isinstance(t[i], bytes) else list(t[i:i + n]) for i, n in layout.fields]
-        args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
-    msg = layout.cls(*args)
-    msg._signed = False
-    msg._msgbuf = frame
-    msg._payload = payload
-    msg._crc = crc
-    msg._header = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
+        msg = layout.cls(*layout._args(t))
+        state = msg.__dict__
+    state["_signed"] = False
+    state["_msgbuf"] = frame
+    state["_payload"] = payload
+    state["_crc"] = crc
+    state["_header"] = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
     return msg, end
+
+
+def _decode_frames(data: bytes, out: list) -> int:
+    """Appends the frames at the start of data that _decode_v2 decodes; where they stop."""
+    at, n = 0, len(data)
+    while at < n:
+        decoded = _decode_v2(data, at)
+        if decoded is None:
+            break
+        out.append(decoded[0])
+        at = decoded[1]
+    return at
 
 
 def parse_datagram(data: bytes) -> list[mavlink.MAVLink_message]:
     """Every valid frame of one datagram. The frames a lockstep link carries are decoded here with
     precompiled layouts; from the first frame that is not such (or is damaged) on, pymavlink's
     robust parser takes the rest, with a fresh parser: garbage costs only its own datagram."""
-    out = []
-    at = 0
-    while at < len(data):
-        decoded = _decode_v2(data, at)
-        if decoded is None:
-            parser = mavlink.MAVLink(None)
-            parser.robust_parsing = True
-            try:
-                out += [m for m in parser.parse_buffer(data[at:]) or [] if m.get_type() != "BAD_DATA"]
-            except Exception:  # pymavlink raises assorted errors on hostile bytes
-                pass
-            break
-        out.append(decoded[0])
-        at = decoded[1]
+    out: list = []
+    at = _decode_frames(data, out)
+    if at < len(data):
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        out += _parse(parser, data[at:])
     return out
 
 
@@ -286,7 +309,12 @@ class TcpLink:
                 # Acknowledge at once: a peer without TCP_NODELAY (pymavlink's tcpin, so RotorPy) holds
                 # its next small frame until our ACK, which Linux would otherwise delay by up to 40 ms.
                 self.sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
-            msgs = _parse(self._parser, data)
+            # Whole frames at the start of a read decode fast; from a frame split across reads or
+            # garbage on, pymavlink's parser takes the stream until its buffer is empty again.
+            msgs: list = []
+            at = _decode_frames(data, msgs) if self._parser.buf_len() == 0 else 0
+            if at < len(data):
+                msgs += _parse(self._parser, data[at:])
             if not msgs:
                 self.bad_datagrams += 1
             tap = self.tap
@@ -299,23 +327,27 @@ class TcpLink:
                 tap("rx", None, data, self.peer)
         return out
 
-    def send_all(self, msgs, addr: Address | None = None) -> None:
-        for msg in msgs:  # a stream: TCP_NODELAY sends each frame at once either way
-            self.send(msg, addr)
-
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
+        self.send_all((msg,), addr)
+
+    def send_all(self, msgs, addr: Address | None = None) -> None:
+        """The messages in one write (a lockstep step's: one segment, one wake-up of the receiver
+        instead of one per message)."""
         if self.sock is None:
             return
-        data = msg.pack(self._packer)
-        self._packer.seq = (self._packer.seq + 1) % 256
+        frames = []
+        for msg in msgs:
+            frames.append(msg.pack(self._packer))
+            self._packer.seq = (self._packer.seq + 1) % 256
         try:
-            self.sock.sendall(data)
-            self.sent += 1
+            self.sock.sendall(frames[0] if len(frames) == 1 else b"".join(frames))
+            self.sent += len(frames)
         except OSError:
             self._drop()
             return
         if self.tap is not None:
-            self.tap("tx", msg, data, self.peer)
+            for msg, data in zip(msgs, frames):
+                self.tap("tx", msg, data, self.peer)
 
     def close(self) -> None:
         self._drop()
