@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from autopilot.mavlink.link import mavlink, parse_datagram
+from autopilot.mavlink.link import mavlink, pack, parse_datagram
 
 NAN = math.nan
 
@@ -90,3 +90,16 @@ def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage):
 def test_garbage_gives_what_pymavlink_gives():
     for data in (b"\xfd" + bytes(range(200)), bytes(range(256)) * 3, b"\xfd\x09\x00", b""):
         assert [m.get_type() for m in parse_datagram(data)] == [m.get_type() for m in _reference(data)]
+
+
+def test_frames_packed_with_the_layouts_are_pymavlinks_byte_for_byte():
+    mine, theirs = mavlink.MAVLink(None, srcSystem=7, srcComponent=3), mavlink.MAVLink(None, srcSystem=7, srcComponent=3)
+    for _ in range(60):  # 480 frames: the sequence number wraps as MAVLink.send() wraps it
+        for msg in _messages():
+            frame = pack(msg, mine)
+            # the message afterwards as pymavlink's pack() leaves it
+            assert (msg.get_seq(), msg.get_srcSystem(), bytes(msg.get_msgbuf())) == (theirs.seq, 7, frame)
+            assert frame == bytes(msg.pack(theirs))
+            theirs.seq = (theirs.seq + 1) % 256
+            assert mine.seq == theirs.seq
+    assert parse_datagram(frame)[0].get_type() == "HEARTBEAT"

@@ -47,7 +47,9 @@ class _Channel:
     __slots__ = ("log", "cls")
 
     def __init__(self, channel: foxglove.Channel, cls: type | str) -> None:
-        self.log = channel.log  # log(data, log_time=t_ns): publish_time = log_time, sequence 1, 2, ...
+        # log(data, t_ns): publish_time = log_time, sequence 1, 2, ... The Rust channel's own: the
+        # Python wrapper's checks of what it is given cost half as much again per message.
+        self.log = channel.base.log
         self.cls = cls
 
 
@@ -189,7 +191,7 @@ class FlightLog:
         pending, self._pending = self._pending, []
         self._dirty = True
         for ch, t_ns, item in pending:
-            ch.log(item if type(item) is bytes else to_json_bytes(item), log_time=t_ns)
+            ch.log(item if type(item) is bytes else to_json_bytes(item), t_ns)
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,

@@ -63,24 +63,30 @@ class MavlinkRecorder:
         self.on_statustext = on_statustext
         self._channel = flight_log.json_channel(f"/mavlink/{link}", MavlinkFrame.__name__, frame_schema())
         self._last_t_ns = 0
+        # The frames of one datagram share time, direction and peer: their record's start is made once.
+        self._key: tuple | None = None
+        self._t, self._t_ns = 0.0, 0
+        self._prefix = b""
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
         t = self.clock()
-        t_ns = self.flight_log.time_ns(t)
-        if t_ns is None:  # keep the frame at the last good time rather than lose it
-            t_ns = self._last_t_ns
-            t = t_ns * 1e-9
-        self._last_t_ns = t_ns
+        if (t, direction, addr) != self._key:
+            self._key = (t, direction, addr)
+            t_ns = self.flight_log.time_ns(t)
+            if t_ns is None:  # keep the frame at the last good time rather than lose it
+                t_ns = self._last_t_ns
+                t = t_ns * 1e-9
+            self._last_t_ns = self._t_ns = t_ns
+            self._t = t
+            self._prefix = ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
         if msg is None:
             head = (BAD_DATA, -1, 0, 0, 0)
             data = data[:MAX_BAD_DATAGRAM]
         else:
             head = (msg.get_type(), msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
-        record = ('{"t":%r,"direction":"%s","peer":"%s:%d","name":"%s","msgid":%d,"sysid":%d,"compid":%d,'
-                  '"seq":%d,"frame":"' % (t, direction, addr[0], addr[1], *head)).encode()
-        self.flight_log.write_encoded(self._channel, t_ns,
-                                      record + binascii.b2a_base64(data, newline=False) + b'"}')
+        record = b'%s"name":"%s","msgid":%d,"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
+            self._prefix, head[0].encode(), *head[1:], binascii.b2a_base64(data, newline=False))
+        self.flight_log.write_encoded(self._channel, self._t_ns, record)
         if head[0] == "STATUSTEXT" and direction == "rx" and self.on_statustext is not None:
             text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
-            self.on_statustext(t, int(msg.severity), text.rstrip("\x00"),
-                               f"{self.link}:{head[2]}/{head[3]}")
+            self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"), f"{self.link}:{head[2]}/{head[3]}")

@@ -31,13 +31,14 @@ CONNECT_TIMEOUT_S = 0.5
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
 _MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+_CRC = struct.Struct("<H")
 _crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it with fastcrc
 
 
 class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
-    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state")
+    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "msgid")
 
     def __init__(self, cls):
         self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
@@ -51,6 +52,11 @@ class _Layout:
         self.names = tuple(cls.fieldnames)
         picks = ", ".join(f"t[{i}]" if n == 1 else f"list(t[{i}:{i + n}])" for i, n in self.fields)
         self.pick = eval(f"lambda t: ({picks},)")  # noqa: S307 (our own text, from pymavlink's tables)
+        # and the other way, as the class's pack() does: the payload in wire order
+        wire = ", ".join(f"m.{name}" if n == 1 else ", ".join(f"m.{name}[{k}]" for k in range(n))
+                         for name, n in zip(cls.ordered_fieldnames, lengths))
+        self.payload = eval(f"lambda m, pack=cls.unpacker.pack: pack({wire})")  # noqa: S307
+        self.msgid = (cls.id & 0xFFFF, cls.id >> 16)
         # What the constructor sets besides the fields (type, field list, instance field...): copied
         # into each decoded message instead of running the constructor per frame.
         state = self.cls(*self._args(self.unpack(bytes(self.size)))).__dict__
@@ -106,6 +112,28 @@ def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | No
     state["_crc"] = crc
     state["_header"] = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
     return msg, end
+
+
+def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
+    """msg.pack(packer) (the same bytes and message state) with the precompiled layout, and the
+    packer's sequence number advanced, as MAVLink.send() does; signing or text fields: pymavlink's."""
+    msgid = type(msg).id  # the class's: some messages have a field named id
+    layout = _LAYOUTS.get(msgid) or _layout(msgid)
+    seq = packer.seq
+    if layout is None or not layout.direct or packer.signing.sign_outgoing:
+        frame = msg.pack(packer)
+        packer.seq = (seq + 1) % 256
+        return frame
+    packer.seq = (seq + 1) % 256
+    payload = layout.payload(msg).rstrip(b"\x00") or b"\x00"  # MAVLink 2 cuts trailing zeros (not the first byte)
+    frame = _V2_HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, packer.srcSystem, packer.srcComponent,
+                            *layout.msgid) + payload
+    crc = _crc16(layout.extra, _crc16(memoryview(frame)[1:]))
+    frame += _CRC.pack(crc)
+    state = msg.__dict__
+    state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, packer.srcSystem, packer.srcComponent)
+    state["_payload"], state["_msgbuf"], state["_crc"] = payload, bytearray(frame), crc
+    return frame
 
 
 def _decode_frames(data: bytes, out: list) -> int:
@@ -186,12 +214,9 @@ class UdpLink:
         of a datagram)."""
         if addr is None:  # no peer yet
             return
-        frames = []
-        for msg in msgs:
-            frames.append(msg.pack(self._packer))
-            # pack() stamps the sequence number but only MAVLink.send() advances it; without this every
-            # frame is seq 0 and no receiver (QGC's link quality, the log review) can count losses.
-            self._packer.seq = (self._packer.seq + 1) % 256
+        # pack() advances the sequence number: without that every frame is seq 0 and no receiver (QGC's
+        # link quality, the log review) can count losses.
+        frames = [pack(msg, self._packer) for msg in msgs]
         try:
             self.sock.sendto(frames[0] if len(frames) == 1 else b"".join(frames), addr)
             self.sent += len(frames)
@@ -335,10 +360,7 @@ class TcpLink:
         instead of one per message)."""
         if self.sock is None:
             return
-        frames = []
-        for msg in msgs:
-            frames.append(msg.pack(self._packer))
-            self._packer.seq = (self._packer.seq + 1) % 256
+        frames = [pack(msg, self._packer) for msg in msgs]
         try:
             self.sock.sendall(frames[0] if len(frames) == 1 else b"".join(frames))
             self.sent += len(frames)
