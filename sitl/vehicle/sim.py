@@ -39,7 +39,7 @@ from autopilot import magnetic_field
 from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_to_ned, flu_to_frd,
-                                quat_enu_flu_to_ned_frd, quat_to_rot)
+                                quat_frames_floats, quat_to_rot)
 from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
@@ -196,21 +196,26 @@ class Simulator:
 
     def _make_messages(self) -> list:
         x, t_us, t = self.x, self.time_usec, self.time_usec * 1e-6
-        q_ned = quat_enu_flu_to_ned_frd(x[dynamics.QUAT])
-        rates_frd = flu_to_frd(x[dynamics.OMEGA])
+        # The state as plain floats: the frame swaps and field conversions below are the geometry
+        # helpers' arithmetic without an array per value (the same doubles, so the same frames).
+        xs = x.tolist()
+        pos, vel, q, w = xs[dynamics.POS], xs[dynamics.VEL], xs[dynamics.QUAT], xs[dynamics.OMEGA]
+        q_ned = quat_frames_floats(q)
+        rates_frd = (w[0], -w[1], -w[2])  # FLU -> FRD
         accel_flu = self._mean_specific_force
         if accel_flu is None or self.config.imu == "instantaneous":
             accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
                                                           f_ext=self._push_force())
-        accel_frd = flu_to_frd(accel_flu)
-        lat, lon, alt = self.projection.to_global(x[dynamics.POS])
-        vel_ned = enu_to_ned(x[dynamics.VEL])
-        rot = quat_to_rot(x[dynamics.QUAT])
+        f = accel_flu.tolist()
+        accel_frd = (f[0], -f[1], -f[2])
+        lat, lon, alt = self.projection.to_global(pos)
+        vel_ned = (vel[1], vel[0], -vel[2])  # ENU -> NED
+        rot = quat_to_rot(q)
         yaw = math.atan2(rot[1, 0], rot[0, 0])
         meas = self.sensors.sample(self.step_index, t, accel_flu, x[dynamics.OMEGA], rot.T @ self.field_enu,
                                    alt, x[dynamics.POS], x[dynamics.VEL], yaw)
         out = [mavlink.MAVLink_hil_state_quaternion_message(
-            t_us, [float(v) for v in q_ned], *map(float, rates_frd),
+            t_us, list(q_ned), *rates_frd,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             *(_int16(v * 100) for v in vel_ned), 0, 0,
             *(_int16(a / GRAVITY * 1000) for a in accel_frd))]
@@ -222,10 +227,8 @@ class Simulator:
             home = self.config.home
             out.append(mavlink.MAVLink_gps_global_origin_message(
                 int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us))
-        out.append(mavlink.MAVLink_local_position_ned_message(
-            t_ms, *map(float, enu_to_ned(x[dynamics.POS])), *map(float, vel_ned)))
-        out.append(mavlink.MAVLink_attitude_quaternion_message(
-            t_ms, *map(float, q_ned), *map(float, rates_frd), [0.0, 0.0, 0.0, 0.0]))
+        out.append(mavlink.MAVLink_local_position_ned_message(t_ms, pos[1], pos[0], -pos[2], *vel_ned))
+        out.append(mavlink.MAVLink_attitude_quaternion_message(t_ms, *q_ned, *rates_frd, [0.0, 0.0, 0.0, 0.0]))
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
             f_vel = enu_to_ned(fix.velocity)
@@ -251,8 +254,9 @@ class Simulator:
             fields |= HIL_SENSOR_BARO
             self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
+        f, g = meas.accel.tolist(), meas.gyro.tolist()
         out.append(mavlink.MAVLink_hil_sensor_message(
-            t_us, *map(float, flu_to_frd(meas.accel)), *map(float, flu_to_frd(meas.gyro)),
+            t_us, f[0], -f[1], -f[2], g[0], -g[1], -g[2],  # FLU -> FRD
             *map(float, self._last_mag_frd), p, 0.0, p_alt, 20.0, fields, 0))
         return out
 
