@@ -284,8 +284,8 @@ class Simulator:
                     self.foreign_frames += 1
                     continue
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == t_us:
-                    controls = np.array(msg.controls[:4], dtype=float)
-                    self.motors = np.clip(np.nan_to_num(controls), 0.0, 1.0)
+                    # NaN commands 0, the rest is held to [0, 1]: nan_to_num and clip on 4 floats, -0.0 kept
+                    self.motors = np.array([(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in msg.controls[:4]])
                     if resent:
                         self.held_s += time.monotonic() - start
                     return True
