@@ -4,6 +4,7 @@ field for field and byte for byte, for every frame a lockstep link carries, and 
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -103,3 +104,29 @@ def test_frames_packed_with_the_layouts_are_pymavlinks_byte_for_byte():
             theirs.seq = (theirs.seq + 1) % 256
             assert mine.seq == theirs.seq
     assert parse_datagram(frame)[0].get_type() == "HEARTBEAT"
+
+
+def test_udp_send_all_puts_whole_frames_in_datagrams_of_at_most_an_ethernet_frame():
+    from autopilot.mavlink.link import SEND_DATAGRAM_MAX, UdpLink
+
+    receiver, sender = UdpLink(("127.0.0.1", 0)), UdpLink(("127.0.0.1", 0))
+    try:
+        msgs = _messages() * 12  # 96 frames, several kB
+        sender.send_all(msgs, receiver.address)
+        datagrams = []
+        deadline = time.monotonic() + 2.0
+        while sum(len(parse_datagram(d)) for d in datagrams) < len(msgs) and time.monotonic() < deadline:
+            try:
+                datagrams.append(receiver.sock.recv(65535))
+            except BlockingIOError:
+                time.sleep(0.01)
+        assert all(len(d) <= SEND_DATAGRAM_MAX for d in datagrams) and len(datagrams) >= 2
+        # each datagram as full as the next frame lets it be
+        for d, after in zip(datagrams, datagrams[1:]):
+            assert len(d) + len(parse_datagram(after)[0].get_msgbuf()) > SEND_DATAGRAM_MAX
+        got = [m for d in datagrams for m in parse_datagram(d)]
+        assert [m.get_type() for m in got] == [m.get_type() for m in msgs]
+        assert [m.get_seq() for m in got] == list(range(len(msgs)))
+    finally:
+        receiver.close()
+        sender.close()

@@ -390,6 +390,7 @@ class GcsLink:
         if heard is not None and now - heard > c.params["COM_DL_LOSS_T"]:
             c.datalink_lost()
         everyone = self._everyone()
+        batches: dict[Address, list] = {}  # what is due now goes to each ground station in one datagram
         for profile, rates in self.rates.items():
             for name in rates.due(now):
                 msg = self.telemetry.build(name)
@@ -397,7 +398,9 @@ class GcsLink:
                     continue
                 for addr in everyone:
                     if self._profile(addr) == profile:
-                        self.link.send(msg, addr)
+                        batches.setdefault(addr, []).append(msg)
+        for addr, msgs in batches.items():
+            self.link.send_all(msgs, addr)
 
     def _autopilot_version(self):
         return mavlink.MAVLink_autopilot_version_message(

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
+SEND_DATAGRAM_MAX = 1472  # frames sent per datagram, in bytes: one Ethernet frame's UDP payload, no IP fragments
 CONNECT_TIMEOUT_S = 0.5
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
@@ -209,17 +210,24 @@ class UdpLink:
         self.send_all((msg,), addr)
 
     def send_all(self, msgs, addr: Address | None) -> None:
-        """The messages as consecutive frames of one datagram (a lockstep step's messages: one
-        wake-up of the receiver instead of one per message; MAVLink receivers parse every frame
-        of a datagram)."""
+        """The messages as consecutive frames of one datagram, or of as few as SEND_DATAGRAM_MAX allows
+        (a lockstep step's messages, the telemetry due at once: one wake-up of the receiver instead
+        of one per message; MAVLink receivers parse every frame of a datagram)."""
         if addr is None:  # no peer yet
             return
         # pack() advances the sequence number: without that every frame is seq 0 and no receiver (QGC's
         # link quality, the log review) can count losses.
         frames = [pack(msg, self._packer) for msg in msgs]
         try:
-            self.sock.sendto(frames[0] if len(frames) == 1 else b"".join(frames), addr)
-            self.sent += len(frames)
+            start = 0
+            while start < len(frames):  # as many whole frames per datagram as one Ethernet frame holds
+                end, size = start + 1, len(frames[start])
+                while end < len(frames) and size + len(frames[end]) <= SEND_DATAGRAM_MAX:
+                    size += len(frames[end])
+                    end += 1
+                self.sock.sendto(frames[start] if end == start + 1 else b"".join(frames[start:end]), addr)
+                self.sent += end - start
+                start = end
         except OSError:  # nobody listening there (yet): UDP is fire and forget
             return
         if self.tap is not None:

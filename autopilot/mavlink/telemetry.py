@@ -94,6 +94,7 @@ class Rates:
         self.defaults = rates_hz
         self.period = {name: _period(hz) for name, hz in rates_hz.items()}
         self._due = {name: 0.0 for name in rates_hz}
+        self._next = 0.0  # the earliest due time: due() is asked every loop turn, mostly for nothing
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """SET_MESSAGE_INTERVAL; False for a message this autopilot does not stream."""
@@ -106,7 +107,7 @@ class Rates:
             self.period[name] = _period(self.defaults[name])
         else:
             self.period[name] = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
-        self._due[name] = 0.0
+        self._due[name] = self._next = 0.0
         return True
 
     def interval_us(self, msg_id: int) -> int:
@@ -119,14 +120,19 @@ class Rates:
 
     def send_now(self, name: str) -> None:
         if not math.isinf(self.period[name]):
-            self._due[name] = 0.0
+            self._due[name] = self._next = 0.0
 
     def due(self, now: float) -> list[str]:
+        if now < self._next:
+            return []
         out = []
+        due = self._due
         for name, period in self.period.items():
-            if now >= self._due[name] and not math.isinf(period):
-                self._due[name] = now + period
+            if now >= due[name] and not math.isinf(period):
+                due[name] = now + period
                 out.append(name)
+        self._next = min((due[name] for name, period in self.period.items() if not math.isinf(period)),
+                         default=math.inf)
         return out
 
 
