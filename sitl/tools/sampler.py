@@ -47,6 +47,9 @@ _WAITS = ("select(", "sleep(", ".wait(")
 _ENCODING = ("send", "actuator_message", "_make_messages", "_messages", "_send_sensors")
 # the lockstep loop of each process: samples outside it (start-up, shut-down) are kept apart
 LOOPS = {"sim": ("sitl/vehicle/sim.py", "run"), "autopilot": ("autopilot/loop.py", "run")}
+# start-up inside a loop function: the simulator waiting for the autopilot to connect (seconds of
+# accept() that would otherwise count as MAVLink decoding)
+STARTUP = ("_await_autopilot",)
 OUTSIDE = "outside the loop"
 
 
@@ -54,7 +57,8 @@ def classify(stack: list, loop: tuple[str, str] | None = None) -> str:
     """The category of one sample; stack is [(filename, function, line text)], innermost first."""
     files = [f.replace("\\", "/") for f, _, _ in stack]
     funcs = [fn for _, fn, _ in stack]
-    if loop is not None and not any(loop[0] in f and fn == loop[1] for f, fn in zip(files, funcs)):
+    if loop is not None and (not any(loop[0] in f and fn == loop[1] for f, fn in zip(files, funcs))
+                             or any(fn in STARTUP for fn in funcs)):
         return OUTSIDE
     if stack and any(w in stack[0][2] for w in _WAITS):
         return "socket wait"
