@@ -78,8 +78,10 @@ class FlightLog:
         self._period = float(flush_period_s)
         self._period_ns = round(self._period * 1e9)
         self._context = foxglove.Context()
+        # zstd level 1: a fifth less time per message than the default level 3, in files no larger
+        # (the raw frames' noise does not compress either way); no zstd threads: the cores run the loop
         options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=chunk_size, profile="",
-                                   compression_threads=0)  # no zstd threads: the cores run the loop
+                                   compression_level=1, compression_threads=0)
         self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context,
                                           writer_options=options)
         try:
