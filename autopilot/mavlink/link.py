@@ -7,6 +7,12 @@ keep the socket themselves. UDP parses each datagram with a fresh parser: a malf
 frame split by a bad peer) can cost only itself, never the messages after it. TCP is a stream: one
 parser per connection resynchronises on the next start byte after garbage.
 
+The hot path, a lockstep step's frames, skips pymavlink's generic code both ways: the unsigned MAVLink 2
+frames of known messages are decoded and packed with per-message layouts worked out once from
+pymavlink's own tables (the same message objects, the same bytes: tests/test_link_parsing.py), the CRC
+in Rust (fastcrc); everything else (MAVLink 1, signed, damaged, text fields) goes through pymavlink.
+Both links send a step's messages in one write.
+
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
 the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
 records both links this way; the link itself stays free of logging).
