@@ -1,9 +1,10 @@
-"""UdpLink's datagram parser (autopilot/mavlink/link.py) against pymavlink's own: the same messages,
+"""The links' parsing and packing (autopilot/mavlink/link.py) against pymavlink's own: the same messages,
 field for field and byte for byte, for every frame a lockstep link carries, and garbage contained."""
 
 from __future__ import annotations
 
 import math
+import socket
 import time
 
 import pytest
@@ -130,3 +131,34 @@ def test_udp_send_all_puts_whole_frames_in_datagrams_of_at_most_an_ethernet_fram
     finally:
         receiver.close()
         sender.close()
+
+
+def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives():
+    """Whole steps take the layouts, a frame split across reads or garbage hands the stream to pymavlink's
+    parser until its buffer is empty: the messages are pymavlink's either way, in order."""
+    from autopilot.mavlink.link import TcpLink
+
+    frames = _frames()
+    stream = b"".join(frames) * 2 + b"\x00garbage\xfd\x03" + b"".join(frames)
+    step = len(b"".join(frames))
+    cuts = [step, step + 7, 2 * step + 3, 2 * step + 20, len(stream) - 4]  # a whole step, then mid-frame cuts
+    server = TcpLink(("127.0.0.1", 0), listen=True)
+    client = socket.create_connection(server.address)
+    try:
+        assert server.accept(timeout=2.0)
+        got = []
+        for a, b in zip([0] + cuts, cuts + [len(stream)]):
+            client.sendall(stream[a:b])
+            time.sleep(0.05)  # each piece read on its own
+            got += server.receive()
+        want = _reference(stream)
+        deadline = time.monotonic() + 2.0
+        while len(got) < len(want) and time.monotonic() < deadline:
+            time.sleep(0.01)
+            got += server.receive()
+        assert [m.get_type() for m, _ in got] == [m.get_type() for m in want]
+        for (a, _), b in zip(got, want):
+            _same(a, b)
+    finally:
+        client.close()
+        server.close()
