@@ -332,7 +332,9 @@ class TcpLink:
         self._next_try = time.monotonic() + self.RETRY_S
 
     def receive(self) -> list[tuple[mavlink.MAVLink_message, Address]]:
-        """Every message waiting on the connection, with the peer's address; never raises on bad input."""
+        """Every message waiting on the connection, with the peer's address; never raises on bad input.
+        A read shorter than the buffer was all there was: no second read (a system call and an
+        exception per lockstep step) to learn that; select() tells when there is more."""
         out = []
         while self.sock is not None:
             try:
@@ -364,6 +366,8 @@ class TcpLink:
                 out.append((msg, self.peer))
             if not msgs and tap is not None:
                 tap("rx", None, data, self.peer)
+            if len(data) < MAX_DATAGRAM:
+                break
         return out
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
