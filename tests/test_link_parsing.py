@@ -1,13 +1,15 @@
-"""UdpLink's datagram parser (autopilot/mavlink/link.py) against pymavlink's own: the same messages,
+"""The links' parsing and packing (autopilot/mavlink/link.py) against pymavlink's own: the same messages,
 field for field and byte for byte, for every frame a lockstep link carries, and garbage contained."""
 
 from __future__ import annotations
 
 import math
+import socket
+import time
 
 import pytest
 
-from autopilot.mavlink.link import mavlink, parse_datagram
+from autopilot.mavlink.link import mavlink, pack, parse_datagram
 
 NAN = math.nan
 
@@ -90,3 +92,73 @@ def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage):
 def test_garbage_gives_what_pymavlink_gives():
     for data in (b"\xfd" + bytes(range(200)), bytes(range(256)) * 3, b"\xfd\x09\x00", b""):
         assert [m.get_type() for m in parse_datagram(data)] == [m.get_type() for m in _reference(data)]
+
+
+def test_frames_packed_with_the_layouts_are_pymavlinks_byte_for_byte():
+    mine, theirs = mavlink.MAVLink(None, srcSystem=7, srcComponent=3), mavlink.MAVLink(None, srcSystem=7, srcComponent=3)
+    for _ in range(60):  # 480 frames: the sequence number wraps as MAVLink.send() wraps it
+        for msg in _messages():
+            frame = pack(msg, mine)
+            # the message afterwards as pymavlink's pack() leaves it
+            assert (msg.get_seq(), msg.get_srcSystem(), bytes(msg.get_msgbuf())) == (theirs.seq, 7, frame)
+            assert frame == bytes(msg.pack(theirs))
+            theirs.seq = (theirs.seq + 1) % 256
+            assert mine.seq == theirs.seq
+    assert parse_datagram(frame)[0].get_type() == "HEARTBEAT"
+
+
+def test_udp_send_all_puts_whole_frames_in_datagrams_of_at_most_an_ethernet_frame():
+    from autopilot.mavlink.link import SEND_DATAGRAM_MAX, UdpLink
+
+    receiver, sender = UdpLink(("127.0.0.1", 0)), UdpLink(("127.0.0.1", 0))
+    try:
+        msgs = _messages() * 12  # 96 frames, several kB
+        sender.send_all(msgs, receiver.address)
+        datagrams = []
+        deadline = time.monotonic() + 2.0
+        while sum(len(parse_datagram(d)) for d in datagrams) < len(msgs) and time.monotonic() < deadline:
+            try:
+                datagrams.append(receiver.sock.recv(65535))
+            except BlockingIOError:
+                time.sleep(0.01)
+        assert all(len(d) <= SEND_DATAGRAM_MAX for d in datagrams) and len(datagrams) >= 2
+        # each datagram as full as the next frame lets it be
+        for d, after in zip(datagrams, datagrams[1:]):
+            assert len(d) + len(parse_datagram(after)[0].get_msgbuf()) > SEND_DATAGRAM_MAX
+        got = [m for d in datagrams for m in parse_datagram(d)]
+        assert [m.get_type() for m in got] == [m.get_type() for m in msgs]
+        assert [m.get_seq() for m in got] == list(range(len(msgs)))
+    finally:
+        receiver.close()
+        sender.close()
+
+
+def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives():
+    """Whole steps take the layouts, a frame split across reads or garbage hands the stream to pymavlink's
+    parser until its buffer is empty: the messages are pymavlink's either way, in order."""
+    from autopilot.mavlink.link import TcpLink
+
+    frames = _frames()
+    stream = b"".join(frames) * 2 + b"\x00garbage\xfd\x03" + b"".join(frames)
+    step = len(b"".join(frames))
+    cuts = [step, step + 7, 2 * step + 3, 2 * step + 20, len(stream) - 4]  # a whole step, then mid-frame cuts
+    server = TcpLink(("127.0.0.1", 0), listen=True)
+    client = socket.create_connection(server.address)
+    try:
+        assert server.accept(timeout=2.0)
+        got = []
+        for a, b in zip([0] + cuts, cuts + [len(stream)]):
+            client.sendall(stream[a:b])
+            time.sleep(0.05)  # each piece read on its own
+            got += server.receive()
+        want = _reference(stream)
+        deadline = time.monotonic() + 2.0
+        while len(got) < len(want) and time.monotonic() < deadline:
+            time.sleep(0.01)
+            got += server.receive()
+        assert [m.get_type() for m, _ in got] == [m.get_type() for m in want]
+        for (a, _), b in zip(got, want):
+            _same(a, b)
+    finally:
+        client.close()
+        server.close()

@@ -7,6 +7,12 @@ keep the socket themselves. UDP parses each datagram with a fresh parser: a malf
 frame split by a bad peer) can cost only itself, never the messages after it. TCP is a stream: one
 parser per connection resynchronises on the next start byte after garbage.
 
+The hot path, a lockstep step's frames, skips pymavlink's generic code both ways: the unsigned MAVLink 2
+frames of known messages are decoded and packed with per-message layouts worked out once from
+pymavlink's own tables (the same message objects, the same bytes: tests/test_link_parsing.py), the CRC
+in Rust (fastcrc); everything else (MAVLink 1, signed, damaged, text fields) goes through pymavlink.
+Both links send a step's messages in one write.
+
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
 the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
 records both links this way; the link itself stays free of logging).
@@ -20,28 +26,52 @@ import struct
 import time
 from typing import Callable
 
+import fastcrc
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
+SEND_DATAGRAM_MAX = 1472  # frames sent per datagram, in bytes: one Ethernet frame's UDP payload, no IP fragments
 CONNECT_TIMEOUT_S = 0.5
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 _CRC = struct.Struct("<H")
+_crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it with fastcrc
 
 
 class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
-    __slots__ = ("cls", "unpack", "size", "crc_extra", "fields", "plain")
+    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "msgid")
 
     def __init__(self, cls):
-        self.cls, self.unpack, self.size, self.crc_extra = cls, cls.unpacker.unpack, cls.unpacker.size, cls.crc_extra
+        self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
+        self.extra = bytes((cls.crc_extra,))
         lengths = cls.lengths
         # (index into the unpacked tuple, array length or 1) in the constructor's argument order
         self.fields = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
-        self.plain = all(n == 1 for n in lengths) and "char" not in "".join(cls.fieldtypes)
+        # Without text (which its constructor decodes) a message's fields are set directly, picked
+        # from the unpacked tuple by an expression made once: (t[0], list(t[1:5]), t[5], ...).
+        self.direct = "char" not in "".join(cls.fieldtypes)
+        self.names = tuple(cls.fieldnames)
+        picks = ", ".join(f"t[{i}]" if n == 1 else f"list(t[{i}:{i + n}])" for i, n in self.fields)
+        self.pick = eval(f"lambda t: ({picks},)")  # noqa: S307 (our own text, from pymavlink's tables)
+        # and the other way, as the class's pack() does: the payload in wire order
+        wire = ", ".join(f"m.{name}" if n == 1 else ", ".join(f"m.{name}[{k}]" for k in range(n))
+                         for name, n in zip(cls.ordered_fieldnames, lengths))
+        self.payload = eval(f"lambda m, pack=cls.unpacker.pack: pack({wire})")  # noqa: S307
+        self.msgid = (cls.id & 0xFFFF, cls.id >> 16)
+        # What the constructor sets besides the fields (type, field list, instance field...): copied
+        # into each decoded message instead of running the constructor per frame.
+        state = self.cls(*self._args(self.unpack(bytes(self.size)))).__dict__
+        self.state = {k: v for k, v in state.items() if k not in self.names}
+
+    def _args(self, t: tuple) -> list:
+        args = [t[i] if n == 1 or isinstance(t[i], bytes) else list(t[i:i + n]) for i, n in self.fields]
+        return [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
 
 
 _LAYOUTS: dict[int, _Layout] = {}
@@ -62,51 +92,79 @@ def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | No
         return None
     magic, mlen, incompat, compat, seq, sysid, compid, low, high = _V2_HEADER.unpack_from(data, at)
     end = at + 12 + mlen
-    if magic != mavlink.PROTOCOL_MARKER_V2 or incompat != 0 or end > len(data):
+    if magic != _MAGIC_V2 or incompat != 0 or end > len(data):
         return None
     msgid = low | (high << 16)
-    layout = _layout(msgid)
+    layout = _LAYOUTS.get(msgid) or _layout(msgid)
     if layout is None:
         return None
     frame = bytearray(data[at:end])
-    crc = _CRC.unpack_from(frame, 10 + mlen)[0]
-    if mavlink.x25crc(frame[1:10 + mlen] + bytes((layout.crc_extra,))).crc != crc:
+    crc = frame[-2] | (frame[-1] << 8)
+    if _crc16(layout.extra, _crc16(memoryview(frame)[1:-2])) != crc:
         return None
-    payload = frame[10:10 + mlen]
+    payload = frame[10:-2]
     body = payload if mlen >= layout.size else payload + bytes(layout.size - mlen)  # trailing zeros cut
     t = layout.unpack(body[:layout.size])
-    if layout.plain:
-        args = [t[i] for i, _ in layout.fields]
+    if layout.direct:
+        msg = layout.cls.__new__(layout.cls)
+        state = msg.__dict__
+        state.update(layout.state)
+        state.update(zip(layout.names, layout.pick(t)))
     else:
-        args = [t[i] if n == 1 or isinstance(t[i], bytes) else list(t[i:i + n]) for i, n in layout.fields]
-        args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
-    msg = layout.cls(*args)
-    msg._signed = False
-    msg._msgbuf = frame
-    msg._payload = payload
-    msg._crc = crc
-    msg._header = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
+        msg = layout.cls(*layout._args(t))
+        state = msg.__dict__
+    state["_signed"] = False
+    state["_msgbuf"] = frame
+    state["_payload"] = payload
+    state["_crc"] = crc
+    state["_header"] = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
     return msg, end
+
+
+def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
+    """msg.pack(packer) (the same bytes and message state) with the precompiled layout, and the
+    packer's sequence number advanced, as MAVLink.send() does; signing or text fields: pymavlink's."""
+    msgid = type(msg).id  # the class's: some messages have a field named id
+    layout = _LAYOUTS.get(msgid) or _layout(msgid)
+    seq = packer.seq
+    if layout is None or not layout.direct or packer.signing.sign_outgoing:
+        frame = msg.pack(packer)
+        packer.seq = (seq + 1) % 256
+        return frame
+    packer.seq = (seq + 1) % 256
+    payload = layout.payload(msg).rstrip(b"\x00") or b"\x00"  # MAVLink 2 cuts trailing zeros (not the first byte)
+    frame = _V2_HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, packer.srcSystem, packer.srcComponent,
+                            *layout.msgid) + payload
+    crc = _crc16(layout.extra, _crc16(memoryview(frame)[1:]))
+    frame += _CRC.pack(crc)
+    state = msg.__dict__
+    state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, packer.srcSystem, packer.srcComponent)
+    state["_payload"], state["_msgbuf"], state["_crc"] = payload, bytearray(frame), crc
+    return frame
+
+
+def _decode_frames(data: bytes, out: list) -> int:
+    """Appends the frames at the start of data that _decode_v2 decodes; where they stop."""
+    at, n = 0, len(data)
+    while at < n:
+        decoded = _decode_v2(data, at)
+        if decoded is None:
+            break
+        out.append(decoded[0])
+        at = decoded[1]
+    return at
 
 
 def parse_datagram(data: bytes) -> list[mavlink.MAVLink_message]:
     """Every valid frame of one datagram. The frames a lockstep link carries are decoded here with
     precompiled layouts; from the first frame that is not such (or is damaged) on, pymavlink's
     robust parser takes the rest, with a fresh parser: garbage costs only its own datagram."""
-    out = []
-    at = 0
-    while at < len(data):
-        decoded = _decode_v2(data, at)
-        if decoded is None:
-            parser = mavlink.MAVLink(None)
-            parser.robust_parsing = True
-            try:
-                out += [m for m in parser.parse_buffer(data[at:]) or [] if m.get_type() != "BAD_DATA"]
-            except Exception:  # pymavlink raises assorted errors on hostile bytes
-                pass
-            break
-        out.append(decoded[0])
-        at = decoded[1]
+    out: list = []
+    at = _decode_frames(data, out)
+    if at < len(data):
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        out += _parse(parser, data[at:])
     return out
 
 
@@ -158,20 +216,24 @@ class UdpLink:
         self.send_all((msg,), addr)
 
     def send_all(self, msgs, addr: Address | None) -> None:
-        """The messages as consecutive frames of one datagram (a lockstep step's messages: one
-        wake-up of the receiver instead of one per message; MAVLink receivers parse every frame
-        of a datagram)."""
+        """The messages as consecutive frames of one datagram, or of as few as SEND_DATAGRAM_MAX allows
+        (a lockstep step's messages, the telemetry due at once: one wake-up of the receiver instead
+        of one per message; MAVLink receivers parse every frame of a datagram)."""
         if addr is None:  # no peer yet
             return
-        frames = []
-        for msg in msgs:
-            frames.append(msg.pack(self._packer))
-            # pack() stamps the sequence number but only MAVLink.send() advances it; without this every
-            # frame is seq 0 and no receiver (QGC's link quality, the log review) can count losses.
-            self._packer.seq = (self._packer.seq + 1) % 256
+        # pack() advances the sequence number: without that every frame is seq 0 and no receiver (QGC's
+        # link quality, the log review) can count losses.
+        frames = [pack(msg, self._packer) for msg in msgs]
         try:
-            self.sock.sendto(frames[0] if len(frames) == 1 else b"".join(frames), addr)
-            self.sent += len(frames)
+            start = 0
+            while start < len(frames):  # as many whole frames per datagram as one Ethernet frame holds
+                end, size = start + 1, len(frames[start])
+                while end < len(frames) and size + len(frames[end]) <= SEND_DATAGRAM_MAX:
+                    size += len(frames[end])
+                    end += 1
+                self.sock.sendto(frames[start] if end == start + 1 else b"".join(frames[start:end]), addr)
+                self.sent += end - start
+                start = end
         except OSError:  # nobody listening there (yet): UDP is fire and forget
             return
         if self.tap is not None:
@@ -270,7 +332,9 @@ class TcpLink:
         self._next_try = time.monotonic() + self.RETRY_S
 
     def receive(self) -> list[tuple[mavlink.MAVLink_message, Address]]:
-        """Every message waiting on the connection, with the peer's address; never raises on bad input."""
+        """Every message waiting on the connection, with the peer's address; never raises on bad input.
+        A read shorter than the buffer was all there was: no second read (a system call and an
+        exception per lockstep step) to learn that; select() tells when there is more."""
         out = []
         while self.sock is not None:
             try:
@@ -286,7 +350,12 @@ class TcpLink:
                 # Acknowledge at once: a peer without TCP_NODELAY (pymavlink's tcpin, so RotorPy) holds
                 # its next small frame until our ACK, which Linux would otherwise delay by up to 40 ms.
                 self.sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
-            msgs = _parse(self._parser, data)
+            # Whole frames at the start of a read decode fast; from a frame split across reads or
+            # garbage on, pymavlink's parser takes the stream until its buffer is empty again.
+            msgs: list = []
+            at = _decode_frames(data, msgs) if self._parser.buf_len() == 0 else 0
+            if at < len(data):
+                msgs += _parse(self._parser, data[at:])
             if not msgs:
                 self.bad_datagrams += 1
             tap = self.tap
@@ -297,25 +366,28 @@ class TcpLink:
                 out.append((msg, self.peer))
             if not msgs and tap is not None:
                 tap("rx", None, data, self.peer)
+            if len(data) < MAX_DATAGRAM:
+                break
         return out
 
-    def send_all(self, msgs, addr: Address | None = None) -> None:
-        for msg in msgs:  # a stream: TCP_NODELAY sends each frame at once either way
-            self.send(msg, addr)
-
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
+        self.send_all((msg,), addr)
+
+    def send_all(self, msgs, addr: Address | None = None) -> None:
+        """The messages in one write (a lockstep step's: one segment, one wake-up of the receiver
+        instead of one per message)."""
         if self.sock is None:
             return
-        data = msg.pack(self._packer)
-        self._packer.seq = (self._packer.seq + 1) % 256
+        frames = [pack(msg, self._packer) for msg in msgs]
         try:
-            self.sock.sendall(data)
-            self.sent += 1
+            self.sock.sendall(frames[0] if len(frames) == 1 else b"".join(frames))
+            self.sent += len(frames)
         except OSError:
             self._drop()
             return
         if self.tap is not None:
-            self.tap("tx", msg, data, self.peer)
+            for msg, data in zip(msgs, frames):
+                self.tap("tx", msg, data, self.peer)
 
     def close(self) -> None:
         self._drop()
