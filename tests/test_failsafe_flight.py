@@ -262,10 +262,10 @@ def test_pymavlink_gps_garbage_is_never_believed_position_loss_lands(tmp_path):
     start = p[np.searchsorted(t, garbage), :2]
     drift = np.linalg.norm(p[flight, :2] - start, axis=1).max()
     # Dead reckoning holds the vehicle near where GPS went bad. In a hover the accelerometer's turn-on
-    # bias cannot be told from tilt, so the vehicle drifts as 0.5 b t^2, b ~ sqrt(2) x the 1-sigma
-    # 2 mg per axis (1.1-1.4 m by touchdown here, with when the failure lands varying with the load);
-    # a garbage fix believed would move it kilometres.
-    bound = 0.5 * math.sqrt(2.0) * MEMS_IMU.accel_turn_on * (down - garbage) ** 2
+    # bias cannot be told from tilt, so the vehicle drifts as 0.5 b t^2 with b up to sqrt(2) x 3 sigma
+    # of the 2 mg per axis (1.1-2.0 m by touchdown in runs here: when the failure lands, in wall time,
+    # varies with the load); a garbage fix believed would move it kilometres.
+    bound = 0.5 * math.sqrt(2.0) * 3.0 * MEMS_IMU.accel_turn_on * (down - garbage) ** 2
     assert drift < bound, (drift, bound)
     assert p[np.searchsorted(t, down), 2] < 0.05
 
