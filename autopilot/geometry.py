@@ -97,6 +97,16 @@ def flu_to_frd(v) -> np.ndarray:
 frd_to_flu = flu_to_frd
 
 
+def enu_ned_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """enu_to_ned (either way) of plain floats, as a tuple: for the conversions of every step's messages."""
+    return (float(y), float(x), -float(z))
+
+
+def flu_frd_floats(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """flu_to_frd (either way) of plain floats, as a tuple."""
+    return (float(x), -float(y), -float(z))
+
+
 def quat_enu_flu_to_ned_frd(q) -> np.ndarray:
     return np.array(quat_frames_floats(np.asarray(q, dtype=float)))
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 import math
 
 from autopilot.estimation.synthetic import Truth
-from autopilot.geometry import LocalProjection, quat_frames_floats, quat_ned_frd_to_enu_flu, yaw_of
+from autopilot.geometry import (LocalProjection, enu_ned_floats, flu_frd_floats, quat_frames_floats,
+                                quat_ned_frd_to_enu_flu, yaw_of)
 from autopilot.mavlink.link import mavlink
 from autopilot.msgs import ActuatorCommand, BaroSample, ExternalPosition, GnssFix, ImuSample, MagSample, VehicleState
 
@@ -20,16 +21,8 @@ def _tuple(v) -> tuple:
     return tuple(float(a) for a in v)
 
 
-# The conversions of every step's messages work on plain floats (geometry's arithmetic, no arrays:
-# a few microseconds each); the swaps are exact, so the figures are those of the array versions.
-def _ned_enu(x: float, y: float, z: float) -> tuple[float, float, float]:
-    return (float(y), float(x), -float(z))
-
-
-def _frd_flu(x: float, y: float, z: float) -> tuple[float, float, float]:
-    return (float(x), -float(y), -float(z))
-
-
+# The conversions of every step's messages work on plain floats (geometry's *_floats, no arrays: a
+# few microseconds each); the swaps are exact, so the figures are those of the array versions.
 def _quat_enu_flu(q_ned_frd) -> tuple[float, float, float, float]:
     """Attitude NED/FRD -> ENU/FLU with w >= 0."""
     q = quat_frames_floats(tuple(float(c) for c in q_ned_frd))
@@ -41,7 +34,7 @@ def truth_from_hil_state(msg, projection: LocalProjection, rates_flu) -> Vehicle
     come from elsewhere (`rates_flu`): simulators disagree on the frame of this message's (RotorPy
     sends FLU), so the link takes them from the step's gyro."""
     position = projection.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-    velocity = _ned_enu(msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2)
+    velocity = enu_ned_floats(msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2)
     return VehicleState(msg.time_usec * 1e-6, _tuple(position), velocity,
                         _quat_enu_flu(msg.attitude_quaternion), _tuple(rates_flu))
 
@@ -49,30 +42,30 @@ def truth_from_hil_state(msg, projection: LocalProjection, rates_flu) -> Vehicle
 def synthetic_truth(msg) -> Truth:
     """HIL_STATE_QUATERNION -> what sensor synthesis (estimation/synthetic.py) reads."""
     return Truth(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                 _ned_enu(msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2), _quat_enu_flu(msg.attitude_quaternion))
+                 enu_ned_floats(msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2), _quat_enu_flu(msg.attitude_quaternion))
 
 
 def precise_truth(t: float, local, attitude, origin_enu) -> VehicleState:
     """The float-precision truth of sitl/vehicle's simulator: LOCAL_POSITION_NED (from its origin,
     GPS_GLOBAL_ORIGIN, at `origin_enu` in our frame) and ATTITUDE_QUATERNION (quaternion, FRD rates).
     PX4's simulator link ignores both messages, so any simulator may send them (or not)."""
-    e, n, u = _ned_enu(local.x, local.y, local.z)
+    e, n, u = enu_ned_floats(local.x, local.y, local.z)
     position = (float(e + origin_enu[0]), float(n + origin_enu[1]), float(u + origin_enu[2]))
     q = _quat_enu_flu((attitude.q1, attitude.q2, attitude.q3, attitude.q4))
-    return VehicleState(t, position, _ned_enu(local.vx, local.vy, local.vz), q,
-                        _frd_flu(attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed))
+    return VehicleState(t, position, enu_ned_floats(local.vx, local.vy, local.vz), q,
+                        flu_frd_floats(attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed))
 
 
 def imu_from_hil_sensor(msg) -> ImuSample:
-    return ImuSample(msg.time_usec * 1e-6, _frd_flu(msg.xacc, msg.yacc, msg.zacc),
-                     _frd_flu(msg.xgyro, msg.ygyro, msg.zgyro))
+    return ImuSample(msg.time_usec * 1e-6, flu_frd_floats(msg.xacc, msg.yacc, msg.zacc),
+                     flu_frd_floats(msg.xgyro, msg.ygyro, msg.zgyro))
 
 
 def mag_from_hil_sensor(msg) -> MagSample | None:
     """The magnetometer part of HIL_SENSOR (gauss, FRD -> FLU), None if not updated this time."""
     if not msg.fields_updated & HIL_SENSOR_MAG:
         return None
-    return MagSample(msg.time_usec * 1e-6, _frd_flu(msg.xmag, msg.ymag, msg.zmag))
+    return MagSample(msg.time_usec * 1e-6, flu_frd_floats(msg.xmag, msg.ymag, msg.zmag))
 
 
 def baro_from_hil_sensor(msg) -> BaroSample | None:
@@ -83,7 +76,7 @@ def baro_from_hil_sensor(msg) -> BaroSample | None:
 
 def gnss_from_hil_gps(msg) -> GnssFix:
     """HIL_GPS -> GnssFix. eph/epv are read as cm of standard deviation, as PX4's simulator link does."""
-    velocity = _ned_enu(msg.vn * 1e-2, msg.ve * 1e-2, msg.vd * 1e-2)
+    velocity = enu_ned_floats(msg.vn * 1e-2, msg.ve * 1e-2, msg.vd * 1e-2)
     eph = msg.eph * 1e-2 if msg.eph != 0xFFFF else float("nan")
     epv = msg.epv * 1e-2 if msg.epv != 0xFFFF else float("nan")
     return GnssFix(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
@@ -95,7 +88,7 @@ def external_position_from_vision(msg) -> ExternalPosition:
     cov = list(msg.covariance) if msg.covariance is not None else []
     std = tuple(math.sqrt(cov[i]) if len(cov) > 11 and math.isfinite(cov[i]) and cov[i] >= 0 else math.nan
                 for i in (0, 6, 11))
-    return ExternalPosition(msg.usec * 1e-6, _ned_enu(msg.x, msg.y, msg.z), std,
+    return ExternalPosition(msg.usec * 1e-6, enu_ned_floats(msg.x, msg.y, msg.z), std,
                             math.pi / 2 - float(msg.yaw))
 
 
@@ -105,7 +98,7 @@ def external_position_from_odometry(msg) -> ExternalPosition:
     std = tuple(math.sqrt(cov[i]) if len(cov) > 11 and math.isfinite(cov[i]) and cov[i] >= 0 else math.nan
                 for i in (0, 6, 11))
     q = quat_ned_frd_to_enu_flu(msg.q)
-    return ExternalPosition(msg.time_usec * 1e-6, _ned_enu(msg.x, msg.y, msg.z), std, yaw_of(q))
+    return ExternalPosition(msg.time_usec * 1e-6, enu_ned_floats(msg.x, msg.y, msg.z), std, yaw_of(q))
 
 
 def actuator_message(cmd: ActuatorCommand, time_usec: int):

@@ -38,8 +38,8 @@ import numpy as np
 from autopilot import magnetic_field
 from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
-from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_to_ned, flu_to_frd,
-                                quat_frames_floats, quat_to_rot)
+from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
+                                flu_to_frd, quat_frames_floats, quat_to_rot)
 from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
@@ -201,15 +201,14 @@ class Simulator:
         xs = x.tolist()
         pos, vel, q, w = xs[dynamics.POS], xs[dynamics.VEL], xs[dynamics.QUAT], xs[dynamics.OMEGA]
         q_ned = quat_frames_floats(q)
-        rates_frd = (w[0], -w[1], -w[2])  # FLU -> FRD
+        rates_frd = flu_frd_floats(*w)
         accel_flu = self._mean_specific_force
         if accel_flu is None or self.config.imu == "instantaneous":
             accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
                                                           f_ext=self._push_force())
-        f = accel_flu.tolist()
-        accel_frd = (f[0], -f[1], -f[2])
+        accel_frd = flu_frd_floats(*accel_flu.tolist())
         lat, lon, alt = self.projection.to_global(pos)
-        vel_ned = (vel[1], vel[0], -vel[2])  # ENU -> NED
+        vel_ned = enu_ned_floats(*vel)
         rot = quat_to_rot(q)
         yaw = math.atan2(rot[1, 0], rot[0, 0])
         meas = self.sensors.sample(self.step_index, t, accel_flu, x[dynamics.OMEGA], rot.T @ self.field_enu,
@@ -227,7 +226,7 @@ class Simulator:
             home = self.config.home
             out.append(mavlink.MAVLink_gps_global_origin_message(
                 int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us))
-        out.append(mavlink.MAVLink_local_position_ned_message(t_ms, pos[1], pos[0], -pos[2], *vel_ned))
+        out.append(mavlink.MAVLink_local_position_ned_message(t_ms, *enu_ned_floats(*pos), *vel_ned))
         out.append(mavlink.MAVLink_attitude_quaternion_message(t_ms, *q_ned, *rates_frd, [0.0, 0.0, 0.0, 0.0]))
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
@@ -254,9 +253,8 @@ class Simulator:
             fields |= HIL_SENSOR_BARO
             self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
-        f, g = meas.accel.tolist(), meas.gyro.tolist()
         out.append(mavlink.MAVLink_hil_sensor_message(
-            t_us, f[0], -f[1], -f[2], g[0], -g[1], -g[2],  # FLU -> FRD
+            t_us, *flu_frd_floats(*meas.accel.tolist()), *flu_frd_floats(*meas.gyro.tolist()),
             *map(float, self._last_mag_frd), p, 0.0, p_alt, 20.0, fields, 0))
         return out
 
