@@ -81,15 +81,16 @@ def identified_model(out_dir: Path, world: str | None) -> dict:
             for mission, seed in IDENTIFICATION]
     names = [f"identify-{mission}-{world or 'default'}-s{seed}" for mission, seed in IDENTIFICATION]
     results = campaign.run_named(rows, out_dir, names, "bench agile: identification")
-    failed = [f"{name}: {r['reason'] or 'no log'}" for name, r in zip(names, results) if r["outcome"] != "ok" or not r["log"]]
+    failed = [f"{name}: {r['reason'] or 'no log'}" for name, r in zip(names, results)
+              if r["outcome"] != "ok" or not r["log"]]
     if failed:
         return {"error": "identification flight failed: " + "; ".join(failed)}
     try:
         fit = identify.identify([r["log"] for r in results])
-    except (identify.IdentifyError, OSError, KeyError, ValueError) as exc:
+    except identify.FIT_ERRORS as exc:
         return {"error": f"identification: {exc}"}
     path = out_dir / "model.json"
-    path.write_text(json.dumps(fit, indent=2) + "\n", encoding="utf-8")
+    identify.save(fit, path)
     return {"path": str(path.resolve()), "fit": fit["model"] | {"translational_lift": fit["translational_lift"]}}
 
 

@@ -47,6 +47,11 @@ class IdentifyError(RuntimeError):
     pass
 
 
+# What fitting logs that cannot give a model raises: too little excitation (IdentifyError), a missing
+# or unreadable file, a log without the topics or fields the fit needs.
+FIT_ERRORS = (IdentifyError, OSError, KeyError, ValueError)
+
+
 def _interp(t, ts, values):
     values = np.asarray(values, dtype=float)
     if values.ndim == 1:
@@ -143,6 +148,11 @@ def identify(paths, airframe=QUADX_1KG) -> dict:
     }
 
 
+def save(result: dict, path) -> None:
+    """The fit as MODEL.json, what `--model` reads."""
+    Path(path).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+
+
 def format_fit(result: dict) -> str:
     half = result["confidence_95"]
     model = result["model"]
@@ -159,12 +169,12 @@ def format_fit(result: dict) -> str:
 def main(args) -> int:
     try:
         result = identify(args.logs)
-    except (IdentifyError, OSError, KeyError, ValueError) as exc:
+    except FIT_ERRORS as exc:
         print(f"quadpilot identify: {exc}", file=sys.stderr)
         return 1
     print(format_fit(result))
     if args.out:
-        Path(args.out).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+        save(result, args.out)
         print(f"wrote {args.out} (fly it with --model {args.out})")
     return 0
 
