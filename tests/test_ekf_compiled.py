@@ -14,18 +14,11 @@ from autopilot.bus import Bus
 from autopilot.estimation import ekf as ekf_module
 from autopilot.estimation.ekf import N_ERR, XQ, EkfConfig, ErrorStateEkf, Fusion
 from autopilot.estimation.node import EstimatorNode
-from autopilot.geometry import quat_to_rot
+from autopilot.geometry import quat_mul_floats, quat_to_rot
 from autopilot.msgs import LandDetected
 from test_estimator import Flight
 
 RTOL = 1e-9
-
-
-def _quat_mul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 def _quat_exp(rx, ry, rz):
@@ -53,7 +46,7 @@ class NumpyEkf(ErrorStateEkf):
         f_w = R @ (np.asarray(accel, dtype=float) - self.ba)
         a = f_w + np.array([0.0, 0.0, -c.gravity])
         bg = self.bg
-        q_next = _normalised(_quat_mul(q, _quat_exp(*((np.asarray(gyro) - bg) * dt))))
+        q_next = _normalised(quat_mul_floats(q, _quat_exp(*((np.asarray(gyro) - bg) * dt))))
         F = np.eye(N_ERR)
         F[0, 3] = F[1, 4] = F[2, 5] = dt
         fx, fy, fz = dt * f_w
@@ -84,7 +77,7 @@ class NumpyEkf(ErrorStateEkf):
         self.p[:] += dx[0:3]
         self.v[:] += dx[3:6]
         self._hist_pv += dx[0:6]
-        self._x[XQ] = _normalised(_quat_mul(_quat_exp(*dx[6:9]), self.q))
+        self._x[XQ] = _normalised(quat_mul_floats(_quat_exp(*dx[6:9]), self.q))
         self.ba[:] += dx[9:12]
         self.bg[:] += dx[12:15]
         self.bb += dx[15]
