@@ -242,15 +242,20 @@ def bench_agile(missions: str, controller_names: str, world: str | None, seeds: 
     out_dir = Path(out or "logs/bench-agile")
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = [(mission, ctrl, seed) for mission in chosen_missions for seed in range(seeds) for ctrl in chosen_controllers]
-    model = identified_model(out_dir, world) if "nmpc-aero" in chosen_controllers else None
-    if model and "error" in model:
-        print(f"bench agile: nmpc-aero flies the paper's model: {model['error']}", file=sys.stderr)
-    world_field = {"world": world} if world else {}
-    flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field,
-                      **({"model": model["path"]} if ctrl == "nmpc-aero" and model and "path" in model else {}))
-               for mission, ctrl, seed in runs]
-    names = [f"{mission}-{ctrl}-{world or 'default'}-s{seed}" for mission, ctrl, seed in runs]
-    results = campaign.run_named(flights, out_dir, names, "bench agile")
+    try:
+        model = identified_model(out_dir, world) if "nmpc-aero" in chosen_controllers else None
+        if model and "error" in model:
+            print(f"bench agile: nmpc-aero flies the paper's model: {model['error']}", file=sys.stderr)
+        world_field = {"world": world} if world else {}
+        with_model = {"model": model["path"]} if model and "path" in model else {}
+        flights = [flight(bundled(f"{mission}.plan"), ctrl, seed, param=PARAMS, **world_field,
+                          **(with_model if ctrl == "nmpc-aero" else {}))
+                   for mission, ctrl, seed in runs]
+        names = [f"{mission}-{ctrl}-{world or 'default'}-s{seed}" for mission, ctrl, seed in runs]
+        results = campaign.run_named(flights, out_dir, names, "bench agile")
+    except campaign.CampaignError as exc:  # nothing flew: no Ray, or a row fly refuses
+        print(f"quadpilot bench agile: {exc}", file=sys.stderr)
+        return 2
     rows, traces = [], []
     for k, ((mission, ctrl, seed), result) in enumerate(zip(runs, results), 1):
         print(f"bench agile: reading log {k}/{len(runs)} ({mission} with {ctrl}, seed {seed})", file=sys.stderr)

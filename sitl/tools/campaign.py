@@ -83,7 +83,10 @@ def run_flights(rows: list[dict], out_dir: str | Path, *, workers: int | None = 
                 resume: bool = False, progress=None, label: str = "campaign") -> list[dict]:
     """Fly `rows` on Ray and return their result rows in the same order (see the module docstring).
     `progress(text, final)` receives the progress line; default: a bar on stderr."""
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise CampaignError("Ray is not installed (the campaign extra): pip install 'quadpilot[campaign]'") from None
 
     fly = campaign_spec._fly_parser()
     for row in rows:  # a row fly would refuse fails here, before anything flies
@@ -264,6 +267,9 @@ def campaign(spec_path: str, out: str | None, address: str | None, workers: int 
         results = run_flights(spec.rows, out_dir, workers=workers, address=address, retries=spec.retries,
                               timeout_s=spec.timeout_s, keep_logs=spec.keep_logs and not no_logs,
                               log_dir=log_dir, resume=resume, label=spec.name)
+    except CampaignError as exc:  # nothing flew: no Ray, or a row fly refuses
+        print(f"quadpilot campaign: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         journal = read_journal(out_dir / JOURNAL)
         results = [journal[r["id"]] for r in spec.rows if r["id"] in journal]
