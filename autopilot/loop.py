@@ -7,14 +7,16 @@ GCS requests are left waiting in the socket buffer until the vehicle has settled
 HOLD_AFTER_S of simulated time and the estimator converged; from then on, while the vehicle sits on
 the ground with nothing to fly, steps are not answered (simulated time stands still) until a takeoff
 or mission starts. How long the GCS took to upload and arm then cannot change the flight.
+Waits poll while the simulator answers quickly (link.Waiter): lockstep at full speed is a ping-pong;
+not when it is paced (--realtime), when they would only spin away a core.
 """
 
 from __future__ import annotations
 
-import select
 from typing import Callable
 
 from autopilot.mavlink.gcs import GcsLink
+from autopilot.mavlink.link import SPIN_S, Waiter
 from autopilot.mavlink.sim_link import SimLink
 
 ESTIMATOR_WAIT_S = 30.0  # sim time a held run waits for the estimator before it lets the GCS in anyway
@@ -34,12 +36,14 @@ class GroundHold:
 
 
 def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[], bool],
-        after_step: Callable[[], None] = lambda: None) -> None:
+        after_step: Callable[[], None] = lambda: None, paced: bool = False) -> None:
     """Serve both links until stopped(). after_step() is work that can wait until a step is answered
-    (the log's encoding): it then runs while the simulator computes the next step, not before."""
+    (the log's encoding): it then runs while the simulator computes the next step, not before.
+    `paced`: the simulator keeps the wall clock's time, so waits for it always sleep."""
+    waiter = Waiter(spin_s=0.0 if paced else SPIN_S)
     while not stopped():
         sim.service()
-        ready, _, _ = select.select([sim, gcs.link], [], [], 0.02)
+        ready = waiter.wait([sim, gcs.link], 0.02)
         if sim in ready:
             sim.receive()
         # Until the hold begins, GCS requests wait in the socket buffer: every command of a held

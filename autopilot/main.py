@@ -154,7 +154,8 @@ class Autopilot:
                  + (f"; signing on (key {self.gcs.signing.path})" if self.gcs.signing.active else ""))
         try:
             loop.run(self.sim, self.gcs, self.hold, lambda: self._stop,
-                     after_step=self.flight_log.drain if self.flight_log is not None else lambda: None)
+                     after_step=self.flight_log.drain if self.flight_log is not None else lambda: None,
+                     paced=cfg.realtime)
         finally:
             if self.flight_log is not None:
                 self.flight_log.close()

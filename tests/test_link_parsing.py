@@ -1,5 +1,6 @@
 """The links' parsing and packing (autopilot/mavlink/link.py) against pymavlink's own: the same messages,
-field for field and byte for byte, for every frame a lockstep link carries, and garbage contained."""
+field for field and byte for byte, for every frame a lockstep link carries, and garbage contained; and
+how a lockstep peer waits (Waiter)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import time
 
 import pytest
 
-from autopilot.mavlink.link import mavlink, pack, parse_datagram
+from autopilot.mavlink.link import Waiter, mavlink, pack, parse_datagram
 
 NAN = math.nan
 
@@ -162,3 +163,28 @@ def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives():
     finally:
         client.close()
         server.close()
+
+
+def _cpu_while_waiting(waiter: Waiter, sources, timeout: float) -> tuple[list, float]:
+    start = time.thread_time()
+    ready = waiter.wait(sources, timeout)
+    return ready, time.thread_time() - start
+
+
+def test_a_waiter_polls_for_a_quick_peer_and_sleeps_once_it_is_slow():
+    a, b = socket.socketpair()
+    with a, b:
+        waiter = Waiter(spin_s=0.05)
+        b.send(b"x")
+        assert waiter.wait([a], 1.0) == [a]  # readable: returned at once
+        a.recv(16)
+        ready, spun = _cpu_while_waiting(waiter, [a], 0.1)  # quick so far: polls its 50 ms, then sleeps
+        assert ready == [] and spun > 1e-3
+        ready, slept = _cpu_while_waiting(waiter, [a], 0.1)  # the last wait outlasted 50 ms: sleeps at once
+        assert ready == [] and slept < spun / 2
+        b.send(b"x")
+        assert waiter.wait([a], 1.0) == [a]  # a quick answer again: the next wait polls
+        a.recv(16)
+        ready, spun = _cpu_while_waiting(waiter, [a], 0.1)
+        assert ready == [] and spun > 1e-3
+    assert Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()

@@ -28,22 +28,25 @@ def fly(speed: float, step_cost_s: float, seconds: float, hold_at: float | None 
             clock.now += hold_s
             held += hold_s
         pacer.pace(k * dt, held)
+    said.append(pacer.summary())
     return clock.now - 100.0 - held, said
 
 
 def test_a_sustainable_factor_is_held_exactly_and_quietly():
     wall, said = fly(speed=5.0, step_cost_s=0.0002, seconds=60.0)
     assert abs(60.0 / wall - 5.0) < 1e-6
-    assert said == []
+    assert said == ["paced x5: 10 s windows x5.000 to x5.000, 0 of 6 short by more than 3%"]
 
 
 def test_a_hold_shifts_the_schedule_instead_of_a_catch_up_burst():
     wall, said = fly(speed=2.0, step_cost_s=0.0002, seconds=40.0, hold_at=5.0, hold_s=3.0)
     assert abs(40.0 / wall - 2.0) < 1e-6  # the hold left out, the factor is still 2
-    assert said == []
+    assert said == ["paced x2: 10 s windows x2.000 to x2.000, 0 of 4 short by more than 3%"]
 
 
 def test_a_factor_the_machine_cannot_give_is_reported_per_window():
     wall, said = fly(speed=10.0, step_cost_s=0.0005, seconds=30.0)  # at most x5 here
     assert abs(30.0 / wall - 5.0) < 1e-6
-    assert len(said) == 3 and all("cannot hold --speed 10" in s and "x5.00" in s for s in said)
+    *windows, summary = said
+    assert len(windows) == 3 and all("cannot hold --speed 10" in s and "x5.00" in s for s in windows)
+    assert summary == "paced x10: 10 s windows x5.000 to x5.000, 3 of 3 short by more than 3%"

@@ -13,6 +13,8 @@ pymavlink's own tables (the same message objects, the same bytes: tests/test_lin
 in Rust (fastcrc); everything else (MAVLink 1, signed, damaged, text fields) goes through pymavlink.
 Both links send a step's messages in one write.
 
+`Waiter` is how a lockstep peer waits for the other's answer (see its docstring).
+
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
 the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
 records both links this way; the link itself stays free of logging).
@@ -21,6 +23,7 @@ records both links this way; the link itself stays free of logging).
 from __future__ import annotations
 
 import os
+import select
 import socket
 import struct
 import time
@@ -35,6 +38,7 @@ Address = tuple[str, int]
 MAX_DATAGRAM = 65535
 SEND_DATAGRAM_MAX = 1472  # frames sent per datagram, in bytes: one Ethernet frame's UDP payload, no IP fragments
 CONNECT_TIMEOUT_S = 0.5
+SPIN_S = 0.002  # Waiter: how long a lockstep peer's answer is polled for before the wait blocks
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
 _MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
@@ -394,6 +398,36 @@ class TcpLink:
         self._idle.close()
         if self._server is not None:
             self._server.close()
+
+
+class Waiter:
+    """select() for lockstep peers, which answer each other hundreds of times a second: while the
+    peer has lately answered within SPIN_S, the wait polls, yielding the core to whatever else is
+    runnable, instead of sleeping. A sleeping process takes 50-150 us here to be woken (a loopback
+    round trip between two Python processes: ~100 us blocking, ~10 us polling), at 400 steps a
+    simulated second a fifth of the lockstep's time. Once a wait outlasts SPIN_S (a paced simulator, a
+    held step, a ground station's socket) waits block until one is quick again."""
+
+    def __init__(self, spin_s: float = SPIN_S):
+        self.spin_s = spin_s
+        self._quick = spin_s > 0
+
+    def wait(self, sources: list, timeout: float) -> list:
+        """The readable ones among `sources` (anything with fileno()), within `timeout` seconds."""
+        start = time.monotonic()
+        if self._quick:
+            end = start + min(self.spin_s, timeout)
+            while True:
+                ready = select.select(sources, [], [], 0)[0]
+                if ready:
+                    return ready
+                if time.monotonic() >= end:
+                    break
+                os.sched_yield()
+        left = timeout - (time.monotonic() - start)
+        ready = select.select(sources, [], [], left)[0] if left > 0 else []
+        self._quick = self.spin_s > 0 and bool(ready) and time.monotonic() - start < self.spin_s
+        return ready
 
 
 def parse_endpoint(text: str) -> tuple[str, Address]:

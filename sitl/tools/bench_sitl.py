@@ -42,6 +42,7 @@ CONFIGS = {
     "truth-nolog": {"sim": ("--sensors", "ideal"), "autopilot": ("--estimator", "truth"), "log": False},
 }
 _STOPPED = re.compile(r"sim: stopped at t = ([\d.]+) s; ([\d.]+) s of wall time stepping .*?, ([\d.]+) s held")
+_PACED = re.compile(r"paced x[\d.]+: [\d.]+ s windows x([\d.]+) to x([\d.]+), (\d+) of (\d+) short")
 
 
 class BenchError(RuntimeError):
@@ -49,9 +50,9 @@ class BenchError(RuntimeError):
 
 
 def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 600.0, items=None,
-             watch=None) -> dict:
-    """One flight of the square (or of `items`) in `config`; its figures. watch(children), if given,
-    runs in a thread while it flies."""
+             watch=None, speed: str = "max") -> dict:
+    """One flight of the square (or of `items`) in `config` at `speed` (max or a factor); its figures.
+    watch(children), if given, runs in a thread while it flies."""
     from sitl.ground.station import GcsError, GroundStation  # slow import, only needed here
 
     spec = CONFIGS[config]
@@ -65,7 +66,7 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
     try:
         with open(out_path, "w") as out:
             wall_start = time.monotonic()
-            children = launcher.start_children(instance, controller, "max", 0, log_path, hold_on_ground=True,
+            children = launcher.start_children(instance, controller, speed, 0, log_path, hold_on_ground=True,
                                                gcs_targets=(api,), metadata={"bench": f"sitl {config}"},
                                                sim_args=spec["sim"], autopilot_args=spec["autopilot"],
                                                stdout=out)
@@ -88,6 +89,10 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
     row = {"config": config, "rtf": sim_s / stepping_s, "wall_s": stepping_s, "sim_s": sim_s,
            "fly_wall_s": fly_wall, "held_s": held_s, "rmse_m": None, "solve_ms_total": None,
            "breakdown_ms_per_sim_s": {}}
+    paced = _PACED.search(out_path.read_text())
+    if paced is not None:  # --speed F: the factor over each 10 s window of simulated time
+        low, high, short, windows = paced.groups()
+        row["windows"] = {"min": float(low), "max": float(high), "short": int(short), "count": int(windows)}
     for role in ("sim", "autopilot"):
         try:
             seconds = json.loads((profile / f"{role}.json").read_text())["seconds"]
@@ -184,10 +189,11 @@ def _rss_mb(pid: int) -> float | None:
     return None
 
 
-def bench_soak(minutes: float, as_json: bool, first_instance: int = 0, keep: str | None = None) -> int:
-    """The default configuration for `minutes` of simulated flight at --speed max: its real-time
-    factor and the resident memory of both processes, early (after a tenth of the wall time) and
-    at the end."""
+def bench_soak(minutes: float, as_json: bool, first_instance: int = 0, keep: str | None = None,
+               speed: str = "max") -> int:
+    """The default configuration for `minutes` of simulated flight at `speed` (max, or a factor F to
+    hold, as `fly --speed F`): its real-time factor (paced: also per 10 s window) and the resident
+    memory of both processes, early (after a tenth of the wall time) and at the end."""
     if minutes <= 0:
         print("quadpilot bench soak: --minutes must be positive", file=sys.stderr)
         return 2
@@ -203,10 +209,10 @@ def bench_soak(minutes: float, as_json: bool, first_instance: int = 0, keep: str
     with tempfile.TemporaryDirectory(prefix="bench-soak-") as tmp:
         work = Path(keep or tmp)
         work.mkdir(parents=True, exist_ok=True)
-        print(f"bench soak: {minutes:g} min of simulated flight ...", file=sys.stderr, flush=True)
+        print(f"bench soak: {minutes:g} min of simulated flight at --speed {speed} ...", file=sys.stderr, flush=True)
         try:
             row = fly_once("default", work, first_instance, timeout_s=minutes * 60.0 * 20, items=soak_items(minutes),
-                           watch=watch)
+                           watch=watch, speed=speed)
         except BenchError as exc:
             print(f"quadpilot bench soak: {exc}", file=sys.stderr)
             return 1
@@ -216,8 +222,8 @@ def bench_soak(minutes: float, as_json: bool, first_instance: int = 0, keep: str
         return 1
     early = next(rss for t, rss in samples if t >= samples[-1][0] * 0.1)
     late = samples[-1][1]
-    out = {"minutes": minutes, "rtf": row["rtf"], "sim_s": row["sim_s"], "wall_s": row["wall_s"],
-           "rmse_m": row["rmse_m"],
+    out = {"minutes": minutes, "speed": speed, "rtf": row["rtf"], "sim_s": row["sim_s"], "wall_s": row["wall_s"],
+           "rmse_m": row["rmse_m"], "windows": row.get("windows"),
            "rss_mb": {role: {"early": e, "end": l, "growth": l / e - 1.0}
                       for role, e, l in zip(("autopilot", "sim"), early, late)},
            # the curve, about 20 points: (wall s, autopilot MB, sim MB)
@@ -226,6 +232,10 @@ def bench_soak(minutes: float, as_json: bool, first_instance: int = 0, keep: str
         print(json.dumps(out, indent=2))
     else:
         print(f"soak: {out['sim_s']:.0f} s simulated in {out['wall_s']:.0f} s ({out['rtf']:.2f}x real time)")
+        if out["windows"] is not None:
+            w = out["windows"]
+            print(f"    --speed {speed}: 10 s windows x{w['min']:.3f} to x{w['max']:.3f}, {w['short']} of "
+                  f"{w['count']} short by more than 3%")
         for role, r in out["rss_mb"].items():
             print(f"    {role:9} RSS {r['early']:.0f} MB early, {r['end']:.0f} MB at the end ({100 * r['growth']:+.1f}%)")
     return 0
@@ -238,13 +248,15 @@ def add_sitl_parser(bench_subparsers) -> None:
     p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated subset of {', '.join(CONFIGS)}")
     p.add_argument("--first-instance", type=int, default=0, help="search for free ports from this instance")
     p.add_argument("--keep", help="keep the logs and outputs in this directory")
+    from sitl.cli import _speed
     from sitl.tools.bench import _subset
 
     p.set_defaults(func=lambda a: bench_sitl(a.flights, a.json, _subset(a.configs, tuple(CONFIGS)),
                                              a.first_instance, a.keep))
-    s = bench_subparsers.add_parser("soak", help="a long flight at --speed max: real-time factor and memory")
+    s = bench_subparsers.add_parser("soak", help="a long flight at --speed max (or paced): real-time factor and memory")
     s.add_argument("--minutes", type=float, default=30.0, help="simulated minutes (default 30)")
+    s.add_argument("--speed", type=_speed, default="max", help="'max' (default) or a factor of real time to hold, as fly --speed")
     s.add_argument("--json", action="store_true")
     s.add_argument("--first-instance", type=int, default=0, help="search for free ports from this instance")
     s.add_argument("--keep", help="keep the log and outputs in this directory")
-    s.set_defaults(func=lambda a: bench_soak(a.minutes, a.json, a.first_instance, a.keep))
+    s.set_defaults(func=lambda a: bench_soak(a.minutes, a.json, a.first_instance, a.keep, a.speed))

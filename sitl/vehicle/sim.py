@@ -40,7 +40,7 @@ from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
                                 flu_to_frd, quat_frames_floats, quat_to_rot)
-from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
+from autopilot.mavlink.link import TcpLink, UdpLink, Waiter, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
 from sitl.vehicle.aero import MotorSpread
@@ -99,7 +99,7 @@ class Pacer:
     factor cannot decay with the loop's jitter, and time the autopilot held the simulator (on the
     ground, waiting for a ground station) shifts the schedule instead of being caught up at full
     speed afterwards. Once per WINDOW_S of simulated time it says so if the machine fell more than
-    SHORTFALL short of F over that window."""
+    SHORTFALL short of F over that window; `summary()` gives every window's factor at the end."""
 
     WINDOW_S = 10.0
     SHORTFALL = 0.03
@@ -108,6 +108,7 @@ class Pacer:
         self.speed, self.log, self.clock, self.sleep = speed, log, clock, sleep
         self.start = self.clock()
         self._window = (0.0, self.start, 0.0)  # sim time, wall time and held time at its start
+        self.windows: list[float] = []  # the factor achieved over each whole window
 
     def pace(self, sim_s: float, held_s: float) -> None:
         """After the step that reached sim_s, with held_s of wall time held so far."""
@@ -118,10 +119,19 @@ class Pacer:
         if sim_s - t0 >= self.WINDOW_S:
             now = self.clock()
             achieved = (sim_s - t0) / max(now - wall0 - (held_s - held0), 1e-9)
+            self.windows.append(achieved)
             if achieved < self.speed * (1.0 - self.SHORTFALL):
                 self.log(f"sim: cannot hold --speed {self.speed:g} here: x{achieved:.2f} over the last "
                          f"{sim_s - t0:.0f} s of simulated time (the processes need more than this machine gives)")
             self._window = (sim_s, now, held_s)
+
+    def summary(self) -> str:
+        if not self.windows:
+            return f"paced x{self.speed:g}: no whole {self.WINDOW_S:g} s window"
+        short = sum(w < self.speed * (1.0 - self.SHORTFALL) for w in self.windows)
+        return (f"paced x{self.speed:g}: {self.WINDOW_S:g} s windows x{min(self.windows):.3f} to "
+                f"x{max(self.windows):.3f}, {short} of {len(self.windows)} short by more than "
+                f"{100 * self.SHORTFALL:g}%")
 
 
 class Simulator:
@@ -158,6 +168,7 @@ class Simulator:
         self.step_index = 0
         self.scheme, self.autopilot = parse_endpoint(config.link)
         self.link = TcpLink(self.autopilot, listen=True) if self.scheme == "tcp" else UdpLink((HOST, 0))
+        self._waiter = Waiter() if config.speed is None else Waiter(spin_s=0.0)  # paced: steps far apart
         self._stop = False
         self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
         self.foreign_frames = 0  # UDP: frames from anyone but the autopilot, ignored
@@ -274,7 +285,7 @@ class Simulator:
                 resent = True
                 deadline = time.monotonic() + RESEND_AFTER_S
                 continue
-            ready, _, _ = select.select([self.link], [], [], timeout)
+            ready = self._waiter.wait([self.link], timeout)
             if not ready:
                 continue
             for msg, addr in self.link.receive():
@@ -342,7 +353,8 @@ class Simulator:
         self.log(f"sim: stopped at t = {self.time_usec / 1e6:.3f} s; {stepping:.3f} s of wall time stepping "
                  f"({self.time_usec / 1e6 / stepping:.2f}x real time), {self.held_s:.3f} s held"
                  + (f"; ignored: {self.link.bad_datagrams} bad datagrams, {self.foreign_frames} frames not from "
-                    "the autopilot" if self.link.bad_datagrams or self.foreign_frames else ""))
+                    "the autopilot" if self.link.bad_datagrams or self.foreign_frames else "")
+                 + (f"; {pacer.summary()}" if pacer is not None else ""))
         return 0
 
 
