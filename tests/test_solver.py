@@ -265,3 +265,25 @@ def test_the_divergence_guard_rejects_a_riccati_step_that_leaves_the_dynamics(rt
     rti.reset()
     sol = rti.solve(x, ref)
     assert sol.status == "diverged" and sol.qp == "riccati"
+
+
+def test_disturbance_observer_predicts_with_thrust_step_bit_for_bit():
+    """The observer evaluates thrust_step through CasADi's buffer: each tick's estimate is the one an
+    ordinary call of the same function gives, to the last bit (flights are compared bit for bit)."""
+    from autopilot import controllers
+    from autopilot.control.disturbance import DisturbanceObserver
+
+    config = controllers.ocp_config("nmpc-aero", None)
+    observer, step = DisturbanceObserver(config, 0.01), ocp.thrust_step(config, dt=0.01)
+    rng = np.random.default_rng(3)
+    force = np.zeros(3)
+    x = np.zeros(ocp.NX)
+    x[6] = 1.0
+    for _ in range(5):
+        thrusts = 2.5 + rng.normal(0.0, 0.3, ocp.NU)
+        observer.applied(x, thrusts)
+        predicted = np.asarray(step(x, thrusts, force)).ravel()
+        x = predicted + np.concatenate([np.zeros(3), rng.normal(0.0, 0.05, 3), np.zeros(ocp.NX - 6)])
+        force = force + observer.gain * (observer.mass * (x[3:6] - predicted[3:6]) / observer.period)
+        np.testing.assert_array_equal(observer.update(x), force)
+    assert np.any(force != 0.0)

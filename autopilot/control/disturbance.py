@@ -24,7 +24,14 @@ class DisturbanceObserver:
         self.period = period_s
         self.gain = min(1.0, period_s / time_constant_s)
         self.limit = LIMIT_FRACTION_OF_WEIGHT * config.airframe.hover_thrust_n
-        self._step = ocp.thrust_step(config, dt=period_s)
+        # Evaluated in place through CasADi's buffer interface: the same virtual machine as a call,
+        # without the ~120 us a Python call spends converting its arguments and result (100 Hz).
+        self._x, self._t, self._d, self._next = np.zeros(ocp.NX), np.zeros(ocp.NU), np.zeros(3), np.zeros(ocp.NX)
+        buffer, self._evaluate = ocp.thrust_step(config, dt=period_s).buffer()
+        for i, a in enumerate((self._x, self._t, self._d)):
+            buffer.set_arg(i, memoryview(a))
+        buffer.set_res(0, memoryview(self._next))
+        self._buffer = buffer  # holds the views the evaluation writes through
         self.force = np.zeros(3)
         self._last: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -36,7 +43,9 @@ class DisturbanceObserver:
         """Call once per tick with the state estimate, before solving; returns the force (N, ENU)."""
         if self._last is not None:
             x_prev, t_prev = self._last
-            predicted = np.asarray(self._step(x_prev, t_prev, self.force)).ravel()
+            self._x[:], self._t[:], self._d[:] = x_prev, t_prev, self.force
+            self._evaluate()
+            predicted = self._next
             residual_force = self.mass * (x[3:6] - predicted[3:6]) / self.period
             self.force = self.force + self.gain * residual_force
             norm = float(np.linalg.norm(self.force))
