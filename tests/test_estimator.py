@@ -155,6 +155,31 @@ def test_before_initialisation_and_while_settling_arming_is_refused():
     assert node.arm_check() is None
 
 
+
+def test_the_arm_check_asked_every_turn_follows_every_sample():
+    """arm_check's answer is kept between IMU samples (the loop asks every turn): asked after every
+    sample, and twice, it says what a node asked only now and then says, from "not initialised"
+    through settling and convergence to None."""
+    flight = Flight()
+    bus = Bus()
+    asked, seldom = EstimatorNode(bus, flight.projection), EstimatorNode(bus, flight.projection)
+    answers = []
+    samples = []
+    bus.subscribe("/sensors/imu", lambda _t, imu: samples.append(imu))
+    for k in range(round(6.0 * RATE)):
+        flight.fly(bus, (k + 1) * DT, t_start=k * DT)
+        answer = asked.arm_check()
+        assert asked.arm_check() == answer
+        if k % 37 == 0:
+            assert seldom.arm_check() == answer, samples[-1].t
+        answers.append(answer)
+    kinds = [a if a is None else a.split(" (")[0] for a in answers]
+    assert kinds[0] == "estimator not initialised" and kinds[-1] is None
+    assert "estimator settling" in kinds
+    first_ready = kinds.index(None)
+    assert all(a is None for a in kinds[first_ready:])
+
+
 def test_commander_denies_arming_with_the_checks_reason():
     commander = Commander(LocalProjection(*DEFAULT_HOME))
     flight = Flight()

@@ -142,6 +142,10 @@ class EstimatorNode:
         self.state: VehicleState | None = None
         self._supported = False
         self._landing = False
+        # arm_check's answer, kept from one IMU sample to the next (only _on_imu changes what it depends
+        # on): the loop asks every turn (loop.GroundHold), the commander at 400 Hz until converged
+        self._arm: tuple[str | None] | None = None
+        self._updating = False
         for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
                             ("/sensors/vision", "vision")):
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
@@ -153,6 +157,14 @@ class EstimatorNode:
     # -- queries --------------------------------------------------------------------------------
     def arm_check(self) -> str | None:
         """None when the estimate is good enough to fly on, else why not (for the pre-arm check)."""
+        if self._arm is not None:
+            return self._arm[0]
+        reason = self._arm_reason()
+        if not self._updating:  # mid-update the answer may still change
+            self._arm = (reason,)
+        return reason
+
+    def _arm_reason(self) -> str | None:
         if not self.initialised:
             return "estimator not initialised (waiting for a position fix)"
         c, t = self.check, self.ekf.t
@@ -180,6 +192,13 @@ class EstimatorNode:
         self._queue.append((msg.t, self._seq, kind, msg))
 
     def _on_imu(self, imu: ImuSample) -> None:
+        self._arm, self._updating = None, True
+        try:
+            self._update(imu)
+        finally:
+            self._updating = False
+
+    def _update(self, imu: ImuSample) -> None:
         self._now = imu.t
         if not self.initialised:
             self._gather(imu)
