@@ -480,7 +480,7 @@ class ErrorStateEkf:
 
     # -- queries --------------------------------------------------------------------------------
     def std(self) -> np.ndarray:
-        return np.sqrt(np.maximum(np.diag(self._P), 0.0))
+        return np.sqrt(np.maximum(self._P.diagonal(), 0.0))
 
 
 def _selector(n_rows: int, entries) -> np.ndarray:

@@ -170,7 +170,7 @@ class EstimatorNode:
         c, t = self.check, self.ekf.t
         if t - self.t_init < c.settle_s:
             return "estimator settling"
-        sd = self.ekf.std()
+        sd = self.ekf.std().tolist()  # floats: max() over numpy scalars costs several times more
         limits = (("horizontal position", max(sd[0], sd[1]), c.position_h_m, "m"),
                   ("vertical position", sd[2], c.position_v_m, "m"),
                   ("velocity", max(sd[3:6]), c.velocity_m_s, "m/s"),
