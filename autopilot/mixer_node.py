@@ -20,6 +20,7 @@ class MixerNode:
         self.bus = bus
         self.failures = failures  # a FailureInjector, or None
         self.mixer = mixer
+        self._effectiveness = mixer.airframe.mixer  # the airframe is frozen: built once, not each tick
         self.period = period_s
         self.energy_eq8 = 0.0
         self.energy_j = 0.0
@@ -30,7 +31,7 @@ class MixerNode:
         armed = bus.latest["/vehicle/status"].armed
         mix = self.mixer.mix(sp.thrust_n) if sp.active else self.mixer.idle(armed)
         asked = np.array(sp.thrust_n) if sp.active else mix.rotor_thrust_n
-        u = self.mixer.airframe.mixer @ asked
+        u = self._effectiveness @ asked
         bus.publish("/control/input", ControlInput(
             t, float(u[0]), _vec(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
             _vec(asked), tuple(bool(s) for s in mix.saturated)))

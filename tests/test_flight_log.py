@@ -196,6 +196,24 @@ def test_all_message_types_round_trip(flight: tuple[Path, dict[str, list]]) -> N
         assert info.schema_name == type(sent[0]).__name__
 
 
+
+def test_vehicle_status_is_logged_when_a_field_besides_its_time_changes(tmp_path: Path) -> None:
+    """/vehicle/status comes every sensor step; a record is written only when armed, flying, state or
+    mode differ from the last one written (going back to an earlier status is a change too)."""
+    bus, path = Bus(), tmp_path / "status.mcap"
+    steps = [(False, False, "idle", "READY")] * 3 + [(True, False, "idle", "READY")] * 2 + \
+        [(True, True, "takeoff", "TAKEOFF"), (True, True, "takeoff", "TAKEOFF"), (True, True, "mission", "TAKEOFF"),
+         (True, True, "mission", "MISSION"), (True, False, "idle", "READY"), (True, False, "idle", "READY")]
+    with FlightLog(path) as log:
+        log.attach(bus)
+        for k, fields in enumerate(steps):
+            bus.publish("/vehicle/status", msgs.VehicleStatus(k * 0.0025, *fields))
+    logged = read_log(path).topics["/vehicle/status"]
+    assert [r["t"] for r in logged] == [0.0, 3 * 0.0025, 5 * 0.0025, 7 * 0.0025, 8 * 0.0025, 9 * 0.0025]
+    assert [(r["armed"], r["flying"], r["state"], r["mode"]) for r in logged] == \
+        [steps[k] for k in (0, 3, 5, 7, 8, 9)]
+
+
 def test_metadata_round_trip(flight: tuple[Path, dict[str, list]]) -> None:
     expected = {"quadpilot": {"vehicle": "x500", "note": "héllo = 1; two words"}}
     assert read_log(flight[0]).metadata == expected

@@ -18,7 +18,6 @@ fsync'ed, so a power cut may still lose it. `autopilot.logging.reader.read_log` 
 from __future__ import annotations
 
 import atexit
-import dataclasses
 import json
 import os
 import threading
@@ -28,7 +27,7 @@ from typing import Any, Mapping
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from autopilot.logging.schema import json_schema, to_json_bytes
+from autopilot.logging.schema import _field_names, json_schema, to_json_bytes
 
 METADATA_NAME = "quadpilot"
 # Topics that are not logged: the navigator's horizon is /reference plus what follows it (and the
@@ -204,7 +203,8 @@ class FlightLog:
             if topic in NOT_LOGGED:
                 return
             if topic in LOGGED_ON_CHANGE:
-                key = dataclasses.replace(msg, t=0.0)
+                # the type and every field but t (a dataclasses.replace costs four times as much, at 400 Hz)
+                key = (type(msg), *[getattr(msg, n) for n in _field_names(type(msg)) if n != "t"])
                 if last.get(topic) == key:
                     return
                 last[topic] = key
