@@ -27,7 +27,8 @@ class GroundHold:
 
     def settled(self) -> bool:
         t = self.sim.time_s if self.sim.time_usec >= 0 else -1.0
-        return t >= HOLD_AFTER_S and (self.arm_check() is None or t >= ESTIMATOR_WAIT_S)
+        # the clock first: past ESTIMATOR_WAIT_S the estimator's answer (asked every loop turn) cannot matter
+        return t >= HOLD_AFTER_S and (t >= ESTIMATOR_WAIT_S or self.arm_check() is None)
 
     def holding(self) -> bool:
         return not self.flying() and self.settled()

@@ -292,3 +292,40 @@ def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
     for k in range(1, 800):
         s3.sample(truth(k * 0.0025))
     assert not s3.active["gnss"]
+
+
+def test_ground_hold_asks_the_estimator_only_until_its_deadline():
+    """GroundHold: settled once HOLD_AFTER_S of simulated time has passed and the estimator is ready,
+    or at ESTIMATOR_WAIT_S whatever it says; from then on the estimator is not asked (every loop turn)."""
+    from autopilot.bus import Bus
+    from autopilot.loop import ESTIMATOR_WAIT_S, HOLD_AFTER_S, GroundHold
+    from autopilot.mavlink.link import UdpLink
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.params import ParamStore
+
+    link = UdpLink((HOST, 0))
+    try:
+        sim = SimLink(Bus(), link, LocalProjection(*DEFAULT_HOME), ParamStore(), log=lambda _line: None)
+        answer, asked = ["estimator settling"], []
+
+        def arm_check():
+            asked.append(sim.time_s)
+            return answer[0]
+
+        hold = GroundHold(sim, arm_check, lambda: False)
+        assert not hold.settled()  # no step yet
+        sim.time_usec = round(0.9 * HOLD_AFTER_S * 1e6)
+        assert not hold.holding()
+        sim.time_usec = round(HOLD_AFTER_S * 1e6)
+        assert not hold.settled()
+        answer[0] = None
+        assert hold.settled() and hold.holding()
+        answer[0] = "estimator not converged"
+        sim.time_usec = round((ESTIMATOR_WAIT_S - 0.1) * 1e6)
+        assert not hold.settled()
+        n = len(asked)
+        sim.time_usec = round(ESTIMATOR_WAIT_S * 1e6)
+        assert hold.settled() and hold.holding()
+        assert len(asked) == n
+    finally:
+        link.close()
