@@ -329,3 +329,32 @@ def test_ground_hold_asks_the_estimator_only_until_its_deadline():
         assert len(asked) == n
     finally:
         link.close()
+
+
+def test_the_simulators_origin_is_projected_again_when_home_or_the_origin_moves():
+    """The truth's offset (GPS_GLOBAL_ORIGIN in the local frame) is kept between steps, and is the
+    projection's answer for the current home and origin, to the bit, after either moves."""
+    from autopilot.bus import Bus
+    from autopilot.mavlink.link import UdpLink
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.params import ParamStore
+
+    link = UdpLink((HOST, 0))
+    try:
+        projection = LocalProjection(*DEFAULT_HOME)
+        sim = SimLink(Bus(), link, projection, ParamStore(), log=lambda _line: None)
+
+        def expected(lat, lon, alt):
+            return projection.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+
+        origin = (473977420, 85455940, 488000)
+        sim._on_message(mavlink.MAVLink_gps_global_origin_message(*origin, 0))
+        np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
+        projection.reset(47.3980, 8.5460, 490.0)  # home from the first fix
+        np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
+        assert sim._origin_enu()[2] == pytest.approx(-2.0)
+        origin = (473990000, 85470000, 500000)
+        sim._on_message(mavlink.MAVLink_gps_global_origin_message(*origin, 0))
+        np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
+    finally:
+        link.close()

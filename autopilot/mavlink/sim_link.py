@@ -89,6 +89,7 @@ class SimLink:
         self._state = None  # the latest HIL_STATE_QUATERNION
         self._local = self._attitude = None  # the latest LOCAL_POSITION_NED, ATTITUDE_QUATERNION
         self._origin: tuple[int, int, int] | None = None  # GPS_GLOBAL_ORIGIN (degE7, degE7, mm)
+        self._origin_key, self._origin_local = None, None  # what _origin_enu projected, and where to
         self.home_set = False
         self._datum: float | None = 0.0  # the truth's height where the frame's is 0 (None: take the next)
         self.synthetic = SyntheticSensors(params)
@@ -224,9 +225,7 @@ class SimLink:
     def _truth(self, sensor) -> VehicleState | None:
         t = sensor.time_usec * 1e-6
         if self._local is not None and self._attitude is not None and self._origin is not None:
-            lat, lon, alt = self._origin
-            origin = self.projection.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
-            truth = hil_bridge.precise_truth(t, self._local, self._attitude, origin)
+            truth = hil_bridge.precise_truth(t, self._local, self._attitude, self._origin_enu())
         elif self._state is not None:
             truth = hil_bridge.truth_from_hil_state(self._state, self.projection,
                                                     hil_bridge.imu_from_hil_sensor(sensor).gyro_rad_s)
@@ -238,6 +237,15 @@ class SimLink:
             x, y, z = truth.position
             truth = dataclasses.replace(truth, position=(x, y, z - self._datum))
         return truth
+
+    def _origin_enu(self):
+        """GPS_GLOBAL_ORIGIN in the local frame, projected again only when it or home moved (not every step)."""
+        p = self.projection
+        key = (self._origin, p.lat_deg, p.lon_deg, p.alt_m)
+        if key != self._origin_key:
+            lat, lon, alt = self._origin
+            self._origin_key, self._origin_local = key, p.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+        return self._origin_local
 
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
         self._command = cmd
