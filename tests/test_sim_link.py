@@ -292,3 +292,69 @@ def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
     for k in range(1, 800):
         s3.sample(truth(k * 0.0025))
     assert not s3.active["gnss"]
+
+
+def test_ground_hold_asks_the_estimator_only_until_its_deadline():
+    """GroundHold: settled once HOLD_AFTER_S of simulated time has passed and the estimator is ready,
+    or at ESTIMATOR_WAIT_S whatever it says; from then on the estimator is not asked (every loop turn)."""
+    from autopilot.bus import Bus
+    from autopilot.loop import ESTIMATOR_WAIT_S, HOLD_AFTER_S, GroundHold
+    from autopilot.mavlink.link import UdpLink
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.params import ParamStore
+
+    link = UdpLink((HOST, 0))
+    try:
+        sim = SimLink(Bus(), link, LocalProjection(*DEFAULT_HOME), ParamStore(), log=lambda _line: None)
+        answer, asked = ["estimator settling"], []
+
+        def arm_check():
+            asked.append(sim.time_s)
+            return answer[0]
+
+        hold = GroundHold(sim, arm_check, lambda: False)
+        assert not hold.settled()  # no step yet
+        sim.time_usec = round(0.9 * HOLD_AFTER_S * 1e6)
+        assert not hold.holding()
+        sim.time_usec = round(HOLD_AFTER_S * 1e6)
+        assert not hold.settled()
+        answer[0] = None
+        assert hold.settled() and hold.holding()
+        answer[0] = "estimator not converged"
+        sim.time_usec = round((ESTIMATOR_WAIT_S - 0.1) * 1e6)
+        assert not hold.settled()
+        n = len(asked)
+        sim.time_usec = round(ESTIMATOR_WAIT_S * 1e6)
+        assert hold.settled() and hold.holding()
+        assert len(asked) == n
+    finally:
+        link.close()
+
+
+def test_the_simulators_origin_is_projected_again_when_home_or_the_origin_moves():
+    """The truth's offset (GPS_GLOBAL_ORIGIN in the local frame) is kept between steps, and is the
+    projection's answer for the current home and origin, to the bit, after either moves."""
+    from autopilot.bus import Bus
+    from autopilot.mavlink.link import UdpLink
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.params import ParamStore
+
+    link = UdpLink((HOST, 0))
+    try:
+        projection = LocalProjection(*DEFAULT_HOME)
+        sim = SimLink(Bus(), link, projection, ParamStore(), log=lambda _line: None)
+
+        def expected(lat, lon, alt):
+            return projection.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+
+        origin = (473977420, 85455940, 488000)
+        sim._on_message(mavlink.MAVLink_gps_global_origin_message(*origin, 0))
+        np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
+        projection.reset(47.3980, 8.5460, 490.0)  # home from the first fix
+        np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
+        assert sim._origin_enu()[2] == pytest.approx(-2.0)
+        origin = (473990000, 85470000, 500000)
+        sim._on_message(mavlink.MAVLink_gps_global_origin_message(*origin, 0))
+        np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
+    finally:
+        link.close()
