@@ -81,7 +81,8 @@ def test_rotor_aero_terms_matter_in_the_cross_check():
 def test_ideal_world_is_the_dynamics_of_before():
     """IDEAL_EFFECTS is Effects(): the derivative that the OCP's model cross-checks (test_model.py)."""
     assert IDEAL_EFFECTS == dynamics.Effects() and not IDEAL_EFFECTS.realistic
-    assert Dynamics(QUADX_1KG)._full is dynamics._make_rhs(QUADX_1KG)[2]
+    ideal = dynamics.parameters(QUADX_1KG, IDEAL_EFFECTS, 0.0025)
+    assert ideal[dynamics.PARAMETERS.index("aero")] == 0.0  # the ideal derivative, not aero.py's
 
 
 def test_rotor_drag_at_hover_in_forward_flight_by_hand():
@@ -155,9 +156,10 @@ def test_battery_sags_and_caps_rotor_speed_by_hand():
         bat.step(w, 1.0)
     assert bat.rotor_speed_cap < cap - 50
     # the cap binds the truth's rotor speeds
-    dyn = Dynamics(af, IDEAL_EFFECTS)
+    dyn = Dynamics(af, replace(IDEAL_EFFECTS, motor_lag=False))
     dyn.rotor_speed_cap = 800.0
-    assert max(dyn.rotor_speed_command([1.0] * 4)) == 800.0
+    x = dyn.step(dynamics.initial_state(af, (0, 0, 10)), [1.0] * 4)
+    assert x[dynamics.ROTOR_SPEED].tolist() == [800.0] * 4
 
 
 def test_dryden_spectrum_matches_mil_f_8785c():

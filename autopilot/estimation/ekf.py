@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from autopilot import magnetic_field
+from autopilot import compiled, magnetic_field
 from autopilot.control import codegen, model
 from autopilot.geometry import DEFAULT_HOME, quat_mul_floats, quat_to_rot
 
@@ -238,40 +238,6 @@ def library(cache_dir=None, log=codegen.progress) -> ctypes.CDLL:
     return ctypes.PyDLL(str(path))  # keeps the GIL: a call of a few us costs less than releasing it
 
 
-class _Bound:
-    """A generated function bound to fixed arrays: its argument and result pointers are computed once,
-    so a call allocates nothing. The arrays' sizes are checked against the library's sparsities."""
-
-    def __init__(self, lib: ctypes.CDLL, name: str, inputs: list[np.ndarray], outputs: list[np.ndarray]):
-        ll, dp = ctypes.c_longlong, ctypes.POINTER(ctypes.c_double)
-        for kind, arrays in (("in", inputs), ("out", outputs)):
-            count = getattr(lib, f"{name}_n_{kind}")
-            count.restype = ll
-            if count() != len(arrays):
-                raise codegen.CodegenError(f"{name}: {count()} {kind}puts in the library, {len(arrays)} bound")
-            sparsity = getattr(lib, f"{name}_sparsity_{kind}")
-            sparsity.restype, sparsity.argtypes = ctypes.POINTER(ll), [ll]
-            for i, a in enumerate(arrays):
-                sp = sparsity(i)  # nrow, ncol, 1 when dense
-                if (sp[0] * sp[1], sp[2]) != (a.size, 1) or a.dtype != np.float64 or not a.flags.c_contiguous:
-                    raise codegen.CodegenError(f"{name}: {kind}put {i} is {sp[0]}x{sp[1]}, bound to {a.shape}")
-        sizes = [ll() for _ in range(4)]
-        getattr(lib, f"{name}_work")(*(ctypes.byref(n) for n in sizes))
-        n_arg, n_res, n_iw, n_w = (max(n.value, 1) for n in sizes)
-        self._arrays = (inputs, outputs)  # the pointers below point into these
-        self._arg = (dp * n_arg)(*(a.ctypes.data_as(dp) for a in inputs))
-        self._res = (dp * n_res)(*(a.ctypes.data_as(dp) for a in outputs))
-        self._iw, self._w = (ll * n_iw)(), (ctypes.c_double * n_w)()
-        self._fn = getattr(lib, name)
-        self._fn.restype = ctypes.c_int
-        self._fn.argtypes = [type(self._arg), type(self._res), type(self._iw), type(self._w), ctypes.c_int]
-        self.name = name
-
-    def __call__(self) -> None:
-        if self._fn(self._arg, self._res, self._iw, self._w, 0):
-            raise RuntimeError(f"{self.name} failed")
-
-
 class _Update:
     """Buffers and the bound ekf_update<rows> for measurements of `rows` rows."""
 
@@ -279,7 +245,7 @@ class _Update:
         self.y, self.H, self.r, self.gate = np.zeros(rows), np.zeros((rows, N_ERR)), np.zeros(rows), np.zeros(1)
         self.x, self.P, self.dx = np.zeros(N_NOMINAL), np.zeros((N_ERR, N_ERR)), np.zeros(N_ERR)
         self.s, self.ratio = np.zeros(rows), np.zeros(1)
-        self.call = _Bound(lib, f"ekf_update{rows}", [x, P, self.y, self.H, self.r, self.gate],
+        self.call = compiled.Bound(lib, f"ekf_update{rows}", [x, P, self.y, self.H, self.r, self.gate],
                            [self.x, self.P, self.dx, self.s, self.ratio])
 
 
@@ -296,11 +262,11 @@ class ErrorStateEkf:
         params = np.array([0.0] * 3 + [c.accel_noise ** 2] * 3 + [c.gyro_noise ** 2] * 3 + [c.accel_bias_rw ** 2] * 3
                           + [c.gyro_bias_rw ** 2] * 3 + [c.baro_bias_rw ** 2] + [c.gravity])
         self._x_next, self._P_next = np.zeros(N_NOMINAL), np.zeros((N_ERR, N_ERR))
-        self._predict = _Bound(lib, "ekf_predict", [self._x, self._P, self._imu, params], [self._x_next, self._P_next])
+        self._predict = compiled.Bound(lib, "ekf_predict", [self._x, self._P, self._imu, params], [self._x_next, self._P_next])
         self._updates = {rows: _Update(lib, rows, self._x, self._P) for rows in range(1, MAX_ROWS + 1)}
         self._field, self._mag_ref = np.zeros(3), np.zeros(3)
         mag = self._updates[3]  # the 3D magnetometer model writes its y and H straight into the update's
-        self._mag_direction = _Bound(lib, "ekf_mag_direction", [self._x, self._field, self._mag_ref], [mag.y, mag.H])
+        self._mag_direction = compiled.Bound(lib, "ekf_mag_direction", [self._x, self._field, self._mag_ref], [mag.y, mag.H])
         self._hist_t = np.full(HISTORY, -np.inf)
         self._hist_pv = np.zeros((HISTORY, 6))  # position and velocity (x[0:6])
         self._hist_i = 0

@@ -1,6 +1,7 @@
 """The realistic world's rotor aerodynamics: the truth derivative with rotor drag, translational lift,
 blade flapping, ground effect and a spread between the motors (parameters: airframe.RealisticParameters,
-with their sources). Pure module, used by dynamics.Dynamics when any of these effects is on.
+with their sources). Pure module: CasADi expressions, which dynamics.py compiles with its own (the world's flags select
+these effects at run time).
 
 Per rotor i at r_i = (x_i, y_i, 0) in the body frame, spinning at w_i (RotorPy's Multirotor model,
 rotorpy/vehicles/multirotor.py compute_body_wrench, which the tests cross-check to 1e-9):
@@ -20,9 +21,9 @@ gyroscopic torque (eq. 5) are dynamics.py's.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from autopilot.airframe import REALISTIC, Airframe, RealisticParameters
@@ -45,79 +46,61 @@ class MotorSpread:
         return MotorSpread(scales(params.thrust_spread), scales(params.time_constant_spread))
 
 
-def ground_effect_gain(rotor_height_m: float, radius_m: float) -> float:
-    """Cheeseman-Bennett T_IGE / T_OGE at a rotor height (held at R/2 or more)."""
-    h = max(rotor_height_m, 0.5 * radius_m)
+def ground_effect_gain(rotor_height_m, radius_m):
+    """Cheeseman-Bennett T_IGE / T_OGE at a rotor height (held at R/2 or more); floats or CasADi symbols."""
+    half = 0.5 * radius_m
+    h = (ca.if_else(half > rotor_height_m, half, rotor_height_m) if isinstance(rotor_height_m, ca.SX)
+         else max(rotor_height_m, half))
     return 1.0 / (1.0 - (radius_m / (4.0 * h)) ** 2)
 
 
-def make_full(airframe: Airframe, params: RealisticParameters, spread: MotorSpread, rotor_aero: bool,
-              ground_effect: bool, drag_form: str, rigid):
-    """The 17-state derivative full(x, wc, om_fixed, drag, wind, fext, lag) of dynamics._make_rhs with
-    this module's effects; `rigid` is dynamics' rigid-body derivative."""
-    if drag_form not in DRAG_FORMS:
-        raise ValueError(f"drag_form must be one of {DRAG_FORMS}, not {drag_form!r}")
-    norm_drag = drag_form == "norm"
-    rotors = [(float(x), float(y), float(s), float(airframe.k_thrust * k), 1.0 / (airframe.motor_time_constant_s * t))
-              for (x, y), s, k, t in zip(airframe.rotor_xy, airframe.rotor_spin, spread.thrust_scale,
-                                         spread.time_constant_scale)]
-    kd, kz, kh, kf = params.rotor_drag_xy, params.rotor_drag_z, params.translational_lift, params.flapping
-    if not rotor_aero:
-        kd = kz = kh = kf = 0.0
-    km = float(airframe.k_moment)
-    radius, hub = params.rotor_radius_m, params.rotor_height_m
-    cdx, cdy, cdz = (float(c) for c in airframe.drag_translational)
-    kex, key, kez = (float(k) for k in airframe.drag_rotational)
-
-    def full(x, wc, om_fixed, drag, wind, fext, lag):
-        vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = x[3:13]
-        xx, yy, zz = qx * qx, qy * qy, qz * qz
-        xy, xz, yz = qx * qy, qx * qz, qy * qz
-        wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
-        r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz_), 2.0 * (xz + wy_)
-        r10, r11, r12 = 2.0 * (xy + wz_), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx_)
-        r20, r21, r22 = 2.0 * (xz - wy_), 2.0 * (yz + wx_), 1.0 - 2.0 * (xx + yy)
-        ax_, ay_, az_ = vx - wind[0], vy - wind[1], vz - wind[2]
-        bx = r00 * ax_ + r10 * ay_ + r20 * az_
-        by = r01 * ax_ + r11 * ay_ + r21 * az_
-        bz = r02 * ax_ + r12 * ay_ + r22 * az_
-        fbx = fby = fbz = 0.0  # body force apart from the rotors' thrust along z
-        thrust = tx = ty = tz = 0.0
-        om = 0.0
-        rotor_accel = []
-        for (rx, ry, spin, kt, inv_tau), w, c in zip(rotors, x[13:17], wc):
-            ux, uy, uz = bx - wbz * ry, by + wbz * rx, bz + wbx * ry - wby * rx
-            t_static = kt * w * abs(w)
-            t = t_static
-            if ground_effect:
-                t *= ground_effect_gain(x[2] + hub + r20 * rx + r21 * ry, radius)
-            t += kh * (ux * ux + uy * uy)
-            hx, hy, hz = -w * kd * ux, -w * kd * uy, -w * kz * uz
-            fz = t + hz
-            fbx += hx
-            fby += hy
-            thrust += fz
-            tx += ry * fz - kf * w * uy
-            ty += -rx * fz + kf * w * ux
-            tz += rx * hy - ry * hx + spin * km * t_static
-            om += spin * w
-            rotor_accel.append((c - w) * inv_tau if lag else 0.0)
-        if drag:
-            if norm_drag:
-                speed = math.sqrt(bx * bx + by * by + bz * bz)
-                fbx -= cdx * bx * speed
-                fby -= cdy * by * speed
-                thrust -= cdz * bz * speed
-            else:
-                fbx -= cdx * bx * abs(bx)
-                fby -= cdy * by * abs(by)
-                thrust -= cdz * bz * abs(bz)
-            tx -= kex * wbx * abs(wbx)
-            ty -= key * wby * abs(wby)
-            tz -= kez * wbz * abs(wbz)
-        # the body x/y forces enter the rigid body as world forces, the rest through its [F, tau] input
-        fext = (fext[0] + r00 * fbx + r01 * fby, fext[1] + r10 * fbx + r11 * fby, fext[2] + r20 * fbx + r21 * fby)
-        d = rigid(x, thrust, tx, ty, tz, om if om_fixed is None else om_fixed, False, wind, fext)
-        return d + tuple(rotor_accel)
-
-    return full
+def full(c, x, wc, om_fixed, wind, fext, rigid):
+    """The 17-state derivative (a list of CasADi scalars) with this module's effects. c: the named
+    parameters of dynamics.PARAMETERS (their flags select the effects), x: the state's 17 scalars,
+    wc: the commanded rotor speeds, om_fixed: Omega when c["gyro_linearised"], `rigid`: dynamics'
+    rigid-body derivative."""
+    vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = x[3:13]
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
+    r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz_), 2.0 * (xz + wy_)
+    r10, r11, r12 = 2.0 * (xy + wz_), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx_)
+    r20, r21, r22 = 2.0 * (xz - wy_), 2.0 * (yz + wx_), 1.0 - 2.0 * (xx + yy)
+    ax_, ay_, az_ = vx - wind[0], vy - wind[1], vz - wind[2]
+    bx = r00 * ax_ + r10 * ay_ + r20 * az_
+    by = r01 * ax_ + r11 * ay_ + r21 * az_
+    bz = r02 * ax_ + r12 * ay_ + r22 * az_
+    kd, kz, kh, kf, km = c["kd"], c["kz"], c["kh"], c["kf"], c["km"]
+    fbx = fby = 0.0  # body force apart from the rotors' thrust along z
+    thrust = tx = ty = tz = om = 0.0
+    rotor_accel = []
+    for i, (w, cmd) in enumerate(zip(x[13:17], wc)):
+        rx, ry, spin, kt, inv_tau = c[f"rx{i}"], c[f"ry{i}"], c[f"s{i}"], c[f"kt{i}"], c[f"inv_tau{i}"]
+        ux, uy, uz = bx - wbz * ry, by + wbz * rx, bz + wbx * ry - wby * rx
+        t_static = kt * w * ca.fabs(w)
+        gain = ground_effect_gain(x[2] + c["hub"] + r20 * rx + r21 * ry, c["radius"])
+        t = ca.if_else(c["ground_effect"], t_static * gain, t_static)
+        t = t + kh * (ux * ux + uy * uy)
+        hx, hy, hz = -w * kd * ux, -w * kd * uy, -w * kz * uz
+        fz = t + hz
+        fbx = fbx + hx
+        fby = fby + hy
+        thrust = thrust + fz
+        tx = tx + (ry * fz - kf * w * uy)
+        ty = ty + (-rx * fz + kf * w * ux)
+        tz = tz + (rx * hy - ry * hx + spin * km * t_static)
+        om = om + spin * w
+        rotor_accel.append(ca.if_else(c["lag"], (cmd - w) * inv_tau, 0.0))
+    speed = ca.sqrt(bx * bx + by * by + bz * bz)
+    sx, sy, sz = (ca.if_else(c["norm_drag"], speed, ca.fabs(b)) for b in (bx, by, bz))
+    drag = c["drag"]
+    fbx = ca.if_else(drag, fbx - c["kvx"] * bx * sx, fbx)
+    fby = ca.if_else(drag, fby - c["kvy"] * by * sy, fby)
+    thrust = ca.if_else(drag, thrust - c["kvz"] * bz * sz, thrust)
+    tx = ca.if_else(drag, tx - c["kex"] * wbx * ca.fabs(wbx), tx)
+    ty = ca.if_else(drag, ty - c["key"] * wby * ca.fabs(wby), ty)
+    tz = ca.if_else(drag, tz - c["kez"] * wbz * ca.fabs(wbz), tz)
+    # the body x/y forces enter the rigid body as world forces, the rest through its [F, tau] input
+    fext = (fext[0] + r00 * fbx + r01 * fby, fext[1] + r10 * fbx + r11 * fby, fext[2] + r20 * fbx + r21 * fby)
+    d = rigid(c, x, thrust, tx, ty, tz, ca.if_else(c["gyro_linearised"], om_fixed, om), 0, wind, fext)
+    return d + rotor_accel

@@ -1,7 +1,8 @@
 """The simulator's truth dynamics: a rigid quadrotor with motor lag, drag, gyroscopic torque and ground.
 
 Written independently of the autopilot's CasADi model (autopilot/control/) so that the two can
-cross-check each other. Pure module: no I/O, no controllers.
+cross-check each other. Pure module: no I/O, no controllers; the formulas are CasADi expressions,
+compiled once into the solver cache (below).
 
 Frames and conventions (shared/DESIGN.md): world ENU (z up, g = [0, 0, -9.81]), body FLU, quaternion
 q = [w, x, y, z] rotating body vectors into the world. Rotors in PX4 quad-X order (airframe.py).
@@ -49,13 +50,19 @@ vehicle held still, the specific force is R^T [0, 0, g].
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
+import sys
 from dataclasses import dataclass
 from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 
 from autopilot.airframe import GRAVITY, REALISTIC, Airframe, RealisticParameters
+from autopilot import compiled
+from autopilot.control import codegen
 from sitl.vehicle import aero
 
 STATE_SIZE = 17
@@ -121,106 +128,233 @@ def linearised_omega_sum(airframe: Airframe, tau_z: float) -> float:
     return tau_z / (2.0 * airframe.k_moment * airframe.k_thrust * airframe.hover_rotor_speed_rad_s)
 
 
+# -- the formulas, in CasADi symbols -------------------------------------------------------------
+# Written once as CasADi expressions, generated to C and compiled into the solver cache
+# (codegen.build_cached), and called through ctypes on arrays bound once (autopilot/compiled.py): a world step
+# (four derivatives of RK4, the ground, the limits, the step's mean specific force) costs a few us
+# from Python, against ~25 us as plain floats. tests/test_dynamics_compiled.py checks them against the
+# same formulas as Python floats. The airframe's constants, the motor spread and the world's flags are
+# numbers in one parameter vector, so one library serves every airframe, seed and world.
+
+FLAGS = ("drag", "lag", "limits", "ground", "gyro_linearised", "aero", "ground_effect", "norm_drag")
+PARAMETERS = (
+    "inv_m", "g", "jx", "jy", "jz", "ijx", "ijy", "ijz", "kvx", "kvy", "kvz", "kex", "key", "kez", "jr", "kt",
+    *(f"m{i}{j}" for i in range(4) for j in range(4)), *(f"s{i}" for i in range(4)), "lin_gain", "inv_tau",
+    "wmin", "wmax", "cap", "dt", "rate",
+    *(f"{name}{i}" for i in range(4) for name in ("rx", "ry", "kt", "inv_tau")),
+    "kd", "kz", "kh", "kf", "km", "radius", "hub", *FLAGS)
+_INDEX = {name: i for i, name in enumerate(PARAMETERS)}
+CAP = _INDEX["cap"]
+
+
+def parameters(airframe: Airframe, effects: Effects, dt: float, params: RealisticParameters = REALISTIC,
+               spread: aero.MotorSpread = aero.MotorSpread()) -> np.ndarray:
+    """The parameter vector of the compiled functions for this vehicle and world."""
+    v = dict(inv_m=1.0 / airframe.mass_kg, g=GRAVITY, jr=airframe.rotor_inertia_kg_m2, kt=airframe.k_thrust,
+             lin_gain=1.0 / (2.0 * airframe.k_moment * airframe.k_thrust * airframe.hover_rotor_speed_rad_s),
+             inv_tau=1.0 / airframe.motor_time_constant_s, wmin=airframe.rotor_speed_min_rad_s,
+             wmax=airframe.rotor_speed_max_rad_s, cap=airframe.rotor_speed_max_rad_s, dt=dt, rate=1.0 / dt)
+    for axis, j, kv, ke in zip("xyz", airframe.inertia_kg_m2, airframe.drag_translational, airframe.drag_rotational):
+        v.update({f"j{axis}": j, f"ij{axis}": 1.0 / j, f"kv{axis}": kv, f"ke{axis}": ke})
+    v.update({f"m{i}{j}": airframe.mixer[i][j] for i in range(4) for j in range(4)})
+    for i, ((x, y), spin, k, t) in enumerate(zip(airframe.rotor_xy, airframe.rotor_spin, spread.thrust_scale,
+                                                 spread.time_constant_scale)):
+        v.update({f"s{i}": spin, f"rx{i}": x, f"ry{i}": y, f"kt{i}": airframe.k_thrust * k,
+                  f"inv_tau{i}": 1.0 / (airframe.motor_time_constant_s * t)})
+    aero_on = effects.rotor_aero
+    v.update(kd=params.rotor_drag_xy * aero_on, kz=params.rotor_drag_z * aero_on,
+             kh=params.translational_lift * aero_on, kf=params.flapping * aero_on, km=airframe.k_moment,
+             radius=params.rotor_radius_m, hub=params.rotor_height_m)
+    v.update(drag=effects.drag, lag=effects.motor_lag, limits=effects.rotor_limits, ground=effects.ground,
+             gyro_linearised=effects.gyro_rotor_speeds == "linearised", ground_effect=effects.ground_effect,
+             norm_drag=effects.drag_form == "norm", aero=effects.realistic or spread != aero.MotorSpread())
+    return np.array([float(v[name]) for name in PARAMETERS])
+
+
+def _rigid(c, x, F, tx, ty, tz, om, drag, wind, fext):
+    """13-state derivative (a list) for U = [F, tx, ty, tz] and gyro rotor-speed sum om; `drag` a flag."""
+    vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = x[3:13]
+    # rotation matrix body -> world
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
+    r00 = 1.0 - 2.0 * (yy + zz)
+    r01 = 2.0 * (xy - wz_)
+    r02 = 2.0 * (xz + wy_)
+    r10 = 2.0 * (xy + wz_)
+    r11 = 1.0 - 2.0 * (xx + zz)
+    r12 = 2.0 * (yz - wx_)
+    r20 = 2.0 * (xz - wy_)
+    r21 = 2.0 * (yz + wx_)
+    r22 = 1.0 - 2.0 * (xx + yy)
+    fx, fy, fz = fext
+    fx = fx + F * r02
+    fy = fy + F * r12
+    fz = fz + F * r22
+    ax_, ay_, az_ = vx - wind[0], vy - wind[1], vz - wind[2]
+    # body-frame air-relative velocity, R^T (v - wind)
+    bx = r00 * ax_ + r10 * ay_ + r20 * az_
+    by = r01 * ax_ + r11 * ay_ + r21 * az_
+    bz = r02 * ax_ + r12 * ay_ + r22 * az_
+    dx = -c["kvx"] * bx * ca.fabs(bx)
+    dy = -c["kvy"] * by * ca.fabs(by)
+    dz = -c["kvz"] * bz * ca.fabs(bz)
+    fx = ca.if_else(drag, fx + (r00 * dx + r01 * dy + r02 * dz), fx)
+    fy = ca.if_else(drag, fy + (r10 * dx + r11 * dy + r12 * dz), fy)
+    fz = ca.if_else(drag, fz + (r20 * dx + r21 * dy + r22 * dz), fz)
+    tx = ca.if_else(drag, tx - c["kex"] * wbx * ca.fabs(wbx), tx)
+    ty = ca.if_else(drag, ty - c["key"] * wby * ca.fabs(wby), ty)
+    tz = ca.if_else(drag, tz - c["kez"] * wbz * ca.fabs(wbz), tz)
+    # gyroscopic torque, eq. 5
+    jr = c["jr"]
+    tx = tx + jr * wby * om
+    ty = ty - jr * wbx * om
+    # Euler: J w' = tau - w x J w
+    hx, hy, hz = c["jx"] * wbx, c["jy"] * wby, c["jz"] * wbz
+    inv_m = c["inv_m"]
+    return [
+        vx, vy, vz,
+        fx * inv_m, fy * inv_m, fz * inv_m - c["g"],
+        -0.5 * (qx * wbx + qy * wby + qz * wbz),
+        0.5 * (qw * wbx + qy * wbz - qz * wby),
+        0.5 * (qw * wby - qx * wbz + qz * wbx),
+        0.5 * (qw * wbz + qx * wby - qy * wbx),
+        (tx - (wby * hz - wbz * hy)) * c["ijx"],
+        (ty - (wbz * hx - wbx * hz)) * c["ijy"],
+        (tz - (wbx * hy - wby * hx)) * c["ijz"],
+    ]
+
+
+def _mix(c, w):
+    """[F, tx, ty, tz] from rotor speeds (F_i = kT w|w|, signed for reversed rotors)."""
+    kt = c["kt"]
+    f = [kt * wi * ca.fabs(wi) for wi in w]
+    return [c[f"m{i}0"] * f[0] + c[f"m{i}1"] * f[1] + c[f"m{i}2"] * f[2] + c[f"m{i}3"] * f[3] for i in range(4)]
+
+
+def _full(c, x, wc, om_fixed, wind, fext):
+    """17-state derivative (a list): the ideal world's, or aero.py's when c["aero"]."""
+    w = x[13:17]
+    F, tx, ty, tz = _mix(c, w)
+    om = ca.if_else(c["gyro_linearised"], om_fixed, c["s0"] * w[0] + c["s1"] * w[1] + c["s2"] * w[2] + c["s3"] * w[3])
+    ideal = _rigid(c, x, F, tx, ty, tz, om, c["drag"], wind, fext) + [
+        ca.if_else(c["lag"], (ci - wi) * c["inv_tau"], 0.0) for ci, wi in zip(wc, w)]
+    realistic = aero.full(c, x, wc, om_fixed, wind, fext, _rigid)
+    return [ca.if_else(c["aero"], a, b) for a, b in zip(realistic, ideal)]
+
+
+def _clip(w, lo, hi):
+    return ca.if_else(w < lo, lo, ca.if_else(w > hi, hi, w))
+
+
+def _inputs():
+    """The symbols every function takes: state, motor command (normalised), wind (ENU m/s), external
+    force (ENU N), parameters; and what they have in common: the named parameters, the state as a list
+    (rotor speeds the command when motor lag is off), the commanded rotor speeds and Omega from them."""
+    x, u = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", 4)
+    wind, fext, p = ca.SX.sym("wind", 3), ca.SX.sym("fext", 3), ca.SX.sym("p", len(PARAMETERS))
+    c = {name: p[i] for i, name in enumerate(PARAMETERS)}
+    wc = [ui * c["wmax"] for ui in ca.vertsplit(u)]
+    wc = [ca.if_else(c["limits"], _clip(w, c["wmin"], c["cap"]), w) for w in wc]
+    s = ca.vertsplit(x)
+    s[13:17] = [ca.if_else(c["lag"], a, w) for a, w in zip(s[13:17], wc)]
+    om_fixed = _mix(c, wc)[3] * c["lin_gain"]  # from the commanded tau_z
+    return (x, u, wind, fext, p), c, s, wc, om_fixed, ca.vertsplit(wind), ca.vertsplit(fext)
+
+
+def step_function() -> ca.Function:
+    """truth_step(x, u, wind, fext, p) -> (x_next, specific_force): one RK4 step of dt with the command
+    held, the quaternion renormalised, the rotor limits and the ground contact applied (module
+    docstring), and the step's mean specific force in body FLU, R(q_next)^T ((v_next - v) / dt - g):
+    what a delta-velocity IMU reads, the ground's impulse at touchdown included."""
+    args, c, s, wc, om, wind, fext = _inputs()
+    h = c["dt"]
+    h2 = 0.5 * h
+    k1 = _full(c, s, wc, om, wind, fext)
+    k2 = _full(c, [a + h2 * b for a, b in zip(s, k1)], wc, om, wind, fext)
+    k3 = _full(c, [a + h2 * b for a, b in zip(s, k2)], wc, om, wind, fext)
+    k4 = _full(c, [a + h * b for a, b in zip(s, k3)], wc, om, wind, fext)
+    h6 = h / 6.0
+    n = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+    # unit quaternion
+    qw, qx, qy, qz = n[6:10]
+    inv = 1.0 / ca.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    n[6:10] = qw * inv, qx * inv, qy * inv, qz * inv
+    n[13:17] = [ca.if_else(c["limits"], _clip(w, c["wmin"], c["cap"]), w) for w in n[13:17]]
+    # ground contact
+    contact = ca.logic_and(c["ground"], n[2] < 0.0)
+    resting = s[2] <= 0.0
+    for k in (3, 4, 5, 7, 8, 10, 11, 12):
+        resting = ca.logic_and(resting, s[k] == 0.0)
+    qw, qx, qy, qz = n[6:10]
+    yaw = ca.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    # was resting already: contact holds it exactly as it was; touchdown: level to the yaw-only
+    # attitude of the same heading
+    held = (0.0, 0.0, 0.0, 0.0, ca.if_else(resting, s[6], ca.cos(0.5 * yaw)), 0.0, 0.0,
+            ca.if_else(resting, s[9], ca.sin(0.5 * yaw)), 0.0, 0.0, 0.0)
+    n[2:13] = [ca.if_else(contact, a, b) for a, b in zip(held, n[2:13])]
+    rate = c["rate"]
+    dv = [(n[3] - s[3]) * rate, (n[4] - s[4]) * rate, (n[5] - s[5]) * rate + c["g"]]
+    w, x, y, z = n[6:10]
+    R = ca.vertcat(ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+                   ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+                   ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+    return ca.Function("truth_step", list(args), [ca.vertcat(*n), R.T @ ca.vertcat(*dv)],
+                       ["x", "u", "wind", "fext", "p"], ["x_next", "specific_force"])
+
+
+def derivative_function() -> ca.Function:
+    """truth_derivative(x, u, wind, fext, p) -> xdot: the 17-state derivative in the air (no ground)."""
+    args, c, s, wc, om, wind, fext = _inputs()
+    return ca.Function("truth_derivative", list(args), [ca.vertcat(*_full(c, s, wc, om, wind, fext))],
+                       ["x", "u", "wind", "fext", "p"], ["xdot"])
+
+
+def rigid_function() -> ca.Function:
+    """truth_rigid(x, U, om, drag, wind, fext, p) -> xdot: the 13-state rigid-body derivative for the
+    input U = [F, tau_x, tau_y, tau_z] and the gyro rotor-speed sum om."""
+    x, U, om, drag = ca.SX.sym("x", RIGID_BODY_SIZE), ca.SX.sym("U", 4), ca.SX.sym("om"), ca.SX.sym("drag")
+    wind, fext, p = ca.SX.sym("wind", 3), ca.SX.sym("fext", 3), ca.SX.sym("p", len(PARAMETERS))
+    c = {name: p[i] for i, name in enumerate(PARAMETERS)}
+    d = _rigid(c, ca.vertsplit(x), *ca.vertsplit(U), om, drag, ca.vertsplit(wind), ca.vertsplit(fext))
+    return ca.Function("truth_rigid", [x, U, om, drag, wind, fext, p], [ca.vertcat(*d)],
+                       ["x", "U", "om", "drag", "wind", "fext", "p"], ["xdot"])
+
+
+def _generate(tmp) -> list[str]:
+    cg = ca.CodeGenerator("truth.c", {"with_header": False, "casadi_int": "long long int"})
+    for function in (step_function(), derivative_function(), rigid_function()):
+        cg.add(function)
+    cg.generate(str(tmp) + "/")
+    return [str(tmp / "truth.c")]
+
+
+@functools.cache
+def library(cache_dir=None, log=codegen.progress) -> ctypes.CDLL:
+    """The compiled truth functions, built into the solver cache on first use (keyed by this module's,
+    aero's and codegen's source, the CasADi version and the compiler flags)."""
+    key = codegen.content_key({"truth": STATE_SIZE}, (sys.modules[__name__], aero, codegen))
+    path, _ = codegen.build_cached(key, "truth", "the simulator's truth dynamics", _generate,
+                                   {"functions": ["truth_step", "truth_derivative", "truth_rigid"]},
+                                   cache_dir, log, lib_name="truth.so")
+    return ctypes.PyDLL(str(path))  # keeps the GIL: a call of a few us costs less than releasing it
+
+
+class _Rigid:
+    """truth_rigid bound to its own arrays, for one airframe."""
+
+    def __init__(self, airframe: Airframe):
+        self.x, self.U, self.om, self.drag = np.zeros(RIGID_BODY_SIZE), np.zeros(4), np.zeros(1), np.zeros(1)
+        self.wind, self.fext, self.xdot = np.zeros(3), np.zeros(3), np.zeros(RIGID_BODY_SIZE)
+        self.p = parameters(airframe, IDEAL_EFFECTS, 1.0)
+        self.call = compiled.Bound(library(), "truth_rigid", [self.x, self.U, self.om, self.drag, self.wind,
+                                                             self.fext, self.p], [self.xdot])
+        self.lin_gain = self.p[_INDEX["lin_gain"]]
+
+
 @lru_cache(maxsize=32)
-def _make_rhs(airframe: Airframe):
-    """Scalar (pure-Python float) right-hand sides, with the airframe's constants in closures."""
-    m = float(airframe.mass_kg)
-    inv_m = 1.0 / m
-    g = float(GRAVITY)
-    jx, jy, jz = (float(j) for j in airframe.inertia_kg_m2)
-    ijx, ijy, ijz = 1.0 / jx, 1.0 / jy, 1.0 / jz
-    kvx, kvy, kvz = (float(k) for k in airframe.drag_translational)
-    kex, key, kez = (float(k) for k in airframe.drag_rotational)
-    jr = float(airframe.rotor_inertia_kg_m2)
-    kt = float(airframe.k_thrust)
-    M = airframe.mixer
-    (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = (
-        [float(v) for v in row] for row in M)
-    s0, s1, s2, s3 = (float(s) for s in airframe.rotor_spin)
-    lin_gain = 1.0 / (2.0 * airframe.k_moment * airframe.k_thrust * airframe.hover_rotor_speed_rad_s)
-    inv_tau = 1.0 / float(airframe.motor_time_constant_s)
-
-    def rigid(x, F, tx, ty, tz, om, drag, wind, fext):
-        """13-state derivative (tuple) for U = [F, tx, ty, tz] and gyro rotor-speed sum om."""
-        vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = x[3:13]
-        # rotation matrix body -> world
-        xx, yy, zz = qx * qx, qy * qy, qz * qz
-        xy, xz, yz = qx * qy, qx * qz, qy * qz
-        wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
-        r00 = 1.0 - 2.0 * (yy + zz)
-        r01 = 2.0 * (xy - wz_)
-        r02 = 2.0 * (xz + wy_)
-        r10 = 2.0 * (xy + wz_)
-        r11 = 1.0 - 2.0 * (xx + zz)
-        r12 = 2.0 * (yz - wx_)
-        r20 = 2.0 * (xz - wy_)
-        r21 = 2.0 * (yz + wx_)
-        r22 = 1.0 - 2.0 * (xx + yy)
-        fx, fy, fz = fext
-        fx += F * r02
-        fy += F * r12
-        fz += F * r22
-        if drag:
-            ax_, ay_, az_ = wind
-            ax_ = vx - ax_
-            ay_ = vy - ay_
-            az_ = vz - az_
-            # body-frame air-relative velocity, R^T (v - wind)
-            bx = r00 * ax_ + r10 * ay_ + r20 * az_
-            by = r01 * ax_ + r11 * ay_ + r21 * az_
-            bz = r02 * ax_ + r12 * ay_ + r22 * az_
-            dx = -kvx * bx * abs(bx)
-            dy = -kvy * by * abs(by)
-            dz = -kvz * bz * abs(bz)
-            fx += r00 * dx + r01 * dy + r02 * dz
-            fy += r10 * dx + r11 * dy + r12 * dz
-            fz += r20 * dx + r21 * dy + r22 * dz
-            tx -= kex * wbx * abs(wbx)
-            ty -= key * wby * abs(wby)
-            tz -= kez * wbz * abs(wbz)
-        # gyroscopic torque, eq. 5
-        tx += jr * wby * om
-        ty -= jr * wbx * om
-        # Euler: J w' = tau - w x J w
-        hx, hy, hz = jx * wbx, jy * wby, jz * wbz
-        return (
-            vx, vy, vz,
-            fx * inv_m, fy * inv_m, fz * inv_m - g,
-            -0.5 * (qx * wbx + qy * wby + qz * wbz),
-            0.5 * (qw * wbx + qy * wbz - qz * wby),
-            0.5 * (qw * wby - qx * wbz + qz * wbx),
-            0.5 * (qw * wbz + qx * wby - qy * wbx),
-            (tx - (wby * hz - wbz * hy)) * ijx,
-            (ty - (wbz * hx - wbx * hz)) * ijy,
-            (tz - (wbx * hy - wby * hx)) * ijz,
-        )
-
-    def mix(w0, w1, w2, w3):
-        """[F, tx, ty, tz] from rotor speeds (F_i = kT w|w|, signed for reversed rotors)."""
-        f0, f1, f2, f3 = kt * w0 * abs(w0), kt * w1 * abs(w1), kt * w2 * abs(w2), kt * w3 * abs(w3)
-        return (m00 * f0 + m01 * f1 + m02 * f2 + m03 * f3,
-                m10 * f0 + m11 * f1 + m12 * f2 + m13 * f3,
-                m20 * f0 + m21 * f1 + m22 * f2 + m23 * f3,
-                m30 * f0 + m31 * f1 + m32 * f2 + m33 * f3)
-
-    def full(x, wc, om_fixed, drag, wind, fext, lag):
-        """17-state derivative (tuple). wc: commanded rotor speeds; om_fixed: Omega or None (actual)."""
-        w0, w1, w2, w3 = x[13:17]
-        F, tx, ty, tz = mix(w0, w1, w2, w3)
-        om = s0 * w0 + s1 * w1 + s2 * w2 + s3 * w3 if om_fixed is None else om_fixed
-        d = rigid(x, F, tx, ty, tz, om, drag, wind, fext)
-        if lag:
-            c0, c1, c2, c3 = wc
-            return d + ((c0 - w0) * inv_tau, (c1 - w1) * inv_tau,
-                        (c2 - w2) * inv_tau, (c3 - w3) * inv_tau)
-        return d + (0.0, 0.0, 0.0, 0.0)
-
-    return rigid, mix, full, lin_gain
-
-
-def _vec3(v) -> tuple[float, float, float]:
-    a, b, c = (v.tolist() if isinstance(v, np.ndarray) else v)
-    return float(a), float(b), float(c)
+def _rigid_for(airframe: Airframe) -> _Rigid:
+    return _Rigid(airframe)
 
 
 def rigid_body_derivative(airframe: Airframe, x13, U, drag: bool = True, wind=(0.0, 0.0, 0.0),
@@ -232,11 +366,14 @@ def rigid_body_derivative(airframe: Airframe, x13, U, drag: bool = True, wind=(0
     Dynamics.step. No motor lag, rotor limits or ground here: U acts directly. Extra entries of x13
     beyond 13 (rotor speeds) are ignored.
     """
-    rigid, _, _, lin_gain = _make_rhs(airframe)
-    x = np.asarray(x13, dtype=float).tolist()
-    F, tx, ty, tz = (float(u) for u in np.asarray(U, dtype=float).ravel())
-    om = tz * lin_gain if omega_sum is None else float(omega_sum)
-    return np.array(rigid(x, F, tx, ty, tz, om, bool(drag), _vec3(wind), _vec3(f_ext)))
+    r = _rigid_for(airframe)
+    r.x[:] = np.asarray(x13, dtype=float)[:RIGID_BODY_SIZE]
+    r.U[:] = np.asarray(U, dtype=float).ravel()
+    r.om[0] = r.U[3] * r.lin_gain if omega_sum is None else float(omega_sum)
+    r.drag[0] = bool(drag)
+    r.wind[:], r.fext[:] = wind, f_ext
+    r.call()
+    return r.xdot.copy()
 
 
 class Dynamics:
@@ -249,85 +386,48 @@ class Dynamics:
         self.airframe = airframe
         self.effects = effects
         self.dt = float(dt)
-        self._rigid, self._mix, self._full, self._lin_gain = _make_rhs(airframe)
-        if effects.realistic or spread != aero.MotorSpread():
-            self._full = aero.make_full(airframe, params, spread, effects.rotor_aero, effects.ground_effect,
-                                        effects.drag_form, self._rigid)
         self._wmax = float(airframe.rotor_speed_max_rad_s)
-        self._wmin = float(airframe.rotor_speed_min_rad_s)
-        # The highest rotor speed the power supply allows (battery.py lowers it as the voltage sags).
-        self.rotor_speed_cap = self._wmax
+        # The compiled functions' arguments and results, bound once.
+        self._x, self._u, self._wind, self._fext = np.zeros(STATE_SIZE), np.zeros(4), np.zeros(3), np.zeros(3)
+        self._p = parameters(airframe, effects, self.dt, params, spread)
+        self._x_next, self._xdot = np.zeros(STATE_SIZE), np.zeros(STATE_SIZE)
+        self.mean_specific_force = np.zeros(3)  # over the last step, body FLU (step_function)
+        lib, args = library(), [self._x, self._u, self._wind, self._fext, self._p]
+        self._step = compiled.Bound(lib, "truth_step", args, [self._x_next, self.mean_specific_force])
+        self._derivative = compiled.Bound(lib, "truth_derivative", args, [self._xdot])
 
-    # -- helpers -------------------------------------------------------------------------------
-    def rotor_speed_command(self, motor_cmd_normalised) -> tuple[float, float, float, float]:
-        """w_cmd = u * rotor_speed_max, clipped to the rotor range when rotor_limits is on."""
-        u = motor_cmd_normalised.tolist() if isinstance(motor_cmd_normalised, np.ndarray) \
-            else list(motor_cmd_normalised)
-        wmax = self._wmax
-        wc = [float(ui) * wmax for ui in u]
-        if len(wc) != 4:
+    @property
+    def rotor_speed_cap(self) -> float:
+        """The highest rotor speed the power supply allows (battery.py lowers it as the voltage sags)."""
+        return float(self._p[CAP])
+
+    @rotor_speed_cap.setter
+    def rotor_speed_cap(self, value: float) -> None:
+        self._p[CAP] = value
+
+    def _set(self, x17, motor_cmd_normalised, wind, f_ext) -> None:
+        if len(motor_cmd_normalised) != 4:
             raise ValueError("motor command must have 4 entries")
-        if self.effects.rotor_limits:
-            lo, hi = self._wmin, self.rotor_speed_cap
-            wc = [lo if w < lo else hi if w > hi else w for w in wc]
-        return tuple(wc)
-
-    def _omega_fixed(self, wc):
-        """Omega for the gyro term if it does not come from the rotor states, else None."""
-        if self.effects.gyro_rotor_speeds == "linearised":
-            return self._mix(*wc)[3] * self._lin_gain  # from the commanded tau_z
-        return None
+        self._x[:] = x17
+        self._u[:] = motor_cmd_normalised
+        self._wind[:] = wind
+        self._fext[:] = f_ext
 
     # -- the step ------------------------------------------------------------------------------
     def step(self, x17: np.ndarray, motor_cmd_normalised, wind=(0.0, 0.0, 0.0),
              f_ext=(0.0, 0.0, 0.0)) -> np.ndarray:
-        """One RK4 step of dt from x17 with the motor command (4 values in [0, 1]) held; a new array."""
-        eff = self.effects
-        wc = self.rotor_speed_command(motor_cmd_normalised)
-        wind = _vec3(wind)
-        f_ext = _vec3(f_ext)
-        s = x17.tolist()
-        lag = eff.motor_lag
-        if not lag:
-            s[13:17] = wc
-        om = self._omega_fixed(wc)
-        drag = eff.drag
-        full = self._full
-        h = self.dt
-        h2 = 0.5 * h
-        k1 = full(s, wc, om, drag, wind, f_ext, lag)
-        k2 = full([a + h2 * b for a, b in zip(s, k1)], wc, om, drag, wind, f_ext, lag)
-        k3 = full([a + h2 * b for a, b in zip(s, k2)], wc, om, drag, wind, f_ext, lag)
-        k4 = full([a + h * b for a, b in zip(s, k3)], wc, om, drag, wind, f_ext, lag)
-        h6 = h / 6.0
-        n = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
-        # unit quaternion
-        qw, qx, qy, qz = n[6:10]
-        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        n[6:10] = qw * inv, qx * inv, qy * inv, qz * inv
-        if eff.rotor_limits:
-            lo, hi = self._wmin, self.rotor_speed_cap
-            n[13:17] = [lo if w < lo else hi if w > hi else w for w in n[13:17]]
-        if eff.ground and n[2] < 0.0:
-            n[2] = 0.0
-            if s[2] <= 0.0 and s[7] == 0.0 and s[8] == 0.0 and not any(s[3:6]) and not any(s[10:13]):
-                qw, qz = s[6], s[9]  # was resting already: contact holds it exactly as it was
-            else:  # touchdown: level to the yaw-only attitude of the same heading
-                qw, qx, qy, qz = n[6:10]
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                qw, qz = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-            n[3:13] = (0.0, 0.0, 0.0, qw, 0.0, 0.0, qz, 0.0, 0.0, 0.0)
-        return np.array(n)
+        """One RK4 step of dt from x17 with the motor command (4 values in [0, 1]) held; a new array.
+        The step's mean specific force is then in mean_specific_force (overwritten by the next step)."""
+        self._set(x17, motor_cmd_normalised, wind, f_ext)
+        self._step()
+        return self._x_next.copy()
 
     def derivative(self, x17: np.ndarray, motor_cmd_normalised, wind=(0.0, 0.0, 0.0),
                    f_ext=(0.0, 0.0, 0.0)) -> np.ndarray:
-        """The 17-state derivative in the air (no ground contact), with this object's effects."""
-        wc = self.rotor_speed_command(motor_cmd_normalised)
-        s = np.asarray(x17, dtype=float).tolist()
-        if not self.effects.motor_lag:
-            s[13:17] = wc
-        return np.array(self._full(s, wc, self._omega_fixed(wc), self.effects.drag, _vec3(wind),
-                                   _vec3(f_ext), self.effects.motor_lag))
+        """The 17-state derivative in the air (no ground contact), with this object's effects; a new array."""
+        self._set(x17, motor_cmd_normalised, wind, f_ext)
+        self._derivative()
+        return self._xdot.copy()
 
     def on_ground(self, x17: np.ndarray, motor_cmd_normalised=None, wind=(0.0, 0.0, 0.0),
                   f_ext=(0.0, 0.0, 0.0)) -> bool:

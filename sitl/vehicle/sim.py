@@ -323,7 +323,6 @@ class Simulator:
             self._send_sensors()
             if not self._await_actuators():
                 break
-            v_before = self.x[dynamics.VEL].copy()
             self._advance_world()
             self.x = self.dynamics.step(self.x, self.motors, wind=self._wind, f_ext=self._push_force())
             self.step_index += 1
@@ -331,8 +330,7 @@ class Simulator:
             # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
             # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
             # specific force misses (contact stops the vehicle between two samples).
-            dv_dt = (self.x[dynamics.VEL] - v_before) * cfg.rate_hz + np.array([0.0, 0.0, GRAVITY])
-            self._mean_specific_force = quat_to_rot(self.x[dynamics.QUAT]).T @ dv_dt
+            self._mean_specific_force = self.dynamics.mean_specific_force.copy()
             if pacer is not None:
                 pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()
