@@ -37,6 +37,14 @@ def quat_to_rot(q: np.ndarray) -> np.ndarray:
     ])
 
 
+def quat_to_rot_floats(q) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """quat_to_rot's matrix as nine floats, row by row (the same doubles, without an array)."""
+    w, x, y, z = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
 def quat_from_rot(r: np.ndarray) -> np.ndarray:
     """The unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix (Shepperd's method: the largest
     of the four squared components is taken first, so it stays accurate near 180 degrees)."""

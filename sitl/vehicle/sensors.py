@@ -228,8 +228,8 @@ class VisionMeasurement:
 class SensorOutput:
     """One physics step's readings. mag and baro are None when the sensor has no new sample."""
 
-    accel: np.ndarray  # m/s^2, body FLU
-    gyro: np.ndarray  # rad/s, body FLU
+    accel: tuple[float, float, float]  # m/s^2, body FLU
+    gyro: tuple[float, float, float]  # rad/s, body FLU
     mag: np.ndarray | None = None  # gauss, body FLU
     baro_hpa: float | None = None
     gnss: list[GnssMeasurement] = field(default_factory=list)
@@ -248,15 +248,17 @@ class SensorSuite:
         self.faults = tuple(faults)
         self.home_alt_m = home_alt_m
         imu = profile.imu
-        self.accel_bias = rng.standard_normal(3) * imu.accel_turn_on
-        self.gyro_bias = rng.standard_normal(3) * imu.gyro_turn_on
+        # the IMU's per-step arithmetic is on floats (three of them; numpy's calls cost more than the sums)
+        self._accel_bias = (rng.standard_normal(3) * imu.accel_turn_on).tolist()
+        self._gyro_bias = (rng.standard_normal(3) * imu.gyro_turn_on).tolist()
         self.baro_error_m = float(rng.standard_normal()) * profile.baro.turn_on_m
         self.gnss_gm = np.zeros(3)  # the Gauss-Markov position error, ENU
         g = profile.gnss
         if g.enabled and g.gm_tau_s > 0:  # start in the steady state
             self.gnss_gm = rng.standard_normal(3) * np.array([g.gm_h_m, g.gm_h_m, g.gm_v_m])
-        self._imu_sigma = np.array([imu.accel_noise_density] * 3 + [imu.gyro_noise_density] * 3) * math.sqrt(rate_hz)
-        self._imu_rw = np.array([imu.accel_bias_rw] * 3 + [imu.gyro_bias_rw] * 3) / math.sqrt(rate_hz)
+        self._imu_sigma = (np.array([imu.accel_noise_density] * 3 + [imu.gyro_noise_density] * 3)
+                           * math.sqrt(rate_hz)).tolist()
+        self._imu_rw = (np.array([imu.accel_bias_rw] * 3 + [imu.gyro_bias_rw] * 3) / math.sqrt(rate_hz)).tolist()
         self._gnss_queue: deque[tuple[float, GnssMeasurement]] = deque()
         self._vision_queue: deque[tuple[float, VisionMeasurement]] = deque()
         self._last_gnss: GnssMeasurement | None = None
@@ -265,6 +267,9 @@ class SensorSuite:
         self._every = {name: max(1, round(rate_hz / rate)) for name, rate in
                        (("mag", profile.mag.rate_hz), ("baro", profile.baro.rate_hz),
                         ("gnss", profile.gnss.rate_hz), ("vision", profile.vision.rate_hz))}
+
+    accel_bias = property(lambda self: np.array(self._accel_bias), doc="accelerometer bias now, m/s^2 body FLU")
+    gyro_bias = property(lambda self: np.array(self._gyro_bias), doc="gyro bias now, rad/s body FLU")
 
     def fault(self, kind: str, t: float) -> Fault | None:
         for f in self.faults:
@@ -275,11 +280,12 @@ class SensorSuite:
     def sample(self, step: int, t: float, accel_true, gyro_true, field_body, alt_amsl_m: float,
                position, velocity, yaw: float) -> SensorOutput:
         rng = self.rng
-        n = rng.standard_normal(12)  # 6 white noise, 6 bias increments: always drawn, in this order
-        self.accel_bias += n[6:9] * self._imu_rw[:3]
-        self.gyro_bias += n[9:12] * self._imu_rw[3:]
-        out = SensorOutput(np.asarray(accel_true) + self.accel_bias + n[0:3] * self._imu_sigma[:3],
-                           np.asarray(gyro_true) + self.gyro_bias + n[3:6] * self._imu_sigma[3:])
+        n = rng.standard_normal(12).tolist()  # 6 white noise, 6 bias increments: always drawn, in this order
+        sigma, rw = self._imu_sigma, self._imu_rw
+        ab = self._accel_bias = [b + d * r for b, d, r in zip(self._accel_bias, n[6:9], rw[:3])]
+        gb = self._gyro_bias = [b + d * r for b, d, r in zip(self._gyro_bias, n[9:12], rw[3:])]
+        out = SensorOutput(tuple(a + b + d * r for a, b, d, r in zip(accel_true, ab, n[0:3], sigma[:3])),
+                           tuple(g + b + d * r for g, b, d, r in zip(gyro_true, gb, n[3:6], sigma[3:])))
         every = self._every
         if step % every["mag"] == 0:
             out.mag = self._mag(t, np.asarray(field_body))

@@ -39,7 +39,7 @@ from autopilot import magnetic_field
 from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
-                                flu_to_frd, quat_frames_floats, quat_to_rot)
+                                flu_to_frd, quat_frames_floats, quat_to_rot_floats)
 from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
@@ -148,8 +148,9 @@ class Simulator:
             raise ValueError(f"unknown IMU convention {config.imu!r}; choose from {', '.join(IMU_CONVENTIONS)}")
         self.sensors = SensorSuite(PROFILES[config.sensors], self.rng, config.rate_hz, config.faults)
         self.field_enu = enu_to_ned(magnetic_field.field_ned_gauss(*config.home))
+        self._field_enu = tuple(self.field_enu.tolist())
         self._cached: tuple[int, list] | None = None
-        self._mean_specific_force: np.ndarray | None = None  # over the last step, body FLU
+        self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
         self._last_mag_frd = np.zeros(3)
         self._last_baro = (pressure_hpa(config.home[2]), float(config.home[2]))
         yaw_enu = math.pi / 2 - math.radians(config.start_yaw_deg)
@@ -180,12 +181,13 @@ class Simulator:
 
     def _advance_world(self) -> None:
         """The wind and the battery's rotor speed cap over the coming step, from the state now."""
-        x = self.x
+        xs = self.x.tolist()
         if self.wind.w20 > 0.0:
-            airspeed = float(np.linalg.norm(x[dynamics.VEL] - self.wind.mean))
-            self._wind = self.wind.step(float(x[2]), airspeed)
+            mx, my, mz = self.wind.mean_floats
+            ax, ay, az = xs[3] - mx, xs[4] - my, xs[5] - mz
+            self._wind = self.wind.step(xs[2], math.sqrt(ax * ax + ay * ay + az * az))
         if self.battery is not None:
-            self.dynamics.rotor_speed_cap = self.battery.step(x[dynamics.ROTOR_SPEED].tolist(), self.dynamics.dt)
+            self.dynamics.rotor_speed_cap = self.battery.step(xs[dynamics.ROTOR_SPEED], self.dynamics.dt)
 
     # -- messages ------------------------------------------------------------------------------
     def _messages(self) -> list:
@@ -205,14 +207,16 @@ class Simulator:
         accel_flu = self._mean_specific_force
         if accel_flu is None or self.config.imu == "instantaneous":
             accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
-                                                          f_ext=self._push_force())
-        accel_frd = flu_frd_floats(*accel_flu.tolist())
+                                                          f_ext=self._push_force()).tolist()
+        accel_frd = flu_frd_floats(*accel_flu)
         lat, lon, alt = self.projection.to_global(pos)
         vel_ned = enu_ned_floats(*vel)
-        rot = quat_to_rot(q)
-        yaw = math.atan2(rot[1, 0], rot[0, 0])
-        meas = self.sensors.sample(self.step_index, t, accel_flu, x[dynamics.OMEGA], rot.T @ self.field_enu,
-                                   alt, x[dynamics.POS], x[dynamics.VEL], yaw)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
+        yaw = math.atan2(r10, r00)
+        fx, fy, fz = self._field_enu
+        field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
+        meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, x[dynamics.POS],
+                                   x[dynamics.VEL], yaw)
         out = [mavlink.MAVLink_hil_state_quaternion_message(
             t_us, list(q_ned), *rates_frd,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
@@ -254,7 +258,7 @@ class Simulator:
             self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
         out.append(mavlink.MAVLink_hil_sensor_message(
-            t_us, *flu_frd_floats(*meas.accel.tolist()), *flu_frd_floats(*meas.gyro.tolist()),
+            t_us, *flu_frd_floats(*meas.accel), *flu_frd_floats(*meas.gyro),
             *map(float, self._last_mag_frd), p, 0.0, p_alt, 20.0, fields, 0))
         return out
 
@@ -330,7 +334,7 @@ class Simulator:
             # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
             # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
             # specific force misses (contact stops the vehicle between two samples).
-            self._mean_specific_force = self.dynamics.mean_specific_force.copy()
+            self._mean_specific_force = self.dynamics.mean_specific_force.tolist()
             if pacer is not None:
                 pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()

@@ -87,14 +87,15 @@ class Wind:
         self._w = [0.0, 0.0]
         self._key = None  # (height, airspeed) the coefficients below are for
         self._coefficients = None
+        self.mean_floats = tuple(self.mean.tolist())  # the per-step arithmetic is on floats
         horizontal = math.hypot(self.mean[0], self.mean[1])
-        self._along = (self.mean[:2] / horizontal) if horizontal > 0 else np.array([1.0, 0.0])
-        self.gust = np.zeros(3)  # the turbulence part of the last sample, in (u, v, w)
+        self._along = tuple((self.mean[:2] / horizontal).tolist()) if horizontal > 0 else (1.0, 0.0)
+        self.gust = (0.0, 0.0, 0.0)  # the turbulence part of the last sample, in (u, v, w)
 
     def step(self, height_m: float, airspeed_m_s: float) -> tuple[float, float, float]:
         """Advance one dt at the vehicle's height and airspeed; the wind (ENU m/s) over the next step."""
         if self.w20 == 0.0:
-            return tuple(float(v) for v in self.mean)
+            return self.mean_floats
         V = max(airspeed_m_s, MIN_AIRSPEED_M_S)
         if self._key != (height_m, V):
             lu, lw, su, sw = scales(height_m, self.w20)
@@ -111,7 +112,7 @@ class Wind:
             state[0] = p * x1 + l11 * n1
             state[1] = c * x1 + p * x2 + l21 * n1 + l22 * n2
             out.append(gain * (SQRT3 * state[0] + (1 - SQRT3) * state[1]))
-        self.gust = np.array(out)
+        self.gust = tuple(out)
         ex, ey = self._along
-        return (float(self.mean[0] + ex * out[0] - ey * out[1]), float(self.mean[1] + ey * out[0] + ex * out[1]),
-                float(self.mean[2] + out[2]))
+        mx, my, mz = self.mean_floats
+        return mx + ex * out[0] - ey * out[1], my + ey * out[0] + ex * out[1], mz + out[2]
