@@ -22,6 +22,7 @@ from autopilot.mavlink.ports import HOST, ports
 from autopilot.mavlink.signing import SigningKeyError, create_key, load_key
 from sitl.ground.mission_file import MissionFileError, load_mission
 from sitl.tools import summary
+from sitl.vehicle import dynamics
 
 MAX_INSTANCES = 64
 
@@ -146,9 +147,11 @@ def default_log_path(mission_path: Path, controller: str) -> str:
 
 
 def build_solver(controller: str, model_path: str | None = None) -> None:
-    """Compile the NMPC and the EKF here, with progress, before the children start (they then load the cache)."""
+    """Compile the NMPC, the EKF and the simulator's truth dynamics here, with progress, before the
+    children start (they then load the cache)."""
     controllers.build_library(controller, model_path=model_path)
     ekf.library()
+    dynamics.library()
 
 
 def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, seed: int, timeout_s: float,

@@ -36,7 +36,8 @@ on the rear rotors gives tau_y > 0, which tilts the body x axis toward -z (nose 
 
 The realistic world's rotor aerodynamics, ground effect and motor spread (Effects.rotor_aero,
 ground_effect, drag_form = "norm", a MotorSpread) are aero.py's derivative; with all of them off the
-derivative here is the ideal world's, the OCP's model, unchanged to the bit.
+derivative is the one here, the ideal world's, the OCP's model (the parameter vector's flags choose,
+at run time, in one compiled library).
 
 Ground contact (z = 0 is home ground level), a simple hard contact applied after each RK4 step:
 if the new z is below 0, the vehicle is on the ground: z = 0, v = 0 (vertical stop and full static
