@@ -131,7 +131,7 @@ def _ground_effect_gain(rotor_height_m: float, radius_m: float) -> float:
     return 1.0 / (1.0 - (radius_m / (4.0 * h)) ** 2)
 
 
-def _make_full(airframe: Airframe, params: RealisticParameters, spread: MotorSpread, rotor_aero: bool,
+def _make_full(airframe: Airframe, params: RealisticParameters, spread: aero.MotorSpread, rotor_aero: bool,
               ground_effect: bool, drag_form: str, rigid):
     """The 17-state derivative full(x, wc, om_fixed, drag, wind, fext, lag) of dynamics._make_rhs with
     this module's effects; `rigid` is dynamics' rigid-body derivative."""
@@ -159,7 +159,7 @@ def _make_full(airframe: Airframe, params: RealisticParameters, spread: MotorSpr
         bx = r00 * ax_ + r10 * ay_ + r20 * az_
         by = r01 * ax_ + r11 * ay_ + r21 * az_
         bz = r02 * ax_ + r12 * ay_ + r22 * az_
-        fbx = fby = fbz = 0.0  # body force apart from the rotors' thrust along z
+        fbx = fby = 0.0  # body force apart from the rotors' thrust along z
         thrust = tx = ty = tz = 0.0
         om = 0.0
         rotor_accel = []
@@ -281,11 +281,6 @@ class FloatDynamics:
             s[13:17] = wc
         return np.array(self._full(s, wc, self._omega_fixed(wc), self.effects.drag, _vec3(wind),
                                    _vec3(f_ext), self.effects.motor_lag))
-
-
-def _vec3(v):
-    a, b, c = (v.tolist() if isinstance(v, np.ndarray) else v)
-    return float(a), float(b), float(c)
 
 
 

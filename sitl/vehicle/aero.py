@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from autopilot.airframe import REALISTIC, Airframe, RealisticParameters
+from autopilot.airframe import REALISTIC, RealisticParameters
 
 DRAG_FORMS = ("axis", "norm")
 

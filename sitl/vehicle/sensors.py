@@ -230,7 +230,7 @@ class SensorOutput:
 
     accel: tuple[float, float, float]  # m/s^2, body FLU
     gyro: tuple[float, float, float]  # rad/s, body FLU
-    mag: np.ndarray | None = None  # gauss, body FLU
+    mag: tuple[float, float, float] | None = None  # gauss, body FLU
     baro_hpa: float | None = None
     gnss: list[GnssMeasurement] = field(default_factory=list)
     vision: list[VisionMeasurement] = field(default_factory=list)
@@ -262,7 +262,7 @@ class SensorSuite:
         self._gnss_queue: deque[tuple[float, GnssMeasurement]] = deque()
         self._vision_queue: deque[tuple[float, VisionMeasurement]] = deque()
         self._last_gnss: GnssMeasurement | None = None
-        self._last_mag: np.ndarray | None = None
+        self._last_mag: tuple[float, float, float] | None = None
         self._last_baro: float | None = None
         self._every = {name: max(1, round(rate_hz / rate)) for name, rate in
                        (("mag", profile.mag.rate_hz), ("baro", profile.baro.rate_hz),
@@ -288,7 +288,7 @@ class SensorSuite:
                            tuple(g + b + d * r for g, b, d, r in zip(gyro_true, gb, n[3:6], sigma[3:])))
         every = self._every
         if step % every["mag"] == 0:
-            out.mag = self._mag(t, np.asarray(field_body))
+            out.mag = self._mag(t, field_body)
         if step % every["baro"] == 0:
             out.baro_hpa = self._baro(t, alt_amsl_m, every["baro"] * self.dt)
         g = self.profile.gnss
@@ -302,13 +302,14 @@ class SensorSuite:
             out.vision = _release(self._vision_queue, t)
         return out
 
-    def _mag(self, t: float, field_body: np.ndarray) -> np.ndarray:
-        m = field_body + self.rng.standard_normal(3) * self.profile.mag.noise_gauss
+    def _mag(self, t: float, field_body) -> tuple[float, float, float]:
+        sigma = self.profile.mag.noise_gauss
+        m = tuple(f + d * sigma for f, d in zip(field_body, self.rng.standard_normal(3).tolist()))
         if self.fault("mag_stuck", t) and self._last_mag is not None:
             return self._last_mag
         bias = self.fault("mag_bias", t)
         if bias is not None:
-            m = m + np.array(bias.value)
+            m = tuple(a + b for a, b in zip(m, bias.value))
         self._last_mag = m
         return m
 

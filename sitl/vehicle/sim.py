@@ -39,7 +39,7 @@ from autopilot import magnetic_field
 from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
-                                flu_to_frd, quat_frames_floats, quat_to_rot_floats)
+                                quat_frames_floats, quat_to_rot_floats)
 from autopilot.mavlink.link import TcpLink, UdpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
@@ -151,7 +151,7 @@ class Simulator:
         self._field_enu = tuple(self.field_enu.tolist())
         self._cached: tuple[int, list] | None = None
         self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
-        self._last_mag_frd = np.zeros(3)
+        self._last_mag_frd = (0.0, 0.0, 0.0)
         self._last_baro = (pressure_hpa(config.home[2]), float(config.home[2]))
         yaw_enu = math.pi / 2 - math.radians(config.start_yaw_deg)
         self.x = dynamics.initial_state(self.dynamics.airframe, yaw=yaw_enu)
@@ -252,14 +252,14 @@ class Simulator:
         fields = HIL_SENSOR_IMU
         if meas.mag is not None:
             fields |= HIL_SENSOR_MAG
-            self._last_mag_frd = flu_to_frd(meas.mag)
+            self._last_mag_frd = flu_frd_floats(*meas.mag)
         if meas.baro_hpa is not None:
             fields |= HIL_SENSOR_BARO
             self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
         out.append(mavlink.MAVLink_hil_sensor_message(
             t_us, *flu_frd_floats(*meas.accel), *flu_frd_floats(*meas.gyro),
-            *map(float, self._last_mag_frd), p, 0.0, p_alt, 20.0, fields, 0))
+            *self._last_mag_frd, p, 0.0, p_alt, 20.0, fields, 0))
         return out
 
     def _send_sensors(self) -> None:
