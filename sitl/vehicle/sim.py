@@ -147,8 +147,7 @@ class Simulator:
         if config.imu not in IMU_CONVENTIONS:
             raise ValueError(f"unknown IMU convention {config.imu!r}; choose from {', '.join(IMU_CONVENTIONS)}")
         self.sensors = SensorSuite(PROFILES[config.sensors], self.rng, config.rate_hz, config.faults)
-        self.field_enu = enu_to_ned(magnetic_field.field_ned_gauss(*config.home))
-        self._field_enu = tuple(self.field_enu.tolist())
+        self._field_enu = tuple(enu_to_ned(magnetic_field.field_ned_gauss(*config.home)).tolist())
         self._cached: tuple[int, list] | None = None
         self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
         self._last_mag_frd = (0.0, 0.0, 0.0)
