@@ -56,13 +56,12 @@ import functools
 import math
 import sys
 from dataclasses import dataclass
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from autopilot.airframe import GRAVITY, REALISTIC, Airframe, RealisticParameters
 from autopilot import compiled
+from autopilot.airframe import GRAVITY, REALISTIC, Airframe, RealisticParameters
 from autopilot.control import codegen
 from sitl.vehicle import aero
 
@@ -353,7 +352,7 @@ class _Rigid:
         self.lin_gain = self.p[_INDEX["lin_gain"]]
 
 
-@lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=32)
 def _rigid_for(airframe: Airframe) -> _Rigid:
     return _Rigid(airframe)
 
