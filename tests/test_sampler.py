@@ -20,6 +20,10 @@ def test_waits_encoding_and_decoding_in_the_stepping_loop():
     wait = [("/x/sitl/vehicle/sim.py", "_await_actuators", "            ready, _, _ = select.select([self.link], [], [], timeout)"),
             SIM_RUN]
     assert classify(wait, LOOPS["sim"]) == "socket wait"
+    poll = [("/x/autopilot/mavlink/link.py", "wait", "                os.sched_yield()"),
+            ("/x/sitl/vehicle/sim.py", "_await_actuators", "            ready = self._waiter.wait([self.link], timeout)"),
+            SIM_RUN]
+    assert classify(poll, LOOPS["sim"]) == "socket wait"  # link.Waiter polling between its select(0)s
     pack = [("/x/autopilot/mavlink/link.py", "pack", ""), ("/x/autopilot/mavlink/link.py", "send_all", ""),
             ("/x/sitl/vehicle/sim.py", "_send_sensors", ""), SIM_RUN]
     assert classify(pack, LOOPS["sim"]) == "mavlink encode"

@@ -7,7 +7,7 @@ the control tick, logging, bus, other); at exit it writes DIR/<role>.json with t
 category. Sampling, not tracing: the loop runs at its own speed (the sampler costs about 1%).
 
 A sample is classified by the stack from the innermost frame outwards: waiting in select() or
-sleep() is socket wait; anything under the log writer is logging (the raw-frame tap included);
+sleep(), or polling in link.Waiter, is socket wait; anything under the log writer is logging (the raw-frame tap included);
 otherwise the innermost frame of a file we know decides. Frames of numpy, struct and the standard
 library pass their time to the caller that asked for them.
 """
@@ -44,6 +44,7 @@ _FILES = (
 )
 _LOGGING = ("autopilot/logging/", "/mcap/", "/json/")
 _WAITS = ("select(", "sleep(", ".wait(")
+WAITER = ("autopilot/mavlink/link.py", "wait")  # link.Waiter.wait: polling for the peer is waiting for it too
 _ENCODING = ("send", "actuator_message", "_make_messages", "_messages", "_send_sensors")
 # the lockstep loop of each process: samples outside it (start-up, shut-down) are kept apart
 LOOPS = {"sim": ("sitl/vehicle/sim.py", "run"), "autopilot": ("autopilot/loop.py", "run")}
@@ -60,7 +61,8 @@ def classify(stack: list, loop: tuple[str, str] | None = None) -> str:
     if loop is not None and (not any(loop[0] in f and fn == loop[1] for f, fn in zip(files, funcs))
                              or any(fn in STARTUP for fn in funcs)):
         return OUTSIDE
-    if stack and any(w in stack[0][2] for w in _WAITS):
+    if stack and any(w in stack[0][2] for w in _WAITS) or any(
+            WAITER[0] in f and fn == WAITER[1] for f, fn in zip(files, funcs)):
         return "socket wait"
     if any(part in f for f in files for part in _LOGGING):
         return "logging"
