@@ -253,9 +253,11 @@ def add_sitl_parser(bench_subparsers) -> None:
 
     p.set_defaults(func=lambda a: bench_sitl(a.flights, a.json, _subset(a.configs, tuple(CONFIGS)),
                                              a.first_instance, a.keep))
-    s = bench_subparsers.add_parser("soak", help="a long flight at --speed max (or paced): real-time factor and memory")
+    s = bench_subparsers.add_parser("soak", help="a long flight at --speed max (or paced): real-time factor "
+                                                 "and memory")
     s.add_argument("--minutes", type=float, default=30.0, help="simulated minutes (default 30)")
-    s.add_argument("--speed", type=_speed, default="max", help="'max' (default) or a factor of real time to hold, as fly --speed")
+    s.add_argument("--speed", type=_speed, default="max",
+                   help="'max' (default) or a factor of real time to hold, as fly --speed")
     s.add_argument("--json", action="store_true")
     s.add_argument("--first-instance", type=int, default=0, help="search for free ports from this instance")
     s.add_argument("--keep", help="keep the log and outputs in this directory")

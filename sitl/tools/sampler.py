@@ -7,9 +7,9 @@ the control tick, logging, bus, other); at exit it writes DIR/<role>.json with t
 category. Sampling, not tracing: the loop runs at its own speed (the sampler costs about 1%).
 
 A sample is classified by the stack from the innermost frame outwards: waiting in select() or
-sleep(), or polling in link.Waiter, is socket wait; anything under the log writer is logging (the raw-frame tap included);
-otherwise the innermost frame of a file we know decides. Frames of numpy, struct and the standard
-library pass their time to the caller that asked for them.
+sleep(), or polling in link.Waiter, is socket wait; anything under the log writer is logging (the
+raw-frame tap included); otherwise the innermost frame of a file we know decides. Frames of numpy,
+struct and the standard library pass their time to the caller that asked for them.
 """
 
 from __future__ import annotations
