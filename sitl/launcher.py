@@ -1,17 +1,21 @@
 """`quadpilot fly` and `quadpilot sitl`: start the simulator and the autopilot as child processes.
 
-Each run takes the first instance i whose ports (autopilot/mavlink/ports.py) are all free, so that
-several flights can run side by side. `fly` itself is the ground station, on the instance's API port.
+Each run takes the first instance i whose ports (autopilot/mavlink/ports.py) are all free and claimed
+by no other run (claimed_instance), so that several flights can run side by side. `fly` itself is the
+ground station, on the instance's API port.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import fcntl
 import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +28,8 @@ from sitl.ground.mission_file import MissionFileError, load_mission
 from sitl.tools import summary
 
 MAX_INSTANCES = 64
+# One lock file per port number: a run claims its ports here before its children bind them.
+CLAIMS_DIR = Path(tempfile.gettempdir()) / f"quadpilot-ports-{os.getuid()}"
 
 
 class FlyError(RuntimeError):
@@ -69,13 +75,53 @@ def signing_key_error(path: str | None) -> str | None:
     return None
 
 
-def pick_instance(start: int = 0, count: int = 1) -> int:
-    """The first instance i >= start such that i .. i+count-1 have all their ports free."""
+def _claim(numbers: set[int]) -> list[int] | None:
+    """Exclusive locks on the lock files of `numbers` (their fds), or None if another process holds one."""
+    CLAIMS_DIR.mkdir(exist_ok=True)
+    fds = []
+    for number in sorted(numbers):
+        fd = os.open(CLAIMS_DIR / f"{number}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        fds.append(fd)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            _release(fds)
+            return None
+    return fds
+
+
+def _release(fds: list[int]) -> None:
+    for fd in fds:
+        os.close(fd)  # closing drops the flock
+
+
+@contextlib.contextmanager
+def claimed_instance(start: int = 0, count: int = 1):
+    """The first instance i >= start such that i .. i+count-1 have all their ports free, claimed for the
+    block. Free ports alone do not do: the children bind them only once started, so two runs picking at
+    once would both take i; and PX4's numbering overlaps (instance i's QGC port is instance i+10's API
+    port) while nothing need bind the QGC port. So a run claims every port number of its instances (an
+    flock per number, which the kernel drops when the process dies) and no other run takes one of them."""
     for i in range(start, start + MAX_INSTANCES):
-        if all(_port_free(port) for k in range(count) for port in ports(i + k).all):
-            return i
-    raise FlyError(f"no {count} free instance(s) from {start} to {start + MAX_INSTANCES - 1}: each has one of "
-                   f"its ports ({', '.join(f'{port}+i' for port in ports(0).all)}) taken")
+        numbers = {port for k in range(count) for port in ports(i + k).all}
+        fds = _claim(numbers)
+        if fds is None:
+            continue
+        if all(_port_free(port) for port in numbers):
+            break
+        _release(fds)
+    else:
+        raise FlyError(f"no {count} free instance(s) from {start} to {start + MAX_INSTANCES - 1}: each has one "
+                       f"of its ports ({', '.join(f'{port}+i' for port in ports(0).all)}) taken or claimed")
+    try:
+        yield i
+    finally:
+        _release(fds)
+
+
+def _instance(instance: int | None, start: int, count: int = 1):
+    """The caller's instance as given (its ports are the caller's business), or a claimed free one."""
+    return claimed_instance(start, count) if instance is None else contextlib.nullcontext(instance)
 
 
 def _numbered(path: str | None, system_id: int) -> str | None:
@@ -170,27 +216,27 @@ def fly_mission(mission_path: str, log_path: str, controller: str, speed: str, s
         autopilot_args = (*autopilot_args, "--signing-key", signing_key)
     metadata = metadata or {}
     build_solver(controller, metadata.get("model") or None)
-    instance = pick_instance(instance_start) if instance is None else instance
-    api = ports(instance).api_address
-    children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
-                              gcs_targets=(api,),
-                              metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
-                                        "sim_args": " ".join(sim_args), **metadata},
-                              sim_args=sim_args, autopilot_args=autopilot_args, transport=transport)
-    wall_start = time.monotonic()
-    station = None
-    try:
-        station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive, out=out, signing_key=signing_key)
-        station.fly_mission(mission.items, timeout_s=timeout_s)
-    except GcsError as exc:
-        raise FlyError(str(exc)) from exc
-    finally:
-        children.stop()
-        if station is not None:  # frees the API port for the next flight of a long-lived caller
-            if station.dropped:
-                station.say(f"ground station: {station.dropped} received frames dropped (damaged, or unsigned "
-                            "or badly signed)")
-            station.conn.close()
+    with _instance(instance, instance_start) as instance:
+        api = ports(instance).api_address
+        children = start_children(instance, controller, speed, seed, log_path, hold_on_ground=True,
+                                  gcs_targets=(api,),
+                                  metadata={"mission_file": str(mission_path), "seed": str(seed), "speed": speed,
+                                            "sim_args": " ".join(sim_args), **metadata},
+                                  sim_args=sim_args, autopilot_args=autopilot_args, transport=transport)
+        wall_start = time.monotonic()
+        station = None
+        try:
+            station = GroundStation(f"udpin:{api[0]}:{api[1]}", alive=children.alive, out=out, signing_key=signing_key)
+            station.fly_mission(mission.items, timeout_s=timeout_s)
+        except GcsError as exc:
+            raise FlyError(str(exc)) from exc
+        finally:
+            children.stop()
+            if station is not None:  # frees the API port for the next flight of a long-lived caller
+                if station.dropped:
+                    station.say(f"ground station: {station.dropped} received frames dropped (damaged, or unsigned "
+                                "or badly signed)")
+                station.conn.close()
     return summary.summarize(log_path) | {"wall_s": time.monotonic() - wall_start, "instance": instance}
 
 
@@ -233,34 +279,34 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
     if signing_key is not None and not Path(signing_key).exists():
         create_key(signing_key)  # here, not by each vehicle's autopilot: all of them get the one key
     build_solver(controller, model_path)
-    instance = pick_instance(count=vehicles) if instance is None else instance
-    qgc = ports(instance).qgc_address
-    # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
-    children = Children([])
-    lines = []
-    for k in range(vehicles):
-        p, system_id = ports(instance + k), k + 1
-        params = _numbered(params_path, system_id)
-        # One vehicle keeps its MAV_SYS_ID parameter; a fleet is numbered 1..N.
-        args = (("--system-id", str(system_id)) if vehicles > 1 else ()) + (("--params", params) if params else ())
-        args += common + (live if k == 0 else ()) + (("--signing-key", signing_key) if signing_key else ())
-        children.procs += start_children(instance + k, controller, speed, seed + k, _numbered(log_path, system_id),
-                                         hold_on_ground=False, gcs_targets=(qgc, p.api_address),
-                                         metadata={"seed": str(seed + k), "speed": speed,
-                                                   "sim_args": " ".join(sim_args)},
-                                         sim_args=sim_args, autopilot_args=args).procs
-        lines.append(f"  vehicle {system_id}: instance {instance + k}, MAVSDK udpin://0.0.0.0:{p.api}, "
-                     f"parameters {params or 'not kept'}")
-    print(f"quadpilot sitl: {vehicles} vehicle(s) from instance {instance}; ground stations: QGC udp:{qgc[1]}, "
-          f"MAVProxy --master=udpin:0.0.0.0:{qgc[1]}"
-          + (f"; Foxglove ws://localhost:{foxglove_port}" if foxglove_port is not None else "")
-          + "; Ctrl-C stops\n" + "\n".join(lines), flush=True)
-    try:
-        while children.alive():
-            time.sleep(0.2)
-        return 1
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        children.stop()
+    with _instance(instance, 0, vehicles) as instance:
+        qgc = ports(instance).qgc_address
+        # SIGTERM (a test, a service manager) stops the children as Ctrl-C does, instead of orphaning them.
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        children = Children([])
+        lines = []
+        for k in range(vehicles):
+            p, system_id = ports(instance + k), k + 1
+            params = _numbered(params_path, system_id)
+            # One vehicle keeps its MAV_SYS_ID parameter; a fleet is numbered 1..N.
+            args = (("--system-id", str(system_id)) if vehicles > 1 else ()) + (("--params", params) if params else ())
+            args += common + (live if k == 0 else ()) + (("--signing-key", signing_key) if signing_key else ())
+            children.procs += start_children(instance + k, controller, speed, seed + k, _numbered(log_path, system_id),
+                                             hold_on_ground=False, gcs_targets=(qgc, p.api_address),
+                                             metadata={"seed": str(seed + k), "speed": speed,
+                                                       "sim_args": " ".join(sim_args)},
+                                             sim_args=sim_args, autopilot_args=args).procs
+            lines.append(f"  vehicle {system_id}: instance {instance + k}, MAVSDK udpin://0.0.0.0:{p.api}, "
+                         f"parameters {params or 'not kept'}")
+        print(f"quadpilot sitl: {vehicles} vehicle(s) from instance {instance}; ground stations: QGC udp:{qgc[1]}, "
+              f"MAVProxy --master=udpin:0.0.0.0:{qgc[1]}"
+              + (f"; Foxglove ws://localhost:{foxglove_port}" if foxglove_port is not None else "")
+              + "; Ctrl-C stops\n" + "\n".join(lines), flush=True)
+        try:
+            while children.alive():
+                time.sleep(0.2)
+            return 1
+        except KeyboardInterrupt:
+            return 0
+        finally:
+            children.stop()

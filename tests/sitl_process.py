@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sitl.launcher import pick_instance
+from sitl.launcher import claimed_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,23 +22,23 @@ def running_sitl(tmp_path: Path, first_instance: int, speed: str = "max", params
     `--speed max` runs lockstep as fast as the NMPC allows (~3x real time here) while the GCS link
     keeps wall-clock heartbeats and telemetry, which is all a real client needs.
     """
-    instance = pick_instance(first_instance, vehicles)
-    out = (tmp_path / f"sitl-{instance}.out").open("w")
-    cmd = [sys.executable, "-m", "sitl.cli", "sitl", "--speed", speed, "--instance", str(instance),
-           "--vehicles", str(vehicles),
-           "--log", str(tmp_path / f"sitl-{instance}.mcap"), "--params", str(params or tmp_path / "params.json")]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
-    try:
-        yield instance, proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)  # the launcher stops both children (SIGINT may be ignored in CI)
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        out.close()
+    with claimed_instance(first_instance, vehicles) as instance:
+        out = (tmp_path / f"sitl-{instance}.out").open("w")
+        cmd = [sys.executable, "-m", "sitl.cli", "sitl", "--speed", speed, "--instance", str(instance),
+               "--vehicles", str(vehicles),
+               "--log", str(tmp_path / f"sitl-{instance}.mcap"), "--params", str(params or tmp_path / "params.json")]
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True)
+        try:
+            yield instance, proc
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)  # the launcher stops both children (SIGINT may be ignored in CI)
+                try:
+                    proc.wait(20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            out.close()
 
 
 def against_sitl(tmp_path: Path, first_instance: int, client, **sitl_args):

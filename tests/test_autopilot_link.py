@@ -20,7 +20,7 @@ from autopilot import mission as m  # noqa: E402
 from autopilot.mavlink.ports import ports  # noqa: E402
 from sitl.ground.mission_client import MissionTransferError, download_mission, upload_mission  # noqa: E402
 from sitl.ground.mission_file import load_mission  # noqa: E402
-from sitl.launcher import pick_instance  # noqa: E402
+from sitl.launcher import claimed_instance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,21 +34,21 @@ def same(a, b) -> bool:
 
 @pytest.fixture(scope="module")
 def autopilot():
-    instance = pick_instance(20)
-    gcs_port = ports(instance).api
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
-                             "--controller", "nmpc", "--gcs-targets", f"127.0.0.1:{gcs_port}"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        hb = conn.wait_heartbeat(timeout=120)
-        assert hb is not None, "no heartbeat from the autopilot"
-        conn.target_system, conn.target_component = hb.get_srcSystem(), 1
-        yield conn, instance, proc
-    finally:
-        proc.terminate()
-        proc.wait(10)
-        conn.close()
+    with claimed_instance(20) as instance:
+        gcs_port = ports(instance).api
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+        proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
+                                 "--controller", "nmpc", "--gcs-targets", f"127.0.0.1:{gcs_port}"],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            hb = conn.wait_heartbeat(timeout=120)
+            assert hb is not None, "no heartbeat from the autopilot"
+            conn.target_system, conn.target_component = hb.get_srcSystem(), 1
+            yield conn, instance, proc
+        finally:
+            proc.terminate()
+            proc.wait(10)
+            conn.close()
 
 
 def test_upload_download_and_broken_uploads_keep_the_stored_mission(autopilot):

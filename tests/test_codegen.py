@@ -1,12 +1,13 @@
 """Code generation and its on-disk cache (autopilot/control/codegen.py), and solves through the
 loaded solver. The "plain" OCP is built once per module (~7 s) into a private tmp cache; the
 corrupt-entry test rebuilds once more, and the generic-build test builds an -O2 library (the only
-other builds in this file)."""
+other builds of it in this file; two processes build a one-line library together)."""
 
 import ctypes
 import json
 import shutil
 import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -86,6 +87,35 @@ def test_second_build_is_a_cache_hit(library, cache_dir):
     assert again.build_seconds is None
     assert again.path == library.path and again.key == library.key
     assert logs == []  # nothing generated, nothing compiled
+
+
+# A builder in its own process: generating takes a second, long enough for the other to arrive meanwhile.
+BUILDER = """
+import sys, time
+from pathlib import Path
+from autopilot.control import codegen
+def generate(tmp):
+    with open(sys.argv[2], "a") as f:
+        f.write("generated\\n")
+    time.sleep(1.0)
+    (tmp / "tiny.c").write_text("int tiny(void) { return 7; }")
+    return [str(tmp / "tiny.c")]
+path, seconds = codegen.build_cached("tiny", "tiny", "a tiny library", generate, {}, Path(sys.argv[1]))
+print(path, seconds is not None)
+"""
+
+
+def test_builders_starting_together_build_once_and_share_the_entry(tmp_path):
+    cache, generated = tmp_path / "cache", tmp_path / "generated.txt"
+    cmd = [sys.executable, "-c", BUILDER, str(cache), str(generated)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [p.communicate(timeout=120) + (p.returncode,) for p in procs]
+    assert [code for _, _, code in results] == [0, 0], results
+    assert generated.read_text() == "generated\n"  # one build, not one per process
+    outputs = sorted(out.split() for out, _, _ in results)
+    assert outputs == [[str(cache / "tiny" / "nmpc.so"), "False"], [str(cache / "tiny" / "nmpc.so"), "True"]]
+    assert any("another process is building" in err for _, err, _ in results)
+    assert codegen._valid_entry(cache / "tiny") and not list(cache.glob(".build-*"))
 
 
 def test_corrupt_entries_are_invalid_and_rebuilt(library, cache_dir, tmp_path):

@@ -26,7 +26,7 @@ from autopilot.mavlink.ports import ports  # noqa: E402
 from autopilot.params import PARAMS  # noqa: E402
 from sitl.ground.mission_client import (MissionTransferError, clear_mission, download_mission,  # noqa: E402
                                         upload_mission)
-from sitl.launcher import pick_instance  # noqa: E402
+from sitl.launcher import claimed_instance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 mav = mavutil.mavlink
@@ -36,22 +36,22 @@ REL = m.FRAME_GLOBAL_RELATIVE_ALT_INT
 
 @contextlib.contextmanager
 def autopilot_process(params_path: Path, first_instance: int = 50):
-    instance = pick_instance(first_instance)
-    port = ports(instance).api
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
-                             "--controller", "nmpc", "--gcs-targets", f"127.0.0.1:{port}",
-                             "--params", str(params_path)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        hb = conn.wait_heartbeat(timeout=120)
-        assert hb is not None, "no heartbeat from the autopilot"
-        conn.target_system, conn.target_component = hb.get_srcSystem(), 1
-        yield conn
-    finally:
-        proc.terminate()
-        proc.wait(10)
-        conn.close()
+    with claimed_instance(first_instance) as instance:
+        port = ports(instance).api
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "autopilot", "--instance", str(instance),
+                                 "--controller", "nmpc", "--gcs-targets", f"127.0.0.1:{port}",
+                                 "--params", str(params_path)],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            hb = conn.wait_heartbeat(timeout=120)
+            assert hb is not None, "no heartbeat from the autopilot"
+            conn.target_system, conn.target_component = hb.get_srcSystem(), 1
+            yield conn
+        finally:
+            proc.terminate()
+            proc.wait(10)
+            conn.close()
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,6 @@ from autopilot.mavlink.link import mavlink, parse_datagram  # noqa: E402
 from autopilot.mavlink.ports import ports  # noqa: E402
 from autopilot.mavlink.signing import KEY_FILE_NAME, Signing, load_key, save_key, wall_timestamp  # noqa: E402
 from sitl.ground.station import param_value  # noqa: E402
-from sitl.launcher import pick_instance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAM = b"MPC_XY_CRUISE"
@@ -163,8 +162,8 @@ class Client:
         self.raw.close()
 
 
-def test_the_autopilot_obeys_only_its_key_rejects_replays_and_keeps_the_key_across_a_restart(tmp_path):
-    instance = pick_instance(40)
+def test_the_autopilot_obeys_only_its_key_rejects_replays_and_keeps_the_key_across_a_restart(claim, tmp_path):
+    instance = claim(40)
     key_path = tmp_path / "vehicle" / "signing.key"
     proc = start(instance, "--signing-key", str(key_path), "--params", str(tmp_path / "params.json"))
     client = None
@@ -229,8 +228,8 @@ def test_the_autopilot_obeys_only_its_key_rejects_replays_and_keeps_the_key_acro
     assert stat.S_IMODE(key_path.stat().st_mode) == 0o600
 
 
-def test_setup_signing_sets_a_key_beside_the_parameter_file(tmp_path):
-    instance = pick_instance(40)
+def test_setup_signing_sets_a_key_beside_the_parameter_file(claim, tmp_path):
+    instance = claim(40)
     params = tmp_path / "params.json"
     proc = start(instance, "--params", str(params))
     client = Client(instance, None)

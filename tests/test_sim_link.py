@@ -24,7 +24,6 @@ from autopilot.logging.reader import read_log
 from autopilot.mavlink.link import TcpLink, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.ground.mission_file import load_mission, save_plan
-from sitl.launcher import pick_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "mission_files"
@@ -145,9 +144,9 @@ def _short_mission(path: Path) -> Path:
 
 
 @pytest.mark.sitl
-def test_a_hostile_sender_on_the_udp_simulator_port_leaves_the_flight_unchanged(tmp_path):
+def test_a_hostile_sender_on_the_udp_simulator_port_leaves_the_flight_unchanged(claim, tmp_path):
     mission = _short_mission(tmp_path / "short.plan")
-    instance = pick_instance(160)
+    instance = claim(160)
     args = ("--sim-transport", "udp", "--instance", str(instance))
     clean = _fly(mission, tmp_path / "clean.mcap", *args, timeout=600)
     assert clean.returncode == 0, clean.stderr[-3000:]
@@ -180,9 +179,9 @@ def _mission_at(home: tuple[float, float, float], path: Path) -> Path:
 
 
 @pytest.mark.sitl
-def test_rotorpy_px4multirotor_flies_the_square_and_lands(tmp_path):
+def test_rotorpy_px4multirotor_flies_the_square_and_lands(claim, tmp_path):
     pytest.importorskip("rotorpy")
-    instance = pick_instance(160)
+    instance = claim(160)
     p = ports(instance)
     mission = _mission_at(ROTORPY_HOME, tmp_path / "square-rotorpy.plan")
     truth_csv, log_path = tmp_path / "rotorpy.csv", tmp_path / "rotorpy.mcap"

@@ -21,7 +21,6 @@ from autopilot.mavlink.link import mavlink
 from autopilot.mavlink.ports import ports
 from autopilot.mavlink.signing import is_signed, wall_timestamp
 from sitl.ground.mission_file import load_mission, save_plan
-from sitl.launcher import pick_instance
 from sitl.tools import summary
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -184,12 +183,12 @@ class Sprayer:
         self.thread.join()
 
 
-def test_lockstep_flight_is_unchanged_by_garbage_and_hostile_frames_on_every_port(tmp_path):
+def test_lockstep_flight_is_unchanged_by_garbage_and_hostile_frames_on_every_port(claim, tmp_path):
     """Two flights of one seed, signed (--signing-key) over a UDP simulator link so that every process
     has a UDP port: the second under the sprayer. Every flight topic is the same, record for record;
     each process counted what it dropped."""
     mission = _short_mission(tmp_path / "short.plan")
-    instance = pick_instance(100)
+    instance = claim(100)
     key = tmp_path / "signing.key"
     args = ("--seed", "7", "--sim-transport", "udp", "--instance", str(instance), "--signing-key", str(key))
     first = fly(mission, tmp_path / "a.mcap", *args)

@@ -8,12 +8,11 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.ground.station import GroundStation
-from sitl.launcher import pick_instance
 from autopilot.mavlink.ports import ports
 
 
-def test_a_cut_frame_does_not_swallow_the_next_datagrams_frames():
-    port = ports(pick_instance(120)).api
+def test_a_cut_frame_does_not_swallow_the_next_datagrams_frames(claim):
+    port = ports(claim(120)).api
     station = GroundStation(f"udpin:127.0.0.1:{port}")
     packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     heartbeat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(packer)

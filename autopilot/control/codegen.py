@@ -15,12 +15,15 @@ description, the solver kind and options, the CasADi version, the compiler flags
 compile for (native_target) and the source of the modules that shape the generated code, so any
 change to those builds a new library. A build happens in a temporary directory that is renamed into
 place only when complete, and the manifest records the library's sha256: a half-written, stale or
-corrupt entry is rebuilt, never loaded. `build_cached` is that build step for any generated C (the
+corrupt entry is rebuilt, never loaded. Builders of one key take turns (build_lock): pytest workers or
+campaign workers starting together build it once, the others load what the first built. `build_cached` is that build step for any generated C (the
 EKF's, autopilot/estimation/ekf.py, too).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import importlib.metadata
@@ -209,6 +212,20 @@ def build_library(config: ocp.OcpConfig, solver: str = DEFAULT_SOLVER, cache_dir
     return Library(path, key, solver, seconds)
 
 
+@contextlib.contextmanager
+def build_lock(cache_dir: Path, key: str, tag: str, log=progress):
+    """Held while this process builds cache entry `key`; another builder of it waits here (an flock on
+    <cache>/.<key>.lock, dropped by the kernel if the holder dies), then finds the entry built."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    with open(cache_dir / f".{key}.lock", "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log(f"{tag}: another process is building {cache_dir / key}; waiting for it ...")
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 def build_cached(key: str, tag: str, what: str, generate, manifest: dict, cache_dir: Path | None = None,
                  log=progress, lib_name: str = LIB_NAME) -> tuple[Path, float | None]:
     """The library <cache>/<key>/<lib_name>, built on first use: generate(tmp) writes the C sources into
@@ -218,33 +235,31 @@ def build_cached(key: str, tag: str, what: str, generate, manifest: dict, cache_
     entry = cache_dir / key
     if _valid_entry(entry, lib_name):
         return entry / lib_name, None
-    if entry.exists():
-        log(f"{tag}: cache entry {entry} is incomplete or corrupt; rebuilding")
-        shutil.rmtree(entry, ignore_errors=True)
+    with build_lock(cache_dir, key, tag, log):
+        if _valid_entry(entry, lib_name):  # built by the process this one waited for
+            return entry / lib_name, None
+        if entry.exists():
+            log(f"{tag}: cache entry {entry} is incomplete or corrupt; rebuilding")
+            shutil.rmtree(entry, ignore_errors=True)
 
-    _check_casadi()
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
-    with tempfile.TemporaryDirectory(dir=cache_dir, prefix=f".build-{key}-") as tmp:
-        tmp = Path(tmp)
-        log(f"{tag}: generating C for {what} ...")
-        sources = generate(tmp)
-        size = sum(f.stat().st_size for f in tmp.glob("*.c"))
-        log(f"{tag}: compiling {size / 1e3:.0f} kB of C with {CC} (first build only; cached in {cache_dir}) ...")
-        cmd = [CC, *CFLAGS, *sources, "-o", str(tmp / lib_name), "-lm"]
-        result = subprocess.run(cmd, capture_output=True, text=True)
-        if result.returncode != 0:
-            raise CodegenError(f"compiling {what} failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
-        seconds = time.perf_counter() - start
-        manifest = {"key": key, **manifest, "casadi": ca.__version__, "cflags": CFLAGS, "target": native_target(),
-                    "build_seconds": round(seconds, 2), "sha256": _sha256(tmp / lib_name)}
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
-        try:
-            os.replace(tmp, entry)  # atomic: a concurrent builder that won leaves its entry intact
-        except OSError:
-            if not _valid_entry(entry, lib_name):
-                raise
-        # TemporaryDirectory cleanup tolerates the directory having been renamed away.
-        os.makedirs(tmp, exist_ok=True)
-    log(f"{tag}: built {entry / lib_name} in {seconds:.1f} s")
-    return entry / lib_name, seconds
+        _check_casadi()
+        start = time.perf_counter()
+        with tempfile.TemporaryDirectory(dir=cache_dir, prefix=f".build-{key}-") as tmp:
+            tmp = Path(tmp)
+            log(f"{tag}: generating C for {what} ...")
+            sources = generate(tmp)
+            size = sum(f.stat().st_size for f in tmp.glob("*.c"))
+            log(f"{tag}: compiling {size / 1e3:.0f} kB of C with {CC} (first build only; cached in {cache_dir}) ...")
+            cmd = [CC, *CFLAGS, *sources, "-o", str(tmp / lib_name), "-lm"]
+            result = subprocess.run(cmd, capture_output=True, text=True)
+            if result.returncode != 0:
+                raise CodegenError(f"compiling {what} failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
+            seconds = time.perf_counter() - start
+            manifest = {"key": key, **manifest, "casadi": ca.__version__, "cflags": CFLAGS, "target": native_target(),
+                        "build_seconds": round(seconds, 2), "sha256": _sha256(tmp / lib_name)}
+            (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
+            os.replace(tmp, entry)  # atomic: whatever stops this process, never a half-written entry
+            # TemporaryDirectory cleanup tolerates the directory having been renamed away.
+            os.makedirs(tmp, exist_ok=True)
+        log(f"{tag}: built {entry / lib_name} in {seconds:.1f} s")
+        return entry / lib_name, seconds

@@ -199,7 +199,8 @@ class AcadosRtiSolver(solver._Base):
         json_file = directory / "acados_ocp.json"
         ready = directory / "built"  # written last: a half-built entry is built again
         problem = build_ocp(config, state_weights, input_weights, directory)
-        with _stdout_to_stderr():
+        # acados generates and compiles in place: one process at a time (pytest workers start together)
+        with codegen.build_lock(directory.parent, directory.name, "acados", log), _stdout_to_stderr():
             if ready.is_file():
                 self._solver = at.AcadosOcpSolver(problem, json_file=str(json_file), build=False, generate=False,
                                                   verbose=False)

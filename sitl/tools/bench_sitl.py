@@ -59,11 +59,10 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
     log_path = str(work / f"{config}.mcap") if spec["log"] else None
     profile = work / f"{config}-profile"
     out_path = work / f"{config}.out"
-    instance = launcher.pick_instance(first_instance)
-    api = ports(instance).api_address
     os.environ[ENV] = str(profile)
     try:
-        with open(out_path, "w") as out:
+        with launcher.claimed_instance(first_instance) as instance, open(out_path, "w") as out:
+            api = ports(instance).api_address
             wall_start = time.monotonic()
             children = launcher.start_children(instance, controller, "max", 0, log_path, hold_on_ground=True,
                                                gcs_targets=(api,), metadata={"bench": f"sitl {config}"},

@@ -1,0 +1,33 @@
+"""The suite runs on every core (pytest-xdist, `-n auto --dist loadfile` in pyproject.toml): a file's tests
+stay on one worker, so its module fixtures (a flight, an autopilot process) run once. Workers start the
+longest files first so that they finish together. Builds (the NMPC, the EKF, acados) are shared through
+the cache, one builder at a time (codegen.build_lock); SITL instances through claims (claimed_instance)."""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+
+from sitl.launcher import claimed_instance
+
+# Seconds per file (setup included) from `pytest --durations=0` on the 2-core machine, longest first. Only
+# the order matters: a file missing here goes after these, in collection order.
+LONGEST_FIRST = {
+    "test_bench_agile.py": 242,
+    "test_campaign.py": 220,
+    "test_baselines.py": 150,
+}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    # xdist's loadfile takes files in the order of their first test; sorted() keeps the order within a file.
+    items[:] = sorted(items, key=lambda item: -LONGEST_FIRST.get(item.path.name, 0))
+
+
+@pytest.fixture
+def claim():
+    """claim(start, count=1): the first free SITL instance from `start` (with count-1 more after it),
+    claimed for this test so that no other worker's flight takes its ports."""
+    with contextlib.ExitStack() as stack:
+        yield lambda start, count=1: stack.enter_context(claimed_instance(start, count))
