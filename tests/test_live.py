@@ -105,7 +105,7 @@ def test_live_view_serves_the_flight_to_a_websocket_client(tmp_path: Path) -> No
 @pytest.mark.benchmark
 def test_live_view_cost_without_a_client() -> None:
     """Prints what the live view adds to a 400 Hz sensor step (truth and estimate published) when
-    no client is connected, beside the bare bus, in one run: `pytest -m benchmark tests/test_live.py -s`."""
+    no client is connected, beside the bare bus, in one run: `pytest -n0 -m benchmark tests/test_live.py -s`."""
     import statistics
 
     from autopilot.bus import Bus
