@@ -11,12 +11,21 @@ import pytest
 
 from sitl.launcher import claimed_instance
 
-# Seconds per file (setup included) from `pytest --durations=0` on the 2-core machine, longest first. Only
-# the order matters: a file missing here goes after these, in collection order.
+# Seconds per file (setup included) from a serial `pytest --durations` on the 2-core machine at load 4-12,
+# longest first. Only the order matters: a file missing here goes after these, in collection order.
 LONGEST_FIRST = {
-    "test_bench_agile.py": 242,
-    "test_campaign.py": 220,
-    "test_baselines.py": 150,
+    "test_campaign.py": 645,
+    "test_bench_agile.py": 300,
+    "test_sim_link.py": 275,
+    "test_sitl_estimator.py": 250,
+    "test_baselines.py": 215,
+    "test_world_sitl.py": 180,
+    "test_sitl.py": 140,
+    "test_gcs_cli.py": 81,
+    "test_mavproxy.py": 77,
+    "test_failsafe_flight.py": 70,
+    "test_review.py": 55,
+    "test_mavsdk_drive.py": 53,
 }
 
 
