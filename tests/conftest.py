@@ -1,7 +1,8 @@
-"""The suite runs on every core (pytest-xdist, `-n auto --dist loadfile` in pyproject.toml): a file's tests
-stay on one worker, so its module fixtures (a flight, an autopilot process) run once. Workers start the
-longest files first so that they finish together. Builds (the NMPC, the EKF, acados) are shared through
-the cache, one builder at a time (codegen.build_lock); SITL instances through claims (claimed_instance)."""
+"""The suite runs on every core (pytest-xdist, `--numprocesses auto --dist loadfile` in pyproject.toml; in
+one process, saying so, where xdist is missing): a file's tests stay on one worker, so its module fixtures
+(a flight, an autopilot process) run once. Workers start the longest files first so that they finish
+together. Builds (the NMPC, the EKF, acados) are shared through the cache, one builder at a time
+(codegen.build_lock); SITL instances through claims (launcher.claimed_instance)."""
 
 from __future__ import annotations
 
@@ -27,6 +28,20 @@ LONGEST_FIRST = {
     "test_review.py": 55,
     "test_mavsdk_drive.py": 53,
 }
+
+
+def pytest_addoption(parser: pytest.Parser, pluginmanager: pytest.PytestPluginManager) -> None:
+    if not pluginmanager.has_plugin("xdist"):  # addopts name its options: accept them, run in one process
+        group = parser.getgroup("xdist")
+        group.addoption("--numprocesses", help="ignored: pytest-xdist is not installed")
+        group.addoption("--dist", help="ignored: pytest-xdist is not installed")
+        group.addoption("--no-loadscope-reorder", action="store_true", help="ignored: pytest-xdist is not installed")
+
+
+def pytest_report_header(config: pytest.Config) -> str | None:
+    if not config.pluginmanager.has_plugin("xdist"):
+        return "pytest-xdist is not installed: one process (pip install '.[test]' runs the suite on every core)"
+    return None
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
