@@ -12,21 +12,23 @@ import pytest
 
 from sitl.launcher import claimed_instance
 
-# Seconds per file (setup included) from a serial `pytest --durations` on the 2-core machine at load 4-12,
-# longest first. Only the order matters: a file missing here goes after these, in collection order.
+# Seconds per file from `pytest --junitxml` (the suite on 2 workers, the 2-core machine at load 3-8), longest
+# first. Only the order matters: a file missing here goes after these, in collection order.
 LONGEST_FIRST = {
-    "test_campaign.py": 645,
-    "test_bench_agile.py": 300,
-    "test_sim_link.py": 275,
-    "test_sitl_estimator.py": 250,
-    "test_baselines.py": 215,
-    "test_world_sitl.py": 180,
-    "test_sitl.py": 140,
-    "test_gcs_cli.py": 81,
-    "test_mavproxy.py": 77,
-    "test_failsafe_flight.py": 70,
-    "test_review.py": 55,
-    "test_mavsdk_drive.py": 53,
+    "test_bench_agile.py": 456,
+    "test_campaign.py": 377,
+    "test_sim_link.py": 286,
+    "test_baselines.py": 264,
+    "test_sitl_estimator.py": 212,
+    "test_world_sitl.py": 92,
+    "test_sitl.py": 82,
+    "test_failsafe_flight.py": 69,
+    "test_mavproxy.py": 55,
+    "test_gcs_cli.py": 50,
+    "test_review.py": 49,
+    "test_offset_free.py": 48,
+    "test_mavsdk_drive.py": 48,
+    "test_mavsdk_fleet.py": 41,
 }
 
 
