@@ -32,12 +32,19 @@ def setpoint(station, ned, x=None):
         ned[0] if x is None else x, ned[1], ned[2], 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def stream(station, ned, seconds, until=None):
+def stream(station, ned, seconds, until=None, modes=None):
+    """Setpoints at ~10 Hz for `seconds` or until until(LOCAL_POSITION_NED); the autopilot's modes meanwhile
+    go into `modes` (its 1 Hz heartbeats: the 1 s between the stream's end and the loss failsafe may hold none)."""
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
         setpoint(station, ned)
-        msg = station.recv("LOCAL_POSITION_NED", timeout=0.1)
-        if until is not None and msg is not None and until(msg):
+        msg = station.recv(["LOCAL_POSITION_NED", "HEARTBEAT"], timeout=0.1)
+        if msg is None:
+            continue
+        if msg.get_type() == "HEARTBEAT":
+            if modes is not None and msg.get_srcComponent() == 1:
+                modes.add(msg.custom_mode)
+        elif until is not None and until(msg):
             return True
     return False
 
@@ -60,10 +67,11 @@ def fly(port: int) -> dict:
         requested[name] = station.wait_for(name, 3.0) is not None
     stream(station, TARGET_NED, 1.0)
     station.command(MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
-    assert stream(station, TARGET_NED, 20, lambda m: math.dist((m.x, m.y, m.z), TARGET_NED) < 0.1)
+    streamed = set()
+    assert stream(station, TARGET_NED, 20, lambda m: math.dist((m.x, m.y, m.z), TARGET_NED) < 0.1, streamed)
     setpoint(station, TARGET_NED, x=math.nan)  # NaN where the mask says used: refused
     refusal = station._statustext_about("not a number", 2.0)
-    stream(station, TARGET_NED, 2.0)
+    stream(station, TARGET_NED, 2.0, modes=streamed)
     # silence: after COM_OF_LOSS_T the vehicle lands
     deadline, modes = time.monotonic() + 30, set()
     while time.monotonic() < deadline:
@@ -72,14 +80,15 @@ def fly(port: int) -> dict:
             modes.add(hb.custom_mode)
             if not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
                 break
-    return {"requested": requested, "refusal": refusal, "modes": modes}
+    return {"requested": requested, "refusal": refusal, "streamed": streamed, "modes": modes}
 
 
 def test_request_message_offboard_stream_bad_setpoint_and_loss_failsafe(tmp_path):
     instance, result = against_sitl(tmp_path, 144, lambda instance: fly(ports(instance).qgc), speed="1")
     assert all(result["requested"].values()), result["requested"]
     assert "x not a number" in result["refusal"]
-    assert (6 << 16) in result["modes"] and ((6 << 24) | (4 << 16)) in result["modes"]  # OFFBOARD, then LAND
+    assert (6 << 16) in result["streamed"]  # OFFBOARD while the stream lasts
+    assert ((6 << 24) | (4 << 16)) in result["modes"]  # LAND once it is lost
 
     log = read_log(tmp_path / f"sitl-{instance}.mcap", ["/vehicle/truth", "/vehicle/status", "/offboard/setpoint"])
     t, p = log.array("/vehicle/truth", "t"), log.array("/vehicle/truth", "position")
