@@ -4,7 +4,8 @@ With QUADPILOT_PROFILE=DIR in its environment, `quadpilot sim` and `quadpilot au
 thread that looks at the main thread's stack every PERIOD_S and files the moment under one
 category (physics, sensor models, MAVLink encode/decode, socket wait, EKF, NMPC solve, the rest of
 the control tick, logging, bus, other); at exit it writes DIR/<role>.json with the seconds per
-category. Sampling, not tracing: the loop runs at its own speed (the sampler costs about 1%).
+category. Sampling, not tracing: the loop runs near its own speed (the sampler costs about a tenth of it
+at 4x real time).
 
 A sample is classified by the stack from the innermost frame outwards: waiting in select() or
 sleep(), or polling in link.Waiter, is socket wait; anything under the log writer is logging (the
