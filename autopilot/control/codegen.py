@@ -16,8 +16,9 @@ compile for (native_target) and the source of the modules that shape the generat
 change to those builds a new library. A build happens in a temporary directory that is renamed into
 place only when complete, and the manifest records the library's sha256: a half-written, stale or
 corrupt entry is rebuilt, never loaded. Builders of one key take turns (build_lock): pytest workers or
-campaign workers starting together build it once, the others load what the first built. `build_cached` is that build step for any generated C (the
-EKF's, autopilot/estimation/ekf.py, too).
+campaign workers starting together build it once, the others load what the first built.
+`build_cached` is that build step for any generated C (the EKF's, autopilot/estimation/ekf.py, and
+the simulator's truth dynamics, sitl/vehicle/dynamics.py, too).
 """
 
 from __future__ import annotations
