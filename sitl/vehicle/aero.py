@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from autopilot.airframe import REALISTIC, RealisticParameters
+from autopilot.geometry import quat_to_rot_floats
 
 DRAG_FORMS = ("axis", "norm")
 
@@ -60,12 +61,7 @@ def full(c, x, wc, om_fixed, wind, fext, rigid):
     wc: the commanded rotor speeds, om_fixed: Omega when c["gyro_linearised"], `rigid`: dynamics'
     rigid-body derivative."""
     vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = x[3:13]
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
-    r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz_), 2.0 * (xz + wy_)
-    r10, r11, r12 = 2.0 * (xy + wz_), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx_)
-    r20, r21, r22 = 2.0 * (xz - wy_), 2.0 * (yz + wx_), 1.0 - 2.0 * (xx + yy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats((qw, qx, qy, qz))  # body -> world
     ax_, ay_, az_ = vx - wind[0], vy - wind[1], vz - wind[2]
     bx = r00 * ax_ + r10 * ay_ + r20 * az_
     by = r01 * ax_ + r11 * ay_ + r21 * az_

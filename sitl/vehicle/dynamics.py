@@ -62,6 +62,7 @@ import numpy as np
 
 from autopilot import compiled
 from autopilot.airframe import GRAVITY, REALISTIC, Airframe, RealisticParameters
+from autopilot.geometry import quat_to_rot_floats
 from autopilot.control import codegen
 from sitl.vehicle import aero
 
@@ -174,19 +175,7 @@ def parameters(airframe: Airframe, effects: Effects, dt: float, params: Realisti
 def _rigid(c, x, F, tx, ty, tz, om, drag, wind, fext):
     """13-state derivative (a list) for U = [F, tx, ty, tz] and gyro rotor-speed sum om; `drag` a flag."""
     vx, vy, vz, qw, qx, qy, qz, wbx, wby, wbz = x[3:13]
-    # rotation matrix body -> world
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    wx_, wy_, wz_ = qw * qx, qw * qy, qw * qz
-    r00 = 1.0 - 2.0 * (yy + zz)
-    r01 = 2.0 * (xy - wz_)
-    r02 = 2.0 * (xz + wy_)
-    r10 = 2.0 * (xy + wz_)
-    r11 = 1.0 - 2.0 * (xx + zz)
-    r12 = 2.0 * (yz - wx_)
-    r20 = 2.0 * (xz - wy_)
-    r21 = 2.0 * (yz + wx_)
-    r22 = 1.0 - 2.0 * (xx + yy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats((qw, qx, qy, qz))  # body -> world
     fx, fy, fz = fext
     fx = fx + F * r02
     fy = fy + F * r12
@@ -295,11 +284,8 @@ def step_function() -> ca.Function:
     n[2:13] = [ca.if_else(contact, a, b) for a, b in zip(held, n[2:13])]
     rate = c["rate"]
     dv = [(n[3] - s[3]) * rate, (n[4] - s[4]) * rate, (n[5] - s[5]) * rate + c["g"]]
-    w, x, y, z = n[6:10]
-    R = ca.vertcat(ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-                   ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-                   ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-    return ca.Function("truth_step", list(args), [ca.vertcat(*n), R.T @ ca.vertcat(*dv)],
+    r_t = ca.reshape(ca.vertcat(*quat_to_rot_floats(n[6:10])), 3, 3)  # R's rows as columns: R^T
+    return ca.Function("truth_step", list(args), [ca.vertcat(*n), r_t @ ca.vertcat(*dv)],
                        ["x", "u", "wind", "fext", "p"], ["x_next", "specific_force"])
 
 
