@@ -68,8 +68,6 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.linalg
 
 from autopilot import mission as m
 from autopilot.msgs import PlanPath, Reference, ReferenceHorizon, Vec3
@@ -492,7 +490,11 @@ def minimum_snap_coefficients(points, durations) -> np.ndarray:
             put(i, m, True)
             put(i + 1, m, False, -1.0)
             row += 1
-    # sparse: a dense solve of the 8n x 8n system takes most of a second for a 64-leg mission
+    # sparse: a dense solve of the 8n x 8n system takes most of a second for a 64-leg mission.
+    # Imported here: scipy.sparse is half a second of every autopilot's start-up, for smooth plans only.
+    import scipy.sparse
+    import scipy.sparse.linalg
+
     coef = scipy.sparse.linalg.splu(scipy.sparse.csc_matrix(A)).solve(b)
     return coef.reshape(n, size, 3).transpose(0, 2, 1)
 

@@ -21,10 +21,11 @@ rotors saturated, and gave nothing a state-feedback design lacks when the whole 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
-from autopilot.control import ocp
+from autopilot.control import design_cache, ocp
 from autopilot.control.contract import Decision
 from autopilot.control.hover import NR, heading_frame_error, hover_model, hover_thrusts, weights
 from autopilot.control.reference import reference_states
@@ -60,10 +61,13 @@ def design_lqi(config: ocp.OcpConfig, dt: float, state_weights=ocp.DEFAULT_STATE
     a, b, _ = hover_model(config, dt)
     aa, bb = augment_discrete(a, b, dt)
     q, r = weights(config, state_weights, input_weights, INTEGRAL_WEIGHTS)
-    import control  # python-control takes seconds to import: only the processes that design pay it
 
-    gain, _, _ = control.dlqr(aa, bb, q, r)
-    return np.asarray(gain)
+    def design():
+        import control  # seconds to import: only a process that designs (design_cache missed) pays it
+
+        return {"gain": control.dlqr(aa, bb, q, r)[0]}
+
+    return design_cache.cached("lqi", {"a": aa, "b": bb, "q": q, "r": r}, design, [sys.modules[__name__]])["gain"]
 
 
 def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
@@ -83,26 +87,30 @@ def design_hinf(config: ocp.OcpConfig, state_weights=ocp.DEFAULT_STATE_WEIGHTS,
     b1[3:6, 0:3] = np.eye(3) * FORCE_DISTURBANCE_N / config.airframe.mass_kg  # forces on the velocities
     b1[9:12, 3:6] = np.diag(TORQUE_DISTURBANCE_NM / np.array(config.airframe.inertia_kg_m2))
 
-    import control  # see design_lqi
+    def design():
+        import control  # see design_lqi
 
-    def gain(gamma):
-        try:
-            x, _, g = control.care(aa, np.hstack([b2, b1]), q, np.block([
-                [r, np.zeros((ocp.NU, 6))], [np.zeros((6, ocp.NU)), -gamma ** 2 * np.eye(6)]]))
-        except (ValueError, np.linalg.LinAlgError, ArithmeticError):
-            return None
-        k = np.asarray(g)[:ocp.NU]
-        stable = np.linalg.eigvals(aa - b2 @ k).real.max() < 0
-        return k if stable and np.linalg.eigvalsh((x + x.T) / 2).min() > -1e-9 else None
+        def gain(gamma):
+            try:
+                x, _, g = control.care(aa, np.hstack([b2, b1]), q, np.block([
+                    [r, np.zeros((ocp.NU, 6))], [np.zeros((6, ocp.NU)), -gamma ** 2 * np.eye(6)]]))
+            except (ValueError, np.linalg.LinAlgError, ArithmeticError):
+                return None
+            k = np.asarray(g)[:ocp.NU]
+            stable = np.linalg.eigvals(aa - b2 @ k).real.max() < 0
+            return k if stable and np.linalg.eigvalsh((x + x.T) / 2).min() > -1e-9 else None
 
-    low, high = 1e-2, 1e3
-    if gain(high) is None:
-        raise RuntimeError("H-infinity design: no stabilising solution even for a large gamma")
-    for _ in range(50):
-        mid = math.sqrt(low * high)
-        low, high = (low, mid) if gain(mid) is not None else (mid, high)
-    gamma = GAMMA_MARGIN * high
-    return gain(gamma), gamma
+        low, high = 1e-2, 1e3
+        if gain(high) is None:
+            raise RuntimeError("H-infinity design: no stabilising solution even for a large gamma")
+        for _ in range(50):
+            mid = math.sqrt(low * high)
+            low, high = (low, mid) if gain(mid) is not None else (mid, high)
+        gamma = GAMMA_MARGIN * high
+        return {"gain": gain(gamma), "gamma": gamma}
+
+    found = design_cache.cached("hinf", {"a": aa, "b1": b1, "b2": b2, "q": q, "r": r}, design, [sys.modules[__name__]])
+    return found["gain"], float(found["gamma"])
 
 
 class LinearController:
