@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from autopilot.mavlink.ports import API, GCS_BIND, HOST, QGC, SIM, ports
@@ -160,15 +161,22 @@ def _home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
-def parser() -> argparse.ArgumentParser:
-    from autopilot.control.codegen import DEFAULT_SOLVER, SOLVERS
-    from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
-    from autopilot.geometry import DEFAULT_HOME
-    from autopilot.main import ESTIMATORS
-    from sitl.vehicle.sim import IMU_CONVENTIONS
-
+def parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line; with `command` (a subcommand's name), only that subcommand is built. Each
+    builder imports what its options name (controllers, estimators, the tools): every flight starts
+    a simulator and an autopilot through this parser, and building them all cost each about a second."""
     p = argparse.ArgumentParser(prog="quadpilot", description="NMPC quadrotor autopilot in the loop with a simulator")
     sub = p.add_subparsers(dest="command", required=True)
+    for name, build in COMMANDS.items():
+        if command in (name, None) or command not in COMMANDS:
+            build(sub)
+    return p
+
+
+def _fly_parser(sub) -> None:
+    from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+    from autopilot.main import ESTIMATORS
+    from sitl.vehicle.sim import IMU_CONVENTIONS
 
     fly = sub.add_parser("fly", help="fly a mission file in the built-in simulator and print a summary")
     fly.add_argument("mission", help="QGC .plan or QGC WPL 110 .waypoints file")
@@ -198,6 +206,11 @@ def parser() -> argparse.ArgumentParser:
     _sensor_options(fly)
     _foxglove_option(fly)
 
+
+
+def _sitl_parser(sub) -> None:
+    from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+
     sitl = sub.add_parser("sitl", help="run simulator and autopilot for outside ground stations until Ctrl-C")
     sitl.add_argument("--speed", type=_speed, default="1")
     sitl.add_argument("--seed", type=int, default=0)
@@ -213,6 +226,12 @@ def parser() -> argparse.ArgumentParser:
     _foxglove_option(sitl)
     _world_options(sitl)
     _model_option(sitl)
+
+
+
+def _sim_parser(sub) -> None:
+    from autopilot.geometry import DEFAULT_HOME
+    from sitl.vehicle.sim import IMU_CONVENTIONS
 
     sim = sub.add_parser("sim", help="the simulator process alone")
     sim.add_argument("--instance", type=int, default=0, help=f"port offset i: listens on tcp:{HOST}:{SIM}+i")
@@ -233,6 +252,13 @@ def parser() -> argparse.ArgumentParser:
     sim.add_argument("--push", type=_push, action="append", default=[], metavar="T:FX,FY,FZ:DURATION",
                      help="an external force pulse (s, N ENU, s); repeatable")
     _sensor_options(sim)
+
+
+
+def _autopilot_parser(sub) -> None:
+    from autopilot.control.codegen import DEFAULT_SOLVER, SOLVERS
+    from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+    from autopilot.main import ESTIMATORS
 
     ap = sub.add_parser("autopilot", help="the autopilot process alone")
     ap.add_argument("--instance", type=int, default=0,
@@ -267,20 +293,10 @@ def parser() -> argparse.ArgumentParser:
                     help="the simulator is paced by the wall clock: an NMPC solution later than one control "
                          "period hands that tick to the LQR fallback")
 
-    _gcs_parser(sub)
-    from sitl.tools.bench import add_bench_parser
-    from sitl.tools.review import add_log_parser, add_review_parser
 
-    add_review_parser(sub)
-    add_log_parser(sub)
-    add_bench_parser(sub)
-    from sitl.tools.campaign import add_campaign_parser
-
-    add_campaign_parser(sub)
-    from sitl.tools.identify import add_identify_parser
-
-    add_identify_parser(sub)
-    return p
+def _tool(module: str, function: str):
+    """A tool's `add_*_parser(sub)`, imported when its subcommand is built."""
+    return lambda sub: getattr(importlib.import_module(module), function)(sub)
 
 
 def _gcs_parser(sub) -> None:
@@ -343,12 +359,13 @@ def _gcs_parser(sub) -> None:
         sp.add_argument("--signing-key", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
 
-def _gcs_only_parser() -> argparse.ArgumentParser:
-    """`quadpilot gcs ...` alone: a ground station needs neither CasADi nor the autopilot, and the full
-    parser imports both (about 2 s of CPU per call, which scripted ground-station calls pay each time)."""
-    p = argparse.ArgumentParser(prog="quadpilot")
-    _gcs_parser(p.add_subparsers(dest="command", required=True))
-    return p
+# In `quadpilot --help`'s order. `gcs` alone needs neither CasADi nor the autopilot: scripted
+# ground-station calls, one process each, would otherwise pay both (about 2 s of CPU a call).
+COMMANDS = {"fly": _fly_parser, "sitl": _sitl_parser, "sim": _sim_parser, "autopilot": _autopilot_parser,
+            "gcs": _gcs_parser, "review": _tool("sitl.tools.review", "add_review_parser"),
+            "log": _tool("sitl.tools.review", "add_log_parser"), "bench": _tool("sitl.tools.bench", "add_bench_parser"),
+            "campaign": _tool("sitl.tools.campaign", "add_campaign_parser"),
+            "identify": _tool("sitl.tools.identify", "add_identify_parser")}
 
 
 def fly_child_args(args) -> tuple[tuple[str, ...], tuple[str, ...], dict[str, str]]:
@@ -369,7 +386,7 @@ def fly_child_args(args) -> tuple[tuple[str, ...], tuple[str, ...], dict[str, st
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = (_gcs_only_parser() if argv[:1] == ["gcs"] else parser()).parse_args(argv)
+    args = parser(argv[0] if argv else None).parse_args(argv)
     if hasattr(args, "func"):  # subcommands that carry their handler (review, log, bench)
         return args.func(args)
     refusal = _check_model(args)

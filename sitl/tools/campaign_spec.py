@@ -239,7 +239,7 @@ def _fly_parser() -> argparse.ArgumentParser:
     """`quadpilot fly`'s parser, raising instead of exiting, so a spec is checked by what fly accepts."""
     from sitl.cli import parser
 
-    sub = next(a for a in parser()._actions if isinstance(a, argparse._SubParsersAction))
+    sub = next(a for a in parser("fly")._actions if isinstance(a, argparse._SubParsersAction))
     fly = sub.choices["fly"]
 
     def error(message):
