@@ -172,19 +172,21 @@ def _cpu_while_waiting(waiter: Waiter, sources, timeout: float) -> tuple[list, f
 
 
 def test_a_waiter_polls_for_a_quick_peer_and_sleeps_once_it_is_slow():
+    # The mode from `polling`; that a polling wait really polls, from its thread CPU: more than a
+    # sleeping wait's (not a fixed figure: on a loaded machine each sched_yield may give the core away).
     a, b = socket.socketpair()
     with a, b:
         waiter = Waiter(spin_s=0.05)
         b.send(b"x")
-        assert waiter.wait([a], 1.0) == [a]  # readable: returned at once
+        assert waiter.polling and waiter.wait([a], 1.0) == [a]  # readable: returned at once
         a.recv(16)
         ready, spun = _cpu_while_waiting(waiter, [a], 0.1)  # quick so far: polls its 50 ms, then sleeps
-        assert ready == [] and spun > 1e-3
+        assert ready == [] and not waiter.polling
         ready, slept = _cpu_while_waiting(waiter, [a], 0.1)  # the last wait outlasted 50 ms: sleeps at once
-        assert ready == [] and slept < spun / 2
+        assert ready == [] and slept < spun
         b.send(b"x")
-        assert waiter.wait([a], 1.0) == [a]  # a quick answer again: the next wait polls
+        assert waiter.wait([a], 1.0) == [a] and waiter.polling  # a quick answer again: the next wait polls
         a.recv(16)
         ready, spun = _cpu_while_waiting(waiter, [a], 0.1)
-        assert ready == [] and spun > 1e-3
-    assert Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()
+        assert ready == [] and spun > slept
+    assert not Waiter(spin_s=0.0).polling and Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()

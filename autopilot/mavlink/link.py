@@ -412,6 +412,11 @@ class Waiter:
         self.spin_s = spin_s
         self._quick = spin_s > 0
 
+    @property
+    def polling(self) -> bool:
+        """Whether the next wait polls (its peer answered within spin_s the last time)."""
+        return self._quick
+
     def wait(self, sources: list, timeout: float) -> list:
         """The readable ones among `sources` (anything with fileno()), within `timeout` seconds."""
         start = time.monotonic()
