@@ -23,7 +23,7 @@ import numpy as np
 
 from autopilot.control.codegen import default_cache_dir
 
-LIBRARIES = ("control", "scipy", "numpy")  # what a design's numbers come from, besides our code
+LIBRARIES = ("control", "slycot", "scipy", "numpy")  # what a design's numbers come from, besides our code
 
 
 def key(tag: str, inputs: dict, modules) -> str:
@@ -35,8 +35,15 @@ def key(tag: str, inputs: dict, modules) -> str:
     for mod in modules:
         h.update(inspect.getsource(mod).encode())
     for lib in LIBRARIES:
-        h.update(f"{lib}={importlib.metadata.version(lib)}".encode())
+        h.update(f"{lib}={_version(lib)}".encode())
     return h.hexdigest()[:16]
+
+
+def _version(lib: str) -> str:
+    try:
+        return importlib.metadata.version(lib)
+    except importlib.metadata.PackageNotFoundError:  # python-control falls back on SciPy without slycot
+        return "absent"
 
 
 def cached(tag: str, inputs: dict, compute: Callable[[], dict], modules,
