@@ -35,7 +35,8 @@ class Mixer:
         a = self.airframe
         thrusts = np.asarray(rotor_thrusts_n, dtype=float)
         speeds = a.rotor_speed_rad_s(thrusts)
-        clipped = np.clip(speeds, a.rotor_speed_min_rad_s, a.rotor_speed_max_rad_s)
+        # np.clip's arithmetic (NaN stays NaN), without its Python-level argument handling (100 Hz)
+        clipped = np.minimum(np.maximum(speeds, a.rotor_speed_min_rad_s), a.rotor_speed_max_rad_s)
         return self._mix(clipped, (clipped != speeds) | (thrusts < 0.0))
 
     def idle(self, armed: bool) -> Mix:
@@ -51,5 +52,5 @@ class Mixer:
     def power(self, rotor_speed_rad_s) -> tuple[float, float]:
         """(power_eq8 in N·rad/s, shaft power in W)."""
         a = self.airframe
-        cubes = float(np.sum(np.asarray(rotor_speed_rad_s, dtype=float) ** 3))
+        cubes = float((np.asarray(rotor_speed_rad_s, dtype=float) ** 3).sum())  # np.sum's reduction, direct
         return a.k_thrust * cubes, a.k_moment * a.k_thrust * cubes

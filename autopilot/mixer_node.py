@@ -29,12 +29,16 @@ class MixerNode:
     def _on_setpoint(self, _topic: str, sp: RotorSetpoint) -> None:
         bus, t = self.bus, sp.t
         armed = bus.latest["/vehicle/status"].armed
-        mix = self.mixer.mix(sp.thrust_n) if sp.active else self.mixer.idle(armed)
-        asked = np.array(sp.thrust_n) if sp.active else mix.rotor_thrust_n
-        u = self._effectiveness @ asked
+        if sp.active:
+            asked = np.array(sp.thrust_n, dtype=float)
+            mix = self.mixer.mix(asked)
+        else:
+            mix = self.mixer.idle(armed)
+            asked = mix.rotor_thrust_n
+        u = (self._effectiveness @ asked).tolist()
         bus.publish("/control/input", ControlInput(
-            t, float(u[0]), _vec(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
-            _vec(asked), tuple(bool(s) for s in mix.saturated)))
+            t, u[0], tuple(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
+            _vec(asked), tuple(mix.saturated.tolist())))
         command = ActuatorCommand(t, _vec(mix.motor_commands), armed)
         bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
         p_eq8, p_w = self.mixer.power(mix.rotor_speed_rad_s)
@@ -43,5 +47,5 @@ class MixerNode:
         bus.publish("/power", Power(t, p_eq8, p_w, self.energy_eq8, self.energy_j))
 
 
-def _vec(a) -> tuple:
-    return tuple(float(v) for v in a)
+def _vec(a: np.ndarray) -> tuple:
+    return tuple(a.tolist())

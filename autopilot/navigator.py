@@ -191,7 +191,7 @@ class Segment:
 def reference_at(horizon: ReferenceHorizon, k: int = 0) -> Reference:
     """Sample k of a horizon as the /reference message."""
     def vec(a):
-        return (float(a[k, 0]), float(a[k, 1]), float(a[k, 2]))
+        return tuple(a[k].tolist())
     return Reference(horizon.t + k * horizon.dt, vec(horizon.position), vec(horizon.velocity),
                      float(horizon.yaw[k]), vec(horizon.acceleration), vec(horizon.jerk))
 
@@ -303,6 +303,10 @@ class Plan(_Sampled):
         self._any_poly = bool(self._poly.any())
         self._coef = np.array([np.reshape(s.poly, (3, SNAP_ORDER + 1)) if s.poly is not None
                                else np.zeros((3, SNAP_ORDER + 1)) for s in self.segments])
+        # Constant-velocity segments (neither minimum-jerk nor minimum-snap), for horizon()'s one-segment case.
+        self._linear = [not s.smooth and s.poly is None for s in self.segments]
+        self._rows_key: tuple[int, int] | None = None  # (segment, steps) of horizon()'s cached rows
+        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray] = ()
 
     # ---- building -------------------------------------------------------------------------------
 
@@ -355,6 +359,28 @@ class Plan(_Sampled):
         return Plan(b.segments, w.item_times, start_time, start_position, start_yaw, w.visits)
 
     # ---- sampling (hot path) --------------------------------------------------------------------
+
+    def horizon(self, t: float, steps: int, dt: float) -> ReferenceHorizon:
+        """As _Sampled.horizon. Most ticks' horizons lie on one constant-velocity segment while it is
+        flown: those take sample()'s arithmetic for that segment without its per-sample indexing (the
+        same figures to the bit), and the segment's constant rows (velocity, yaw, zero acceleration
+        and jerk: read-only, so shared) from the last such tick; the others the general path."""
+        times = t + dt * np.arange(steps + 1)
+        first, last = float(times[0]), float(times[-1])
+        k = bisect.bisect_right(self._t0_list, first) - 1
+        if not (dt >= 0.0 and self.start_time <= first and last < self.end_time and k >= 0 and self._linear[k]
+                and (k + 1 == len(self._t0_list) or last < self._t0_list[k + 1])):
+            return super().horizon(t, steps, dt)
+        if self._rows_key != (k, steps):
+            n = steps + 1
+            vel, yaw, zeros = np.tile(self._v[k], (n, 1)), np.full(n, self._yaw[k]), np.zeros((n, 3))
+            for a in (vel, yaw, zeros):
+                a.flags.writeable = False
+            self._rows_key, self._rows = (k, steps), (vel, yaw, zeros)
+        vel, yaw, zeros = self._rows
+        pos = self._p0[k] + self._v[k] * (times - self._t0_list[k])[:, None]
+        pos.flags.writeable = False
+        return ReferenceHorizon(float(t), float(dt), True, pos, vel, zeros, zeros, yaw)
 
     def sample(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (n, 3), velocities (n, 3) and yaw (n,) at `times` (s), ENU.

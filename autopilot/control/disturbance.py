@@ -10,6 +10,8 @@ matches and the position offset vanishes: the integrating-disturbance form of of
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from autopilot.control import ocp
@@ -33,26 +35,25 @@ class DisturbanceObserver:
         buffer.set_res(0, memoryview(self._next))
         self._buffer = buffer  # holds the views the evaluation writes through
         self.force = np.zeros(3)
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self._primed = False  # applied() has put the last state and thrusts in the evaluation's inputs
 
     def reset(self) -> None:
         self.force[:] = 0.0
-        self._last = None
+        self._primed = False
 
     def update(self, x: np.ndarray) -> np.ndarray:
         """Call once per tick with the state estimate, before solving; returns the force (N, ENU)."""
-        if self._last is not None:
-            x_prev, t_prev = self._last
-            self._x[:], self._t[:], self._d[:] = x_prev, t_prev, self.force
+        if self._primed:
+            self._d[:] = self.force
             self._evaluate()
-            predicted = self._next
-            residual_force = self.mass * (x[3:6] - predicted[3:6]) / self.period
-            self.force = self.force + self.gain * residual_force
-            norm = float(np.linalg.norm(self.force))
+            residual_force = self.mass * (x[3:6] - self._next[3:6]) / self.period
+            self.force = self.force + self.gain * residual_force  # a new array: the last one was handed out
+            norm = math.sqrt(self.force.dot(self.force))  # np.linalg.norm's arithmetic, without its checks
             if norm > self.limit:
                 self.force *= self.limit / norm
         return self.force
 
     def applied(self, x: np.ndarray, rotor_thrusts: np.ndarray) -> None:
         """The state and the rotor thrusts the vehicle flew with over the coming period."""
-        self._last = (np.array(x, dtype=float), np.array(rotor_thrusts, dtype=float))
+        self._x[:], self._t[:] = x, rotor_thrusts
+        self._primed = True

@@ -46,7 +46,7 @@ class ControlNode:
             self.controller.reset()
             self._flying = True
         state = bus.latest["/estimator/state"]
-        x = np.concatenate([state.position, state.velocity, state.quaternion, state.angular_velocity])
+        x = np.array((*state.position, *state.velocity, *state.quaternion, *state.angular_velocity), dtype=float)
         decision = self.controller.update(t, x, reference)
         if decision.solution is not None:
             self._publish_solution(t, decision)
@@ -54,8 +54,7 @@ class ControlNode:
             bus.publish("/events", Event(t, "warning" if decision.source != "nmpc" else "info",
                                          f"{decision.change} at t={t:.2f}s"))
         self._x = x
-        bus.publish("/control/setpoint", RotorSetpoint(t, True, tuple(float(f) for f in decision.thrusts),
-                                                       self.controller.name))
+        bus.publish("/control/setpoint", RotorSetpoint(t, True, _floats(decision.thrusts), self.controller.name))
 
     def _on_applied(self, _topic: str, flown: ControlInput) -> None:
         if self._x is not None:
@@ -65,5 +64,10 @@ class ControlNode:
         sol = decision.solution
         self.bus.publish("/nmpc/status", SolverStatus(t, sol.solve_time_ms, sol.iterations, sol.status, sol.cost,
                                                       sol.qp, decision.source,
-                                                      tuple(float(f) for f in decision.force)))
-        self.bus.publish("/nmpc/prediction", Prediction(t, tuple(float(v) for v in sol.states[:, 0:3].ravel())))
+                                                      _floats(decision.force)))
+        self.bus.publish("/nmpc/prediction", Prediction(t, _floats(sol.states[:, 0:3])))
+
+
+def _floats(a) -> tuple[float, ...]:
+    """An array's values as a flat tuple of Python floats, for a message."""
+    return tuple(np.asarray(a, dtype=float).ravel().tolist())

@@ -12,6 +12,7 @@ estimate and the reference over the horizon and decides what to do when a soluti
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 from dataclasses import dataclass
 
@@ -66,10 +67,11 @@ class _Base:
         return self._xs, self._ts
 
     def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp, cpu_ms=float("nan")) -> Solution:
-        if status == "ok" and not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ts)) and np.isfinite(cost)):
-            status = "non_finite"
-        elif status == "ok" and not gap <= GAP_TOLERANCE:  # NaN too
-            status = "diverged"
+        if status == "ok":
+            if not (np.isfinite(xs).all() and np.isfinite(ts).all() and math.isfinite(cost)):
+                status = "non_finite"
+            elif not gap <= GAP_TOLERANCE:  # NaN too
+                status = "diverged"
         if status == "ok":
             self._xs, self._ts = xs, ts
         else:
@@ -137,9 +139,13 @@ class HpipmRtiSolver(_Base):
             reason = f"rti_create failed: {msg.value.decode()} (code {err.value})"
             raise MemoryError(reason) if err.value == self.RTI_ENOMEM else RuntimeError(reason)
         self._handle = handle
+        # The C's in/out buffers, allocated once with their pointers: a tick copies into them in place.
+        # _traj holds the warm start [x_0..x_N, t_0..t_{N-1}] between ticks (as long as _xs is set).
+        self._x_hat, self._x_ref, self._force = np.zeros(NX), np.zeros((self.horizon + 1, NX)), np.zeros(3)
         self._traj = np.zeros((self.horizon + 1) * NX + self.horizon * NU)
         self._info = np.zeros(5)  # status, iterations, cost, 1 if HPIPM solved it, the new iterate's defect
-        self._dp = dp
+        self._args = tuple(a.ctypes.data_as(dp) for a in (self._x_hat, self._x_ref, self._force, self._traj,
+                                                           self._info))
 
     def close(self) -> None:
         if self._handle:
@@ -152,34 +158,33 @@ class HpipmRtiSolver(_Base):
             self.close()
 
     def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
-        x_hat = np.ascontiguousarray(x_hat, dtype=float)
-        x_ref = np.ascontiguousarray(x_ref, dtype=float)
-        force = np.ascontiguousarray(force, dtype=float)
         n = self.horizon
         if not self._handle:
             raise RuntimeError("solve() on a closed HpipmRtiSolver")
         # the C reads exactly these sizes
-        for name, a, shape in (("x_hat", x_hat, (NX,)), ("x_ref", x_ref, (n + 1, NX)), ("force", force, (3,))):
-            if a.shape != shape:
-                raise ValueError(f"{name} has shape {a.shape}, expected {shape}")
-        xs, ts = self._guess(x_hat)
+        for name, a, buffer in (("x_hat", x_hat, self._x_hat), ("x_ref", x_ref, self._x_ref),
+                                ("force", force, self._force)):
+            shape = np.shape(a)
+            if shape != buffer.shape:
+                raise ValueError(f"{name} has shape {shape}, expected {buffer.shape}")
+            buffer[...] = a
         split = (n + 1) * NX
-        self._traj[:split] = xs.ravel()
-        self._traj[split:] = ts.ravel()
-        dp = self._dp
+        if self._xs is None:  # otherwise _traj still holds the last solution, the warm start
+            xs, ts = self._guess(self._x_hat)
+            self._traj[:split] = xs.ravel()
+            self._traj[split:] = ts.ravel()
         start, cpu = time.perf_counter(), time.thread_time_ns()
-        code = self._lib.rti_solve(self._handle, x_hat.ctypes.data_as(dp), x_ref.ctypes.data_as(dp),
-                                   force.ctypes.data_as(dp), self._traj.ctypes.data_as(dp),
-                                   self._info.ctypes.data_as(dp))
+        code = self._lib.rti_solve(self._handle, *self._args)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
-        xs = self._traj[:split].reshape(n + 1, NX).copy()
-        ts = self._traj[split:].reshape(n, NU).copy()
+        w = self._traj.copy()  # the solution outlives this tick's buffers
+        info = self._info.tolist()
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
-        qp = "hpipm" if self._info[3] else "riccati"
+        qp = "hpipm" if info[3] else "riccati"
         # The divergence guard: the QP solved the linearised problem, the defect says how far the new
         # iterate is from the nonlinear dynamics.
-        return self._finish(xs, ts, status, self._info[1], self._info[2], elapsed_ms, float(self._info[4]), qp, cpu_ms)
+        return self._finish(w[:split].reshape(n + 1, NX), w[split:].reshape(n, NU), status, info[1], info[2],
+                            elapsed_ms, info[4], qp, cpu_ms)
 
 
 class _NlpSolver(_Base):
