@@ -35,13 +35,13 @@ class NavigatorNode:
         bus.subscribe("/vehicle/status", self._on_status)
         self._z = 0.0
         self._supported = False
-        bus.subscribe("/estimator/state", lambda _t, msg: self._on_state(msg))
-        bus.subscribe("/vehicle/land_detected", lambda _t, msg: self._on_land(msg))
+        bus.subscribe("/estimator/state", self._on_state)
+        bus.subscribe("/vehicle/land_detected", self._on_land)
 
-    def _on_state(self, state: VehicleState) -> None:
+    def _on_state(self, _topic: str, state: VehicleState) -> None:
         self._z = state.position[2]
 
-    def _on_land(self, msg: LandDetected) -> None:
+    def _on_land(self, _topic: str, msg: LandDetected) -> None:
         self._supported = msg.supported
 
     def _on_plan(self, _topic: str, msg: ActivePlan) -> None:

@@ -14,8 +14,9 @@ def reference_states(reference: ReferenceHorizon, q_now: np.ndarray) -> np.ndarr
     ref = np.zeros((len(reference.yaw), ocp.NX))
     ref[:, 0:3] = reference.position
     ref[:, 3:6] = reference.velocity
-    ref[:, 6] = np.cos(reference.yaw / 2)
-    ref[:, 9] = np.sin(reference.yaw / 2)
+    half = reference.yaw / 2
+    ref[:, 6] = np.cos(half)
+    ref[:, 9] = np.sin(half)
     # q and -q are the same attitude: pick the sign nearest the vehicle's so the error is small.
     if ref[0, 6] * q_now[0] + ref[0, 9] * q_now[3] < 0:
         ref[:, 6:10] *= -1
