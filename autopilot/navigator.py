@@ -3,8 +3,9 @@
 When a mission starts, `Plan.from_mission` turns the stored `MissionItem`s into a chain of straight
 segments flown at constant velocity (a piecewise-linear reference, as García & Rosero, JAMRIS 2022),
 each with a constant yaw, one handler per mission command (HANDLERS, at the end of this module).
-The NMPC then samples the plan over its horizon with `Plan.sample`, which is vectorised (one
-`np.searchsorted` per call) because it runs every control tick.
+The navigator then samples the plan over the controller's horizon every control tick (`Plan.horizon`):
+vectorised (`Plan.sample`, one `np.searchsorted` per call), and cheaper still when the whole horizon
+lies on one constant-velocity segment, as most ticks' do.
 
 Frames and units (DESIGN.md): ENU metres from home, z up; yaw in rad ENU (0 = east, CCW positive);
 time in seconds of simulation time.
