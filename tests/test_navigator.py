@@ -12,7 +12,7 @@ from autopilot import mission as m
 from autopilot.geometry import LocalProjection
 from autopilot.mission import MissionItem
 from autopilot.msgs import Reference
-from autopilot.navigator import HANDLERS, NavigatorConfig, Plan, mavlink_yaw_to_enu
+from autopilot.navigator import HANDLERS, NavigatorConfig, Plan, _Sampled, mavlink_yaw_to_enu
 
 HOME = (47.397742, 8.545594, 488.0)
 PROJ = LocalProjection(*HOME)
@@ -352,6 +352,24 @@ def test_phases_and_current_seq(square):
     assert square.phase(28.5) == "land" and square.current_seq(28.5) == 7
     assert square.phase(square.end_time + 10.0) == "land"
     assert square.current_seq(square.end_time + 10.0) == 7
+
+
+@pytest.mark.parametrize("trajectory", ["linear", "minimum_jerk", "minimum_snap"])
+def test_horizon_is_the_general_sampling_to_the_bit(trajectory):
+    """Plan.horizon's one-segment case must give what sample()/derivatives() give, bit for bit (the
+    flights must not change), across corners, holds, the start and the end."""
+    plan = plan_of(square_items(), cfg=NavigatorConfig(trajectory=trajectory))
+    shared = 0
+    for t in np.arange(T0 - 1.0, plan.end_time + 1.0, 0.0125):
+        got, want = plan.horizon(t, 20, 0.05), _Sampled.horizon(plan, t, 20, 0.05)
+        assert (got.t, got.dt, got.active) == (want.t, want.dt, want.active)
+        for name in ("position", "velocity", "acceleration", "jerk", "yaw"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), (t, name)
+            assert not a.flags.writeable
+        shared += got.velocity is plan.horizon(t + 0.0125, 20, 0.05).velocity
+    if trajectory == "linear":
+        assert shared > 0  # the one-segment case was taken
 
 
 @pytest.mark.benchmark
