@@ -22,6 +22,7 @@ records both links this way; the link itself stays free of logging).
 
 from __future__ import annotations
 
+import inspect
 import os
 import select
 import socket
@@ -49,7 +50,8 @@ _crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it w
 class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
-    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "msgid")
+    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "encode",
+                 "msgid")
 
     def __init__(self, cls):
         self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
@@ -67,6 +69,14 @@ class _Layout:
         wire = ", ".join(f"m.{name}" if n == 1 else ", ".join(f"m.{name}[{k}]" for k in range(n))
                          for name, n in zip(cls.ordered_fieldnames, lengths))
         self.payload = eval(f"lambda m, pack=cls.unpacker.pack: pack({wire})")  # noqa: S307
+        # and from the constructor's arguments (its names, order and defaults), for Encoder: the
+        # payload as it goes on the wire, trailing zeros cut as MAVLink 2 does (not the first byte)
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        args = ", ".join(p.name if p.default is p.empty else f"{p.name}=_D[{i}]" for i, p in enumerate(params))
+        wire = ", ".join(name if n == 1 else ", ".join(f"{name}[{k}]" for k in range(n))
+                         for name, n in zip(cls.ordered_fieldnames, lengths))
+        self.encode = eval(f'lambda {args}: _pack({wire}).rstrip(b"\\x00") or b"\\x00"',  # noqa: S307
+                           {"_pack": cls.unpacker.pack, "_D": [p.default for p in params]})
         self.msgid = (cls.id & 0xFFFF, cls.id >> 16)
         # What the constructor sets besides the fields (type, field list, instance field...): copied
         # into each decoded message instead of running the constructor per frame.
@@ -130,21 +140,50 @@ def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
     packer's sequence number advanced, as MAVLink.send() does; signing or text fields: pymavlink's."""
     msgid = type(msg).id  # the class's: some messages have a field named id
     layout = _LAYOUTS.get(msgid) or _layout(msgid)
-    seq = packer.seq
     if layout is None or not layout.direct or packer.signing.sign_outgoing:
+        seq = packer.seq
         frame = msg.pack(packer)
         packer.seq = (seq + 1) % 256
         return frame
-    packer.seq = (seq + 1) % 256
     payload = layout.payload(msg).rstrip(b"\x00") or b"\x00"  # MAVLink 2 cuts trailing zeros (not the first byte)
-    frame = _V2_HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, packer.srcSystem, packer.srcComponent,
-                            *layout.msgid) + payload
-    crc = _crc16(layout.extra, _crc16(memoryview(frame)[1:]))
-    frame += _CRC.pack(crc)
+    seq = packer.seq
+    frame, crc = _frame(layout, payload, packer)
     state = msg.__dict__
     state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, packer.srcSystem, packer.srcComponent)
     state["_payload"], state["_msgbuf"], state["_crc"] = payload, bytearray(frame), crc
     return frame
+
+
+def _frame(layout: _Layout, payload: bytes, packer: mavlink.MAVLink) -> tuple[bytes, int]:
+    """The unsigned MAVLink 2 frame of a payload (trailing zeros cut) and its CRC; the packer's
+    sequence number advanced."""
+    seq = packer.seq
+    packer.seq = (seq + 1) % 256
+    frame = _V2_HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, packer.srcSystem, packer.srcComponent,
+                            *layout.msgid) + payload
+    crc = _crc16(layout.extra, _crc16(memoryview(frame)[1:]))
+    return frame + _CRC.pack(crc), crc
+
+
+class Encoder:
+    """One message type's frames straight from its field values, without a message object:
+    `encoder.payload(...)` takes the message class's constructor arguments (names, order, defaults)
+    and gives the payload its pack() puts on the wire; a link's `send_payloads` frames them with its
+    packer. The same bytes as pack() of the message (tests/test_link_parsing.py), at a fraction of
+    the cost: what the simulator sends every lockstep step. Messages with text fields have none."""
+
+    def __init__(self, cls: type[mavlink.MAVLink_message]):
+        self.layout = _layout(cls.id)
+        if self.layout is None or self.layout.cls is not cls or not self.layout.direct:
+            raise ValueError(f"{cls.__name__} has text fields or is not in the dialect: pack it with pymavlink")
+        self.payload = self.layout.encode
+
+    def frame(self, payload: bytes, packer: mavlink.MAVLink) -> bytes:
+        """The payload's frame from `packer` (its sequence number advanced; signed if it signs)."""
+        if packer.signing.sign_outgoing:  # pymavlink signs: the message object, back from its payload
+            layout = self.layout
+            return pack(layout.cls(*layout._args(layout.unpack(payload.ljust(layout.size, b"\x00")))), packer)
+        return _frame(self.layout, payload, packer)[0]
 
 
 def _decode_frames(data: bytes, out: list) -> int:
@@ -227,7 +266,15 @@ class UdpLink:
             return
         # pack() advances the sequence number: without that every frame is seq 0 and no receiver (QGC's
         # link quality, the log review) can count losses.
-        frames = [pack(msg, self._packer) for msg in msgs]
+        self._send_frames([pack(msg, self._packer) for msg in msgs], msgs, addr)
+
+    def send_payloads(self, payloads, addr: Address | None) -> None:
+        """send_all() for messages given as [(Encoder, payload), ...] (a simulator step's)."""
+        if addr is None:
+            return
+        self._send_frames([encoder.frame(payload, self._packer) for encoder, payload in payloads], None, addr)
+
+    def _send_frames(self, frames: list, msgs, addr: Address) -> None:
         try:
             start = 0
             while start < len(frames):  # as many whole frames per datagram as one Ethernet frame holds
@@ -240,12 +287,17 @@ class UdpLink:
                 start = end
         except OSError:  # nobody listening there (yet): UDP is fire and forget
             return
-        if self.tap is not None:
-            for msg, data in zip(msgs, frames):
-                self.tap("tx", msg, data, addr)
+        _tap_sent(self.tap, frames, msgs, addr)
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _tap_sent(tap, frames: list, msgs, addr: Address) -> None:
+    """The tap's "tx" calls for frames sent; messages sent as payloads are decoded back for it."""
+    if tap is not None:
+        for msg, data in zip(msgs if msgs is not None else [parse_datagram(f)[0] for f in frames], frames):
+            tap("tx", msg, data, addr)
 
 
 def _parse(parser, data: bytes) -> list:
@@ -380,18 +432,22 @@ class TcpLink:
     def send_all(self, msgs, addr: Address | None = None) -> None:
         """The messages in one write (a lockstep step's: one segment, one wake-up of the receiver
         instead of one per message)."""
-        if self.sock is None:
-            return
-        frames = [pack(msg, self._packer) for msg in msgs]
+        if self.sock is not None:
+            self._send_frames([pack(msg, self._packer) for msg in msgs], msgs)
+
+    def send_payloads(self, payloads, addr: Address | None = None) -> None:
+        """send_all() for messages given as [(Encoder, payload), ...] (a simulator step's)."""
+        if self.sock is not None:
+            self._send_frames([encoder.frame(payload, self._packer) for encoder, payload in payloads], None)
+
+    def _send_frames(self, frames: list, msgs) -> None:
         try:
             self.sock.sendall(frames[0] if len(frames) == 1 else b"".join(frames))
             self.sent += len(frames)
         except OSError:
             self._drop()
             return
-        if self.tap is not None:
-            for msg, data in zip(msgs, frames):
-                self.tap("tx", msg, data, self.peer)
+        _tap_sent(self.tap, frames, msgs, self.peer)
 
     def close(self) -> None:
         self._drop()

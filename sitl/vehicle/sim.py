@@ -40,7 +40,7 @@ from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
                                 quat_frames_floats, quat_to_rot_floats)
-from autopilot.mavlink.link import TcpLink, UdpLink, Waiter, mavlink, parse_endpoint
+from autopilot.mavlink.link import Encoder, TcpLink, UdpLink, Waiter, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
 from sitl.vehicle.aero import MotorSpread
@@ -54,6 +54,14 @@ IMU_CONVENTIONS = ("delta-v", "instantaneous")
 HIL_SENSOR_IMU = 0x3F  # fields_updated: accel and gyro
 HIL_SENSOR_MAG = 0x1C0
 HIL_SENSOR_BARO = 0x200 | 0x800 | 0x1000  # abs_pressure, pressure_alt, temperature
+# Every step's messages are packed from their values (link.Encoder), not built as pymavlink objects
+_HIL_STATE_QUATERNION = Encoder(mavlink.MAVLink_hil_state_quaternion_message)
+_GPS_GLOBAL_ORIGIN = Encoder(mavlink.MAVLink_gps_global_origin_message)
+_LOCAL_POSITION_NED = Encoder(mavlink.MAVLink_local_position_ned_message)
+_ATTITUDE_QUATERNION = Encoder(mavlink.MAVLink_attitude_quaternion_message)
+_HIL_GPS = Encoder(mavlink.MAVLink_hil_gps_message)
+_VISION_POSITION_ESTIMATE = Encoder(mavlink.MAVLink_vision_position_estimate_message)
+_HIL_SENSOR = Encoder(mavlink.MAVLink_hil_sensor_message)
 
 
 @dataclass(frozen=True)
@@ -201,7 +209,8 @@ class Simulator:
 
     # -- messages ------------------------------------------------------------------------------
     def _messages(self) -> list:
-        """This step's messages, made once: a resend repeats them (and draws no new noise)."""
+        """This step's messages as [(Encoder, payload), ...], made once: a resend repeats them (and
+        draws no new noise)."""
         if self._cached is None or self._cached[0] != self.step_index:
             self._cached = (self.step_index, self._make_messages())
         return self._cached[1]
@@ -227,38 +236,38 @@ class Simulator:
         field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
         meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, x[dynamics.POS],
                                    x[dynamics.VEL], yaw)
-        out = [mavlink.MAVLink_hil_state_quaternion_message(
-            t_us, list(q_ned), *rates_frd,
+        out = [(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.payload(
+            t_us, q_ned, *rates_frd,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             *(_int16(v * 100) for v in vel_ned), 0, 0,
-            *(_int16(a / GRAVITY * 1000) for a in accel_frd))]
+            *(_int16(a / GRAVITY * 1000) for a in accel_frd)))]
         # HIL_STATE_QUATERNION is PX4's truth message but quantised (1e-7 deg, mm, cm/s): the same
         # truth at float precision goes as messages PX4's simulator link ignores (ODOMETRY would be
         # external vision to it): local NED from the origin, and the attitude with FRD rates.
         t_ms = t_us // 1000
         if self.step_index % round(self.config.rate_hz) == 0:
             home = self.config.home
-            out.append(mavlink.MAVLink_gps_global_origin_message(
-                int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us))
-        out.append(mavlink.MAVLink_local_position_ned_message(t_ms, *enu_ned_floats(*pos), *vel_ned))
-        out.append(mavlink.MAVLink_attitude_quaternion_message(t_ms, *q_ned, *rates_frd, [0.0, 0.0, 0.0, 0.0]))
+            out.append((_GPS_GLOBAL_ORIGIN, _GPS_GLOBAL_ORIGIN.payload(
+                int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us)))
+        out.append((_LOCAL_POSITION_NED, _LOCAL_POSITION_NED.payload(t_ms, *enu_ned_floats(*pos), *vel_ned)))
+        out.append((_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.payload(t_ms, *q_ned, *rates_frd, (0.0, 0.0, 0.0, 0.0))))
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
             f_vel = enu_to_ned(fix.velocity)
             speed = math.hypot(f_vel[0], f_vel[1])
             cog = (math.degrees(math.atan2(f_vel[1], f_vel[0])) % 360.0) if speed > 0.05 else 0.0
             # eph/epv in cm, as PX4's simulator interface reads them (the standard deviation, not a DOP)
-            out.append(mavlink.MAVLink_hil_gps_message(
+            out.append((_HIL_GPS, _HIL_GPS.payload(
                 round(fix.t_valid * 1e6), fix.fix_type, int(round(f_lat * 1e7)), int(round(f_lon * 1e7)),
                 int(round(f_alt * 1000)), max(1, round(fix.eph_m * 100)), max(1, round(fix.epv_m * 100)),
-                _uint16(speed * 100), *(_int16(v * 100) for v in f_vel), int(round(cog * 100)) % 36000, 16))
+                _uint16(speed * 100), *(_int16(v * 100) for v in f_vel), int(round(cog * 100)) % 36000, 16)))
         for v in meas.vision:
             pos_ned = enu_to_ned(v.position)
             var = v.std_m ** 2
             cov = [math.nan] * 21
             cov[0] = cov[6] = cov[11] = var  # x, y, z variances of the upper-triangular pose covariance
-            out.append(mavlink.MAVLink_vision_position_estimate_message(
-                round(v.t_valid * 1e6), *map(float, pos_ned), 0.0, 0.0, float(math.pi / 2 - v.yaw), cov, 0))
+            out.append((_VISION_POSITION_ESTIMATE, _VISION_POSITION_ESTIMATE.payload(
+                round(v.t_valid * 1e6), *map(float, pos_ned), 0.0, 0.0, float(math.pi / 2 - v.yaw), cov, 0)))
         fields = HIL_SENSOR_IMU
         if meas.mag is not None:
             fields |= HIL_SENSOR_MAG
@@ -267,13 +276,13 @@ class Simulator:
             fields |= HIL_SENSOR_BARO
             self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
-        out.append(mavlink.MAVLink_hil_sensor_message(
+        out.append((_HIL_SENSOR, _HIL_SENSOR.payload(
             t_us, *flu_frd_floats(*meas.accel), *flu_frd_floats(*meas.gyro),
-            *self._last_mag_frd, p, 0.0, p_alt, 20.0, fields, 0))
+            *self._last_mag_frd, p, 0.0, p_alt, 20.0, fields, 0)))
         return out
 
     def _send_sensors(self) -> None:
-        self.link.send_all(self._messages(), self.autopilot)
+        self.link.send_payloads(self._messages(), self.autopilot)
 
     def _await_actuators(self) -> bool:
         """Wait for the answer to the current HIL_SENSOR; False if asked to stop meanwhile."""
