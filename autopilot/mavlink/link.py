@@ -51,7 +51,7 @@ class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
     __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "encode",
-                 "msgid")
+                 "wire_id")
 
     def __init__(self, cls):
         self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
@@ -77,7 +77,7 @@ class _Layout:
                          for name, n in zip(cls.ordered_fieldnames, lengths))
         self.encode = eval(f'lambda {args}: _pack({wire}).rstrip(b"\\x00") or b"\\x00"',  # noqa: S307
                            {"_pack": cls.unpacker.pack, "_D": [p.default for p in params]})
-        self.msgid = (cls.id & 0xFFFF, cls.id >> 16)
+        self.wire_id = cls.id.to_bytes(3, "little")  # as the header carries it
         # What the constructor sets besides the fields (type, field list, instance field...): copied
         # into each decoded message instead of running the constructor per frame.
         state = self.cls(*self._args(self.unpack(bytes(self.size)))).__dict__
@@ -146,23 +146,33 @@ def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
         packer.seq = (seq + 1) % 256
         return frame
     payload = layout.payload(msg).rstrip(b"\x00") or b"\x00"  # MAVLink 2 cuts trailing zeros (not the first byte)
-    seq = packer.seq
-    frame, crc = _frame(layout, payload, packer)
+    seq, sysid, compid = packer.seq, packer.srcSystem, packer.srcComponent
+    packer.seq = (seq + 1) % 256
+    frame, crc = _frame(layout, payload, seq, sysid, compid)
     state = msg.__dict__
-    state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, packer.srcSystem, packer.srcComponent)
+    state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, sysid, compid)
     state["_payload"], state["_msgbuf"], state["_crc"] = payload, bytearray(frame), crc
     return frame
 
 
-def _frame(layout: _Layout, payload: bytes, packer: mavlink.MAVLink) -> tuple[bytes, int]:
-    """The unsigned MAVLink 2 frame of a payload (trailing zeros cut) and its CRC; the packer's
-    sequence number advanced."""
-    seq = packer.seq
-    packer.seq = (seq + 1) % 256
-    frame = _V2_HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, packer.srcSystem, packer.srcComponent,
-                            *layout.msgid) + payload
-    crc = _crc16(layout.extra, _crc16(memoryview(frame)[1:]))
-    return frame + _CRC.pack(crc), crc
+def _frame(layout: _Layout, payload: bytes, seq: int, sysid: int, compid: int) -> tuple[bytes, int]:
+    """The unsigned MAVLink 2 frame of a payload (trailing zeros cut), and its CRC."""
+    head = bytes((_MAGIC_V2, len(payload), 0, 0, seq, sysid, compid)) + layout.wire_id + payload
+    crc = _crc16(head[1:] + layout.extra)
+    return head + _CRC.pack(crc), crc
+
+
+def _frames(payloads, packer: mavlink.MAVLink) -> list[bytes]:
+    """The frames of [(Encoder, payload), ...], the packer's sequence number advanced over them."""
+    if packer.signing.sign_outgoing:
+        return [encoder.frame(payload, packer) for encoder, payload in payloads]
+    seq, sysid, compid = packer.seq, packer.srcSystem, packer.srcComponent
+    frames = []
+    for encoder, payload in payloads:
+        frames.append(_frame(encoder.layout, payload, seq, sysid, compid)[0])
+        seq = (seq + 1) % 256
+    packer.seq = seq
+    return frames
 
 
 class Encoder:
@@ -180,10 +190,12 @@ class Encoder:
 
     def frame(self, payload: bytes, packer: mavlink.MAVLink) -> bytes:
         """The payload's frame from `packer` (its sequence number advanced; signed if it signs)."""
+        layout = self.layout
         if packer.signing.sign_outgoing:  # pymavlink signs: the message object, back from its payload
-            layout = self.layout
             return pack(layout.cls(*layout._args(layout.unpack(payload.ljust(layout.size, b"\x00")))), packer)
-        return _frame(self.layout, payload, packer)[0]
+        seq = packer.seq
+        packer.seq = (seq + 1) % 256
+        return _frame(layout, payload, seq, packer.srcSystem, packer.srcComponent)[0]
 
 
 def _decode_frames(data: bytes, out: list) -> int:
@@ -272,7 +284,7 @@ class UdpLink:
         """send_all() for messages given as [(Encoder, payload), ...] (a simulator step's)."""
         if addr is None:
             return
-        self._send_frames([encoder.frame(payload, self._packer) for encoder, payload in payloads], None, addr)
+        self._send_frames(_frames(payloads, self._packer), None, addr)
 
     def _send_frames(self, frames: list, msgs, addr: Address) -> None:
         try:
@@ -438,7 +450,7 @@ class TcpLink:
     def send_payloads(self, payloads, addr: Address | None = None) -> None:
         """send_all() for messages given as [(Encoder, payload), ...] (a simulator step's)."""
         if self.sock is not None:
-            self._send_frames([encoder.frame(payload, self._packer) for encoder, payload in payloads], None)
+            self._send_frames(_frames(payloads, self._packer), None)
 
     def _send_frames(self, frames: list, msgs) -> None:
         try:

@@ -224,7 +224,7 @@ class VisionMeasurement:
     std_m: float
 
 
-@dataclass
+@dataclass(slots=True)
 class SensorOutput:
     """One physics step's readings. mag and baro are None when the sensor has no new sample."""
 
@@ -249,8 +249,8 @@ class SensorSuite:
         self.home_alt_m = home_alt_m
         imu = profile.imu
         # the IMU's per-step arithmetic is on floats (three of them; numpy's calls cost more than the sums)
-        self._accel_bias = (rng.standard_normal(3) * imu.accel_turn_on).tolist()
-        self._gyro_bias = (rng.standard_normal(3) * imu.gyro_turn_on).tolist()
+        self._accel_bias = tuple((rng.standard_normal(3) * imu.accel_turn_on).tolist())
+        self._gyro_bias = tuple((rng.standard_normal(3) * imu.gyro_turn_on).tolist())
         self.baro_error_m = float(rng.standard_normal()) * profile.baro.turn_on_m
         self.gnss_gm = np.zeros(3)  # the Gauss-Markov position error, ENU
         g = profile.gnss
@@ -264,9 +264,10 @@ class SensorSuite:
         self._last_gnss: GnssMeasurement | None = None
         self._last_mag: tuple[float, float, float] | None = None
         self._last_baro: float | None = None
-        self._every = {name: max(1, round(rate_hz / rate)) for name, rate in
-                       (("mag", profile.mag.rate_hz), ("baro", profile.baro.rate_hz),
-                        ("gnss", profile.gnss.rate_hz), ("vision", profile.vision.rate_hz))}
+        self._every_mag, self._every_baro, self._every_gnss, self._every_vision = (
+            max(1, round(rate_hz / rate)) for rate in
+            (profile.mag.rate_hz, profile.baro.rate_hz, profile.gnss.rate_hz, profile.vision.rate_hz))
+        self._gnss_on, self._vision_on = profile.gnss.enabled, profile.vision.enabled
 
     accel_bias = property(lambda self: np.array(self._accel_bias), doc="accelerometer bias now, m/s^2 body FLU")
     gyro_bias = property(lambda self: np.array(self._gyro_bias), doc="gyro bias now, rad/s body FLU")
@@ -279,27 +280,33 @@ class SensorSuite:
 
     def sample(self, step: int, t: float, accel_true, gyro_true, field_body, alt_amsl_m: float,
                position, velocity, yaw: float) -> SensorOutput:
-        rng = self.rng
-        n = rng.standard_normal(12).tolist()  # 6 white noise, 6 bias increments: always drawn, in this order
-        sigma, rw = self._imu_sigma, self._imu_rw
-        ab = self._accel_bias = [b + d * r for b, d, r in zip(self._accel_bias, n[6:9], rw[:3])]
-        gb = self._gyro_bias = [b + d * r for b, d, r in zip(self._gyro_bias, n[9:12], rw[3:])]
-        out = SensorOutput(tuple(a + b + d * r for a, b, d, r in zip(accel_true, ab, n[0:3], sigma[:3])),
-                           tuple(g + b + d * r for g, b, d, r in zip(gyro_true, gb, n[3:6], sigma[3:])))
-        every = self._every
-        if step % every["mag"] == 0:
+        # 6 white noise, 6 bias increments: always drawn, in this order. The arithmetic is written out
+        # per axis (b + d * r, a + b + d * r, as a loop over the axes would do it): no zips at 400 Hz.
+        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = self.rng.standard_normal(12).tolist()
+        s0, s1, s2, s3, s4, s5 = self._imu_sigma
+        r0, r1, r2, r3, r4, r5 = self._imu_rw
+        b0, b1, b2 = self._accel_bias
+        b0, b1, b2 = self._accel_bias = (b0 + n6 * r0, b1 + n7 * r1, b2 + n8 * r2)
+        g0, g1, g2 = self._gyro_bias
+        g0, g1, g2 = self._gyro_bias = (g0 + n9 * r3, g1 + n10 * r4, g2 + n11 * r5)
+        ax, ay, az = accel_true
+        wx, wy, wz = gyro_true
+        out = SensorOutput((ax + b0 + n0 * s0, ay + b1 + n1 * s1, az + b2 + n2 * s2),
+                           (wx + g0 + n3 * s3, wy + g1 + n4 * s4, wz + g2 + n5 * s5))
+        if step % self._every_mag == 0:
             out.mag = self._mag(t, field_body)
-        if step % every["baro"] == 0:
-            out.baro_hpa = self._baro(t, alt_amsl_m, every["baro"] * self.dt)
-        g = self.profile.gnss
-        if g.enabled:
-            if step % every["gnss"] == 0:
-                self._sample_gnss(t, np.asarray(position), np.asarray(velocity), every["gnss"] * self.dt)
-            out.gnss = _release(self._gnss_queue, t)
-        if self.profile.vision.enabled:
-            if step % every["vision"] == 0:
+        if step % self._every_baro == 0:
+            out.baro_hpa = self._baro(t, alt_amsl_m, self._every_baro * self.dt)
+        if self._gnss_on:
+            if step % self._every_gnss == 0:
+                self._sample_gnss(t, np.asarray(position), np.asarray(velocity), self._every_gnss * self.dt)
+            if self._gnss_queue:
+                out.gnss = _release(self._gnss_queue, t)
+        if self._vision_on:
+            if step % self._every_vision == 0:
                 self._sample_vision(t, np.asarray(position), yaw)
-            out.vision = _release(self._vision_queue, t)
+            if self._vision_queue:
+                out.vision = _release(self._vision_queue, t)
         return out
 
     def _mag(self, t: float, field_body) -> tuple[float, float, float]:

@@ -180,13 +180,19 @@ class Simulator:
         self._stop = False
         self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
         self.foreign_frames = 0  # UDP: frames from anyone but the autopilot, ignored
+        # worked out once, not per step
+        self._step_us = round(1e6 / config.rate_hz)
+        self._origin_every = round(config.rate_hz)  # GPS_GLOBAL_ORIGIN once a second
+        self._instantaneous = config.imu == "instantaneous"
 
     @property
     def time_usec(self) -> int:
         # Integer microseconds from the step count: no float drift, identical on every run.
-        return self.step_index * round(1e6 / self.config.rate_hz)
+        return self.step_index * self._step_us
 
     def _push_force(self) -> tuple[float, float, float]:
+        if not self.config.pushes:
+            return (0.0, 0.0, 0.0)
         t = self.time_usec * 1e-6
         total = [0.0, 0.0, 0.0]
         for push in self.config.pushes:
@@ -216,7 +222,8 @@ class Simulator:
         return self._cached[1]
 
     def _make_messages(self) -> list:
-        x, t_us, t = self.x, self.time_usec, self.time_usec * 1e-6
+        x, t_us = self.x, self.time_usec
+        t = t_us * 1e-6
         # The state as plain floats: the frame swaps and field conversions below are the geometry
         # helpers' arithmetic without an array per value (the same doubles, so the same frames).
         xs = x.tolist()
@@ -224,7 +231,7 @@ class Simulator:
         q_ned = quat_frames_floats(q)
         rates_frd = flu_frd_floats(*w)
         accel_flu = self._mean_specific_force
-        if accel_flu is None or self.config.imu == "instantaneous":
+        if accel_flu is None or self._instantaneous:
             accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
                                                           f_ext=self._push_force()).tolist()
         accel_frd = flu_frd_floats(*accel_flu)
@@ -234,18 +241,18 @@ class Simulator:
         yaw = math.atan2(r10, r00)
         fx, fy, fz = self._field_enu
         field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
-        meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, x[dynamics.POS],
-                                   x[dynamics.VEL], yaw)
+        meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, pos, vel, yaw)
+        vn, ve, vd = vel_ned
+        ax, ay, az = accel_frd
         out = [(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.payload(
-            t_us, q_ned, *rates_frd,
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            *(_int16(v * 100) for v in vel_ned), 0, 0,
-            *(_int16(a / GRAVITY * 1000) for a in accel_frd)))]
+            t_us, q_ned, *rates_frd, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+            _int16(vn * 100), _int16(ve * 100), _int16(vd * 100), 0, 0,
+            _int16(ax / GRAVITY * 1000), _int16(ay / GRAVITY * 1000), _int16(az / GRAVITY * 1000)))]
         # HIL_STATE_QUATERNION is PX4's truth message but quantised (1e-7 deg, mm, cm/s): the same
         # truth at float precision goes as messages PX4's simulator link ignores (ODOMETRY would be
         # external vision to it): local NED from the origin, and the attitude with FRD rates.
         t_ms = t_us // 1000
-        if self.step_index % round(self.config.rate_hz) == 0:
+        if self.step_index % self._origin_every == 0:
             home = self.config.home
             out.append((_GPS_GLOBAL_ORIGIN, _GPS_GLOBAL_ORIGIN.payload(
                 int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us)))
@@ -370,8 +377,10 @@ class Simulator:
 
 def _int16(value: float) -> int:
     """A MAVLink int16 field: a vehicle past its range (a crash, a divergence) saturates the
-    message rather than stopping the simulator."""
-    return int(min(32767, max(-32768, round(value)))) if math.isfinite(value) else 0
+    message rather than stopping the simulator (NaN or infinity: 0)."""
+    if -32768.0 <= value <= 32767.0:  # the common case first: one comparison, no clamps
+        return round(value)
+    return (32767 if value > 0 else -32768) if math.isfinite(value) else 0
 
 
 def _uint16(value: float) -> int:
