@@ -67,6 +67,8 @@ class MavlinkRecorder:
         self._key: tuple | None = None
         self._t, self._t_ns = 0.0, 0
         self._prefix = b""
+        self._names: dict[str, bytes] = {}  # a message type's '"name":...,"msgid":...,' made once
+        self._write = flight_log.write_encoded
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
         t = self.clock()
@@ -80,13 +82,16 @@ class MavlinkRecorder:
             self._t = t
             self._prefix = ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
         if msg is None:
-            head = (BAD_DATA, -1, 0, 0, 0)
-            data = data[:MAX_BAD_DATAGRAM]
-        else:
-            head = (msg.get_type(), msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
-        record = b'%s"name":"%s","msgid":%d,"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
-            self._prefix, head[0].encode(), *head[1:], binascii.b2a_base64(data, newline=False))
-        self.flight_log.write_encoded(self._channel, self._t_ns, record)
-        if head[0] == "STATUSTEXT" and direction == "rx" and self.on_statustext is not None:
+            self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
+                self._prefix, BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
+            return
+        name = msg.get_type()
+        named = self._names.get(name)
+        if named is None:
+            named = self._names[name] = b'"name":"%s","msgid":%d,' % (name.encode(), msg.get_msgId())
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        self._write(self._channel, self._t_ns, b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
+            self._prefix, named, sysid, compid, msg.get_seq(), binascii.b2a_base64(data, newline=False)))
+        if name == "STATUSTEXT" and direction == "rx" and self.on_statustext is not None:
             text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
-            self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"), f"{self.link}:{head[2]}/{head[3]}")
+            self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"), f"{self.link}:{sysid}/{compid}")

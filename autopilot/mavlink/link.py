@@ -50,21 +50,23 @@ _crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it w
 class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
-    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "encode",
-                 "wire_id")
+    __slots__ = ("cls", "unpack", "unpack_from", "size", "extra", "names", "build", "fields", "direct", "state",
+                 "payload", "encode", "wire_id")
 
     def __init__(self, cls):
-        self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
+        self.cls, self.unpack, self.unpack_from, self.size = cls, cls.unpacker.unpack, cls.unpacker.unpack_from, cls.unpacker.size
         self.extra = bytes((cls.crc_extra,))
         lengths = cls.lengths
         # (index into the unpacked tuple, array length or 1) in the constructor's argument order
         self.fields = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
-        # Without text (which its constructor decodes) a message's fields are set directly, picked
-        # from the unpacked tuple by an expression made once: (t[0], list(t[1:5]), t[5], ...).
+        # Without text (which its constructor decodes) a message's state is made directly: the
+        # constructor's (`s`, below) and the fields picked from the unpacked tuple, by an expression
+        # made once: {**s, "time_usec": t[0], "q": list(t[1:5]), ...}.
         self.direct = "char" not in "".join(cls.fieldtypes)
         self.names = tuple(cls.fieldnames)
-        picks = ", ".join(f"t[{i}]" if n == 1 else f"list(t[{i}:{i + n}])" for i, n in self.fields)
-        self.pick = eval(f"lambda t: ({picks},)")  # noqa: S307 (our own text, from pymavlink's tables)
+        picks = ", ".join(f"{name!r}: t[{i}]" if n == 1 else f"{name!r}: list(t[{i}:{i + n}])"
+                          for name, (i, n) in zip(self.names, self.fields))
+        self.build = eval(f"lambda t, s: {{**s, {picks}}}")  # noqa: S307 (our own text, from pymavlink's tables)
         # and the other way, as the class's pack() does: the payload in wire order
         wire = ", ".join(f"m.{name}" if n == 1 else ", ".join(f"m.{name}[{k}]" for k in range(n))
                          for name, n in zip(cls.ordered_fieldnames, lengths))
@@ -117,17 +119,16 @@ def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | No
     if _crc16(layout.extra, _crc16(memoryview(frame)[1:-2])) != crc:
         return None
     payload = frame[10:-2]
-    body = payload if mlen >= layout.size else payload + bytes(layout.size - mlen)  # trailing zeros cut
-    t = layout.unpack(body[:layout.size])
+    size = layout.size
+    # trailing zeros cut on the wire: put back
+    t = layout.unpack_from(frame, 10) if mlen >= size else layout.unpack(payload + bytes(size - mlen))
     if layout.direct:
         msg = layout.cls.__new__(layout.cls)
-        state = msg.__dict__
-        state.update(layout.state)
-        state.update(zip(layout.names, layout.pick(t)))
+        msg.__dict__ = state = layout.build(t, layout.state)  # the constructor's _signed = False included
     else:
         msg = layout.cls(*layout._args(t))
         state = msg.__dict__
-    state["_signed"] = False
+        state["_signed"] = False
     state["_msgbuf"] = frame
     state["_payload"] = payload
     state["_crc"] = crc
