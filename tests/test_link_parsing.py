@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from autopilot.mavlink.link import Waiter, mavlink, pack, parse_datagram
+from autopilot.mavlink.link import Encoder, Waiter, mavlink, pack, parse_datagram
 
 NAN = math.nan
 
@@ -106,6 +106,92 @@ def test_frames_packed_with_the_layouts_are_pymavlinks_byte_for_byte():
             theirs.seq = (theirs.seq + 1) % 256
             assert mine.seq == theirs.seq
     assert parse_datagram(frame)[0].get_type() == "HEARTBEAT"
+
+
+_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
+           "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+           "uint64_t": (0, 2**64 - 1)}
+
+
+def _random_args(cls, rng, zeros: bool):
+    """Constructor arguments of cls: random values of each field's type, or zeros (a payload that is all
+    trailing zeros, the case MAVLink 2 cuts to one byte)."""
+    def value(kind):
+        if kind in ("float", "double"):
+            return 0.0 if zeros else rng.choice([rng.uniform(-1e6, 1e6), NAN, -0.0, 1.5])
+        low, high = _RANGES[kind]
+        return 0 if zeros else rng.randint(low, high)
+    args = []
+    for name, kind, n in zip(cls.fieldnames, cls.fieldtypes, (cls.lengths[o] for o in cls.orders)):
+        args.append(value(kind) if n == 1 else [value(kind) for _ in range(n)])
+    return args
+
+
+def test_encoder_frames_are_pymavlinks_for_every_message_without_text():
+    """Encoder (what the simulator sends every step with) against the message objects' pack(): every
+    message type of the dialect without text fields, random and all-zero values, the sequence number
+    wrapping, extension fields left to their defaults, and a signing packer (pymavlink signs)."""
+    import inspect
+    import random
+
+    rng = random.Random(15)
+    mine, theirs = mavlink.MAVLink(None, srcSystem=9, srcComponent=4), mavlink.MAVLink(None, srcSystem=9, srcComponent=4)
+    count = 0
+    for cls in mavlink.mavlink_map.values():
+        if any("char" in kind for kind in cls.fieldtypes):
+            with pytest.raises(ValueError, match="text"):
+                Encoder(cls)
+            continue
+        encoder = Encoder(cls)
+        for zeros in (False, True, False):
+            args = _random_args(cls, rng, zeros)
+            frame = encoder.frame(encoder.payload(*args), mine)
+            assert frame == bytes(cls(*args).pack(theirs)), cls.__name__
+            theirs.seq = (theirs.seq + 1) % 256
+            assert mine.seq == theirs.seq
+            count += 1
+        required = [p for p in inspect.signature(cls.__init__).parameters.values() if p.default is p.empty][1:]
+        assert encoder.payload(*args[:len(required)]) == bytes(cls(*args[:len(required)]).pack(theirs))[10:-2]
+    assert count > 400
+
+    signer = mavlink.MAVLink(None, srcSystem=9, srcComponent=4)
+    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.timestamp = bytes(range(32)), True, 1
+    sensor = Encoder(mavlink.MAVLink_hil_sensor_message)
+    args = _random_args(mavlink.MAVLink_hil_sensor_message, rng, False)
+    frame = sensor.frame(sensor.payload(*args), signer)
+    verify = mavlink.MAVLink(None)
+    verify.signing.secret_key = bytes(range(32))
+    (msg,) = verify.parse_buffer(frame)
+    assert msg._signed and msg.get_type() == "HIL_SENSOR" and msg.xacc == pytest.approx(args[1], nan_ok=True, rel=1e-7)
+
+
+def test_send_payloads_sends_what_send_all_sends_on_both_links():
+    """A simulator step sent as Encoder payloads arrives as the message objects sent with send_all would,
+    over UDP and TCP, with the sequence numbers running on."""
+    from autopilot.mavlink.link import TcpLink, UdpLink
+
+    msgs = [m for m in _messages() if m.get_type() not in ("STATUSTEXT",)]
+    payloads = [(Encoder(type(m)), Encoder(type(m)).payload(*[getattr(m, n) for n in m.get_fieldnames()]))
+                for m in msgs]
+    receiver, sender = UdpLink(("127.0.0.1", 0)), UdpLink(("127.0.0.1", 0))
+    server = TcpLink(("127.0.0.1", 0), listen=True)
+    client = TcpLink(server.address)
+    try:
+        assert client.maintain() and server.accept(timeout=2.0)
+        for link, to, peer in ((sender, receiver, receiver.address), (client, server, None)):
+            link.send_all(msgs, peer)
+            link.send_payloads(payloads, peer)
+            got = []
+            deadline = time.monotonic() + 2.0
+            while len(got) < 2 * len(msgs) and time.monotonic() < deadline:
+                time.sleep(0.01)
+                got += [m for m, _ in to.receive()]
+            assert [m.get_seq() for m in got] == list(range(2 * len(msgs)))
+            for a, b in zip(got[:len(msgs)], got[len(msgs):]):
+                assert bytes(a.get_msgbuf())[10:-2] == bytes(b.get_msgbuf())[10:-2] and a.get_type() == b.get_type()
+    finally:
+        for link in (receiver, sender, client, server):
+            link.close()
 
 
 def test_udp_send_all_puts_whole_frames_in_datagrams_of_at_most_an_ethernet_frame():
