@@ -264,9 +264,8 @@ class UdpLink:
                     tap("rx", msg, msg.get_msgbuf(), addr)
                 if not msgs:
                     tap("rx", None, data, addr)
-            for msg in msgs:
-                self.received += 1
-                out.append((msg, addr))
+            self.received += len(msgs)
+            out += [(msg, addr) for msg in msgs]
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None) -> None:
         self.send_all((msg,), addr)
@@ -427,14 +426,14 @@ class TcpLink:
                 msgs += _parse(self._parser, data[at:])
             if not msgs:
                 self.bad_datagrams += 1
-            tap = self.tap
-            for msg in msgs:
-                if tap is not None:
-                    tap("rx", msg, msg.get_msgbuf(), self.peer)
-                self.received += 1
-                out.append((msg, self.peer))
-            if not msgs and tap is not None:
-                tap("rx", None, data, self.peer)
+            tap, peer = self.tap, self.peer
+            if tap is not None:
+                for msg in msgs:
+                    tap("rx", msg, msg.get_msgbuf(), peer)
+                if not msgs:
+                    tap("rx", None, data, peer)
+            self.received += len(msgs)
+            out += [(msg, peer) for msg in msgs]
             if len(data) < MAX_DATAGRAM:
                 break
         return out
