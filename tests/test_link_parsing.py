@@ -274,3 +274,44 @@ def test_a_waiter_polls_for_a_quick_peer_and_sleeps_once_it_is_slow():
         ready, spun = _cpu_while_waiting(waiter, [a], 0.1)
         assert ready == [] and spun > 1e-3
     assert Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()
+
+
+def test_the_raw_frame_tap_logs_every_frame_of_a_read_as_it_crossed_the_link(tmp_path):
+    """A TcpLink with the flight log's MavlinkRecorder: each frame of a read, a datagram of garbage and a
+    sent frame become one /mavlink/sim record each, with pymavlink's header fields and the exact bytes;
+    a STATUSTEXT received is told to the log's /log adapter."""
+    import base64
+
+    from autopilot.logging.flight_log import FlightLog
+    from autopilot.logging.mavlink_log import MavlinkRecorder
+    from autopilot.logging.reader import read_log
+    from autopilot.mavlink.link import TcpLink
+
+    frames = _frames()
+    server = TcpLink(("127.0.0.1", 0), listen=True)
+    client = socket.create_connection(server.address)
+    said = []
+    try:
+        assert server.accept(timeout=2.0)
+        with FlightLog(tmp_path / "tap.mcap") as log:
+            server.tap = MavlinkRecorder(log, "sim", lambda: 0.5, lambda *a: said.append(a))
+            got = []
+            for chunk in (b"".join(frames), b"\x00garbage\x01"):
+                client.sendall(chunk)
+                time.sleep(0.05)
+                got += server.receive()
+            server.send(_messages()[5])  # HIL_ACTUATOR_CONTROLS, sent
+        records = read_log(tmp_path / "tap.mcap").topics["/mavlink/sim"]
+    finally:
+        client.close()
+        server.close()
+    want = _reference(b"".join(frames))
+    assert len(got) == len(want) == len(frames) and len(records) == len(frames) + 2
+    for record, msg, frame in zip(records, want, frames):
+        assert (record["direction"], record["name"], record["msgid"], record["sysid"], record["compid"], record["seq"]) == \
+               ("rx", msg.get_type(), msg.get_msgId(), 7, 3, msg.get_seq())
+        assert base64.b64decode(record["frame"]) == frame and record["t"] == 0.5
+    bad, sent = records[-2:]
+    assert (bad["name"], bad["msgid"], base64.b64decode(bad["frame"])) == ("BAD_DATA", -1, b"\x00garbage\x01")
+    assert (sent["direction"], sent["name"], sent["seq"]) == ("tx", "HIL_ACTUATOR_CONTROLS", 0)
+    assert said == [(0.5, 4, "hello there", "sim:7/3")]

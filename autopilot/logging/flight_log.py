@@ -155,8 +155,9 @@ class FlightLog:
             self._channels[topic] = ch
             return ch
 
-    def write_encoded(self, channel: Any, t_ns: int, data: bytes) -> None:
-        """Log JSON bytes already encoded for a `json_channel` at log_time = publish_time = t_ns.
+    def write_encoded(self, channel: Any, t_ns: int, *data: bytes) -> None:
+        """Log JSON bytes already encoded for a `json_channel` at log_time = publish_time = t_ns, one
+        message per argument (the frames of a datagram: one lock for all).
 
         The hot path of adapters that format their messages directly; t_ns must come from
         `time_ns` so that the time inside a message and its log_time agree."""
@@ -165,7 +166,8 @@ class FlightLog:
                 return
             if t_ns > self._last_t_ns:
                 self._last_t_ns = t_ns
-            self._add_locked(channel, t_ns, data)
+            for item in data:
+                self._add_locked(channel, t_ns, item)
 
     @staticmethod
     def time_ns(t: float) -> int | None:

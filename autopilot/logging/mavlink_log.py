@@ -49,7 +49,8 @@ def frame_schema() -> dict:
 
 
 class MavlinkRecorder:
-    """Call as tap(direction, msg, data, addr). `clock` gives sim time (s) for the stamps.
+    """A link's tap: tap(direction, msg, data, addr) per frame, tap.frames(direction, msgs, addr) for the
+    messages of one read. `clock` gives sim time (s) for the stamps.
 
     `on_statustext(t, severity, text, source)` is told about every STATUSTEXT received, so that
     /log (foxglove.Log) shows what the simulator or a ground station said.
@@ -68,9 +69,29 @@ class MavlinkRecorder:
         self._t, self._t_ns = 0.0, 0
         self._prefix = b""
         self._names: dict[str, bytes] = {}  # a message type's '"name":...,"msgid":...,' made once
+        self._said: list = []  # STATUSTEXTs received, told on_statustext once their records are written
         self._write = flight_log.write_encoded
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
+        """One frame (data, its bytes), or msg None: a datagram without a valid frame."""
+        self._stamp(direction, addr)
+        if msg is None:
+            self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
+                self._prefix, BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
+            return
+        self._write(self._channel, self._t_ns, self._record(direction, msg, data))
+        if self._said:
+            self._tell()
+
+    def frames(self, direction: str, msgs: list, addr: tuple[str, int]) -> None:
+        """The messages of one read, each with its own bytes (msg.get_msgbuf()): as many calls of
+        the recorder, stamped and handed to the log at once."""
+        self._stamp(direction, addr)
+        self._write(self._channel, self._t_ns, *[self._record(direction, msg, msg.get_msgbuf()) for msg in msgs])
+        if self._said:
+            self._tell()
+
+    def _stamp(self, direction: str, addr: tuple[str, int]) -> None:
         t = self.clock()
         if (t, direction, addr) != self._key:
             self._key = (t, direction, addr)
@@ -81,17 +102,21 @@ class MavlinkRecorder:
             self._last_t_ns = self._t_ns = t_ns
             self._t = t
             self._prefix = ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
-        if msg is None:
-            self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
-                self._prefix, BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
-            return
+
+    def _record(self, direction: str, msg: Any, data: bytes) -> bytes:
         name = msg.get_type()
         named = self._names.get(name)
         if named is None:
             named = self._names[name] = b'"name":"%s","msgid":%d,' % (name.encode(), msg.get_msgId())
-        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        self._write(self._channel, self._t_ns, b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
-            self._prefix, named, sysid, compid, msg.get_seq(), binascii.b2a_base64(data, newline=False)))
         if name == "STATUSTEXT" and direction == "rx" and self.on_statustext is not None:
+            self._said.append(msg)
+        return b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
+            self._prefix, named, msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(),
+            binascii.b2a_base64(data, newline=False))
+
+    def _tell(self) -> None:
+        for msg in self._said:
             text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else str(msg.text)
-            self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"), f"{self.link}:{sysid}/{compid}")
+            self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"),
+                               f"{self.link}:{msg.get_srcSystem()}/{msg.get_srcComponent()}")
+        self._said.clear()

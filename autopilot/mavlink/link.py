@@ -15,9 +15,11 @@ Both links send a step's messages in one write.
 
 `Waiter` is how a lockstep peer waits for the other's answer (see its docstring).
 
-`tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
-the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
-records both links this way; the link itself stays free of logging).
+`tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx"
+and the exact frame bytes for each frame sent, tap.frames("rx", msgs, addr) for the messages of each
+read (their bytes: msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that
+held no valid frame (logging/mavlink_log.py records both links this way; the link itself stays free
+of logging).
 """
 
 from __future__ import annotations
@@ -258,12 +260,11 @@ class UdpLink:
             msgs = parse_datagram(data)
             if not msgs:
                 self.bad_datagrams += 1
-            tap = self.tap
-            if tap is not None:
-                for msg in msgs:
-                    tap("rx", msg, msg.get_msgbuf(), addr)
-                if not msgs:
-                    tap("rx", None, data, addr)
+            if self.tap is not None:
+                if msgs:
+                    self.tap.frames("rx", msgs, addr)
+                else:
+                    self.tap("rx", None, data, addr)
             self.received += len(msgs)
             out += [(msg, addr) for msg in msgs]
 
@@ -426,12 +427,12 @@ class TcpLink:
                 msgs += _parse(self._parser, data[at:])
             if not msgs:
                 self.bad_datagrams += 1
-            tap, peer = self.tap, self.peer
-            if tap is not None:
-                for msg in msgs:
-                    tap("rx", msg, msg.get_msgbuf(), peer)
-                if not msgs:
-                    tap("rx", None, data, peer)
+            peer = self.peer
+            if self.tap is not None:
+                if msgs:
+                    self.tap.frames("rx", msgs, peer)
+                else:
+                    self.tap("rx", None, data, peer)
             self.received += len(msgs)
             out += [(msg, peer) for msg in msgs]
             if len(data) < MAX_DATAGRAM:
