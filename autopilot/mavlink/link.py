@@ -15,13 +15,16 @@ Both links send a step's messages in one write.
 
 `Waiter` is how a lockstep peer waits for the other's answer (see its docstring).
 
-`tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx",
-the exact frame bytes, and msg None for a received datagram that held no valid frame (the logger
-records both links this way; the link itself stays free of logging).
+`tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx"
+and the exact frame bytes for each frame sent, tap.frames("rx", msgs, addr) for the messages of each
+read (their bytes: msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that
+held no valid frame (logging/mavlink_log.py records both links this way; the link itself stays free
+of logging).
 """
 
 from __future__ import annotations
 
+import inspect
 import os
 import select
 import socket
@@ -49,25 +52,36 @@ _crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it w
 class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
-    __slots__ = ("cls", "unpack", "size", "extra", "names", "pick", "fields", "direct", "state", "payload", "msgid")
+    __slots__ = ("cls", "unpack", "unpack_from", "size", "extra", "names", "build", "fields", "direct", "state",
+                 "payload", "encode", "wire_id")
 
     def __init__(self, cls):
-        self.cls, self.unpack, self.size = cls, cls.unpacker.unpack, cls.unpacker.size
+        self.cls, self.unpack, self.unpack_from, self.size = cls, cls.unpacker.unpack, cls.unpacker.unpack_from, cls.unpacker.size
         self.extra = bytes((cls.crc_extra,))
         lengths = cls.lengths
         # (index into the unpacked tuple, array length or 1) in the constructor's argument order
         self.fields = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
-        # Without text (which its constructor decodes) a message's fields are set directly, picked
-        # from the unpacked tuple by an expression made once: (t[0], list(t[1:5]), t[5], ...).
+        # Without text (which its constructor decodes) a message's state is made directly: the
+        # constructor's (`s`, below) and the fields picked from the unpacked tuple, by an expression
+        # made once: {**s, "time_usec": t[0], "q": list(t[1:5]), ...}.
         self.direct = "char" not in "".join(cls.fieldtypes)
         self.names = tuple(cls.fieldnames)
-        picks = ", ".join(f"t[{i}]" if n == 1 else f"list(t[{i}:{i + n}])" for i, n in self.fields)
-        self.pick = eval(f"lambda t: ({picks},)")  # noqa: S307 (our own text, from pymavlink's tables)
+        picks = ", ".join(f"{name!r}: t[{i}]" if n == 1 else f"{name!r}: list(t[{i}:{i + n}])"
+                          for name, (i, n) in zip(self.names, self.fields))
+        self.build = eval(f"lambda t, s: {{**s, {picks}}}")  # noqa: S307 (our own text, from pymavlink's tables)
         # and the other way, as the class's pack() does: the payload in wire order
         wire = ", ".join(f"m.{name}" if n == 1 else ", ".join(f"m.{name}[{k}]" for k in range(n))
                          for name, n in zip(cls.ordered_fieldnames, lengths))
         self.payload = eval(f"lambda m, pack=cls.unpacker.pack: pack({wire})")  # noqa: S307
-        self.msgid = (cls.id & 0xFFFF, cls.id >> 16)
+        # and from the constructor's arguments (its names, order and defaults), for Encoder: the
+        # payload as it goes on the wire, trailing zeros cut as MAVLink 2 does (not the first byte)
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        args = ", ".join(p.name if p.default is p.empty else f"{p.name}=_D[{i}]" for i, p in enumerate(params))
+        wire = ", ".join(name if n == 1 else ", ".join(f"{name}[{k}]" for k in range(n))
+                         for name, n in zip(cls.ordered_fieldnames, lengths))
+        self.encode = eval(f'lambda {args}: _pack({wire}).rstrip(b"\\x00") or b"\\x00"',  # noqa: S307
+                           {"_pack": cls.unpacker.pack, "_D": [p.default for p in params]})
+        self.wire_id = cls.id.to_bytes(3, "little")  # as the header carries it
         # What the constructor sets besides the fields (type, field list, instance field...): copied
         # into each decoded message instead of running the constructor per frame.
         state = self.cls(*self._args(self.unpack(bytes(self.size)))).__dict__
@@ -107,17 +121,16 @@ def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | No
     if _crc16(layout.extra, _crc16(memoryview(frame)[1:-2])) != crc:
         return None
     payload = frame[10:-2]
-    body = payload if mlen >= layout.size else payload + bytes(layout.size - mlen)  # trailing zeros cut
-    t = layout.unpack(body[:layout.size])
+    size = layout.size
+    # trailing zeros cut on the wire: put back
+    t = layout.unpack_from(frame, 10) if mlen >= size else layout.unpack(payload + bytes(size - mlen))
     if layout.direct:
         msg = layout.cls.__new__(layout.cls)
-        state = msg.__dict__
-        state.update(layout.state)
-        state.update(zip(layout.names, layout.pick(t)))
+        msg.__dict__ = state = layout.build(t, layout.state)  # the constructor's _signed = False included
     else:
         msg = layout.cls(*layout._args(t))
         state = msg.__dict__
-    state["_signed"] = False
+        state["_signed"] = False
     state["_msgbuf"] = frame
     state["_payload"] = payload
     state["_crc"] = crc
@@ -130,21 +143,62 @@ def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
     packer's sequence number advanced, as MAVLink.send() does; signing or text fields: pymavlink's."""
     msgid = type(msg).id  # the class's: some messages have a field named id
     layout = _LAYOUTS.get(msgid) or _layout(msgid)
-    seq = packer.seq
     if layout is None or not layout.direct or packer.signing.sign_outgoing:
+        seq = packer.seq
         frame = msg.pack(packer)
         packer.seq = (seq + 1) % 256
         return frame
-    packer.seq = (seq + 1) % 256
     payload = layout.payload(msg).rstrip(b"\x00") or b"\x00"  # MAVLink 2 cuts trailing zeros (not the first byte)
-    frame = _V2_HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, packer.srcSystem, packer.srcComponent,
-                            *layout.msgid) + payload
-    crc = _crc16(layout.extra, _crc16(memoryview(frame)[1:]))
-    frame += _CRC.pack(crc)
+    seq, sysid, compid = packer.seq, packer.srcSystem, packer.srcComponent
+    packer.seq = (seq + 1) % 256
+    frame, crc = _frame(layout, payload, seq, sysid, compid)
     state = msg.__dict__
-    state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, packer.srcSystem, packer.srcComponent)
+    state["_header"] = mavlink.MAVLink_header(msgid, 0, 0, len(payload), seq, sysid, compid)
     state["_payload"], state["_msgbuf"], state["_crc"] = payload, bytearray(frame), crc
     return frame
+
+
+def _frame(layout: _Layout, payload: bytes, seq: int, sysid: int, compid: int) -> tuple[bytes, int]:
+    """The unsigned MAVLink 2 frame of a payload (trailing zeros cut), and its CRC."""
+    head = bytes((_MAGIC_V2, len(payload), 0, 0, seq, sysid, compid)) + layout.wire_id + payload
+    crc = _crc16(head[1:] + layout.extra)
+    return head + _CRC.pack(crc), crc
+
+
+def _frames(payloads, packer: mavlink.MAVLink) -> list[bytes]:
+    """The frames of [(Encoder, payload), ...], the packer's sequence number advanced over them."""
+    if packer.signing.sign_outgoing:
+        return [encoder.frame(payload, packer) for encoder, payload in payloads]
+    seq, sysid, compid = packer.seq, packer.srcSystem, packer.srcComponent
+    frames = []
+    for encoder, payload in payloads:
+        frames.append(_frame(encoder.layout, payload, seq, sysid, compid)[0])
+        seq = (seq + 1) % 256
+    packer.seq = seq
+    return frames
+
+
+class Encoder:
+    """One message type's frames straight from its field values, without a message object:
+    `encoder.payload(...)` takes the message class's constructor arguments (names, order, defaults)
+    and gives the payload its pack() puts on the wire; a link's `send_payloads` frames them with its
+    packer. The same bytes as pack() of the message (tests/test_link_parsing.py), at a fraction of
+    the cost: what the simulator sends every lockstep step. Messages with text fields have none."""
+
+    def __init__(self, cls: type[mavlink.MAVLink_message]):
+        self.layout = _layout(cls.id)
+        if self.layout is None or self.layout.cls is not cls or not self.layout.direct:
+            raise ValueError(f"{cls.__name__} has text fields or is not in the dialect: pack it with pymavlink")
+        self.payload = self.layout.encode
+
+    def frame(self, payload: bytes, packer: mavlink.MAVLink) -> bytes:
+        """The payload's frame from `packer` (its sequence number advanced; signed if it signs)."""
+        layout = self.layout
+        if packer.signing.sign_outgoing:  # pymavlink signs: the message object, back from its payload
+            return pack(layout.cls(*layout._args(layout.unpack(payload.ljust(layout.size, b"\x00")))), packer)
+        seq = packer.seq
+        packer.seq = (seq + 1) % 256
+        return _frame(layout, payload, seq, packer.srcSystem, packer.srcComponent)[0]
 
 
 def _decode_frames(data: bytes, out: list) -> int:
@@ -206,15 +260,13 @@ class UdpLink:
             msgs = parse_datagram(data)
             if not msgs:
                 self.bad_datagrams += 1
-            tap = self.tap
-            if tap is not None:
-                for msg in msgs:
-                    tap("rx", msg, msg.get_msgbuf(), addr)
-                if not msgs:
-                    tap("rx", None, data, addr)
-            for msg in msgs:
-                self.received += 1
-                out.append((msg, addr))
+            if self.tap is not None:
+                if msgs:
+                    self.tap.frames("rx", msgs, addr)
+                else:
+                    self.tap("rx", None, data, addr)
+            self.received += len(msgs)
+            out += [(msg, addr) for msg in msgs]
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None) -> None:
         self.send_all((msg,), addr)
@@ -227,7 +279,15 @@ class UdpLink:
             return
         # pack() advances the sequence number: without that every frame is seq 0 and no receiver (QGC's
         # link quality, the log review) can count losses.
-        frames = [pack(msg, self._packer) for msg in msgs]
+        self._send_frames([pack(msg, self._packer) for msg in msgs], msgs, addr)
+
+    def send_payloads(self, payloads, addr: Address | None) -> None:
+        """send_all() for messages given as [(Encoder, payload), ...] (a simulator step's)."""
+        if addr is None:
+            return
+        self._send_frames(_frames(payloads, self._packer), None, addr)
+
+    def _send_frames(self, frames: list, msgs, addr: Address) -> None:
         try:
             start = 0
             while start < len(frames):  # as many whole frames per datagram as one Ethernet frame holds
@@ -240,12 +300,17 @@ class UdpLink:
                 start = end
         except OSError:  # nobody listening there (yet): UDP is fire and forget
             return
-        if self.tap is not None:
-            for msg, data in zip(msgs, frames):
-                self.tap("tx", msg, data, addr)
+        _tap_sent(self.tap, frames, msgs, addr)
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _tap_sent(tap, frames: list, msgs, addr: Address) -> None:
+    """The tap's "tx" calls for frames sent; messages sent as payloads are decoded back for it."""
+    if tap is not None:
+        for msg, data in zip(msgs if msgs is not None else [parse_datagram(f)[0] for f in frames], frames):
+            tap("tx", msg, data, addr)
 
 
 def _parse(parser, data: bytes) -> list:
@@ -362,14 +427,14 @@ class TcpLink:
                 msgs += _parse(self._parser, data[at:])
             if not msgs:
                 self.bad_datagrams += 1
-            tap = self.tap
-            for msg in msgs:
-                if tap is not None:
-                    tap("rx", msg, msg.get_msgbuf(), self.peer)
-                self.received += 1
-                out.append((msg, self.peer))
-            if not msgs and tap is not None:
-                tap("rx", None, data, self.peer)
+            peer = self.peer
+            if self.tap is not None:
+                if msgs:
+                    self.tap.frames("rx", msgs, peer)
+                else:
+                    self.tap("rx", None, data, peer)
+            self.received += len(msgs)
+            out += [(msg, peer) for msg in msgs]
             if len(data) < MAX_DATAGRAM:
                 break
         return out
@@ -380,18 +445,22 @@ class TcpLink:
     def send_all(self, msgs, addr: Address | None = None) -> None:
         """The messages in one write (a lockstep step's: one segment, one wake-up of the receiver
         instead of one per message)."""
-        if self.sock is None:
-            return
-        frames = [pack(msg, self._packer) for msg in msgs]
+        if self.sock is not None:
+            self._send_frames([pack(msg, self._packer) for msg in msgs], msgs)
+
+    def send_payloads(self, payloads, addr: Address | None = None) -> None:
+        """send_all() for messages given as [(Encoder, payload), ...] (a simulator step's)."""
+        if self.sock is not None:
+            self._send_frames(_frames(payloads, self._packer), None)
+
+    def _send_frames(self, frames: list, msgs) -> None:
         try:
             self.sock.sendall(frames[0] if len(frames) == 1 else b"".join(frames))
             self.sent += len(frames)
         except OSError:
             self._drop()
             return
-        if self.tap is not None:
-            for msg, data in zip(msgs, frames):
-                self.tap("tx", msg, data, self.peer)
+        _tap_sent(self.tap, frames, msgs, self.peer)
 
     def close(self) -> None:
         self._drop()

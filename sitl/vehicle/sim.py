@@ -40,7 +40,7 @@ from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
 from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
                                 quat_frames_floats, quat_to_rot_floats)
-from autopilot.mavlink.link import TcpLink, UdpLink, Waiter, mavlink, parse_endpoint
+from autopilot.mavlink.link import Encoder, TcpLink, UdpLink, Waiter, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
 from sitl.vehicle.aero import MotorSpread
@@ -54,6 +54,14 @@ IMU_CONVENTIONS = ("delta-v", "instantaneous")
 HIL_SENSOR_IMU = 0x3F  # fields_updated: accel and gyro
 HIL_SENSOR_MAG = 0x1C0
 HIL_SENSOR_BARO = 0x200 | 0x800 | 0x1000  # abs_pressure, pressure_alt, temperature
+# Every step's messages are packed from their values (link.Encoder), not built as pymavlink objects
+_HIL_STATE_QUATERNION = Encoder(mavlink.MAVLink_hil_state_quaternion_message)
+_GPS_GLOBAL_ORIGIN = Encoder(mavlink.MAVLink_gps_global_origin_message)
+_LOCAL_POSITION_NED = Encoder(mavlink.MAVLink_local_position_ned_message)
+_ATTITUDE_QUATERNION = Encoder(mavlink.MAVLink_attitude_quaternion_message)
+_HIL_GPS = Encoder(mavlink.MAVLink_hil_gps_message)
+_VISION_POSITION_ESTIMATE = Encoder(mavlink.MAVLink_vision_position_estimate_message)
+_HIL_SENSOR = Encoder(mavlink.MAVLink_hil_sensor_message)
 
 
 @dataclass(frozen=True)
@@ -172,13 +180,19 @@ class Simulator:
         self._stop = False
         self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
         self.foreign_frames = 0  # UDP: frames from anyone but the autopilot, ignored
+        # worked out once, not per step
+        self._step_us = round(1e6 / config.rate_hz)
+        self._origin_every = round(config.rate_hz)  # GPS_GLOBAL_ORIGIN once a second
+        self._instantaneous = config.imu == "instantaneous"
 
     @property
     def time_usec(self) -> int:
         # Integer microseconds from the step count: no float drift, identical on every run.
-        return self.step_index * round(1e6 / self.config.rate_hz)
+        return self.step_index * self._step_us
 
     def _push_force(self) -> tuple[float, float, float]:
+        if not self.config.pushes:
+            return (0.0, 0.0, 0.0)
         t = self.time_usec * 1e-6
         total = [0.0, 0.0, 0.0]
         for push in self.config.pushes:
@@ -201,13 +215,15 @@ class Simulator:
 
     # -- messages ------------------------------------------------------------------------------
     def _messages(self) -> list:
-        """This step's messages, made once: a resend repeats them (and draws no new noise)."""
+        """This step's messages as [(Encoder, payload), ...], made once: a resend repeats them (and
+        draws no new noise)."""
         if self._cached is None or self._cached[0] != self.step_index:
             self._cached = (self.step_index, self._make_messages())
         return self._cached[1]
 
     def _make_messages(self) -> list:
-        x, t_us, t = self.x, self.time_usec, self.time_usec * 1e-6
+        x, t_us = self.x, self.time_usec
+        t = t_us * 1e-6
         # The state as plain floats: the frame swaps and field conversions below are the geometry
         # helpers' arithmetic without an array per value (the same doubles, so the same frames).
         xs = x.tolist()
@@ -215,7 +231,7 @@ class Simulator:
         q_ned = quat_frames_floats(q)
         rates_frd = flu_frd_floats(*w)
         accel_flu = self._mean_specific_force
-        if accel_flu is None or self.config.imu == "instantaneous":
+        if accel_flu is None or self._instantaneous:
             accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
                                                           f_ext=self._push_force()).tolist()
         accel_frd = flu_frd_floats(*accel_flu)
@@ -225,40 +241,40 @@ class Simulator:
         yaw = math.atan2(r10, r00)
         fx, fy, fz = self._field_enu
         field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
-        meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, x[dynamics.POS],
-                                   x[dynamics.VEL], yaw)
-        out = [mavlink.MAVLink_hil_state_quaternion_message(
-            t_us, list(q_ned), *rates_frd,
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            *(_int16(v * 100) for v in vel_ned), 0, 0,
-            *(_int16(a / GRAVITY * 1000) for a in accel_frd))]
+        meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, pos, vel, yaw)
+        vn, ve, vd = vel_ned
+        ax, ay, az = accel_frd
+        out = [(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.payload(
+            t_us, q_ned, *rates_frd, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+            _int16(vn * 100), _int16(ve * 100), _int16(vd * 100), 0, 0,
+            _int16(ax / GRAVITY * 1000), _int16(ay / GRAVITY * 1000), _int16(az / GRAVITY * 1000)))]
         # HIL_STATE_QUATERNION is PX4's truth message but quantised (1e-7 deg, mm, cm/s): the same
         # truth at float precision goes as messages PX4's simulator link ignores (ODOMETRY would be
         # external vision to it): local NED from the origin, and the attitude with FRD rates.
         t_ms = t_us // 1000
-        if self.step_index % round(self.config.rate_hz) == 0:
+        if self.step_index % self._origin_every == 0:
             home = self.config.home
-            out.append(mavlink.MAVLink_gps_global_origin_message(
-                int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us))
-        out.append(mavlink.MAVLink_local_position_ned_message(t_ms, *enu_ned_floats(*pos), *vel_ned))
-        out.append(mavlink.MAVLink_attitude_quaternion_message(t_ms, *q_ned, *rates_frd, [0.0, 0.0, 0.0, 0.0]))
+            out.append((_GPS_GLOBAL_ORIGIN, _GPS_GLOBAL_ORIGIN.payload(
+                int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us)))
+        out.append((_LOCAL_POSITION_NED, _LOCAL_POSITION_NED.payload(t_ms, *enu_ned_floats(*pos), *vel_ned)))
+        out.append((_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.payload(t_ms, *q_ned, *rates_frd, (0.0, 0.0, 0.0, 0.0))))
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
             f_vel = enu_to_ned(fix.velocity)
             speed = math.hypot(f_vel[0], f_vel[1])
             cog = (math.degrees(math.atan2(f_vel[1], f_vel[0])) % 360.0) if speed > 0.05 else 0.0
             # eph/epv in cm, as PX4's simulator interface reads them (the standard deviation, not a DOP)
-            out.append(mavlink.MAVLink_hil_gps_message(
+            out.append((_HIL_GPS, _HIL_GPS.payload(
                 round(fix.t_valid * 1e6), fix.fix_type, int(round(f_lat * 1e7)), int(round(f_lon * 1e7)),
                 int(round(f_alt * 1000)), max(1, round(fix.eph_m * 100)), max(1, round(fix.epv_m * 100)),
-                _uint16(speed * 100), *(_int16(v * 100) for v in f_vel), int(round(cog * 100)) % 36000, 16))
+                _uint16(speed * 100), *(_int16(v * 100) for v in f_vel), int(round(cog * 100)) % 36000, 16)))
         for v in meas.vision:
             pos_ned = enu_to_ned(v.position)
             var = v.std_m ** 2
             cov = [math.nan] * 21
             cov[0] = cov[6] = cov[11] = var  # x, y, z variances of the upper-triangular pose covariance
-            out.append(mavlink.MAVLink_vision_position_estimate_message(
-                round(v.t_valid * 1e6), *map(float, pos_ned), 0.0, 0.0, float(math.pi / 2 - v.yaw), cov, 0))
+            out.append((_VISION_POSITION_ESTIMATE, _VISION_POSITION_ESTIMATE.payload(
+                round(v.t_valid * 1e6), *map(float, pos_ned), 0.0, 0.0, float(math.pi / 2 - v.yaw), cov, 0)))
         fields = HIL_SENSOR_IMU
         if meas.mag is not None:
             fields |= HIL_SENSOR_MAG
@@ -267,13 +283,13 @@ class Simulator:
             fields |= HIL_SENSOR_BARO
             self._last_baro = (meas.baro_hpa, pressure_altitude_m(meas.baro_hpa))
         p, p_alt = self._last_baro
-        out.append(mavlink.MAVLink_hil_sensor_message(
+        out.append((_HIL_SENSOR, _HIL_SENSOR.payload(
             t_us, *flu_frd_floats(*meas.accel), *flu_frd_floats(*meas.gyro),
-            *self._last_mag_frd, p, 0.0, p_alt, 20.0, fields, 0))
+            *self._last_mag_frd, p, 0.0, p_alt, 20.0, fields, 0)))
         return out
 
     def _send_sensors(self) -> None:
-        self.link.send_all(self._messages(), self.autopilot)
+        self.link.send_payloads(self._messages(), self.autopilot)
 
     def _await_actuators(self) -> bool:
         """Wait for the answer to the current HIL_SENSOR; False if asked to stop meanwhile."""
@@ -361,8 +377,10 @@ class Simulator:
 
 def _int16(value: float) -> int:
     """A MAVLink int16 field: a vehicle past its range (a crash, a divergence) saturates the
-    message rather than stopping the simulator."""
-    return int(min(32767, max(-32768, round(value)))) if math.isfinite(value) else 0
+    message rather than stopping the simulator (NaN or infinity: 0)."""
+    if -32768.0 <= value <= 32767.0:  # the common case first: one comparison, no clamps
+        return round(value)
+    return (32767 if value > 0 else -32768) if math.isfinite(value) else 0
 
 
 def _uint16(value: float) -> int:
