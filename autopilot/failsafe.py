@@ -80,7 +80,15 @@ class Failsafe:
         self._position_done = False
         self._stopped_since: dict[int, float] = {}
         self._motor_done = False
+        # Inputs already judged, asked again every state estimate (400 Hz) but new at most once a
+        # control tick: the same inputs (and parameters) give the same answer, nothing.
+        self._battery_judged = None  # the /power message
+        self._motors_judged: tuple | None = None  # (/control/input, /actuator/command), no motor stopped
+        params.subscribe(self._on_param)
         bus.subscribe("/mission/uploaded", self._on_uploaded)
+
+    def _on_param(self, _name: str, _value: float) -> None:
+        self._battery_judged = None  # its thresholds, its capacity
 
     def _on_uploaded(self, _topic: str, msg) -> None:
         if msg.mission_type == MAV_MISSION_TYPE_FENCE:
@@ -118,8 +126,9 @@ class Failsafe:
         return float(battery_state(energy_j, 0.0, battery_capacity_j(self.params))[1])
 
     def _battery(self, power) -> list[Action]:
-        if power is None:
+        if power is None or power is self._battery_judged:
             return []
+        self._battery_judged = power
         p, left = self.params, self.remaining(power.energy_j)
         level = 3 if left <= p["BAT_EMERGEN_THR"] else 2 if left <= p["BAT_CRIT_THR"] else 1 if left <= p["BAT_LOW_THR"] else 0
         if level <= self._battery_level:
@@ -136,12 +145,14 @@ class Failsafe:
         return [Action(action, f"{name} battery level: {100 * left:.0f} % remaining")]
 
     def _geofence(self, vehicle, horizon, prediction) -> list[Action]:
+        tick = horizon.t if horizon is not None else None
+        if tick == self._fence_tick:
+            return []  # checked once a control tick (the horizon's)
         p = self.params
         action = FENCE_ACTIONS[int(p["GF_ACTION"])]
         limits = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
-        tick = horizon.t if horizon is not None else None
-        if action == "none" or (self.fence.empty and not any(limits)) or tick == self._fence_tick:
-            return []  # checked once a control tick (the horizon's), and only with something to check
+        if action == "none" or (self.fence.empty and not any(limits)):
+            return []  # only with something to check
         self._fence_tick = tick
         points = [np.array(vehicle.position), self._stopping_point(vehicle)]
         if horizon is not None and horizon.active:
@@ -177,8 +188,12 @@ class Failsafe:
     def _motors(self, t: float, control, command) -> list[Action]:
         if control is None or command is None or self._motor_done:
             return []
+        if self._motors_judged is not None and self._motors_judged[0] is control and self._motors_judged[1] is command:
+            return []  # no motor stopped in these, the last time they were looked at
+        self._motors_judged = (control, command)
         for i, (asked, out) in enumerate(zip(control.rotor_speed_rad_s, command.motors)):
             if asked > 0.0 and out <= 0.0:
+                self._motors_judged = None  # stopped: its time counts on at every estimate
                 since = self._stopped_since.setdefault(i, t)
                 if t - since >= 1e-3 * self.params["FD_ACT_MOT_TOUT"]:
                     self._motor_done = True

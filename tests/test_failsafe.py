@@ -87,6 +87,37 @@ def test_battery_levels_warn_then_act_once_each_by_com_low_bat_act(rig):
     assert after(0.99) == []
 
 
+def test_a_power_message_is_judged_once_but_again_after_a_parameter_change(rig):
+    """The battery is judged once per /power message (the check runs at every estimate, the message
+    is new every control tick); a parameter change must have the same message judged again."""
+    bus, params, fs = rig
+    params.set("BAT1_CAPACITY", 100.0)
+    bus.publish("/power", Power(0.0, 0.0, 0.0, 0.0, 0.8 * 0.1 * 14.8 * 3600.0))  # 20 % left
+    assert fs.check(0.0, True, state()) == [] and fs.check(0.0025, True, state()) == []
+    params.set("BAT_LOW_THR", 0.25)
+    asks = [(a.action, a.reason) for a in fs.check(0.005, True, state())]
+    assert asks == [("warn", "Low battery level: 20 % remaining")]
+
+
+def test_battery_state_of_one_figure_is_the_array_arithmetic():
+    """battery_state's float path (the failsafe's, telemetry's) gives the doubles of its numpy path,
+    signed zeros and NaN included (np.maximum keeps its second argument on a tie)."""
+    import math
+
+    from autopilot.mavlink.telemetry import BATTERY_CAPACITY_J, battery_state
+    figures = [0.0, -0.0, math.nan, math.inf, -math.inf, 1.0, -1.0, 5e-324, BATTERY_CAPACITY_J,
+               2 * BATTERY_CAPACITY_J, 0.3 * BATTERY_CAPACITY_J]
+    for energy in figures:
+        for power in figures:
+            floats = battery_state(energy, power)
+            with np.errstate(invalid="ignore"):
+                arrays = battery_state(np.array([energy]), np.array([power]))
+            for a, b in zip(floats, arrays):
+                assert isinstance(a, float)
+                assert (a == b[0] and math.copysign(1.0, a) == math.copysign(1.0, b[0])) or (
+                    math.isnan(a) and math.isnan(b[0])), (energy, power, floats, arrays)
+
+
 def test_geofence_acts_on_the_prediction_before_the_breach_once_per_breach(rig):
     bus, params, fs = rig
 

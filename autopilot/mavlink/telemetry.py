@@ -62,6 +62,13 @@ def battery_capacity_j(params) -> float:
 def battery_state(energy_j, power_w, capacity_j: float = BATTERY_CAPACITY_J):
     """(voltage V, remaining fraction, current A) of the nominal pack after `energy_j` at `power_w`
     (numbers or numpy arrays alike: the ULog export computes a whole flight at once)."""
+    if isinstance(energy_j, float) and isinstance(power_w, float):
+        # One figure (the failsafe asks every control tick): np.maximum's choices in floats, signed
+        # zeros and NaN as there; the same doubles for a tenth of the time.
+        left = 1.0 - energy_j / capacity_j
+        remaining = 0.0 if 0.0 > left else left  # np.maximum(a, b) is b unless a > b or a is NaN
+        volts = BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * remaining
+        return volts, remaining, (power_w if power_w > 0.0 or power_w != power_w else 0.0) / volts
     remaining = np.maximum(0.0, 1.0 - np.asarray(energy_j) / capacity_j)
     volts = BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * remaining
     return volts, remaining, np.maximum(power_w, 0.0) / volts
