@@ -141,6 +141,10 @@ class Commander:
         self.offboard: OffboardSetpoint | None = None  # the latest valid offboard setpoint
         self._last_refusal = ("", -math.inf)  # (text, t) of the last setpoint refusal said
         self.arm_check = lambda: None  # other modules' pre-arm checks (the estimator's): a reason or None
+        # The plan's phase and seq at a time (plans do not change): asked several times a step (the
+        # node, the update, /mission/current, telemetry), looked up once.
+        self._phase_at: tuple = (None, math.nan, "")
+        self._seq_at: tuple = (None, math.nan, 0)
 
     # -- queries --------------------------------------------------------------------------------
     @property
@@ -167,13 +171,21 @@ class Commander:
 
     def mission_seq(self) -> int:
         if self.plan is not None and self.state == "mission":
-            return max(0, self.plan.current_seq(self.t))
+            plan, t, seq = self._seq_at
+            if plan is not self.plan or t != self.t:
+                seq = self.plan.current_seq(self.t)
+                self._seq_at = (self.plan, self.t, seq)
+            return max(0, seq)
         return self.current_seq if self.current_seq < len(self.mission) else 0
 
     def phase(self) -> str:
         """/mission/current state: idle, takeoff, mission, hold, land, landed."""
         if self.state == "mission" and self.plan is not None:
-            return self.plan.phase(self.t)
+            plan, t, phase = self._phase_at
+            if plan is not self.plan or t != self.t:
+                phase = self.plan.phase(self.t)
+                self._phase_at = (self.plan, self.t, phase)
+            return phase
         return self.state
 
     # -- requests: each goes through TRANSITIONS and returns a MAV_RESULT ------------------------
@@ -514,7 +526,6 @@ class Commander:
         """An item is reached once the vehicle has been within its acceptance radius for its hold time
         (0 for most); one still not reached REACH_GRACE_S after the plan moved on to the next is
         missed, reported and skipped (the plan is timed: it does not wait for the vehicle as PX4 does)."""
-        p = np.array(vehicle.position)
         visits = self.plan.visits
         k = self._next_visit
         while k < len(visits):
@@ -527,7 +538,8 @@ class Commander:
                 inside = True
             else:
                 radius = item.param2 if item.command == m.NAV_WAYPOINT and item.param2 > 0 else self.params["NAV_ACC_RAD"]
-                inside = np.linalg.norm(p - np.array(self.plan.reference(t_item).position)) <= radius
+                inside = np.linalg.norm(np.array(vehicle.position)
+                                        - np.array(self.plan.reference(t_item).position)) <= radius
             since = self._inside_since.setdefault(k, t) if inside else self._inside_since.pop(k, None)
             if inside and t - since >= hold - 1e-9:
                 self._mark_reached(k)  # and any earlier one still open is missed

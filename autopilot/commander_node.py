@@ -67,8 +67,9 @@ class CommanderNode:
         for ask in self.failsafe.check(t, c.flying, state):
             c.failsafe(ask.action, ask.reason)
         c.update(t, state, landed)
-        for notice in c.drain_notices():
-            bus.publish("/events", Event(t, notice.level, notice.text))
+        if c.notices:
+            for notice in c.drain_notices():
+                bus.publish("/events", Event(t, notice.level, notice.text))
         if c.reached_epoch != self._epoch:  # a mission (re)started from its first item: the list was cleared
             self._epoch, self._announced = c.reached_epoch, 0
         while self._announced < len(c.reached):

@@ -75,8 +75,9 @@ class LandDetector:
                      and abs(accel_up) < VERTICAL_ACCEL_MAX_M_S2
                      and self.f_z - self.thrust_f_n / a.mass_kg > GROUND_MISMATCH_M_S2)
         contact = supported and abs(vehicle.velocity[2]) < VERTICAL_SPEED_MAX_M_S
-        rates = float(np.linalg.norm(vehicle.angular_velocity))
-        maybe = contact and self.thrust_n < LOW_THRUST_FRACTION * a.hover_thrust_n and rates < ROTATION_MAX_RAD_S
+        # the rotation only once in contact: a norm (numpy's, as ever) every step would be for nothing
+        maybe = (contact and self.thrust_n < LOW_THRUST_FRACTION * a.hover_thrust_n
+                 and float(np.linalg.norm(vehicle.angular_velocity)) < ROTATION_MAX_RAD_S)
         if not maybe:
             self._since = None
         elif self._since is None:

@@ -186,6 +186,16 @@ def test_datalink_failsafe_once_per_flight(action, state, mode):
     assert texts(c) == []  # once per flight
 
 
+def test_progress_is_the_new_plans_when_the_plan_changes_at_the_same_instant():
+    """phase() and mission_seq() are looked up once per plan and time: a plan started at the same
+    instant (here a jump to item 2) must be asked afresh, not answered from the old one."""
+    c = commander("mission")
+    assert (c.mission_seq(), c.phase()) == (0, "takeoff")
+    assert c.set_current(2) == ACCEPTED  # a new plan, at the same c.t
+    assert (c.mission_seq(), c.phase()) == (c.plan.current_seq(c.t), c.plan.phase(c.t))
+    assert c.mission_seq() == 2 and c.phase() == "mission"
+
+
 def test_plan_end_holds_and_touchdown_disarms():
     c = commander("takeoff")
     c.update(c.plan.end_time + 0.1, FakeState(position=c.plan.final_position))
