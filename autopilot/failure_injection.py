@@ -78,6 +78,8 @@ class FailureInjector:
     # -- the sensor pipeline --
     def sensor(self, topic: str, msg):
         """The sample as the autopilot gets it under the injected failures; None: not at all."""
+        if not self.failures:  # every sample of every step passes here, nearly always untouched
+            return msg
         if topic == "/sensors/imu":
             for unit, field in IMU_FIELDS.items():
                 if unit in self.failures:

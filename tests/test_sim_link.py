@@ -271,7 +271,7 @@ def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
     params = ParamStore()
     s = SyntheticSensors(params)
     truth = lambda t: Truth(t, 40.0, -74.3, 10.0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))  # noqa: E731
-    out = [(k * 0.0025, s.sample(truth(k * 0.0025))) for k in range(800)]  # 2 s, nothing from the simulator
+    out = [(k * 0.0025, s.sample(k * 0.0025, lambda: truth(k * 0.0025))) for k in range(800)]  # 2 s, nothing from the simulator
     gnss = [m for t, ms in out for topic, m in ms if topic == "/sensors/gnss"]
     assert all(m.t >= 1.0 for m in gnss) and len(gnss) == pytest.approx(10, abs=1)  # from 1 s on, at 10 Hz
     assert all(abs(m.lat_deg - 40.0) < 1e-6 and abs(m.alt_m - 10.0) < 0.1 for m in gnss)
@@ -280,16 +280,16 @@ def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
     s2 = SyntheticSensors(params)
     for k in range(800):
         s2.heard("baro", k * 0.0025)
-        s2.sample(truth(k * 0.0025))
+        s2.sample(k * 0.0025, lambda: truth(k * 0.0025))
     assert s2.active == {"gnss": True, "baro": False, "mag": True}
     params.set("SENS_EN_GPSSIM", 0)
-    assert not [1 for topic, _ in s2.sample(truth(2.0)) if topic == "/sensors/gnss"]
+    assert not [1 for topic, _ in s2.sample(2.0, lambda: truth(2.0)) if topic == "/sensors/gnss"]
     # A sensor the simulator had and then lost (a GNSS dropout) is a fault to see, not to fill in.
     params.set("SENS_EN_GPSSIM", 2)
     s3 = SyntheticSensors(params)
     s3.heard("gnss", 0.0)
     for k in range(1, 800):
-        s3.sample(truth(k * 0.0025))
+        s3.sample(k * 0.0025, lambda: truth(k * 0.0025))
     assert not s3.active["gnss"]
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -86,25 +87,32 @@ class SyntheticSensors:
         self._next[kind] = t + 1.0 / rate if self._next[kind] == -math.inf else self._next[kind] + 1.0 / rate
         return True
 
-    def sample(self, truth: Truth) -> list[tuple[str, object]]:
-        """This step's synthesised measurements as (topic, message), GNSS first."""
-        t, n = truth.t, self.noise
+    def sample(self, t: float, truth: Callable[[], Truth]) -> list[tuple[str, object]]:
+        """This step's synthesised measurements as (topic, message), GNSS first. `t`: the truth's time;
+        `truth()` makes the truth, called only when something is synthesised (the simulator that
+        sends every sensor, ours, then pays nothing for the conversion)."""
+        n = self.noise
         if self._t0 is None:
             self._t0 = t
+        gnss, mag, baro = (self._on("gnss", "SENS_EN_GPSSIM", t), self._on("mag", "SENS_EN_MAGSIM", t),
+                           self._on("baro", "SENS_EN_BAROSIM", t))
         out = []
-        if self._on("gnss", "SENS_EN_GPSSIM", t):
+        if not (gnss or mag or baro):
+            return out
+        truth = truth()
+        if gnss:
             e = self.rng.standard_normal(6)
             lat = truth.lat_deg + math.degrees(e[1] * n.gnss_h_m / EARTH_RADIUS_M)
             lon = truth.lon_deg + math.degrees(e[0] * n.gnss_h_m / (EARTH_RADIUS_M * math.cos(math.radians(truth.lat_deg))))
             vel = tuple(float(v + s * n.gnss_vel_m_s) for v, s in zip(truth.velocity, e[3:6]))
             out.append(("/sensors/gnss", GnssFix(t, lat, lon, truth.alt_m + float(e[2]) * n.gnss_v_m, vel, 3,
                                                  n.gnss_h_m, n.gnss_v_m)))
-        if self._on("mag", "SENS_EN_MAGSIM", t):
+        if mag:
             north, east, down = magnetic_field.field_ned_gauss(round(truth.lat_deg, 2), round(truth.lon_deg, 2))
             body = quat_to_rot(np.asarray(truth.quaternion)).T @ np.array([east, north, -down])
             body = body + self.rng.standard_normal(3) * n.mag_gauss
             out.append(("/sensors/mag", MagSample(t, tuple(float(v) for v in body))))
-        if self._on("baro", "SENS_EN_BAROSIM", t):
+        if baro:
             p = pressure_hpa(truth.alt_m) + float(self.rng.standard_normal()) * n.baro_hpa
             out.append(("/sensors/baro", BaroSample(t, p, pressure_altitude_m(p))))
         return out

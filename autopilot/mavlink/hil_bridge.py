@@ -25,7 +25,8 @@ def _tuple(v) -> tuple:
 # few microseconds each); the swaps are exact, so the figures are those of the array versions.
 def _quat_enu_flu(q_ned_frd) -> tuple[float, float, float, float]:
     """Attitude NED/FRD -> ENU/FLU with w >= 0."""
-    q = quat_frames_floats(tuple(float(c) for c in q_ned_frd))
+    w, x, y, z = q_ned_frd
+    q = quat_frames_floats((float(w), float(x), float(y), float(z)))
     return (-q[0], -q[1], -q[2], -q[3]) if q[0] < 0 else q
 
 
@@ -45,12 +46,14 @@ def synthetic_truth(msg) -> Truth:
                  enu_ned_floats(msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2), _quat_enu_flu(msg.attitude_quaternion))
 
 
-def precise_truth(t: float, local, attitude, origin_enu) -> VehicleState:
+def precise_truth(t: float, local, attitude, origin_enu, datum: float = 0.0) -> VehicleState:
     """The float-precision truth of sitl/vehicle's simulator: LOCAL_POSITION_NED (from its origin,
-    GPS_GLOBAL_ORIGIN, at `origin_enu` in our frame) and ATTITUDE_QUATERNION (quaternion, FRD rates).
-    PX4's simulator link ignores both messages, so any simulator may send them (or not)."""
+    GPS_GLOBAL_ORIGIN, at `origin_enu` in our frame) and ATTITUDE_QUATERNION (quaternion, FRD rates),
+    heights from `datum` (sim_link.py). PX4's simulator link ignores both messages, so any simulator
+    may send them (or not)."""
     e, n, u = enu_ned_floats(local.x, local.y, local.z)
-    position = (float(e + origin_enu[0]), float(n + origin_enu[1]), float(u + origin_enu[2]))
+    up = float(u + origin_enu[2])
+    position = (float(e + origin_enu[0]), float(n + origin_enu[1]), up - datum if datum else up)
     q = _quat_enu_flu((attitude.q1, attitude.q2, attitude.q3, attitude.q4))
     return VehicleState(t, position, enu_ned_floats(local.vx, local.vy, local.vz), q,
                         flu_frd_floats(attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed))

@@ -38,7 +38,6 @@ does), LOCAL_POSITION_NED + ATTITUDE_QUATERNION from its GPS_GLOBAL_ORIGIN, at f
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections import deque
 
@@ -174,32 +173,37 @@ class SimLink:
         """Publish the waiting step's messages and answer it."""
         sensor, self._waiting = self._waiting, None
         bus, t = self.bus, sensor.time_usec * 1e-6
-        synthetic = []
-        if self._state is not None:
+        fixes, self._queue = self._queue, []
+        synthetic = ()
+        state = self._state
+        if state is not None:
             if sensor.fields_updated & hil_bridge.HIL_SENSOR_MAG:
                 self.synthetic.heard("mag", t)
             if sensor.fields_updated & HIL_SENSOR_BARO:
                 self.synthetic.heard("baro", t)
-            synthetic = self.synthetic.sample(hil_bridge.synthetic_truth(self._state))
-        fixes = self._queue + [(topic, msg) for topic, msg in synthetic if topic == "/sensors/gnss"]
+            synthetic = self.synthetic.sample(state.time_usec * 1e-6, lambda: hil_bridge.synthetic_truth(state))
+            if synthetic:
+                fixes = fixes + [(topic, msg) for topic, msg in synthetic if topic == "/sensors/gnss"]
         if not self.home_set:
             self._set_home(fixes)
-        for level, text in self._events:
-            bus.publish("/events", Event(t, level, text))
-        self._events.clear()
-        truth = self._truth(sensor)
+        if self._events:
+            for level, text in self._events:
+                bus.publish("/events", Event(t, level, text))
+            self._events.clear()
+        truth = self._truth(sensor, t)
         if truth is not None:
             bus.publish("/vehicle/truth", truth)
         for topic, msg in fixes:
             if msg.t > self._last_t.get(topic, -1.0):
                 self._last_t[topic] = msg.t
                 self._publish_sample(topic, msg)
-        self._queue.clear()
-        for topic, msg in [(topic, msg) for topic, msg in synthetic if topic != "/sensors/gnss"] + [
-                ("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
-                ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))]:
-            if msg is not None:
+        for topic, msg in synthetic:
+            if topic != "/sensors/gnss":
                 self._publish_sample(topic, msg)
+        if sensor.fields_updated & hil_bridge.HIL_SENSOR_MAG:
+            self._publish_sample("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor))
+        if sensor.fields_updated & HIL_SENSOR_BARO:
+            self._publish_sample("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))
         self.time_usec = sensor.time_usec
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
         self._reply = hil_bridge.actuator_message(self._command, sensor.time_usec)
@@ -222,20 +226,22 @@ class SimLink:
                                              f"{fix.lon_deg:.7f}, {fix.alt_m:.2f} m"))
                 return
 
-    def _truth(self, sensor) -> VehicleState | None:
-        t = sensor.time_usec * 1e-6
+    def _truth(self, sensor, t: float) -> VehicleState | None:
         if self._local is not None and self._attitude is not None and self._origin is not None:
-            truth = hil_bridge.precise_truth(t, self._local, self._attitude, self._origin_enu())
-        elif self._state is not None:
-            truth = hil_bridge.truth_from_hil_state(self._state, self.projection,
-                                                    hil_bridge.imu_from_hil_sensor(sensor).gyro_rad_s)
-        else:
+            origin = self._origin_enu()
+            if self._datum is None:  # this step's height is the frame's 0
+                self._datum = hil_bridge.precise_truth(t, self._local, self._attitude, origin).position[2]
+            return hil_bridge.precise_truth(t, self._local, self._attitude, origin, self._datum)
+        if self._state is None:
             return None
+        truth = hil_bridge.truth_from_hil_state(self._state, self.projection,
+                                                hil_bridge.imu_from_hil_sensor(sensor).gyro_rad_s)
         if self._datum is None:
             self._datum = truth.position[2]
         if self._datum:
             x, y, z = truth.position
-            truth = dataclasses.replace(truth, position=(x, y, z - self._datum))
+            truth = VehicleState(truth.t, (x, y, z - self._datum), truth.velocity, truth.quaternion,
+                                 truth.angular_velocity)
         return truth
 
     def _origin_enu(self):
@@ -244,7 +250,8 @@ class SimLink:
         key = (self._origin, p.lat_deg, p.lon_deg, p.alt_m)
         if key != self._origin_key:
             lat, lon, alt = self._origin
-            self._origin_key, self._origin_local = key, p.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3)
+            self._origin_key = key
+            self._origin_local = tuple(float(v) for v in p.to_enu(lat * 1e-7, lon * 1e-7, alt * 1e-3))
         return self._origin_local
 
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
