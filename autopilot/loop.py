@@ -42,15 +42,19 @@ def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[
     (the log's encoding): it then runs while the simulator computes the next step, not before.
     `paced`: the simulator keeps the wall clock's time, so waits for it always sleep."""
     waiter = Waiter(spin_s=0.0 if paced else SPIN_S)
+    gcs_fd = gcs.link.fileno()
     while not stopped():
         sim.service()
-        ready = waiter.wait([sim, gcs.link], 0.02)
-        if sim in ready:
+        # Descriptors, not the links: select() would ask each link's fileno() at every poll of a wait.
+        # The simulator's changes when its TCP connection does (service() reconnects).
+        sim_fd = sim.fileno()
+        ready = waiter.wait([sim_fd, gcs_fd], 0.02)
+        if sim_fd in ready:
             sim.receive()
         # Until the hold begins, GCS requests wait in the socket buffer: every command of a held
         # run then acts at the same simulated instant.
         settling = hold is not None and not hold.settled()
-        if gcs.link in ready and not settling:
+        if gcs_fd in ready and not settling:
             gcs.poll()
         else:
             gcs.missions.poll()

@@ -389,10 +389,13 @@ class GcsLink:
         heard = self._last_gcs_heartbeat
         if heard is not None and now - heard > c.params["COM_DL_LOSS_T"]:
             c.datalink_lost()
-        everyone = self._everyone()
         batches: dict[Address, list] = {}  # what is due now goes to each ground station in one datagram
         for profile, rates in self.rates.items():
-            for name in rates.due(now):
+            due = rates.due(now)
+            if not due:  # most loop turns: the next message is due later
+                continue
+            everyone = self._everyone()
+            for name in due:
                 msg = self.telemetry.build(name)
                 if msg is None:
                     continue

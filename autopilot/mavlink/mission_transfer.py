@@ -242,8 +242,10 @@ class MissionServer:
 
     def poll(self) -> None:
         """Resend a request whose item is late, cancel an upload that stopped, forget idle downloads."""
-        now = self._now()
         up = self._upload
+        if up is None and not self._downloads:  # nothing under way: every loop turn but a few
+            return
+        now = self._now()
         if up is not None and now - up.last_request_t >= self._retry_timeout:
             self._retry(up)
         for peer in [p for p, d in self._downloads.items() if now - d.last_t > self._session_timeout]:
