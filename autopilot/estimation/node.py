@@ -344,7 +344,7 @@ class EstimatorNode:
 
     def _record(self, sensor: str, t: float, res: Fusion) -> bool:
         """Publish the update; track runs of rejections; True if this one was rejected."""
-        msg = Innovation(t, sensor, tuple(float(a) for a in res.innovation), tuple(float(a) for a in res.variance),
+        msg = Innovation(t, sensor, tuple(res.innovation.tolist()), tuple(res.variance.tolist()),  # float64: the same floats
                          float(res.test_ratio), res.accepted)
         self.bus.publish(f"/estimator/innovation/{sensor}", msg)
         if res.accepted:

@@ -37,6 +37,7 @@ PARAMS = tuple(
               choices=MODES)
     for name, what in (("SENS_EN_GPSSIM", "GNSS"), ("SENS_EN_BAROSIM", "barometer"),
                        ("SENS_EN_MAGSIM", "magnetometer")))
+KIND_OF_PARAM = {"SENS_EN_GPSSIM": "gnss", "SENS_EN_BAROSIM": "baro", "SENS_EN_MAGSIM": "mag"}
 
 
 @dataclass(frozen=True)
@@ -71,13 +72,20 @@ class SyntheticSensors:
         self._heard = {"gnss": -math.inf, "baro": -math.inf, "mag": -math.inf}
         self._next = {"gnss": -math.inf, "baro": -math.inf, "mag": -math.inf}
         self.active: dict[str, bool] = {"gnss": False, "baro": False, "mag": False}
+        # Each kind's mode, read again when its parameter changes (_on runs three times a step)
+        self._mode = {kind: MODES[int(params[name])] for name, kind in KIND_OF_PARAM.items()}
+        params.subscribe(self._on_param)
+
+    def _on_param(self, name: str, value: float) -> None:
+        if name in KIND_OF_PARAM:
+            self._mode[KIND_OF_PARAM[name]] = MODES[int(value)]
 
     def heard(self, kind: str, t: float) -> None:
         """The simulator sent a measurement of this kind ("gnss" for GNSS or external position)."""
         self._heard[kind] = max(self._heard[kind], t)
 
-    def _on(self, kind: str, param: str, t: float) -> bool:
-        mode = MODES[int(self.params[param])]
+    def _on(self, kind: str, t: float) -> bool:
+        mode = self._mode[kind]
         never = self._heard[kind] == -math.inf
         on = mode == "on" or (mode == "auto" and never and t - self._t0 >= SILENCE_S)
         self.active[kind] = on
@@ -94,8 +102,7 @@ class SyntheticSensors:
         n = self.noise
         if self._t0 is None:
             self._t0 = t
-        gnss, mag, baro = (self._on("gnss", "SENS_EN_GPSSIM", t), self._on("mag", "SENS_EN_MAGSIM", t),
-                           self._on("baro", "SENS_EN_BAROSIM", t))
+        gnss, mag, baro = self._on("gnss", t), self._on("mag", t), self._on("baro", t)
         out = []
         if not (gnss or mag or baro):
             return out

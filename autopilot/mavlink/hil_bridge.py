@@ -104,9 +104,17 @@ def external_position_from_odometry(msg) -> ExternalPosition:
     return ExternalPosition(msg.time_usec * 1e-6, enu_ned_floats(msg.x, msg.y, msg.z), std, yaw_of(q))
 
 
-def actuator_message(cmd: ActuatorCommand, time_usec: int):
+def actuator_fields(cmd: ActuatorCommand) -> tuple[list[float], int]:
+    """HIL_ACTUATOR_CONTROLS' controls and mode for a command: made once per command (each control
+    tick), sent with every step."""
     controls = [float(u) for u in cmd.motors] + [0.0] * 12
     mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0)
+    return controls, mode
+
+
+def actuator_message(fields: tuple[list[float], int], time_usec: int):
+    """The answer to the step at `time_usec`: `fields` from actuator_fields."""
+    controls, mode = fields
     return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, LOCKSTEP)
 
 

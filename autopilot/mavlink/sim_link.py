@@ -96,6 +96,7 @@ class SimLink:
         self._last_t: dict[str, float] = {}
         self._reply = None
         self._command = ActuatorCommand(0.0, (0.0, 0.0, 0.0, 0.0), False)
+        self._actuator = hil_bridge.actuator_fields(self._command)  # the answer's fields, per command
         self._events: list[tuple[str, str]] = []  # said at the next step (they carry simulated time)
         bus.subscribe("/actuator/command", self._on_command)
 
@@ -153,7 +154,7 @@ class SimLink:
             return False
         if cand.answered is None or msg.time_usec <= cand.answered:
             cand.answered = msg.time_usec
-            self.link.send(hil_bridge.actuator_message(self._command, msg.time_usec), addr)
+            self.link.send(hil_bridge.actuator_message(self._actuator, msg.time_usec), addr)
             return False
         self.peer = addr
         self._candidates.clear()
@@ -206,7 +207,7 @@ class SimLink:
             self._publish_sample("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))
         self.time_usec = sensor.time_usec
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
-        self._reply = hil_bridge.actuator_message(self._command, sensor.time_usec)
+        self._reply = hil_bridge.actuator_message(self._actuator, sensor.time_usec)
         self.link.send(self._reply, self.peer)
 
     def _publish_sample(self, topic: str, msg) -> None:
@@ -256,6 +257,7 @@ class SimLink:
 
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
         self._command = cmd
+        self._actuator = hil_bridge.actuator_fields(cmd)
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
