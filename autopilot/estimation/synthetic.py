@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -36,6 +37,7 @@ PARAMS = tuple(
               choices=MODES)
     for name, what in (("SENS_EN_GPSSIM", "GNSS"), ("SENS_EN_BAROSIM", "barometer"),
                        ("SENS_EN_MAGSIM", "magnetometer")))
+KIND_OF_PARAM = {"SENS_EN_GPSSIM": "gnss", "SENS_EN_BAROSIM": "baro", "SENS_EN_MAGSIM": "mag"}
 
 
 @dataclass(frozen=True)
@@ -70,13 +72,20 @@ class SyntheticSensors:
         self._heard = {"gnss": -math.inf, "baro": -math.inf, "mag": -math.inf}
         self._next = {"gnss": -math.inf, "baro": -math.inf, "mag": -math.inf}
         self.active: dict[str, bool] = {"gnss": False, "baro": False, "mag": False}
+        # Each kind's mode, read again when its parameter changes (_on runs three times a step)
+        self._mode = {kind: MODES[int(params[name])] for name, kind in KIND_OF_PARAM.items()}
+        params.subscribe(self._on_param)
+
+    def _on_param(self, name: str, value: float) -> None:
+        if name in KIND_OF_PARAM:
+            self._mode[KIND_OF_PARAM[name]] = MODES[int(value)]
 
     def heard(self, kind: str, t: float) -> None:
         """The simulator sent a measurement of this kind ("gnss" for GNSS or external position)."""
         self._heard[kind] = max(self._heard[kind], t)
 
-    def _on(self, kind: str, param: str, t: float) -> bool:
-        mode = MODES[int(self.params[param])]
+    def _on(self, kind: str, t: float) -> bool:
+        mode = self._mode[kind]
         never = self._heard[kind] == -math.inf
         on = mode == "on" or (mode == "auto" and never and t - self._t0 >= SILENCE_S)
         self.active[kind] = on
@@ -86,25 +95,31 @@ class SyntheticSensors:
         self._next[kind] = t + 1.0 / rate if self._next[kind] == -math.inf else self._next[kind] + 1.0 / rate
         return True
 
-    def sample(self, truth: Truth) -> list[tuple[str, object]]:
-        """This step's synthesised measurements as (topic, message), GNSS first."""
-        t, n = truth.t, self.noise
+    def sample(self, t: float, truth: Callable[[], Truth]) -> list[tuple[str, object]]:
+        """This step's synthesised measurements as (topic, message), GNSS first. `t`: the truth's time;
+        `truth()` makes the truth, called only when something is synthesised (the simulator that
+        sends every sensor, ours, then pays nothing for the conversion)."""
+        n = self.noise
         if self._t0 is None:
             self._t0 = t
+        gnss, mag, baro = self._on("gnss", t), self._on("mag", t), self._on("baro", t)
         out = []
-        if self._on("gnss", "SENS_EN_GPSSIM", t):
+        if not (gnss or mag or baro):
+            return out
+        truth = truth()
+        if gnss:
             e = self.rng.standard_normal(6)
             lat = truth.lat_deg + math.degrees(e[1] * n.gnss_h_m / EARTH_RADIUS_M)
             lon = truth.lon_deg + math.degrees(e[0] * n.gnss_h_m / (EARTH_RADIUS_M * math.cos(math.radians(truth.lat_deg))))
             vel = tuple(float(v + s * n.gnss_vel_m_s) for v, s in zip(truth.velocity, e[3:6]))
             out.append(("/sensors/gnss", GnssFix(t, lat, lon, truth.alt_m + float(e[2]) * n.gnss_v_m, vel, 3,
                                                  n.gnss_h_m, n.gnss_v_m)))
-        if self._on("mag", "SENS_EN_MAGSIM", t):
+        if mag:
             north, east, down = magnetic_field.field_ned_gauss(round(truth.lat_deg, 2), round(truth.lon_deg, 2))
             body = quat_to_rot(np.asarray(truth.quaternion)).T @ np.array([east, north, -down])
             body = body + self.rng.standard_normal(3) * n.mag_gauss
             out.append(("/sensors/mag", MagSample(t, tuple(float(v) for v in body))))
-        if self._on("baro", "SENS_EN_BAROSIM", t):
+        if baro:
             p = pressure_hpa(truth.alt_m) + float(self.rng.standard_normal()) * n.baro_hpa
             out.append(("/sensors/baro", BaroSample(t, p, pressure_altitude_m(p))))
         return out
