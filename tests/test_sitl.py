@@ -35,16 +35,16 @@ def fly(mission: Path, log: Path, *extra: str, timeout: float = 300) -> subproce
 
 
 @pytest.fixture(scope="module")
-def square_flight(tmp_path_factory):
-    log = tmp_path_factory.mktemp("square") / "square.mcap"
-    result = fly(SQUARE, log)
+def square_flight(fly_once):
+    """The README's flight, with fly's defaults (the EKF on rtk sensors, seed 0); test_sitl_estimator's
+    rtk square is this flight (conftest's fly_once flies it once for both)."""
+    log_path, result = fly_once(SQUARE)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    return log, result.stdout
+    return log_path, result.stdout, read_log(log_path)  # read once for the module's tests
 
 
 def test_square_lands_disarmed_with_every_item_reached(square_flight):
-    log_path, _ = square_flight
-    log = read_log(log_path)
+    _, _, log = square_flight
     assert not log.truncated
     progress = log.topics["/mission/current"]
     assert progress[-1]["state"] == "landed"
@@ -56,8 +56,8 @@ def test_square_lands_disarmed_with_every_item_reached(square_flight):
 
 
 def test_square_tracking_power_and_solver_figures(square_flight):
-    log_path, stdout = square_flight
-    s = summary.summarize(log_path)
+    log_path, stdout, log = square_flight
+    s = summary.figures(log)
     assert s["rmse_m"] <= 0.10, s
     assert s["flight_time_s"] > 55  # the whole mission was flown, not a stub of it
     assert s["power_eq8_mean"] > 0 and s["shaft_power_w_mean"] > 0
@@ -68,7 +68,7 @@ def test_square_tracking_power_and_solver_figures(square_flight):
 
 
 def test_one_solver_status_per_control_tick(square_flight):
-    log = read_log(square_flight[0])
+    _, _, log = square_flight
     status_t = log.array("/nmpc/status", "t")
     ref_t = log.array("/reference", "t")
     assert len(status_t) > 1000

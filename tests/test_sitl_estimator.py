@@ -1,9 +1,9 @@
 """The EKF in the closed loop: `quadpilot fly` on simulated sensors, judged from the MCAP log.
 
-Cost: three flights in the default run (the rtk square, a 25 s mission with a GNSS dropout, the crop
-mission on gps), about 100 s here. The gps profile's "every bundled mission lands" is crop in the
-default run (the longest mission, 15 items; the square's geometry is flown by the rtk test) and all
-three missions under `-m benchmark`.
+Cost: three flights in the default run (the rtk square, which test_sitl.py's tests read too, a 25 s
+mission with a GNSS dropout, the crop mission on gps), about 100 s here. The gps profile's "every
+bundled mission lands" is crop in the default run (the longest mission, 15 items; the square's
+geometry is flown by the rtk test) and all three missions under `-m benchmark`.
 """
 
 from __future__ import annotations
@@ -59,9 +59,16 @@ def lands_with_every_item(log, mission: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def rtk_square(tmp_path_factory):
-    return read_log(fly(MISSIONS / "square.plan", tmp_path_factory.mktemp("rtk") / "square.mcap",
-                        "--sensors", "rtk", "--seed", "0"))
+def rtk_square(fly_once):
+    """The square on rtk sensors, seed 0: fly's defaults, so test_sitl's square flight, flown once for
+    both files (conftest's fly_once); the log's metadata says the defaults still are rtk and seed 0."""
+    log_path, result = fly_once(MISSIONS / "square.plan")
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "estimator error" in result.stdout
+    log = read_log(log_path)
+    meta = log.metadata["quadpilot"]
+    assert "--sensors rtk" in meta["sim_args"] and meta["seed"] == "0", meta
+    return log
 
 
 def test_rtk_square_meets_the_estimation_and_tracking_targets(rtk_square):
