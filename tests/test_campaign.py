@@ -142,7 +142,7 @@ def rows(out: Path) -> list[dict]:
 
 
 @pytest.mark.sitl
-def test_smoke_campaign_survives_a_killed_worker_resumes_and_repeats(tmp_path):
+def test_smoke_campaign_survives_a_killed_worker_resumes_and_repeats(tmp_path, interrupted_smoke):
     first = tmp_path / "first"
     proc = run_campaign(first)
     deadline = time.monotonic() + 300
@@ -175,10 +175,10 @@ def test_smoke_campaign_survives_a_killed_worker_resumes_and_repeats(tmp_path):
     assert resumed.returncode == 0 and "nothing to fly" in err
     assert (first / campaign.JOURNAL).read_text() == journal
 
-    second = tmp_path / "second"
-    again = run_campaign(second)
-    _, err = again.communicate(timeout=900)
-    assert again.returncode == 0, err[-3000:]
+    # A second campaign of the spec, flown apart from this one (interrupted by Ctrl-C and resumed: the
+    # Ctrl-C test's), has the same rows: the same seed, however the flights were scheduled or lost
+    second, _, resumed_code, resumed_err = interrupted_smoke
+    assert resumed_code == 0, resumed_err[-3000:]
     ignore = set(campaign.WALL_CLOCK_FIELDS)
     same = [{k: v for k, v in r.items() if k not in ignore} for r in rows(second)]
     assert same == [{k: v for k, v in r.items() if k not in ignore} for r in first_rows]
@@ -208,21 +208,33 @@ def _cmdline_has(proc: Path, text: str) -> bool:
         return False
 
 
-@pytest.mark.sitl
-def test_ctrl_c_keeps_the_flown_rows_reports_them_and_resume_flies_the_rest(tmp_path):
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def interrupted_smoke(tmp_path_factory):
+    """The smoke campaign Ctrl-C'd once its first row is in, then resumed: (out, what the interrupted
+    run left {returncode, err, flown, index}, the resumed run's exit code and stderr). The killed-worker
+    test compares its rows with these: a second campaign of the same spec, flown once for both tests."""
+    out = tmp_path_factory.mktemp("interrupted") / "out"
     proc = run_campaign(out)
     deadline = time.monotonic() + 600
     while not campaign.read_journal(out / campaign.JOURNAL) and time.monotonic() < deadline:
         time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err[-2000:]
-    flown = campaign.read_journal(out / campaign.JOURNAL)
-    assert 1 <= len(flown) < 6 and "--resume flies the rest" in err
-    assert "partial" in (out / "index.html").read_text()
+    index = out / "index.html"
+    interrupted = {"returncode": proc.returncode, "err": err, "flown": campaign.read_journal(out / campaign.JOURNAL),
+                   "index": index.read_text() if index.exists() else ""}
     resumed = run_campaign(out, "--resume")
-    _, err = resumed.communicate(timeout=900)
-    assert resumed.returncode == 0, err[-2000:]
+    _, resumed_err = resumed.communicate(timeout=900)
+    return out, interrupted, resumed.returncode, resumed_err
+
+
+@pytest.mark.sitl
+def test_ctrl_c_keeps_the_flown_rows_reports_them_and_resume_flies_the_rest(interrupted_smoke):
+    out, interrupted, resumed_code, err = interrupted_smoke
+    assert interrupted["returncode"] == 130, interrupted["err"][-2000:]
+    flown = interrupted["flown"]
+    assert 1 <= len(flown) < 6 and "--resume flies the rest" in interrupted["err"]
+    assert "partial" in interrupted["index"]
+    assert resumed_code == 0, err[-2000:]
     assert len(rows(out)) == 6 and {r["id"]: r for r in rows(out) if r["id"] in flown}.keys() == flown.keys()
     assert all(campaign.read_journal(out / campaign.JOURNAL)[k] == v for k, v in flown.items())  # not reflown
