@@ -68,28 +68,54 @@ def claim():
         yield lambda start, count=1: stack.enter_context(claimed_instance(start, count))
 
 
+def _once(stem: Path, argv: list[str], timeout: float) -> subprocess.CompletedProcess:
+    """`python -m sitl.cli ARGV` run once per run under `stem` (its .lock, .json): the first worker to ask
+    runs it, holding the lock; the others wait on the lock and read its exit code and output."""
+    done = stem.with_suffix(".json")
+    with open(stem.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the worker dies
+        if not done.exists():
+            result = subprocess.run([sys.executable, "-m", "sitl.cli", *argv], cwd=ROOT, capture_output=True,
+                                    text=True, timeout=timeout)
+            done.write_text(json.dumps([result.returncode, result.stdout, result.stderr]))
+    returncode, stdout, stderr = json.loads(done.read_text())
+    return subprocess.CompletedProcess(argv, returncode, stdout, stderr)
+
+
 @pytest.fixture(scope="session")
-def fly_once(tmp_path_factory: pytest.TempPathFactory):
+def shared_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A directory every xdist worker of this run sees (each worker's base directory is inside the run's;
+    without xdist the base is the run's)."""
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "once"
+    shared.mkdir(exist_ok=True)
+    return shared
+
+
+@pytest.fixture(scope="session")
+def fly_once(shared_dir: Path):
     """fly_once(mission, *args, timeout=900) -> (log, CompletedProcess): `quadpilot fly MISSION --log LOG
     ARGS` flown once per run for every test that asks with the same arguments, whichever worker it is on
-    (lockstep with a seed is deterministic: a second flight would be the same one, record for record).
-    The first to ask flies it, holding a lock; the others wait on the lock and read its log and output."""
-    # xdist's workers each have a base directory inside the run's; without xdist the base is the run's
-    base = tmp_path_factory.getbasetemp()
-    shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "fly-once"
-    shared.mkdir(exist_ok=True)
+    (lockstep with a seed is deterministic: a second flight would be the same one, record for record)."""
 
     def fly_once(mission: Path, *args: str, timeout: float = 900) -> tuple[Path, subprocess.CompletedProcess]:
-        argv = [str(mission), *args]
-        key = hashlib.sha256(json.dumps([argv, Path(mission).read_text()]).encode()).hexdigest()[:16]
-        log, done = shared / f"{key}.mcap", shared / f"{key}.json"
-        with open(shared / f"{key}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the worker dies
-            if not done.exists():
-                result = subprocess.run([sys.executable, "-m", "sitl.cli", "fly", str(mission), "--log", str(log),
-                                         *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-                done.write_text(json.dumps([result.returncode, result.stdout, result.stderr]))
-        returncode, stdout, stderr = json.loads(done.read_text())
-        return log, subprocess.CompletedProcess(["fly", *argv], returncode, stdout, stderr)
+        key = hashlib.sha256(json.dumps([str(mission), *args, Path(mission).read_text()]).encode()).hexdigest()[:16]
+        log = shared_dir / f"fly-{key}.mcap"
+        return log, _once(shared_dir / f"fly-{key}", ["fly", str(mission), "--log", str(log), *args], timeout)
 
     return fly_once
+
+
+# test_bench_agile's real run: nmpc-aero on the model the bench identifies and PX4's cascade, on crop_3x,
+# the shortest of the bench's missions on its minimum-jerk reference (~55 s of flight; helical ~115 s)
+AGILE_BENCH = ("--missions", "crop_3x", "--controllers", "nmpc-aero,px4")
+
+
+@pytest.fixture(scope="session")
+def agile_bench(shared_dir: Path) -> tuple[Path, subprocess.CompletedProcess]:
+    """`quadpilot bench agile AGILE_BENCH --json --out DIR` run once per run: (DIR, CompletedProcess).
+    test_bench_agile judges the bench; test_world_sitl identifies a model from the bench's two
+    identification flights (the README's: `fly lemniscate --seed 1` and `fly helical_3x --seed 2` with
+    nmpc-aero, no turbulence), which are the flights it would otherwise fly itself."""
+    out = shared_dir / "bench-agile"
+    return out, _once(out, ["bench", "agile", *AGILE_BENCH, "--json", "--out", str(out)], timeout=1200)

@@ -1,5 +1,5 @@
 """`quadpilot bench agile`: its bad input, its figures and its verdict without flying (fast lane), and
-one real run of two flights on the campaign runner (sitl)."""
+one real run of two flights on the campaign runner (sitl), after its two identification flights."""
 
 from __future__ import annotations
 
@@ -54,27 +54,26 @@ def test_a_mission_a_controller_did_not_complete_is_not_compared_and_says_why():
 
 
 @pytest.mark.sitl
-def test_bench_agile_flies_on_the_campaign_runner_and_judges_from_the_logs(tmp_path):
+def test_bench_agile_flies_on_the_campaign_runner_and_judges_from_the_logs(agile_bench):
     import json
 
     from autopilot.logging.reader import read_log
 
-    out = subprocess.run([sys.executable, "-m", "sitl.cli", "bench", "agile", "--missions", "helical",
-                          "--controllers", "nmpc-aero,px4", "--json", "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=1200)
+    # conftest's agile_bench: `bench agile --missions crop_3x --controllers nmpc-aero,px4 --json --out DIR`,
+    # run once (test_world_sitl identifies from its identification flights)
+    out_dir, out = agile_bench
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout)
     assert [(r["controller"], r["completed"]) for r in result["rows"]] == [("nmpc-aero", True), ("px4", True)]
     # nmpc-aero flew the model the bench identified in this world (the realistic world's rotor drag)
     model = result["identified_model"]
     assert json.loads(Path(model["path"]).read_text())["model"]["rotor_drag_xy"] > 0
-    runs = [read_log(r["log"], ()).metadata["quadpilot"].get("model") for r in result["rows"]]
-    assert runs == [model["path"], ""]
-    for r in result["rows"]:
+    logs = [read_log(r["log"], ()) for r in result["rows"]]  # metadata and attachments: no message is needed
+    assert [log.metadata["quadpilot"].get("model") for log in logs] == [model["path"], ""]
+    for r, log in zip(result["rows"], logs):
         assert 0.0 < r["rmse_m"] < 0.5 and r["energy_j"] > 1000 and r["input_rate_rms"] > 0
-        log = read_log(r["log"])
         params = json.loads(next(a for a in log.attachments if a.name == "parameters.json").data)["params"]
         assert params["QP_TRAJ_TYPE"] == 1  # the minimum-jerk reference reached every flight
     assert result["verdict"][0]["compared"] is False  # se3 was not flown: no verdict on half a comparison
-    for name in ("table.md", "table.csv", "overlay_helical_default.png", "error_vs_speed.png"):
-        assert (tmp_path / name).stat().st_size > 0
+    for name in ("table.md", "table.csv", "overlay_crop_3x_default.png", "error_vs_speed.png"):
+        assert (out_dir / name).stat().st_size > 0

@@ -1,6 +1,6 @@
-"""Closed loop on the realistic world: identification flights, `quadpilot identify`, and the helix at
-three times the paper's speed flown by plain `nmpc` and by `nmpc-aero` with the identified model,
-each figure read back from the MCAP logs."""
+"""Closed loop on the realistic world: identification flights (bench agile's, flown once for both
+files), `quadpilot identify`, and the helix at three times the paper's speed flown by plain `nmpc` and
+by `nmpc-aero` with the identified model, each figure read back from the MCAP logs."""
 
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ import pytest
 
 from autopilot import mission as m
 from autopilot.airframe import REALISTIC
+from autopilot.controllers import DEFAULT_CONTROLLER
 from autopilot.geometry import DEFAULT_HOME
+from autopilot.logging.reader import read_log
 from sitl.ground.mission_file import save_plan
-from sitl.tools import summary
+from sitl.tools import bench_agile, summary
 from sitl.vehicle.aero import MotorSpread
 from sitl.vehicle.world import SPREAD_STREAM
 from tests.test_sitl import ROOT, fly
@@ -31,15 +33,18 @@ def identify(*args):
 
 
 @pytest.fixture(scope="module")
-def identified(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("identify")
-    logs = []
-    for name, seed in ID_FLIGHTS:
-        log = tmp / f"{name}.mcap"
-        result = fly(MISSIONS / f"{name}.plan", log, "--turbulence", "none", "--seed", str(seed), timeout=900)
-        assert result.returncode == 0, result.stderr[-2000:]
-        logs.append(log)
-    out = tmp / "model.json"
+def identified(agile_bench, tmp_path_factory):
+    # The identification flights are bench agile's (conftest's agile_bench, run once for both files):
+    # `fly MISSION --turbulence none --seed S` with fly's default controller, as this file would fly them
+    assert bench_agile.IDENTIFICATION == ID_FLIGHTS and DEFAULT_CONTROLLER == "nmpc-aero"
+    bench_dir, bench = agile_bench
+    assert bench.returncode == 0, bench.stderr[-2000:]
+    logs = [bench_dir / f"identify-{name}-default-s{seed}.mcap" for name, seed in ID_FLIGHTS]
+    for log, (name, seed) in zip(logs, ID_FLIGHTS):
+        meta = read_log(log, ()).metadata["quadpilot"]
+        assert meta["mission_file"].endswith(f"{name}.plan") and meta["seed"] == str(seed), meta
+        assert meta["turbulence"] == "none" and meta["controller"] == "nmpc-aero", meta
+    out = tmp_path_factory.mktemp("identify") / "model.json"
     result = identify(*logs, "--out", out)
     assert result.returncode == 0, result.stderr
     return out, json.loads(out.read_text())
