@@ -55,10 +55,11 @@ def test_baseline_flies_the_square(tmp_path, controller):
     result = fly(ROOT / "mission_files" / "square.plan", tmp_path / f"{controller}.mcap", "--controller", controller,
                  "--world", "ideal")  # the baseline's figure in its design model's world
     assert result.returncode == 0, result.stderr[-2000:]
-    s = summary.summarize(tmp_path / f"{controller}.mcap")
+    log = read_log(tmp_path / f"{controller}.mcap")  # once, for the figures and the topics
+    s = summary.figures(log)
     assert s["final_state"] == "landed"
     assert s["rmse_m"] < 0.05
-    assert "/nmpc/status" not in read_log(tmp_path / f"{controller}.mcap").topics  # nothing was solved
+    assert "/nmpc/status" not in log.topics  # nothing was solved
 
 
 def test_paper_tables_and_verdict_format():
