@@ -2,7 +2,8 @@
 one process, saying so, where xdist is missing): a file's tests stay on one worker, so its module fixtures
 (a flight, an autopilot process) run once. Workers start the longest files first so that they finish
 together. Builds (the NMPC, the EKF, acados) are shared through the cache, one builder at a time
-(codegen.build_lock); SITL instances through claims (launcher.claimed_instance)."""
+(codegen.build_lock); SITL instances through claims (launcher.claimed_instance); a flight or a bench run
+that several files judge is run once per run, for every worker (fly_once, agile_bench)."""
 
 from __future__ import annotations
 
@@ -21,23 +22,27 @@ from sitl.launcher import claimed_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Seconds per file from `pytest --junitxml` (the suite on 2 workers, the 2-core machine at load 3-8), longest
-# first. Only the order matters: a file missing here goes after these, in collection order.
+# Seconds per file (the suite on 2 workers, the 2-core machine at load 3-8): main's from `pytest --junitxml`,
+# less what was measured saved since (bench agile on crop_3x, one smoke campaign fewer, flights shared).
+# Workers take the files in this table's order, then the others in collection order: longest first, but
+# bench agile ahead of all, as test_world_sitl identifies from its flights (conftest's agile_bench) and
+# would wait for them.
 LONGEST_FIRST = {
-    "test_bench_agile.py": 456,
-    "test_campaign.py": 377,
-    "test_sim_link.py": 286,
-    "test_baselines.py": 264,
-    "test_sitl_estimator.py": 212,
-    "test_world_sitl.py": 92,
-    "test_sitl.py": 82,
-    "test_failsafe_flight.py": 69,
-    "test_mavproxy.py": 55,
-    "test_gcs_cli.py": 50,
-    "test_review.py": 49,
-    "test_offset_free.py": 48,
-    "test_mavsdk_drive.py": 48,
-    "test_mavsdk_fleet.py": 41,
+    "test_bench_agile.py": 105,
+    "test_campaign.py": 145,
+    "test_baselines.py": 130,
+    "test_sim_link.py": 130,
+    "test_sitl_estimator.py": 76,
+    "test_world_sitl.py": 44,
+    "test_failsafe_flight.py": 43,
+    "test_mavproxy.py": 42,
+    "test_gcs_cli.py": 40,
+    "test_review.py": 36,
+    "test_mavsdk_drive.py": 35,
+    "test_flight_log.py": 28,
+    "test_mavsdk_fleet.py": 22,
+    "test_sitl.py": 20,
+    "test_offset_free.py": 16,
 }
 
 
@@ -57,7 +62,8 @@ def pytest_report_header(config: pytest.Config) -> str | None:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     # xdist's loadfile takes files in the order of their first test; sorted() keeps the order within a file.
-    items[:] = sorted(items, key=lambda item: -LONGEST_FIRST.get(item.path.name, 0))
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items[:] = sorted(items, key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture
