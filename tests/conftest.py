@@ -22,26 +22,26 @@ from sitl.launcher import claimed_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Seconds per file (the suite on 2 workers, the 2-core machine at load 3-8): main's from `pytest --junitxml`,
-# less what was measured saved since (bench agile on crop_3x, one smoke campaign fewer, flights shared).
-# Workers take the files in this table's order, then the others in collection order: longest first, but
-# bench agile ahead of all, as test_world_sitl identifies from its flights (conftest's agile_bench) and
-# would wait for them.
+# Seconds per file from `pytest --junitxml` (the suite on 2 workers, a clean clone with a cold cache, the
+# 2-core machine at load 3-7; 2068 s of tests in 1043 s). Workers take the files in this table's order,
+# then the others in collection order: longest first, but bench agile ahead of all, as test_world_sitl
+# identifies from its flights (conftest's agile_bench) and would wait for them.
 LONGEST_FIRST = {
-    "test_bench_agile.py": 105,
-    "test_campaign.py": 145,
-    "test_baselines.py": 130,
-    "test_sim_link.py": 130,
-    "test_sitl_estimator.py": 76,
-    "test_world_sitl.py": 44,
-    "test_failsafe_flight.py": 43,
-    "test_mavproxy.py": 42,
-    "test_gcs_cli.py": 40,
-    "test_review.py": 36,
-    "test_mavsdk_drive.py": 35,
-    "test_flight_log.py": 28,
-    "test_mavsdk_fleet.py": 22,
-    "test_sitl.py": 20,
+    "test_bench_agile.py": 247,
+    "test_baselines.py": 415,
+    "test_campaign.py": 344,
+    "test_sim_link.py": 336,
+    "test_sitl_estimator.py": 121,
+    "test_failsafe_flight.py": 105,
+    "test_mavproxy.py": 74,
+    "test_world_sitl.py": 60,
+    "test_gcs_cli.py": 60,
+    "test_review.py": 56,
+    "test_mavsdk_drive.py": 47,
+    "test_mavsdk_fleet.py": 29,
+    "test_sitl.py": 21,
+    "test_flight_log.py": 21,
+    "test_offboard_pymavlink.py": 18,
     "test_offset_free.py": 16,
 }
 
