@@ -2,33 +2,47 @@
 one process, saying so, where xdist is missing): a file's tests stay on one worker, so its module fixtures
 (a flight, an autopilot process) run once. Workers start the longest files first so that they finish
 together. Builds (the NMPC, the EKF, acados) are shared through the cache, one builder at a time
-(codegen.build_lock); SITL instances through claims (launcher.claimed_instance)."""
+(codegen.build_lock); SITL instances through claims (launcher.claimed_instance); a flight or a bench run
+that several files judge is run once per run, for every worker (fly_once, agile_bench)."""
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from sitl.launcher import claimed_instance
 
-# Seconds per file from `pytest --junitxml` (the suite on 2 workers, the 2-core machine at load 3-8), longest
-# first. Only the order matters: a file missing here goes after these, in collection order.
+ROOT = Path(__file__).resolve().parents[1]
+
+# Seconds per file from `pytest --junitxml` (the suite on 2 workers, a clean clone with a cold cache, the
+# 2-core machine at load 3-7; 2068 s of tests in 1043 s). Workers take the files in this table's order,
+# then the others in collection order: longest first, but bench agile ahead of all, as test_world_sitl
+# identifies from its flights (conftest's agile_bench) and would wait for them.
 LONGEST_FIRST = {
-    "test_bench_agile.py": 456,
-    "test_campaign.py": 377,
-    "test_sim_link.py": 286,
-    "test_baselines.py": 264,
-    "test_sitl_estimator.py": 212,
-    "test_world_sitl.py": 92,
-    "test_sitl.py": 82,
-    "test_failsafe_flight.py": 69,
-    "test_mavproxy.py": 55,
-    "test_gcs_cli.py": 50,
-    "test_review.py": 49,
-    "test_offset_free.py": 48,
-    "test_mavsdk_drive.py": 48,
-    "test_mavsdk_fleet.py": 41,
+    "test_bench_agile.py": 247,
+    "test_baselines.py": 415,
+    "test_campaign.py": 344,
+    "test_sim_link.py": 336,
+    "test_sitl_estimator.py": 121,
+    "test_failsafe_flight.py": 105,
+    "test_mavproxy.py": 74,
+    "test_world_sitl.py": 60,
+    "test_gcs_cli.py": 60,
+    "test_review.py": 56,
+    "test_mavsdk_drive.py": 47,
+    "test_mavsdk_fleet.py": 29,
+    "test_sitl.py": 21,
+    "test_flight_log.py": 21,
+    "test_offboard_pymavlink.py": 18,
+    "test_offset_free.py": 16,
 }
 
 
@@ -48,7 +62,8 @@ def pytest_report_header(config: pytest.Config) -> str | None:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     # xdist's loadfile takes files in the order of their first test; sorted() keeps the order within a file.
-    items[:] = sorted(items, key=lambda item: -LONGEST_FIRST.get(item.path.name, 0))
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items[:] = sorted(items, key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 @pytest.fixture
@@ -57,3 +72,56 @@ def claim():
     claimed for this test so that no other worker's flight takes its ports."""
     with contextlib.ExitStack() as stack:
         yield lambda start, count=1: stack.enter_context(claimed_instance(start, count))
+
+
+def _once(stem: Path, argv: list[str], timeout: float) -> subprocess.CompletedProcess:
+    """`python -m sitl.cli ARGV` run once per run under `stem` (its .lock, .json): the first worker to ask
+    runs it, holding the lock; the others wait on the lock and read its exit code and output."""
+    done = stem.with_suffix(".json")
+    with open(stem.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the worker dies
+        if not done.exists():
+            result = subprocess.run([sys.executable, "-m", "sitl.cli", *argv], cwd=ROOT, capture_output=True,
+                                    text=True, timeout=timeout)
+            done.write_text(json.dumps([result.returncode, result.stdout, result.stderr]))
+    returncode, stdout, stderr = json.loads(done.read_text())
+    return subprocess.CompletedProcess(argv, returncode, stdout, stderr)
+
+
+@pytest.fixture(scope="session")
+def shared_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A directory every xdist worker of this run sees (each worker's base directory is inside the run's;
+    without xdist the base is the run's)."""
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "once"
+    shared.mkdir(exist_ok=True)
+    return shared
+
+
+@pytest.fixture(scope="session")
+def fly_once(shared_dir: Path):
+    """fly_once(mission, *args, timeout=900) -> (log, CompletedProcess): `quadpilot fly MISSION --log LOG
+    ARGS` flown once per run for every test that asks with the same arguments, whichever worker it is on
+    (lockstep with a seed is deterministic: a second flight would be the same one, record for record)."""
+
+    def fly_once(mission: Path, *args: str, timeout: float = 900) -> tuple[Path, subprocess.CompletedProcess]:
+        key = hashlib.sha256(json.dumps([str(mission), *args, Path(mission).read_text()]).encode()).hexdigest()[:16]
+        log = shared_dir / f"fly-{key}.mcap"
+        return log, _once(shared_dir / f"fly-{key}", ["fly", str(mission), "--log", str(log), *args], timeout)
+
+    return fly_once
+
+
+# test_bench_agile's real run: nmpc-aero on the model the bench identifies and PX4's cascade, on crop_3x,
+# the shortest of the bench's missions on its minimum-jerk reference (~55 s of flight; helical ~115 s)
+AGILE_BENCH = ("--missions", "crop_3x", "--controllers", "nmpc-aero,px4")
+
+
+@pytest.fixture(scope="session")
+def agile_bench(shared_dir: Path) -> tuple[Path, subprocess.CompletedProcess]:
+    """`quadpilot bench agile AGILE_BENCH --json --out DIR` run once per run: (DIR, CompletedProcess).
+    test_bench_agile judges the bench; test_world_sitl identifies a model from the bench's two
+    identification flights (the README's: `fly lemniscate --seed 1` and `fly helical_3x --seed 2` with
+    nmpc-aero, no turbulence), which are the flights it would otherwise fly itself."""
+    out = shared_dir / "bench-agile"
+    return out, _once(out, ["bench", "agile", *AGILE_BENCH, "--json", "--out", str(out)], timeout=1200)
