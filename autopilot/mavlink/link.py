@@ -226,6 +226,20 @@ def parse_datagram(data: bytes) -> list[mavlink.MAVLink_message]:
     return out
 
 
+def _received(link, msgs: list, data: bytes, addr: Address, out: list) -> None:
+    """A read's messages counted, shown to the link's tap (a read without a valid frame as its raw
+    bytes) and added to `out` with their sender."""
+    if not msgs:
+        link.bad_datagrams += 1
+    if link.tap is not None:
+        if msgs:
+            link.tap.frames("rx", msgs, addr)
+        else:
+            link.tap("rx", None, data, addr)
+    link.received += len(msgs)
+    out += [(msg, addr) for msg in msgs]
+
+
 class UdpLink:
     def __init__(self, bind: Address, system_id: int = 1, component_id: int = 1):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -257,16 +271,7 @@ class UdpLink:
                 return out
             except ConnectionResetError:  # ICMP port unreachable from an earlier send
                 continue
-            msgs = parse_datagram(data)
-            if not msgs:
-                self.bad_datagrams += 1
-            if self.tap is not None:
-                if msgs:
-                    self.tap.frames("rx", msgs, addr)
-                else:
-                    self.tap("rx", None, data, addr)
-            self.received += len(msgs)
-            out += [(msg, addr) for msg in msgs]
+            _received(self, parse_datagram(data), data, addr, out)
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None) -> None:
         self.send_all((msg,), addr)
@@ -425,16 +430,7 @@ class TcpLink:
             at = _decode_frames(data, msgs) if self._parser.buf_len() == 0 else 0
             if at < len(data):
                 msgs += _parse(self._parser, data[at:])
-            if not msgs:
-                self.bad_datagrams += 1
-            peer = self.peer
-            if self.tap is not None:
-                if msgs:
-                    self.tap.frames("rx", msgs, peer)
-                else:
-                    self.tap("rx", None, data, peer)
-            self.received += len(msgs)
-            out += [(msg, peer) for msg in msgs]
+            _received(self, msgs, data, self.peer, out)
             if len(data) < MAX_DATAGRAM:
                 break
         return out
