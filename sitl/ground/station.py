@@ -36,6 +36,9 @@ MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "U
 # `quadpilot gcs mode NAME`: PX4 custom modes (main 4 = AUTO, sub mode), as MAVSDK and QGC name them.
 MODES = {"takeoff": 2, "hold": 3, "loiter": 3, "mission": 4, "rtl": 5, "land": 6}
 OFFBOARD_MAIN_MODE = 6
+# Setpoints by the wall clock, as a companion computer sends them; the autopilot judges the stream in
+# simulated time (>= 2 Hz, as PX4), so at --speed max (5x real time and more) 10 Hz was too few.
+SETPOINT_PERIOD_S = 0.02
 # SET_POSITION_TARGET_LOCAL_NED type mask: position only (velocity, acceleration, yaw rate ignored; yaw 0)
 OFFBOARD_POSITION_MASK = (mavutil.mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
                           | mavutil.mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
@@ -195,8 +198,8 @@ class GroundStation:
         return msg.x, msg.y, msg.z
 
     def offboard_box(self, size_m: float, timeout_s: float, say=None) -> None:
-        """Offboard as a companion computer flies it: stream position setpoints (10 Hz) from where the
-        vehicle is, switch to OFFBOARD, fly a square of `size_m` (north, east, back), then HOLD."""
+        """Offboard as a companion computer flies it: stream position setpoints (every SETPOINT_PERIOD_S)
+        from where the vehicle is, switch to OFFBOARD, fly a square of `size_m` (north, east, back), then HOLD."""
         north, east, down = self.local_position()
         corners = [(north + size_m, east), (north + size_m, east + size_m), (north, east + size_m), (north, east)]
         mask = OFFBOARD_POSITION_MASK
@@ -204,11 +207,14 @@ class GroundStation:
 
         def stream_until(done, seconds):
             deadline = time.monotonic() + seconds
-            while time.monotonic() < deadline:
-                self.conn.mav.set_position_target_local_ned_send(
-                    0, self.conn.target_system, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
-                    target[0], target[1], down, 0, 0, 0, 0, 0, 0, 0, 0)
-                msg = self.recv("LOCAL_POSITION_NED", timeout=0.1)
+            next_send = 0.0
+            while (now := time.monotonic()) < deadline:
+                if now >= next_send:
+                    self.conn.mav.set_position_target_local_ned_send(
+                        0, self.conn.target_system, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, mask,
+                        target[0], target[1], down, 0, 0, 0, 0, 0, 0, 0, 0)
+                    next_send = now + SETPOINT_PERIOD_S
+                msg = self.recv("LOCAL_POSITION_NED", timeout=max(0.0, next_send - time.monotonic()))
                 if msg is not None and done(msg):
                     return True
             return False
