@@ -201,10 +201,10 @@ class SimLink:
         for topic, msg in synthetic:
             if topic != "/sensors/gnss":
                 self._publish_sample(topic, msg)
-        if sensor.fields_updated & hil_bridge.HIL_SENSOR_MAG:
-            self._publish_sample("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor))
-        if sensor.fields_updated & HIL_SENSOR_BARO:
-            self._publish_sample("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))
+        for topic, sample in (("/sensors/mag", hil_bridge.mag_from_hil_sensor(sensor)),
+                              ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))):
+            if sample is not None:  # the converters know which fields this step updated
+                self._publish_sample(topic, sample)
         self.time_usec = sensor.time_usec
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
         self._reply = hil_bridge.actuator_message(self._actuator, sensor.time_usec)
