@@ -1,11 +1,14 @@
 """Where a process's wall time goes: a sampling profiler for `quadpilot bench sitl`.
 
-With QUADPILOT_PROFILE=DIR in its environment, `quadpilot sim` and `quadpilot autopilot` start a
-thread that looks at the main thread's stack every PERIOD_S and files the moment under one
-category (physics, sensor models, MAVLink encode/decode, socket wait, EKF, NMPC solve, the rest of
-the control tick, logging, bus, other); at exit it writes DIR/<role>.json with the seconds per
-category. Sampling, not tracing: the loop runs near its own speed (the sampler costs about a tenth of it
-at 4x real time).
+With QUADPILOT_PROFILE=DIR in its environment, `quadpilot sim` and `quadpilot autopilot` look at
+their own stack every PERIOD_S of wall time (an interval timer's SIGALRM, handled in the main thread
+between two bytecodes) and file the moment under one category (physics, sensor models, MAVLink
+encode/decode, socket wait, EKF, NMPC solve, the rest of the control tick, logging, bus, other); at
+exit it writes DIR/<role>.json with the seconds per category. Sampling, not tracing, and no thread:
+a sampling thread had to take the GIL from the main thread at every sample, and on two cores already
+busy with the two polling processes that hand-over cost the loop a fifth of its speed. The signal
+costs it about one percent. A signal that comes during a C call (the solver, a select()) is handled
+when it returns or is interrupted, in the frame that made the call: the call's time is its caller's.
 
 A sample is classified by the stack from the innermost frame outwards: waiting in select() or
 sleep(), or polling in link.Waiter, is socket wait; anything under the log writer is logging (the
@@ -19,14 +22,12 @@ import atexit
 import json
 import linecache
 import os
-import sys
-import threading
+import signal
 import time
 from pathlib import Path
 
 ENV = "QUADPILOT_PROFILE"
 PERIOD_S = 0.002
-SWITCH_S = 2e-5
 
 # (path fragment, functions or None for all) -> category, tried in order for each frame
 _FILES = (
@@ -82,48 +83,38 @@ class Sampler:
         self.seconds: dict[str, float] = {}
         self.places: dict[str, float] = {}  # "category: innermost file:function" -> seconds, to look closer
         self._cache: dict[tuple, tuple[str, str]] = {}
-        self._main = threading.main_thread().ident
-        self._stop = threading.Event()
-        self._started = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name="sampler", daemon=True)
+        self._started = self._last = time.monotonic()
 
     def start(self) -> "Sampler":
-        # The sampler must get the GIL when it asks, not when the main thread next blocks: with
-        # CPython's default 5 ms switch interval every moment of computing would be filed under
-        # the next sendto() or select().
-        sys.setswitchinterval(SWITCH_S)
-        self._thread.start()
+        signal.signal(signal.SIGALRM, self._sample)
+        signal.setitimer(signal.ITIMER_REAL, self.period_s, self.period_s)
         atexit.register(self.write)
         return self
 
-    def _run(self) -> None:
-        last = time.monotonic()
-        while not self._stop.wait(self.period_s):
-            frame = sys._current_frames().get(self._main)
-            now = time.monotonic()
-            if frame is None:
-                continue
-            codes, f = [], frame
-            while f is not None:
-                codes.append(f.f_code)
-                f = f.f_back
-            key = (tuple(codes), frame.f_lineno)
-            known = self._cache.get(key)
-            if known is None:
-                line = linecache.getline(frame.f_code.co_filename, frame.f_lineno or 0)
-                stack = [(c.co_filename, c.co_name, line if i == 0 else "") for i, c in enumerate(codes)]
-                category = classify(stack, LOOPS.get(self.role))
-                place = f"{category}: {'/'.join(codes[0].co_filename.split('/')[-2:])}:{codes[0].co_name}"
-                known = self._cache[key] = (category, place)
-            category, place = known
-            # each sample stands for the wall time since the last one
-            self.seconds[category] = self.seconds.get(category, 0.0) + (now - last)
-            self.places[place] = self.places.get(place, 0.0) + (now - last)
-            last = now
+    def _sample(self, _signum, frame) -> None:
+        now = time.monotonic()
+        if frame is None:
+            return
+        codes, f = [], frame
+        while f is not None:
+            codes.append(f.f_code)
+            f = f.f_back
+        key = (tuple(codes), frame.f_lineno)
+        known = self._cache.get(key)
+        if known is None:
+            line = linecache.getline(frame.f_code.co_filename, frame.f_lineno or 0)
+            stack = [(c.co_filename, c.co_name, line if i == 0 else "") for i, c in enumerate(codes)]
+            category = classify(stack, LOOPS.get(self.role))
+            place = f"{category}: {'/'.join(codes[0].co_filename.split('/')[-2:])}:{codes[0].co_name}"
+            known = self._cache[key] = (category, place)
+        category, place = known
+        # each sample stands for the wall time since the last one
+        self.seconds[category] = self.seconds.get(category, 0.0) + (now - self._last)
+        self.places[place] = self.places.get(place, 0.0) + (now - self._last)
+        self._last = now
 
     def write(self) -> None:
-        self._stop.set()
-        self._thread.join(1.0)
+        signal.setitimer(signal.ITIMER_REAL, 0)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         data = {"role": self.role, "wall_s": time.monotonic() - self._started, "seconds": self.seconds,
                 "places": dict(sorted(self.places.items(), key=lambda kv: -kv[1]))}
