@@ -213,6 +213,15 @@ class Simulator:
         if self.battery is not None:
             self.dynamics.rotor_speed_cap = self.battery.step(xs[dynamics.ROTOR_SPEED], self.dynamics.dt)
 
+    def _step(self) -> None:
+        """One physics step with the answer's motor command, the world as _advance_world left it."""
+        self.x = self.dynamics.step(self.x, self.motors, wind=self._wind, f_ext=self._push_force())
+        self.step_index += 1
+        # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
+        # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
+        # specific force misses (contact stops the vehicle between two samples).
+        self._mean_specific_force = self.dynamics.mean_specific_force.tolist()
+
     # -- messages ------------------------------------------------------------------------------
     def _messages(self) -> list:
         """This step's messages as [(Encoder, payload), ...], made once: a resend repeats them (and
@@ -351,16 +360,13 @@ class Simulator:
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         while not self._stop and (end_step is None or self.step_index < end_step):
             self._send_sensors()
+            # The wind and the battery over the coming step depend on the state now, not on the
+            # answer: worked out while the autopilot computes it, off the lockstep's critical path.
+            self._advance_world()
             if not self._await_actuators():
                 break
-            self._advance_world()
-            self.x = self.dynamics.step(self.x, self.motors, wind=self._wind, f_ext=self._push_force())
-            self.step_index += 1
+            self._step()
             last_step = time.monotonic()
-            # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
-            # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
-            # specific force misses (contact stops the vehicle between two samples).
-            self._mean_specific_force = self.dynamics.mean_specific_force.tolist()
             if pacer is not None:
                 pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()
