@@ -132,3 +132,15 @@ def test_baro_faults():
                zip([b for b in baro if 0.5 <= b[0] < 1.0], biased))
     stuck = {p for t, p in baro if t >= 1.5}
     assert len(stuck) == 1
+
+
+def test_normals_drawn_ahead_are_the_draws_one_at_a_time():
+    """sitl/vehicle/normals.py hands out blocks drawn ahead: the same numbers, in the same order, as
+    the models' own small draws from the Generator (a buffer refilled across a request included)."""
+    from sitl.vehicle.normals import Normals
+
+    normals, direct = Normals(np.random.default_rng(9), block=7), np.random.default_rng(9)
+    for n in (12, 3, 1, 5, 9, 1, 1, 4, 12, 20):
+        got = [normals.one()] if n == 1 else normals.take(n)
+        want = [float(direct.standard_normal())] if n == 1 else direct.standard_normal(n).tolist()
+        assert got == want

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from autopilot.atmosphere import pressure_hpa  # noqa: F401  (also this module's API)
+from sitl.vehicle.normals import Normals
 
 
 
@@ -256,6 +257,7 @@ class SensorSuite:
         g = profile.gnss
         if g.enabled and g.gm_tau_s > 0:  # start in the steady state
             self.gnss_gm = rng.standard_normal(3) * np.array([g.gm_h_m, g.gm_h_m, g.gm_v_m])
+        self._normals = Normals(rng)  # every draw from here on, in the same order
         self._imu_sigma = (np.array([imu.accel_noise_density] * 3 + [imu.gyro_noise_density] * 3)
                            * math.sqrt(rate_hz)).tolist()
         self._imu_rw = (np.array([imu.accel_bias_rw] * 3 + [imu.gyro_bias_rw] * 3) / math.sqrt(rate_hz)).tolist()
@@ -282,7 +284,7 @@ class SensorSuite:
                position, velocity, yaw: float) -> SensorOutput:
         # 6 white noise, 6 bias increments: always drawn, in this order. The arithmetic is written out
         # per axis (b + d * r, a + b + d * r, as a loop over the axes would do it): no zips at 400 Hz.
-        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = self.rng.standard_normal(12).tolist()
+        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = self._normals.take(12)
         s0, s1, s2, s3, s4, s5 = self._imu_sigma
         r0, r1, r2, r3, r4, r5 = self._imu_rw
         b0, b1, b2 = self._accel_bias
@@ -311,7 +313,7 @@ class SensorSuite:
 
     def _mag(self, t: float, field_body) -> tuple[float, float, float]:
         sigma = self.profile.mag.noise_gauss
-        m = tuple(f + d * sigma for f, d in zip(field_body, self.rng.standard_normal(3).tolist()))
+        m = tuple(f + d * sigma for f, d in zip(field_body, self._normals.take(3)))
         if self.fault("mag_stuck", t) and self._last_mag is not None:
             return self._last_mag
         bias = self.fault("mag_bias", t)
@@ -322,8 +324,8 @@ class SensorSuite:
 
     def _baro(self, t: float, alt_amsl_m: float, period: float) -> float:
         b = self.profile.baro
-        self.baro_error_m += float(self.rng.standard_normal()) * b.drift_m_sqrt_s * math.sqrt(period)
-        noise = float(self.rng.standard_normal()) * b.noise_hpa
+        self.baro_error_m += self._normals.one() * b.drift_m_sqrt_s * math.sqrt(period)
+        noise = self._normals.one() * b.noise_hpa
         height = alt_amsl_m + self.baro_error_m
         bias = self.fault("baro_bias", t)
         if bias is not None:
@@ -336,8 +338,7 @@ class SensorSuite:
 
     def _sample_gnss(self, t: float, position: np.ndarray, velocity: np.ndarray, period: float) -> None:
         g = self.profile.gnss
-        rng = self.rng
-        n = rng.standard_normal(9)  # 3 Gauss-Markov increments, 3 position white, 3 velocity white
+        n = np.array(self._normals.take(9))  # 3 Gauss-Markov increments, 3 position white, 3 velocity white
         if g.gm_tau_s > 0:
             a = math.exp(-period / g.gm_tau_s)
             sigma = np.array([g.gm_h_m, g.gm_h_m, g.gm_v_m]) * math.sqrt(1.0 - a * a)
@@ -359,7 +360,7 @@ class SensorSuite:
 
     def _sample_vision(self, t: float, position: np.ndarray, yaw: float) -> None:
         v = self.profile.vision
-        n = self.rng.standard_normal(4)
+        n = np.array(self._normals.take(4))
         if self.fault("vision_dropout", t):
             return
         meas = VisionMeasurement(t, position + n[:3] * v.noise_m, yaw + n[3] * v.yaw_noise_rad, v.noise_m)

@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from sitl.vehicle.normals import Normals
+
 FT = 0.3048
 KNOT = 0.514444
 W20_M_S = {"none": 0.0, "light": 15 * KNOT, "moderate": 30 * KNOT, "severe": 45 * KNOT}
@@ -81,6 +83,7 @@ class Wind:
         self.mean = np.asarray(mean, dtype=float).reshape(3)
         self.turbulence, self.w20 = turbulence, W20_M_S[turbulence]
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        self._normals = Normals(self.rng)
         self.dt = float(dt)
         self._u = 0.0
         self._v = [0.0, 0.0]
@@ -104,7 +107,7 @@ class Wind:
                                   [(sigma * math.sqrt(length / V), _second_order(length / V, self.dt))
                                    for length, sigma in ((lu, su), (lw, sw))])
         a, su, filters = self._coefficients
-        n = self.rng.standard_normal(5).tolist()
+        n = self._normals.take(5)
         self._u = a * self._u + su * math.sqrt(1 - a * a) * n[0]
         out = [self._u]
         for state, (gain, (p, c, l11, l21, l22)), n1, n2 in zip((self._v, self._w), filters, n[1::2], n[2::2]):
