@@ -48,6 +48,24 @@ def test_step_does_not_mutate_input():
     np.testing.assert_array_equal(x, x0)
 
 
+def test_advance_in_place_is_step_bit_for_bit():
+    """advance() (the simulator's: the state stepped where it is) against step(), through a climb,
+    a fall and a touchdown, with wind, an external force and the rotor speed cap lowered."""
+    a, b = Dynamics(AF), Dynamics(AF)
+    x = initial_state(AF, yaw=0.3)
+    a.state[:] = x
+    a.wind[:], a.f_ext[:] = (1.0, -0.5, 0.2), (0.3, 0.0, -0.1)
+    a.rotor_speed_cap = b.rotor_speed_cap = 0.9 * AF.rotor_speed_max_rad_s
+    for k in range(1200):
+        cmd = np.full(4, 0.9 if k < 400 else 0.0) + 0.01 * np.arange(4)
+        a.command[:] = cmd
+        x = b.step(x, cmd, wind=(1.0, -0.5, 0.2), f_ext=(0.3, 0.0, -0.1))
+        force = b.mean_specific_force.copy()
+        a.advance()
+        assert a.state.tobytes() == x.tobytes() and a.mean_specific_force.tobytes() == force.tobytes()
+    assert x[2] == 0.0  # it came down
+
+
 def test_hover_equilibrium_after_spin_up_with_drag():
     dyn = Dynamics(AF)  # all effects on
     # spin up on the ground first (rotors from rest), then hover in the air

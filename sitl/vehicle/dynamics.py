@@ -381,6 +381,12 @@ class Dynamics:
         lib, args = library(), [self._x, self._u, self._wind, self._fext, self._p]
         self._step = compiled.Bound(lib, "truth_step", args, [self._x_next, self.mean_specific_force])
         self._derivative = compiled.Bound(lib, "truth_derivative", args, [self._xdot])
+        # advance()'s own arrays: a loop that steps one state (the simulator) sets its inputs where
+        # they change and reads the state where it is, with nothing copied in or out per step.
+        self.state, self.command = np.zeros(STATE_SIZE), np.zeros(4)
+        self.wind, self.f_ext = np.zeros(3), np.zeros(3)
+        self._advance = compiled.Bound(lib, "truth_step", [self.state, self.command, self.wind, self.f_ext, self._p],
+                                       [self._x_next, self.mean_specific_force])
 
     @property
     def rotor_speed_cap(self) -> float:
@@ -407,6 +413,11 @@ class Dynamics:
         self._set(x17, motor_cmd_normalised, wind, f_ext)
         self._step()
         return self._x_next.copy()
+
+    def advance(self) -> None:
+        """step() of `state` in place, with `command`, `wind` and `f_ext` as they are (the same arithmetic)."""
+        self._advance()
+        self.state[:] = self._x_next
 
     def derivative(self, x17: np.ndarray, motor_cmd_normalised, wind=(0.0, 0.0, 0.0),
                    f_ext=(0.0, 0.0, 0.0)) -> np.ndarray:

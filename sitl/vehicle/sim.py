@@ -158,6 +158,7 @@ class Simulator:
         self.wind = Wind(config.wind, self.turbulence, np.random.default_rng([config.seed, WIND_STREAM]),
                          1.0 / config.rate_hz)
         self._wind = tuple(float(v) for v in config.wind)  # over the next step
+        self.dynamics.wind[:] = self._wind
         if config.sensors not in PROFILES:
             raise ValueError(f"unknown sensor profile {config.sensors!r}; choose from {sorted(PROFILES)}")
         self.rng = np.random.default_rng(config.seed)  # the only source of noise, drawn in step order
@@ -171,8 +172,9 @@ class Simulator:
         self._last_mag_frd = (0.0, 0.0, 0.0)
         self._last_baro = (pressure_hpa(config.home[2]), float(config.home[2]))
         yaw_enu = math.pi / 2 - math.radians(config.start_yaw_deg)
-        self.x = dynamics.initial_state(self.dynamics.airframe, yaw=yaw_enu)
-        self.motors = np.zeros(4)
+        # the state and the motor command are the dynamics' own arrays: stepped and written in place
+        self.x, self.motors = self.dynamics.state, self.dynamics.command
+        self.x[:] = dynamics.initial_state(self.dynamics.airframe, yaw=yaw_enu)
         self.step_index = 0
         self.scheme, self.autopilot = parse_endpoint(config.link)
         self.link = TcpLink(self.autopilot, listen=True) if self.scheme == "tcp" else UdpLink((HOST, 0))
@@ -210,12 +212,15 @@ class Simulator:
             mx, my, mz = self.wind.mean_floats
             ax, ay, az = xs[3] - mx, xs[4] - my, xs[5] - mz
             self._wind = self.wind.step(xs[2], math.sqrt(ax * ax + ay * ay + az * az))
+            self.dynamics.wind[:] = self._wind
         if self.battery is not None:
             self.dynamics.rotor_speed_cap = self.battery.step(xs[dynamics.ROTOR_SPEED], self.dynamics.dt)
 
     def _step(self) -> None:
         """One physics step with the answer's motor command, the world as _advance_world left it."""
-        self.x = self.dynamics.step(self.x, self.motors, wind=self._wind, f_ext=self._push_force())
+        if self.config.pushes:
+            self.dynamics.f_ext[:] = self._push_force()
+        self.dynamics.advance()
         self.step_index += 1
         # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
         # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
@@ -322,7 +327,7 @@ class Simulator:
                     continue
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == t_us:
                     # NaN commands 0, the rest is held to [0, 1]: nan_to_num and clip on 4 floats, -0.0 kept
-                    self.motors = np.array([(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in msg.controls[:4]])
+                    self.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in msg.controls[:4]]
                     if resent:
                         self.held_s += time.monotonic() - start
                     return True
