@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -233,12 +234,17 @@ class SensorOutput:
     gyro: tuple[float, float, float]  # rad/s, body FLU
     mag: tuple[float, float, float] | None = None  # gauss, body FLU
     baro_hpa: float | None = None
-    gnss: list[GnssMeasurement] = field(default_factory=list)
-    vision: list[VisionMeasurement] = field(default_factory=list)
+    gnss: Sequence[GnssMeasurement] = ()
+    vision: Sequence[VisionMeasurement] = ()
 
 
 class SensorSuite:
-    """Every sensor of the vehicle; `sample` is called once per physics step, in step order."""
+    """Every sensor of the vehicle; `sample` is called once per physics step, in step order.
+
+    A step's noise depends on no truth: `prepare(step)` draws it and works out what follows from it
+    alone (the biases' walk, the noise terms, the schedule), so that a caller can do that before the
+    truth is known (the simulator does it while the autopilot computes its answer); `sample`
+    prepares its step itself when that was not done. Either way the same draws, in the same order."""
 
     def __init__(self, profile: SensorProfile, rng: np.random.Generator, rate_hz: float,
                  faults: tuple[Fault, ...] = (), home_alt_m: float = 0.0):
@@ -270,6 +276,9 @@ class SensorSuite:
             max(1, round(rate_hz / rate)) for rate in
             (profile.mag.rate_hz, profile.baro.rate_hz, profile.gnss.rate_hz, profile.vision.rate_hz))
         self._gnss_on, self._vision_on = profile.gnss.enabled, profile.vision.enabled
+        # what prepare() left for sample(): the step, and its noise terms (None: no sample of that sensor)
+        self._prepared: int | None = None
+        self._imu_terms = self._mag_noise = self._baro_noise = self._gnss_noise = self._vision_noise = None
 
     accel_bias = property(lambda self: np.array(self._accel_bias), doc="accelerometer bias now, m/s^2 body FLU")
     gyro_bias = property(lambda self: np.array(self._gyro_bias), doc="gyro bias now, rad/s body FLU")
@@ -280,10 +289,10 @@ class SensorSuite:
                 return f
         return None
 
-    def sample(self, step: int, t: float, accel_true, gyro_true, field_body, alt_amsl_m: float,
-               position, velocity, yaw: float) -> SensorOutput:
-        # 6 white noise, 6 bias increments: always drawn, in this order. The arithmetic is written out
-        # per axis (b + d * r, a + b + d * r, as a loop over the axes would do it): no zips at 400 Hz.
+    def prepare(self, step: int) -> None:
+        """Step `step`'s draws and what follows from them alone (see the class)."""
+        # IMU: 6 white noise, 6 bias increments, always drawn, in this order. The arithmetic is written
+        # out per axis (b + d * r, and in sample a + b + d * s, as a loop over the axes would do it).
         n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = self._normals.take(12)
         s0, s1, s2, s3, s4, s5 = self._imu_sigma
         r0, r1, r2, r3, r4, r5 = self._imu_rw
@@ -291,29 +300,62 @@ class SensorSuite:
         b0, b1, b2 = self._accel_bias = (b0 + n6 * r0, b1 + n7 * r1, b2 + n8 * r2)
         g0, g1, g2 = self._gyro_bias
         g0, g1, g2 = self._gyro_bias = (g0 + n9 * r3, g1 + n10 * r4, g2 + n11 * r5)
+        self._imu_terms = (b0, b1, b2, n0 * s0, n1 * s1, n2 * s2, g0, g1, g2, n3 * s3, n4 * s4, n5 * s5)
+        self._mag_noise = None
+        if step % self._every_mag == 0:
+            sigma = self.profile.mag.noise_gauss
+            d0, d1, d2 = self._normals.take(3)
+            self._mag_noise = (d0 * sigma, d1 * sigma, d2 * sigma)
+        self._baro_noise = None
+        if step % self._every_baro == 0:
+            b = self.profile.baro
+            self.baro_error_m += self._normals.one() * b.drift_m_sqrt_s * math.sqrt(self._every_baro * self.dt)
+            self._baro_noise = self._normals.one() * b.noise_hpa
+        self._gnss_noise = None
+        if self._gnss_on and step % self._every_gnss == 0:
+            g = self.profile.gnss
+            n = np.array(self._normals.take(9))  # 3 Gauss-Markov increments, 3 position white, 3 velocity white
+            if g.gm_tau_s > 0:
+                period = self._every_gnss * self.dt
+                a = math.exp(-period / g.gm_tau_s)
+                sigma = np.array([g.gm_h_m, g.gm_h_m, g.gm_v_m]) * math.sqrt(1.0 - a * a)
+                self.gnss_gm = a * self.gnss_gm + sigma * n[0:3]
+            self._gnss_noise = (n[3:6] * np.array([g.white_h_m, g.white_h_m, g.white_v_m]), n[6:9] * g.vel_noise_m_s)
+        self._vision_noise = None
+        if self._vision_on and step % self._every_vision == 0:
+            v = self.profile.vision
+            n = np.array(self._normals.take(4))
+            self._vision_noise = (n[:3] * v.noise_m, n[3] * v.yaw_noise_rad)
+        self._prepared = step
+
+    def sample(self, step: int, t: float, accel_true, gyro_true, field_body, alt_amsl_m: float,
+               position, velocity, yaw: float) -> SensorOutput:
+        if self._prepared != step:
+            self.prepare(step)
+        self._prepared = None  # used: a second sample of the step draws anew
+        b0, b1, b2, e0, e1, e2, g0, g1, g2, e3, e4, e5 = self._imu_terms
         ax, ay, az = accel_true
         wx, wy, wz = gyro_true
-        out = SensorOutput((ax + b0 + n0 * s0, ay + b1 + n1 * s1, az + b2 + n2 * s2),
-                           (wx + g0 + n3 * s3, wy + g1 + n4 * s4, wz + g2 + n5 * s5))
-        if step % self._every_mag == 0:
-            out.mag = self._mag(t, field_body)
-        if step % self._every_baro == 0:
-            out.baro_hpa = self._baro(t, alt_amsl_m, self._every_baro * self.dt)
+        out = SensorOutput((ax + b0 + e0, ay + b1 + e1, az + b2 + e2), (wx + g0 + e3, wy + g1 + e4, wz + g2 + e5))
+        if self._mag_noise is not None:
+            out.mag = self._mag(t, field_body, self._mag_noise)
+        if self._baro_noise is not None:
+            out.baro_hpa = self._baro(t, alt_amsl_m, self._baro_noise)
         if self._gnss_on:
-            if step % self._every_gnss == 0:
-                self._sample_gnss(t, np.asarray(position), np.asarray(velocity), self._every_gnss * self.dt)
+            if self._gnss_noise is not None:
+                self._sample_gnss(t, np.asarray(position), np.asarray(velocity), *self._gnss_noise)
             if self._gnss_queue:
                 out.gnss = _release(self._gnss_queue, t)
         if self._vision_on:
-            if step % self._every_vision == 0:
-                self._sample_vision(t, np.asarray(position), yaw)
+            if self._vision_noise is not None:
+                self._sample_vision(t, np.asarray(position), yaw, *self._vision_noise)
             if self._vision_queue:
                 out.vision = _release(self._vision_queue, t)
         return out
 
-    def _mag(self, t: float, field_body) -> tuple[float, float, float]:
-        sigma = self.profile.mag.noise_gauss
-        m = tuple(f + d * sigma for f, d in zip(field_body, self._normals.take(3)))
+    def _mag(self, t: float, field_body, noise) -> tuple[float, float, float]:
+        (f0, f1, f2), (e0, e1, e2) = field_body, noise
+        m = (f0 + e0, f1 + e1, f2 + e2)
         if self.fault("mag_stuck", t) and self._last_mag is not None:
             return self._last_mag
         bias = self.fault("mag_bias", t)
@@ -322,10 +364,7 @@ class SensorSuite:
         self._last_mag = m
         return m
 
-    def _baro(self, t: float, alt_amsl_m: float, period: float) -> float:
-        b = self.profile.baro
-        self.baro_error_m += self._normals.one() * b.drift_m_sqrt_s * math.sqrt(period)
-        noise = self._normals.one() * b.noise_hpa
+    def _baro(self, t: float, alt_amsl_m: float, noise: float) -> float:
         height = alt_amsl_m + self.baro_error_m
         bias = self.fault("baro_bias", t)
         if bias is not None:
@@ -336,15 +375,11 @@ class SensorSuite:
         self._last_baro = p
         return p
 
-    def _sample_gnss(self, t: float, position: np.ndarray, velocity: np.ndarray, period: float) -> None:
+    def _sample_gnss(self, t: float, position: np.ndarray, velocity: np.ndarray, position_noise: np.ndarray,
+                     velocity_noise: np.ndarray) -> None:
         g = self.profile.gnss
-        n = np.array(self._normals.take(9))  # 3 Gauss-Markov increments, 3 position white, 3 velocity white
-        if g.gm_tau_s > 0:
-            a = math.exp(-period / g.gm_tau_s)
-            sigma = np.array([g.gm_h_m, g.gm_h_m, g.gm_v_m]) * math.sqrt(1.0 - a * a)
-            self.gnss_gm = a * self.gnss_gm + sigma * n[0:3]
-        pos = position + self.gnss_gm + n[3:6] * np.array([g.white_h_m, g.white_h_m, g.white_v_m])
-        vel = velocity + n[6:9] * g.vel_noise_m_s
+        pos = position + self.gnss_gm + position_noise
+        vel = velocity + velocity_noise
         if self.fault("gnss_dropout", t):
             return
         if self.fault("gnss_stuck", t) and self._last_gnss is not None:
@@ -358,12 +393,12 @@ class SensorSuite:
             self._last_gnss = fix
         self._gnss_queue.append((t + g.latency_s, fix))
 
-    def _sample_vision(self, t: float, position: np.ndarray, yaw: float) -> None:
+    def _sample_vision(self, t: float, position: np.ndarray, yaw: float, position_noise: np.ndarray,
+                       yaw_noise) -> None:
         v = self.profile.vision
-        n = np.array(self._normals.take(4))
         if self.fault("vision_dropout", t):
             return
-        meas = VisionMeasurement(t, position + n[:3] * v.noise_m, yaw + n[3] * v.yaw_noise_rad, v.noise_m)
+        meas = VisionMeasurement(t, position + position_noise, yaw + yaw_noise, v.noise_m)
         self._vision_queue.append((t + v.latency_s, meas))
 
 

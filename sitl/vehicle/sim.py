@@ -206,7 +206,9 @@ class Simulator:
         self._stop = True
 
     def _advance_world(self) -> None:
-        """The wind and the battery's rotor speed cap over the coming step, from the state now."""
+        """The wind and the battery's rotor speed cap over the coming step, from the state now, and
+        the sensors' noise of the next step (it depends on no state)."""
+        self.sensors.prepare(self.step_index + 1)
         xs = self.x.tolist()
         if self.wind.w20 > 0.0:
             mx, my, mz = self.wind.mean_floats
