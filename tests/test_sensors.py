@@ -144,3 +144,24 @@ def test_normals_drawn_ahead_are_the_draws_one_at_a_time():
         got = [normals.one()] if n == 1 else normals.take(n)
         want = [float(direct.standard_normal())] if n == 1 else direct.standard_normal(n).tolist()
         assert got == want
+
+
+@pytest.mark.parametrize("profile", ["rtk", "mocap"])
+def test_the_attitude_is_read_only_at_the_steps_reads_attitude_names(profile):
+    """The simulator works out the body-frame field and the yaw only where reads_attitude() says
+    sample() reads them: elsewhere it passes nothing, and every magnetometer and external-position
+    reading still comes from the field and yaw given."""
+    suite = SensorSuite(PROFILES[profile], np.random.default_rng(2), RATE)
+    mags = vision = 0
+    for k in range(400):
+        reads = suite.reads_attitude(k)
+        out = suite.sample(k, k / RATE, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0), FIELD if reads else None, 488.0,
+                           np.zeros(3), np.zeros(3), 0.3 if reads else math.nan)
+        assert (out.mag is not None) <= reads
+        if out.mag is not None:
+            mags += 1
+            np.testing.assert_allclose(out.mag, FIELD, atol=0.03)
+        for v in out.vision:
+            vision += 1
+            assert v.yaw == pytest.approx(0.3, abs=0.05)
+    assert mags == 100 and vision == (99 if profile == "mocap" else 0)

@@ -289,6 +289,11 @@ class SensorSuite:
                 return f
         return None
 
+    def reads_attitude(self, step: int) -> bool:
+        """Whether sample(step) reads field_body and yaw (the magnetometer's and the external
+        position's steps): the caller need not work them out for the others."""
+        return step % self._every_mag == 0 or (self._vision_on and step % self._every_vision == 0)
+
     def prepare(self, step: int) -> None:
         """Step `step`'s draws and what follows from them alone (see the class)."""
         # IMU: 6 white noise, 6 bias increments, always drawn, in this order. The arithmetic is written
@@ -330,6 +335,8 @@ class SensorSuite:
 
     def sample(self, step: int, t: float, accel_true, gyro_true, field_body, alt_amsl_m: float,
                position, velocity, yaw: float) -> SensorOutput:
+        """Step `step`'s readings of the truth: field_body (gauss, body FLU) and yaw (rad, ENU) are
+        read only at the steps reads_attitude() names."""
         if self._prepared != step:
             self.prepare(step)
         self._prepared = None  # used: a second sample of the step draws anew

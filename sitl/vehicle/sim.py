@@ -253,10 +253,13 @@ class Simulator:
         accel_frd = flu_frd_floats(*accel_flu)
         lat, lon, alt = self.projection.to_global(pos)
         vel_ned = enu_ned_floats(*vel)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
-        yaw = math.atan2(r10, r00)
-        fx, fy, fz = self._field_enu
-        field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
+        field_body, yaw = None, 0.0  # read only at the magnetometer's and the external position's rate
+        if self.sensors.reads_attitude(self.step_index):
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
+            yaw = math.atan2(r10, r00)
+            fx, fy, fz = self._field_enu
+            field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
+                          r02 * fx + r12 * fy + r22 * fz)
         meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, pos, vel, yaw)
         vn, ve, vd = vel_ned
         ax, ay, az = accel_frd
