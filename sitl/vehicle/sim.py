@@ -370,8 +370,9 @@ class Simulator:
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         while not self._stop and (end_step is None or self.step_index < end_step):
             self._send_sensors()
-            # The wind and the battery over the coming step depend on the state now, not on the
-            # answer: worked out while the autopilot computes it, off the lockstep's critical path.
+            # The wind and the battery over the coming step and the next step's sensor noise depend
+            # on the state now or on nothing, not on the answer: worked out while the autopilot
+            # computes it, off the lockstep's critical path.
             self._advance_world()
             if not self._await_actuators():
                 break
