@@ -32,13 +32,15 @@ class MixerNode:
         if sp.active:
             asked = np.array(sp.thrust_n, dtype=float)
             mix = self.mixer.mix(asked)
+            asked_n = sp.thrust_n  # the setpoint's floats are asked's
         else:
             mix = self.mixer.idle(armed)
             asked = mix.rotor_thrust_n
+            asked_n = _vec(asked)
         u = (self._effectiveness @ asked).tolist()
         bus.publish("/control/input", ControlInput(
             t, u[0], tuple(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
-            _vec(asked), tuple(mix.saturated.tolist())))
+            asked_n, tuple(mix.saturated.tolist())))
         command = ActuatorCommand(t, _vec(mix.motor_commands), armed)
         bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
         p_eq8, p_w = self.mixer.power(mix.rotor_speed_rad_s)

@@ -305,7 +305,9 @@ class Plan(_Sampled):
         # Constant-velocity segments (neither minimum-jerk nor minimum-snap), for horizon()'s one-segment case.
         self._linear = [not s.smooth and s.poly is None for s in self.segments]
         self._rows_key: tuple[int, int] | None = None  # (segment, steps) of horizon()'s cached rows
-        self._rows: tuple[np.ndarray, np.ndarray, np.ndarray] = ()
+        self._rows: tuple = ()  # and the segment's start point, velocity and start time
+        self._offsets_key: tuple[int, float] | None = None  # (steps, dt) of horizon()'s sample offsets
+        self._offsets = np.zeros((0, 1))
 
     # ---- building -------------------------------------------------------------------------------
 
@@ -364,8 +366,10 @@ class Plan(_Sampled):
         flown: those take sample()'s arithmetic for that segment without its per-sample indexing (the
         same figures to the bit), and the segment's constant rows (velocity, yaw, zero acceleration
         and jerk: read-only, so shared) from the last such tick; the others the general path."""
-        times = t + dt * np.arange(steps + 1)
-        first, last = float(times[0]), float(times[-1])
+        if self._offsets_key != (steps, dt):  # dt * np.arange(steps + 1), as a column
+            self._offsets_key, self._offsets = (steps, dt), (dt * np.arange(steps + 1))[:, None]
+        times = t + self._offsets
+        first, last = float(times[0, 0]), float(times[-1, 0])
         k = bisect.bisect_right(self._t0_list, first) - 1
         if not (dt >= 0.0 and self.start_time <= first and last < self.end_time and k >= 0 and self._linear[k]
                 and (k + 1 == len(self._t0_list) or last < self._t0_list[k + 1])):
@@ -375,9 +379,9 @@ class Plan(_Sampled):
             vel, yaw, zeros = np.tile(self._v[k], (n, 1)), np.full(n, self._yaw[k]), np.zeros((n, 3))
             for a in (vel, yaw, zeros):
                 a.flags.writeable = False
-            self._rows_key, self._rows = (k, steps), (vel, yaw, zeros)
-        vel, yaw, zeros = self._rows
-        pos = self._p0[k] + self._v[k] * (times - self._t0_list[k])[:, None]
+            self._rows_key, self._rows = (k, steps), (vel, yaw, zeros, self._p0[k], self._v[k], self._t0_list[k])
+        vel, yaw, zeros, p0, v, t0 = self._rows
+        pos = p0 + v * (times - t0)
         pos.flags.writeable = False
         return ReferenceHorizon(float(t), float(dt), True, pos, vel, zeros, zeros, yaw)
 

@@ -34,6 +34,7 @@ class DisturbanceObserver:
             buffer.set_arg(i, memoryview(a))
         buffer.set_res(0, memoryview(self._next))
         self._buffer = buffer  # holds the views the evaluation writes through
+        self._next_velocity = self._next[3:6]
         self.force = np.zeros(3)
         self._primed = False  # applied() has put the last state and thrusts in the evaluation's inputs
 
@@ -46,8 +47,12 @@ class DisturbanceObserver:
         if self._primed:
             self._d[:] = self.force
             self._evaluate()
-            residual_force = self.mass * (x[3:6] - self._next[3:6]) / self.period
-            self.force = self.force + self.gain * residual_force  # a new array: the last one was handed out
+            # mass * (v - v_predicted) / period, the residual force, scaled by the gain: in place
+            step = x[3:6] - self._next_velocity
+            step *= self.mass
+            step /= self.period
+            step *= self.gain
+            self.force = self.force + step  # a new array: the last one was handed out
             norm = math.sqrt(self.force.dot(self.force))  # np.linalg.norm's arithmetic, without its checks
             if norm > self.limit:
                 self.force *= self.limit / norm

@@ -14,7 +14,7 @@ import numpy as np
 from autopilot.control.contract import Decision
 from autopilot.control.disturbance import DisturbanceObserver
 from autopilot.control.lqr import HoverLqr
-from autopilot.control.reference import reference_states
+from autopilot.control.reference import ReferenceStates
 from autopilot.msgs import ReferenceHorizon
 
 
@@ -25,6 +25,7 @@ class NmpcController:
         self.name = name
         self.config = solver.config
         self.preview_steps, self.preview_dt = self.config.horizon, self.config.dt
+        self._reference_states = ReferenceStates()  # its buffer lives until the next tick: the solver copies it
         self.observer = DisturbanceObserver(self.config, period_s) if disturbance_estimate else None
         self.fallback = HoverLqr(self.config, period_s, solver.state_weights, solver.input_weights)
         self.deadline_ms = deadline_ms  # None in lockstep: simulated time waits for the solver
@@ -38,7 +39,7 @@ class NmpcController:
             self.observer.reset()
 
     def update(self, t: float, x: np.ndarray, reference: ReferenceHorizon) -> Decision:
-        ref = reference_states(reference, x[6:10])
+        ref = self._reference_states(reference, x[6:10])
         force = self.observer.update(x) if self.observer is not None else np.zeros(3)
         sol = self.solver.solve(x, ref, force)
         late = self.deadline_ms is not None and sol.solve_time_ms > self.deadline_ms

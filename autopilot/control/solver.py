@@ -66,9 +66,13 @@ class _Base:
             return np.tile(x_hat, (self.horizon + 1, 1)), np.tile(self.hover_thrusts, (self.horizon, 1))
         return self._xs, self._ts
 
-    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp, cpu_ms=float("nan")) -> Solution:
+    def _finish(self, xs, ts, status, iterations, cost, elapsed_ms, gap, qp, cpu_ms=float("nan"),
+                finite: bool | None = None) -> Solution:
+        """`finite`: whether xs and ts are all finite, when the caller has tested them as one array."""
         if status == "ok":
-            if not (np.isfinite(xs).all() and np.isfinite(ts).all() and math.isfinite(cost)):
+            if finite is None:
+                finite = bool(np.isfinite(xs).all() and np.isfinite(ts).all())
+            if not (finite and math.isfinite(cost)):
                 status = "non_finite"
             elif not gap <= GAP_TOLERANCE:  # NaN too
                 status = "diverged"
@@ -144,8 +148,14 @@ class HpipmRtiSolver(_Base):
         self._x_hat, self._x_ref, self._force = np.zeros(NX), np.zeros((self.horizon + 1, NX)), np.zeros(3)
         self._traj = np.zeros((self.horizon + 1) * NX + self.horizon * NU)
         self._info = np.zeros(5)  # status, iterations, cost, 1 if HPIPM solved it, the new iterate's defect
-        self._args = tuple(a.ctypes.data_as(dp) for a in (self._x_hat, self._x_ref, self._force, self._traj,
-                                                           self._info))
+        self._inputs = (("x_hat", self._x_hat), ("x_ref", self._x_ref), ("force", self._force))
+        # rti_solve's arguments as ctypes objects, called through a function pointer without argtypes:
+        # a call with argtypes converts each argument again (~2 us a tick)
+        self._solve_args = (ctypes.c_void_p(handle),) + tuple(
+            a.ctypes.data_as(dp) for a in (self._x_hat, self._x_ref, self._force, self._traj, self._info))
+        self._rti_solve = self._lib["rti_solve"]  # a new function pointer: the declared one keeps its argtypes
+        self._rti_solve.restype = ctypes.c_int
+        self._split = (self.horizon + 1) * NX
 
     def close(self) -> None:
         if self._handle:
@@ -158,33 +168,31 @@ class HpipmRtiSolver(_Base):
             self.close()
 
     def solve(self, x_hat, x_ref, force=(0.0, 0.0, 0.0)) -> Solution:
-        n = self.horizon
         if not self._handle:
             raise RuntimeError("solve() on a closed HpipmRtiSolver")
         # the C reads exactly these sizes
-        for name, a, buffer in (("x_hat", x_hat, self._x_hat), ("x_ref", x_ref, self._x_ref),
-                                ("force", force, self._force)):
+        for (name, buffer), a in zip(self._inputs, (x_hat, x_ref, force)):
             shape = np.shape(a)
             if shape != buffer.shape:
                 raise ValueError(f"{name} has shape {shape}, expected {buffer.shape}")
             buffer[...] = a
-        split = (n + 1) * NX
+        n, split = self.horizon, self._split
         if self._xs is None:  # otherwise _traj still holds the last solution, the warm start
             xs, ts = self._guess(self._x_hat)
             self._traj[:split] = xs.ravel()
             self._traj[split:] = ts.ravel()
         start, cpu = time.perf_counter(), time.thread_time_ns()
-        code = self._lib.rti_solve(self._handle, *self._args)
+        code = self._rti_solve(*self._solve_args)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
         w = self._traj.copy()  # the solution outlives this tick's buffers
-        info = self._info.tolist()
+        _, iterations, cost, hpipm, defect = self._info.tolist()  # the status is the return code
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
-        qp = "hpipm" if info[3] else "riccati"
         # The divergence guard: the QP solved the linearised problem, the defect says how far the new
         # iterate is from the nonlinear dynamics.
-        return self._finish(w[:split].reshape(n + 1, NX), w[split:].reshape(n, NU), status, info[1], info[2],
-                            elapsed_ms, info[4], qp, cpu_ms)
+        return self._finish(w[:split].reshape(n + 1, NX), w[split:].reshape(n, NU), status, iterations, cost,
+                            elapsed_ms, defect, "hpipm" if hpipm else "riccati", cpu_ms,
+                            bool(np.isfinite(w).all()))
 
 
 class _NlpSolver(_Base):
