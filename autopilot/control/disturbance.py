@@ -10,14 +10,42 @@ matches and the position offset vanishes: the integrating-disturbance form of of
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
+import sys
 
+import casadi as ca
 import numpy as np
 
-from autopilot.control import ocp
+from autopilot import compiled
+from autopilot.control import codegen, model, ocp
 
 TIME_CONSTANT_S = 0.5  # how fast the estimate follows: slower than the attitude loop, faster than a gust
 LIMIT_FRACTION_OF_WEIGHT = 0.5  # never believe a disturbance larger than half the vehicle's weight
+
+
+STEP_NAME = "observer_step"
+
+
+@functools.lru_cache(maxsize=8)
+def library(config: ocp.OcpConfig, period_s: float, cache_dir=None) -> ctypes.CDLL:
+    """ocp.thrust_step over one control period, compiled into the solver cache on first use (keyed by
+    the OCP config, the period and the source of the modules that shape it)."""
+    key = codegen.content_key({"observer": config.describe(), "period_s": period_s},
+                              (sys.modules[__name__], model, ocp, codegen))
+
+    def generate(tmp):
+        step = ocp.thrust_step(config, dt=period_s)
+        args = step.sx_in()
+        cg = ca.CodeGenerator("observer.c", {"with_header": False, "casadi_int": "long long int"})
+        cg.add(ca.Function(STEP_NAME, args, step.call(args)))
+        cg.generate(str(tmp) + "/")
+        return [str(tmp / "observer.c")]
+
+    path, _ = codegen.build_cached(key, "observer", "the disturbance observer's model step", generate,
+                                   {"functions": [STEP_NAME]}, cache_dir, lib_name="observer.so")
+    return ctypes.PyDLL(str(path))  # keeps the GIL: a call of a microsecond costs less than releasing it
 
 
 class DisturbanceObserver:
@@ -26,14 +54,11 @@ class DisturbanceObserver:
         self.period = period_s
         self.gain = min(1.0, period_s / time_constant_s)
         self.limit = LIMIT_FRACTION_OF_WEIGHT * config.airframe.hover_thrust_n
-        # Evaluated in place through CasADi's buffer interface: the same virtual machine as a call,
-        # without the ~120 us a Python call spends converting its arguments and result (100 Hz).
+        # The model's step, generated to C and called on arrays bound once (~1 us; CasADi's virtual
+        # machine through its buffer interface took ~5 us, a Python call of the Function ~120 us)
         self._x, self._t, self._d, self._next = np.zeros(ocp.NX), np.zeros(ocp.NU), np.zeros(3), np.zeros(ocp.NX)
-        buffer, self._evaluate = ocp.thrust_step(config, dt=period_s).buffer()
-        for i, a in enumerate((self._x, self._t, self._d)):
-            buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(self._next))
-        self._buffer = buffer  # holds the views the evaluation writes through
+        self._evaluate = compiled.Bound(library(config, period_s), STEP_NAME, [self._x, self._t, self._d],
+                                        [self._next])
         self._next_velocity = self._next[3:6]
         self.force = np.zeros(3)
         self._primed = False  # applied() has put the last state and thrusts in the evaluation's inputs
