@@ -52,5 +52,6 @@ class Mixer:
     def power(self, rotor_speed_rad_s) -> tuple[float, float]:
         """(power_eq8 in N·rad/s, shaft power in W)."""
         a = self.airframe
-        cubes = float((np.asarray(rotor_speed_rad_s, dtype=float) ** 3).sum())  # np.sum's reduction, direct
+        # np.sum's reduction (the same order of additions), without its Python wrapper (100 Hz)
+        cubes = float(np.add.reduce(np.asarray(rotor_speed_rad_s, dtype=float) ** 3))
         return a.k_thrust * cubes, a.k_moment * a.k_thrust * cubes

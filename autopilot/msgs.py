@@ -11,7 +11,8 @@ from them, so adding a field here is all it takes to log it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from typing import dataclass_transform
 
 import numpy as np
 
@@ -21,7 +22,31 @@ Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass_transform(frozen_default=True)
+def message(cls):
+    """@dataclass(frozen=True, slots=True) with a faster __init__ of the same signature: it sets each
+    slot through its descriptor, where dataclass's frozen __init__ calls object.__setattr__ per field
+    (0.5 against 0.9 us for eight fields; a lockstep step builds some sixty fields, a control tick
+    another sixty). Everything else (eq, repr, hash, replace, pickling, fields) is dataclass's."""
+    cls = dataclasses.dataclass(frozen=True, slots=True)(cls)
+    env, params, body = {}, [], []
+    for f in dataclasses.fields(cls):
+        if f.default_factory is not dataclasses.MISSING:
+            raise TypeError(f"{cls.__name__}.{f.name}: a message field takes a default, not a factory")
+        if f.default is dataclasses.MISSING:
+            params.append(f.name)
+        else:
+            env[f"_default_{f.name}"] = f.default
+            params.append(f"{f.name}=_default_{f.name}")
+        env[f"_set_{f.name}"] = cls.__dict__[f.name].__set__
+        body.append(f"    _set_{f.name}(self, {f.name})\n")
+    exec(f"def __init__(self, {', '.join(params)}):\n{''.join(body)}", env)  # noqa: S102 (our own fields)
+    env["__init__"].__qualname__ = f"{cls.__qualname__}.__init__"
+    cls.__init__ = env["__init__"]
+    return cls
+
+
+@message
 class VehicleState:
     """Full rigid-body state: /vehicle/truth (simulator) and /estimator/state (estimator)."""
 
@@ -32,7 +57,7 @@ class VehicleState:
     angular_velocity: Vec3  # rad/s, body FLU
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class ImuSample:
     """Specific force and angular rate in body FLU."""
 
@@ -41,7 +66,7 @@ class ImuSample:
     gyro_rad_s: Vec3
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class GnssFix:
     """A GNSS fix; `t` is its time of validity (the receiver's epoch), earlier than its arrival."""
 
@@ -55,20 +80,20 @@ class GnssFix:
     epv_m: float = float("nan")  # vertical
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MagSample:
     t: float
     field_gauss: Vec3  # body FLU
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class BaroSample:
     t: float
     pressure_hpa: float
     altitude_m: float  # pressure altitude AMSL (ISA)
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class ExternalPosition:
     """Motion-capture style position (VISION_POSITION_ESTIMATE); `t` is its time of validity."""
 
@@ -78,7 +103,7 @@ class ExternalPosition:
     yaw: float  # rad, ENU
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class EstimatorStatus:
     """/estimator/status: the filter's health, a few times a second."""
 
@@ -95,7 +120,7 @@ class EstimatorStatus:
     aiding_age_s: float  # since the last accepted position fix
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Innovation:
     """One measurement update: /estimator/innovation/<sensor>, and /estimator/rejected if refused."""
 
@@ -107,7 +132,7 @@ class Innovation:
     accepted: bool
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Reference:
     """/reference: the navigator's setpoint for now (the first sample of /reference/horizon)."""
 
@@ -119,7 +144,7 @@ class Reference:
     jerk: Vec3 = (0.0, 0.0, 0.0)  # m/s^3, ENU
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class ReferenceHorizon:
     """/reference/horizon: the setpoints at t + k dt, k = 0..steps, that every controller tracks.
 
@@ -137,7 +162,7 @@ class ReferenceHorizon:
     yaw: np.ndarray  # (steps+1,) rad, ENU
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class OffboardSetpoint:
     """/offboard/setpoint: a ground station's offboard setpoint (SET_POSITION_TARGET_LOCAL_NED or
     _GLOBAL_INT), checked and converted at the link; NaN where its type mask leaves a field unset."""
@@ -150,7 +175,7 @@ class OffboardSetpoint:
     yaw_rate: float  # rad/s, counter-clockwise positive
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class PlanPath:
     """/navigator/path: the trajectory a new plan flies, for display (corners and item positions)."""
 
@@ -159,7 +184,7 @@ class PlanPath:
     items: tuple[float, ...]  # flat, where each mission item is reached
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class ActivePlan:
     """/navigator/plan: the plan (a navigator.Plan) the commander just started flying, or None.
     An immutable object handed from the commander to the navigator node; not logged (see PlanPath)."""
@@ -168,7 +193,7 @@ class ActivePlan:
     plan: object
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class VehicleStatus:
     """/vehicle/status: arming and flight state after the commander's update (logged on change)."""
 
@@ -179,7 +204,7 @@ class VehicleStatus:
     mode: str  # PX4 mode name: READY, TAKEOFF, HOLD, MISSION, RTL, LAND, OFFBOARD, ORBIT
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class RotorSetpoint:
     """/control/setpoint: the thrust a controller asks of each rotor (N, PX4 quad-X order);
     `active` False when no controller flies (on the ground: the mixer idles or stops the motors)."""
@@ -190,7 +215,7 @@ class RotorSetpoint:
     controller: str
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class LandDetected:
     """/vehicle/land_detected (land_detector.py), as PX4's vehicle_land_detected: each stage implies
     the one before."""
@@ -202,7 +227,7 @@ class LandDetected:
     landed: bool  # maybe landed for the dwell time: touchdown
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class ControlInput:
     """/control/input: what the mixer made of a setpoint. `thrust_n`/`torque_nm` are U = M t of the
     commanded rotor thrusts (paper eq. 2); speeds, thrusts and `saturated` are after the rotor limits."""
@@ -217,7 +242,7 @@ class ControlInput:
     saturated: tuple[bool, bool, bool, bool]  # the rotor was held at a limit
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class ActuatorCommand:
     """Normalised motor commands in [0, 1] (rotor speed / max rotor speed), PX4 quad X order."""
 
@@ -226,7 +251,7 @@ class ActuatorCommand:
     armed: bool
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Power:
     """Paper eq. 8 power (N·rad/s, the paper's definition) and shaft power (W), with their integrals."""
 
@@ -237,7 +262,7 @@ class Power:
     energy_j: float
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class SolverStatus:
     t: float
     solve_time_ms: float
@@ -249,7 +274,7 @@ class SolverStatus:
     disturbance_n: Vec3  # estimated external force the NMPC predicted with (offset-free), ENU
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Prediction:
     """/nmpc/prediction: the NMPC's predicted positions over the horizon, flat [x0, y0, z0, x1, ...]."""
 
@@ -257,7 +282,7 @@ class Prediction:
     positions: tuple[float, ...]
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MissionProgress:
     """/mission/current: the item being flown and the flight phase."""
 
@@ -267,7 +292,7 @@ class MissionProgress:
     state: str  # idle, takeoff, mission, land, landed
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MissionItemReached:
     """/mission/reached: a mission item reached (within its acceptance radius), once per pass."""
 
@@ -275,7 +300,7 @@ class MissionItemReached:
     seq: int
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class MissionUploaded:
     """/mission/uploaded: a mission, geofence or rally list a ground station uploaded (or cleared) and the
     autopilot accepted."""
@@ -285,7 +310,7 @@ class MissionUploaded:
     mission_type: int = 0  # MAV_MISSION_TYPE: 0 mission, 1 fence, 2 rally
 
 
-@dataclass(frozen=True, slots=True)
+@message
 class Event:
     """A notable happening (mission item reached, mode change, failed solve): /events."""
 

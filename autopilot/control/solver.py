@@ -192,7 +192,7 @@ class HpipmRtiSolver(_Base):
         # iterate is from the nonlinear dynamics.
         return self._finish(w[:split].reshape(n + 1, NX), w[split:].reshape(n, NU), status, iterations, cost,
                             elapsed_ms, defect, "hpipm" if hpipm else "riccati", cpu_ms,
-                            bool(np.isfinite(w).all()))
+                            bool(np.logical_and.reduce(np.isfinite(w))))  # .all() without its Python wrapper
 
 
 class _NlpSolver(_Base):
