@@ -10,16 +10,15 @@ Armed with no controller flying (on the ground) the motors idle, as PX4's do; di
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from autopilot.airframe import Airframe
+from autopilot.msgs import frozen
 
 IDLE_MOTOR_COMMAND = 0.1  # armed on the ground: props spin slowly, as PX4's idle
 
 
-@dataclass(frozen=True)
+@frozen
 class Mix:
     rotor_speed_rad_s: np.ndarray  # (4,) PX4 quad-X order, within the rotor range
     motor_commands: np.ndarray  # (4,) in [0, 1]

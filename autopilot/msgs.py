@@ -23,16 +23,17 @@ Vec4 = tuple[float, float, float, float]
 
 
 @dataclass_transform(frozen_default=True)
-def message(cls):
+def frozen(cls):
     """@dataclass(frozen=True, slots=True) with a faster __init__ of the same signature: it sets each
     slot through its descriptor, where dataclass's frozen __init__ calls object.__setattr__ per field
     (0.5 against 0.9 us for eight fields; a lockstep step builds some sixty fields, a control tick
-    another sixty). Everything else (eq, repr, hash, replace, pickling, fields) is dataclass's."""
+    another sixty). Everything else (eq, repr, hash, replace, pickling, fields) is dataclass's. For the
+    messages below and the control tick's other records (the solver's Solution, the Decision, the Mix)."""
     cls = dataclasses.dataclass(frozen=True, slots=True)(cls)
     env, params, body = {}, [], []
     for f in dataclasses.fields(cls):
         if f.default_factory is not dataclasses.MISSING:
-            raise TypeError(f"{cls.__name__}.{f.name}: a message field takes a default, not a factory")
+            raise TypeError(f"{cls.__name__}.{f.name}: a field of a @frozen class takes a default, not a factory")
         if f.default is dataclasses.MISSING:
             params.append(f.name)
         else:
@@ -46,7 +47,7 @@ def message(cls):
     return cls
 
 
-@message
+@frozen
 class VehicleState:
     """Full rigid-body state: /vehicle/truth (simulator) and /estimator/state (estimator)."""
 
@@ -57,7 +58,7 @@ class VehicleState:
     angular_velocity: Vec3  # rad/s, body FLU
 
 
-@message
+@frozen
 class ImuSample:
     """Specific force and angular rate in body FLU."""
 
@@ -66,7 +67,7 @@ class ImuSample:
     gyro_rad_s: Vec3
 
 
-@message
+@frozen
 class GnssFix:
     """A GNSS fix; `t` is its time of validity (the receiver's epoch), earlier than its arrival."""
 
@@ -80,20 +81,20 @@ class GnssFix:
     epv_m: float = float("nan")  # vertical
 
 
-@message
+@frozen
 class MagSample:
     t: float
     field_gauss: Vec3  # body FLU
 
 
-@message
+@frozen
 class BaroSample:
     t: float
     pressure_hpa: float
     altitude_m: float  # pressure altitude AMSL (ISA)
 
 
-@message
+@frozen
 class ExternalPosition:
     """Motion-capture style position (VISION_POSITION_ESTIMATE); `t` is its time of validity."""
 
@@ -103,7 +104,7 @@ class ExternalPosition:
     yaw: float  # rad, ENU
 
 
-@message
+@frozen
 class EstimatorStatus:
     """/estimator/status: the filter's health, a few times a second."""
 
@@ -120,7 +121,7 @@ class EstimatorStatus:
     aiding_age_s: float  # since the last accepted position fix
 
 
-@message
+@frozen
 class Innovation:
     """One measurement update: /estimator/innovation/<sensor>, and /estimator/rejected if refused."""
 
@@ -132,7 +133,7 @@ class Innovation:
     accepted: bool
 
 
-@message
+@frozen
 class Reference:
     """/reference: the navigator's setpoint for now (the first sample of /reference/horizon)."""
 
@@ -144,7 +145,7 @@ class Reference:
     jerk: Vec3 = (0.0, 0.0, 0.0)  # m/s^3, ENU
 
 
-@message
+@frozen
 class ReferenceHorizon:
     """/reference/horizon: the setpoints at t + k dt, k = 0..steps, that every controller tracks.
 
@@ -162,7 +163,7 @@ class ReferenceHorizon:
     yaw: np.ndarray  # (steps+1,) rad, ENU
 
 
-@message
+@frozen
 class OffboardSetpoint:
     """/offboard/setpoint: a ground station's offboard setpoint (SET_POSITION_TARGET_LOCAL_NED or
     _GLOBAL_INT), checked and converted at the link; NaN where its type mask leaves a field unset."""
@@ -175,7 +176,7 @@ class OffboardSetpoint:
     yaw_rate: float  # rad/s, counter-clockwise positive
 
 
-@message
+@frozen
 class PlanPath:
     """/navigator/path: the trajectory a new plan flies, for display (corners and item positions)."""
 
@@ -184,7 +185,7 @@ class PlanPath:
     items: tuple[float, ...]  # flat, where each mission item is reached
 
 
-@message
+@frozen
 class ActivePlan:
     """/navigator/plan: the plan (a navigator.Plan) the commander just started flying, or None.
     An immutable object handed from the commander to the navigator node; not logged (see PlanPath)."""
@@ -193,7 +194,7 @@ class ActivePlan:
     plan: object
 
 
-@message
+@frozen
 class VehicleStatus:
     """/vehicle/status: arming and flight state after the commander's update (logged on change)."""
 
@@ -204,7 +205,7 @@ class VehicleStatus:
     mode: str  # PX4 mode name: READY, TAKEOFF, HOLD, MISSION, RTL, LAND, OFFBOARD, ORBIT
 
 
-@message
+@frozen
 class RotorSetpoint:
     """/control/setpoint: the thrust a controller asks of each rotor (N, PX4 quad-X order);
     `active` False when no controller flies (on the ground: the mixer idles or stops the motors)."""
@@ -215,7 +216,7 @@ class RotorSetpoint:
     controller: str
 
 
-@message
+@frozen
 class LandDetected:
     """/vehicle/land_detected (land_detector.py), as PX4's vehicle_land_detected: each stage implies
     the one before."""
@@ -227,7 +228,7 @@ class LandDetected:
     landed: bool  # maybe landed for the dwell time: touchdown
 
 
-@message
+@frozen
 class ControlInput:
     """/control/input: what the mixer made of a setpoint. `thrust_n`/`torque_nm` are U = M t of the
     commanded rotor thrusts (paper eq. 2); speeds, thrusts and `saturated` are after the rotor limits."""
@@ -242,7 +243,7 @@ class ControlInput:
     saturated: tuple[bool, bool, bool, bool]  # the rotor was held at a limit
 
 
-@message
+@frozen
 class ActuatorCommand:
     """Normalised motor commands in [0, 1] (rotor speed / max rotor speed), PX4 quad X order."""
 
@@ -251,7 +252,7 @@ class ActuatorCommand:
     armed: bool
 
 
-@message
+@frozen
 class Power:
     """Paper eq. 8 power (N·rad/s, the paper's definition) and shaft power (W), with their integrals."""
 
@@ -262,7 +263,7 @@ class Power:
     energy_j: float
 
 
-@message
+@frozen
 class SolverStatus:
     t: float
     solve_time_ms: float
@@ -274,7 +275,7 @@ class SolverStatus:
     disturbance_n: Vec3  # estimated external force the NMPC predicted with (offset-free), ENU
 
 
-@message
+@frozen
 class Prediction:
     """/nmpc/prediction: the NMPC's predicted positions over the horizon, flat [x0, y0, z0, x1, ...]."""
 
@@ -282,7 +283,7 @@ class Prediction:
     positions: tuple[float, ...]
 
 
-@message
+@frozen
 class MissionProgress:
     """/mission/current: the item being flown and the flight phase."""
 
@@ -292,7 +293,7 @@ class MissionProgress:
     state: str  # idle, takeoff, mission, land, landed
 
 
-@message
+@frozen
 class MissionItemReached:
     """/mission/reached: a mission item reached (within its acceptance radius), once per pass."""
 
@@ -300,7 +301,7 @@ class MissionItemReached:
     seq: int
 
 
-@message
+@frozen
 class MissionUploaded:
     """/mission/uploaded: a mission, geofence or rally list a ground station uploaded (or cleared) and the
     autopilot accepted."""
@@ -310,7 +311,7 @@ class MissionUploaded:
     mission_type: int = 0  # MAV_MISSION_TYPE: 0 mission, 1 fence, 2 rally
 
 
-@message
+@frozen
 class Event:
     """A notable happening (mission item reached, mode change, failed solve): /events."""
 

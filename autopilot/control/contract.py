@@ -16,16 +16,15 @@ autopilot/controllers.py that says how to build it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from autopilot.control.solver import Solution
-from autopilot.msgs import ReferenceHorizon
+from autopilot.msgs import ReferenceHorizon, frozen
 
 
-@dataclass(frozen=True)
+@frozen
 class Decision:
     thrusts: np.ndarray  # (4,) N per rotor, PX4 quad-X order: what to fly, before the rotor limits
     solution: Solution | None  # the NMPC's solve of this tick; None for a controller that solves nothing

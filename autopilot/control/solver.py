@@ -14,12 +14,12 @@ from __future__ import annotations
 import ctypes
 import math
 import time
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from autopilot.control import codegen, ocp
+from autopilot.msgs import frozen
 
 NX, NU = ocp.NX, ocp.NU
 GAP_TOLERANCE = 1.0  # max |x_{k+1} - F(x_k, t_k)| the new iterate may leave; larger: a bad step
@@ -30,7 +30,7 @@ HPIPM_ITER_MAX = 50  # a QP with active state boxes takes 20-30 interior-point i
 HPIPM_TOL = 1e-6
 
 
-@dataclass(frozen=True)
+@frozen
 class Solution:
     thrusts: np.ndarray  # first rotor thrusts t_0 (N per rotor); U = M t_0 is the paper's [F, tau]
     status: str  # "ok", or why the solution must not be used
