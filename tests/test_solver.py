@@ -267,13 +267,17 @@ def test_the_divergence_guard_rejects_a_riccati_step_that_leaves_the_dynamics(rt
     assert sol.status == "diverged" and sol.qp == "riccati"
 
 
-def test_disturbance_observer_predicts_with_thrust_step_bit_for_bit():
-    """The observer evaluates thrust_step through CasADi's buffer: each tick's estimate is the one an
-    ordinary call of the same function gives, to the last bit (flights are compared bit for bit)."""
+@pytest.mark.parametrize("variant", ["aero", "plain", "aero with rotor drag"])
+def test_disturbance_observer_predicts_with_thrust_step_bit_for_bit(variant):
+    """The observer evaluates thrust_step as generated C: each tick's estimate is the one an ordinary
+    call of the CasADi function gives, to the last bit (flights are compared bit for bit), for both
+    model variants and the identified model's rotor drag (its square roots)."""
     from autopilot import controllers
     from autopilot.control.disturbance import DisturbanceObserver
 
-    config = controllers.ocp_config("nmpc-aero", None)
+    config = controllers.ocp_config("nmpc" if variant == "plain" else "nmpc-aero", None)
+    if variant == "aero with rotor drag":
+        config = replace(config, rotor_drag=(2e-4, 1e-4))
     observer, step = DisturbanceObserver(config, 0.01), ocp.thrust_step(config, dt=0.01)
     rng = np.random.default_rng(3)
     force = np.zeros(3)

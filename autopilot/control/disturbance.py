@@ -23,16 +23,16 @@ from autopilot.control import codegen, model, ocp
 
 TIME_CONSTANT_S = 0.5  # how fast the estimate follows: slower than the attitude loop, faster than a gust
 LIMIT_FRACTION_OF_WEIGHT = 0.5  # never believe a disturbance larger than half the vehicle's weight
-
-
-STEP_NAME = "observer_step"
+STEP_NAME = "observer_step"  # the generated function's name in its library
 
 
 @functools.lru_cache(maxsize=8)
 def library(config: ocp.OcpConfig, period_s: float, cache_dir=None) -> ctypes.CDLL:
     """ocp.thrust_step over one control period, compiled into the solver cache on first use (keyed by
-    the OCP config, the period and the source of the modules that shape it)."""
-    key = codegen.content_key({"observer": config.describe(), "period_s": period_s},
+    what it reads of the config, the period and the source of the modules that shape it: a change of
+    the NMPC's weights or boxes builds no new one)."""
+    model_fields = {name: config.describe()[name] for name in ("variant", "rk4_substeps", "airframe", "rotor_drag")}
+    key = codegen.content_key({"observer": model_fields, "period_s": period_s},
                               (sys.modules[__name__], model, ocp, codegen))
 
     def generate(tmp):

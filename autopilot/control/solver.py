@@ -155,7 +155,9 @@ class HpipmRtiSolver(_Base):
             a.ctypes.data_as(dp) for a in (self._x_hat, self._x_ref, self._force, self._traj, self._info))
         self._rti_solve = self._lib["rti_solve"]  # a new function pointer: the declared one keeps its argtypes
         self._rti_solve.restype = ctypes.c_int
-        self._split = (self.horizon + 1) * NX
+        split = (self.horizon + 1) * NX
+        self._traj_xs, self._traj_ts = (self._traj[:split].reshape(self.horizon + 1, NX),
+                                        self._traj[split:].reshape(self.horizon, NU))
 
     def close(self) -> None:
         if self._handle:
@@ -172,27 +174,25 @@ class HpipmRtiSolver(_Base):
             raise RuntimeError("solve() on a closed HpipmRtiSolver")
         # the C reads exactly these sizes
         for (name, buffer), a in zip(self._inputs, (x_hat, x_ref, force)):
-            shape = np.shape(a)
+            shape = a.shape if type(a) is np.ndarray else np.shape(a)
             if shape != buffer.shape:
                 raise ValueError(f"{name} has shape {shape}, expected {buffer.shape}")
             buffer[...] = a
-        n, split = self.horizon, self._split
         if self._xs is None:  # otherwise _traj still holds the last solution, the warm start
             xs, ts = self._guess(self._x_hat)
-            self._traj[:split] = xs.ravel()
-            self._traj[split:] = ts.ravel()
+            self._traj_xs[...] = xs
+            self._traj_ts[...] = ts
         start, cpu = time.perf_counter(), time.thread_time_ns()
         code = self._rti_solve(*self._solve_args)
         elapsed_ms = (time.perf_counter() - start) * 1e3
         cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
-        w = self._traj.copy()  # the solution outlives this tick's buffers
+        finite = bool(np.logical_and.reduce(np.isfinite(self._traj)))  # .all() without its Python wrapper
         _, iterations, cost, hpipm, defect = self._info.tolist()  # the status is the return code
         status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
         # The divergence guard: the QP solved the linearised problem, the defect says how far the new
-        # iterate is from the nonlinear dynamics.
-        return self._finish(w[:split].reshape(n + 1, NX), w[split:].reshape(n, NU), status, iterations, cost,
-                            elapsed_ms, defect, "hpipm" if hpipm else "riccati", cpu_ms,
-                            bool(np.logical_and.reduce(np.isfinite(w))))  # .all() without its Python wrapper
+        # iterate is from the nonlinear dynamics. The solution outlives this tick's buffers: copies.
+        return self._finish(self._traj_xs.copy(), self._traj_ts.copy(), status, iterations, cost, elapsed_ms,
+                            defect, "hpipm" if hpipm else "riccati", cpu_ms, finite)
 
 
 class _NlpSolver(_Base):
