@@ -10,6 +10,8 @@ Armed with no controller flying (on the ground) the motors idle, as PX4's do; di
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from autopilot.airframe import Airframe
@@ -31,12 +33,21 @@ class Mixer:
         self.airframe = airframe
 
     def mix(self, rotor_thrusts_n) -> Mix:
+        """Per rotor in plain floats (four values: numpy's per-call cost was most of a tick's mixing),
+        the airframe's rotor_speed_rad_s and rotor_thrust_n and np.clip's arithmetic, the same
+        figures to the bit (tests/test_mixer.py holds them to the vectorised formulas): a NaN thrust
+        stays NaN and is flagged, a negative one gives zero speed and is flagged."""
         a = self.airframe
-        thrusts = np.asarray(rotor_thrusts_n, dtype=float)
-        speeds = a.rotor_speed_rad_s(thrusts)
-        # np.clip's arithmetic (NaN stays NaN), without its Python-level argument handling (100 Hz)
-        clipped = np.minimum(np.maximum(speeds, a.rotor_speed_min_rad_s), a.rotor_speed_max_rad_s)
-        return self._mix(clipped, (clipped != speeds) | (thrusts < 0.0))
+        k_thrust, low, high = a.k_thrust, a.rotor_speed_min_rad_s, a.rotor_speed_max_rad_s
+        speeds, commands, saturated, thrusts = [], [], [], []
+        for f in np.asarray(rotor_thrusts_n, dtype=float).tolist():
+            w = math.sqrt((f if f > 0.0 or f != f else 0.0) / k_thrust)  # np.maximum(f, 0.0) keeps NaN
+            held = low if w < low else (high if w > high else w)  # NaN compares False: stays NaN
+            speeds.append(held)
+            commands.append(held / high)
+            saturated.append(held != w or f < 0.0)
+            thrusts.append(k_thrust * (held * held))
+        return Mix(np.array(speeds), np.array(commands), np.array(saturated), np.array(thrusts))
 
     def idle(self, armed: bool) -> Mix:
         """No controller flying: idle when armed, stopped when not."""

@@ -129,3 +129,24 @@ def test_power_general_formula():
     power_eq8, shaft_w = MIXER.power(w)
     assert power_eq8 == pytest.approx(5e-6 * cubes, rel=1e-15)  # 500 N·rad/s
     assert shaft_w == pytest.approx(0.02 * 5e-6 * cubes, rel=1e-15)  # 10 W
+
+
+@pytest.mark.parametrize("airframe", [AF, replace(AF, rotor_speed_min_rad_s=200.0)], ids=["no floor", "floor"])
+def test_per_rotor_floats_are_the_vectorised_formulas_to_the_bit(airframe):
+    """mix() works per rotor in plain floats; its figures are the airframe's vectorised formulas with
+    np.clip's arithmetic, bit for bit (flights are compared bit for bit), NaN, signed zeros and
+    infinities included."""
+    mixer = Mixer(airframe)
+    rng = np.random.default_rng(7)
+    special = [np.nan, -0.0, 0.0, np.inf, -np.inf, 1e-300, -1e-300, airframe.rotor_thrust_max_n]
+    cases = [*rng.uniform(-1.0, 1.3 * airframe.rotor_thrust_max_n, size=(500, 4)),
+             *rng.choice(special, size=(200, 4))]
+    for thrusts in cases:
+        speeds = airframe.rotor_speed_rad_s(thrusts)
+        held = np.minimum(np.maximum(speeds, airframe.rotor_speed_min_rad_s), airframe.rotor_speed_max_rad_s)
+        mix = mixer.mix(thrusts)
+        for got, want in ((mix.rotor_speed_rad_s, held), (mix.motor_commands, held / airframe.rotor_speed_max_rad_s),
+                          (mix.rotor_thrust_n, airframe.rotor_thrust_n(held))):
+            assert got.dtype == np.float64 and got.tobytes() == want.tobytes(), (thrusts, got, want)
+        np.testing.assert_array_equal(mix.saturated, (held != speeds) | (thrusts < 0.0))
+        assert mix.saturated.dtype == bool
