@@ -72,12 +72,12 @@ class DisturbanceObserver:
         if self._primed:
             self._d[:] = self.force
             self._evaluate()
-            # mass * (v - v_predicted) / period, the residual force, scaled by the gain: in place
-            step = x[3:6] - self._next_velocity
-            step *= self.mass
-            step /= self.period
-            step *= self.gain
-            self.force = self.force + step  # a new array: the last one was handed out
+            # force + gain * (mass * (v - v_predicted) / period), the residual force's step, in plain
+            # floats (three values: numpy's per-call cost was most of it); a new array, the last one
+            # was handed out
+            mass, period, gain = self.mass, self.period, self.gain
+            self.force = np.array([f + gain * (mass * (v - p) / period) for f, v, p in
+                                   zip(self.force.tolist(), x[3:6].tolist(), self._next_velocity.tolist())])
             norm = math.sqrt(self.force.dot(self.force))  # np.linalg.norm's arithmetic, without its checks
             if norm > self.limit:
                 self.force *= self.limit / norm
