@@ -189,10 +189,9 @@ class Segment:
 
 def reference_at(horizon: ReferenceHorizon, k: int = 0) -> Reference:
     """Sample k of a horizon as the /reference message."""
-    def vec(a):
-        return tuple(a[k].tolist())
-    return Reference(horizon.t + k * horizon.dt, vec(horizon.position), vec(horizon.velocity),
-                     float(horizon.yaw[k]), vec(horizon.acceleration), vec(horizon.jerk))
+    return Reference(horizon.t + k * horizon.dt, tuple(horizon.position[k].tolist()),
+                     tuple(horizon.velocity[k].tolist()), float(horizon.yaw[k]),
+                     tuple(horizon.acceleration[k].tolist()), tuple(horizon.jerk[k].tolist()))
 
 
 NO_REFERENCE = ReferenceHorizon(math.nan, math.nan, False, *(np.zeros((0, 3)),) * 4, np.zeros(0))
@@ -307,7 +306,7 @@ class Plan(_Sampled):
         self._rows_key: tuple[int, int] | None = None  # (segment, steps) of horizon()'s cached rows
         self._rows: tuple = ()  # and the segment's start point, velocity and start time
         self._offsets_key: tuple[int, float] | None = None  # (steps, dt) of horizon()'s sample offsets
-        self._offsets = np.zeros((0, 1))
+        self._offsets: tuple = ()
 
     # ---- building -------------------------------------------------------------------------------
 
@@ -366,10 +365,12 @@ class Plan(_Sampled):
         flown: those take sample()'s arithmetic for that segment without its per-sample indexing (the
         same figures to the bit), and the segment's constant rows (velocity, yaw, zero acceleration
         and jerk: read-only, so shared) from the last such tick; the others the general path."""
-        if self._offsets_key != (steps, dt):  # dt * np.arange(steps + 1), as a column
-            self._offsets_key, self._offsets = (steps, dt), (dt * np.arange(steps + 1))[:, None]
-        times = t + self._offsets
-        first, last = float(times[0, 0]), float(times[-1, 0])
+        if self._offsets_key != (steps, dt):  # dt * np.arange(steps + 1), as a column, and its last value
+            offsets = dt * np.arange(steps + 1)
+            self._offsets_key, self._offsets = (steps, dt), (offsets[:, None], float(offsets[0]), float(offsets[-1]))
+        offsets, first_offset, last_offset = self._offsets
+        times = t + offsets
+        first, last = t + first_offset, t + last_offset  # times[0] and times[-1]: the same sums in floats
         k = bisect.bisect_right(self._t0_list, first) - 1
         if not (dt >= 0.0 and self.start_time <= first and last < self.end_time and k >= 0 and self._linear[k]
                 and (k + 1 == len(self._t0_list) or last < self._t0_list[k + 1])):
