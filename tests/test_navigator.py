@@ -456,3 +456,26 @@ def test_speed_limits_rtl_altitude_and_first_waypoint_distance():
     assert max(s.p1[2] for s in plan.segments) == pytest.approx(5.0)  # climbed to RTL_RETURN_ALT first
     with pytest.raises(m.MissionError, match="MIS_DIST_1WP"):
         plan_of([takeoff(0, 2.0), wp(1, 50, 0, 2.0)], cfg=NavigatorConfig(first_wp_max_dist_m=20.0))
+
+
+def test_reference_states_tick_after_tick_are_a_fresh_computation():
+    """The NMPC's ReferenceStates keeps one buffer and rewrites the velocity and attitude columns only
+    when the navigator's rows or the attitude's sign change: over a square whose legs each face their
+    own way (corners, the shared rows of constant-velocity segments, yaw changes, the vehicle's
+    quaternion flipping sign) every tick's states are what a fresh computation gives, bit for bit, and
+    its attitude is the one nearest the vehicle's."""
+    from autopilot.control.reference import ReferenceStates, reference_states
+
+    items = [takeoff(0, 2.0), speed(1, 2.0)]
+    items += [wp(2 + i, e, n, 2.0, yaw_deg=90.0 * i) for i, (e, n) in enumerate(SQUARE_CORNERS)]
+    plan = plan_of(items + [land(len(items))])
+    states, rng = ReferenceStates(), np.random.default_rng(5)
+    flips = 0
+    for k, t in enumerate(np.arange(T0, plan.end_time + 1.0, 0.01)):
+        horizon = plan.horizon(float(t), 20, 0.05)
+        q_now = np.array([1.0, 0.0, 0.0, 0.0]) * (-1.0 if (k // 7) % 2 else 1.0) + rng.normal(0.0, 0.01, 4)
+        got, want = states(horizon, q_now), reference_states(horizon, q_now)
+        assert got.tobytes() == want.tobytes(), t
+        flips += got[0, 6] < 0.0
+        assert got[0, 6] * q_now[0] + got[0, 9] * q_now[3] >= 0.0
+    assert flips > 0
