@@ -41,7 +41,8 @@ def frozen(cls):
             params.append(f"{f.name}=_default_{f.name}")
         env[f"_set_{f.name}"] = cls.__dict__[f.name].__set__
         body.append(f"    _set_{f.name}(self, {f.name})\n")
-    exec(f"def __init__(self, {', '.join(params)}):\n{''.join(body)}", env)  # noqa: S102 (our own fields)
+    # as dataclasses makes its own __init__: source from the class's field names, compiled once
+    exec(f"def __init__(self, {', '.join(params)}):\n{''.join(body)}", env)
     env["__init__"].__qualname__ = f"{cls.__qualname__}.__init__"
     cls.__init__ = env["__init__"]
     return cls

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import math
 import os
@@ -723,3 +724,27 @@ def test_adapter_and_tap_cost(tmp_path: Path, capsys: pytest.CaptureFixture[str]
               f"({fox / (2 * n + n // 8) * 1e6:.2f} us per bus message in, "
               f"{sum(v for t, v in written.items() if not t.startswith('/mavlink')) / seconds:.0f} msgs/s out); "
               f"MAVLink tap: {raw / (3 * n) * 1e6:.2f} us per frame, {raw / seconds * 1e3:.2f} ms per sim second")
+
+
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.__name__)
+def test_a_messages_fast_init_is_dataclasss(cls):
+    """msgs.frozen replaces dataclass's frozen __init__ by one that sets the slots through their
+    descriptors: the same signature (names, order, defaults) as dataclass's own, every field set from
+    positions or keywords, and the instance still frozen, comparable and replaceable."""
+    fields = dataclasses.fields(cls)
+    reference = dataclasses.make_dataclass(
+        cls.__name__, [(f.name, f.type) if f.default is dataclasses.MISSING else
+                       (f.name, f.type, dataclasses.field(default=f.default)) for f in fields], frozen=True)
+    def parameters(c):
+        return [(p.name, p.kind, repr(p.default)) for p in inspect.signature(c).parameters.values()]
+    assert parameters(cls) == parameters(reference)
+    values = [object() for _ in fields]
+    by_position, by_keyword = cls(*values), cls(**{f.name: v for f, v in zip(fields, values)})
+    assert [getattr(by_position, f.name) for f in fields] == values and by_keyword == by_position
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(by_position, fields[0].name, None)
+    assert getattr(dataclasses.replace(by_position, **{fields[0].name: 1.5}), fields[0].name) == 1.5
+    required = [f for f in fields if f.default is dataclasses.MISSING]
+    short = cls(*values[:len(required)])  # the defaults are dataclass's (repr: NaN defaults compare)
+    assert repr([getattr(short, f.name) for f in fields[len(required):]]) == repr(
+        [f.default for f in fields[len(required):]])
