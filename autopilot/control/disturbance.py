@@ -10,14 +10,42 @@ matches and the position offset vanishes: the integrating-disturbance form of of
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
+import sys
 
+import casadi as ca
 import numpy as np
 
-from autopilot.control import ocp
+from autopilot import compiled
+from autopilot.control import codegen, model, ocp
 
 TIME_CONSTANT_S = 0.5  # how fast the estimate follows: slower than the attitude loop, faster than a gust
 LIMIT_FRACTION_OF_WEIGHT = 0.5  # never believe a disturbance larger than half the vehicle's weight
+STEP_NAME = "observer_step"  # the generated function's name in its library
+
+
+@functools.lru_cache(maxsize=8)
+def library(config: ocp.OcpConfig, period_s: float, cache_dir=None) -> ctypes.CDLL:
+    """ocp.thrust_step over one control period, compiled into the solver cache on first use (keyed by
+    what it reads of the config, the period and the source of the modules that shape it: a change of
+    the NMPC's weights or boxes builds no new one)."""
+    model_fields = {name: config.describe()[name] for name in ("variant", "rk4_substeps", "airframe", "rotor_drag")}
+    key = codegen.content_key({"observer": model_fields, "period_s": period_s},
+                              (sys.modules[__name__], model, ocp, codegen))
+
+    def generate(tmp):
+        step = ocp.thrust_step(config, dt=period_s)
+        args = step.sx_in()
+        cg = ca.CodeGenerator("observer.c", {"with_header": False, "casadi_int": "long long int"})
+        cg.add(ca.Function(STEP_NAME, args, step.call(args)))
+        cg.generate(str(tmp) + "/")
+        return [str(tmp / "observer.c")]
+
+    path, _ = codegen.build_cached(key, "observer", "the disturbance observer's model step", generate,
+                                   {"functions": [STEP_NAME]}, cache_dir, lib_name="observer.so")
+    return ctypes.PyDLL(str(path))  # keeps the GIL: a call of a microsecond costs less than releasing it
 
 
 class DisturbanceObserver:
@@ -26,14 +54,12 @@ class DisturbanceObserver:
         self.period = period_s
         self.gain = min(1.0, period_s / time_constant_s)
         self.limit = LIMIT_FRACTION_OF_WEIGHT * config.airframe.hover_thrust_n
-        # Evaluated in place through CasADi's buffer interface: the same virtual machine as a call,
-        # without the ~120 us a Python call spends converting its arguments and result (100 Hz).
+        # The model's step, generated to C and called on arrays bound once (~1 us; CasADi's virtual
+        # machine through its buffer interface took ~5 us, a Python call of the Function ~120 us)
         self._x, self._t, self._d, self._next = np.zeros(ocp.NX), np.zeros(ocp.NU), np.zeros(3), np.zeros(ocp.NX)
-        buffer, self._evaluate = ocp.thrust_step(config, dt=period_s).buffer()
-        for i, a in enumerate((self._x, self._t, self._d)):
-            buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(self._next))
-        self._buffer = buffer  # holds the views the evaluation writes through
+        self._evaluate = compiled.Bound(library(config, period_s), STEP_NAME, [self._x, self._t, self._d],
+                                        [self._next])
+        self._next_velocity = self._next[3:6]
         self.force = np.zeros(3)
         self._primed = False  # applied() has put the last state and thrusts in the evaluation's inputs
 
@@ -46,8 +72,12 @@ class DisturbanceObserver:
         if self._primed:
             self._d[:] = self.force
             self._evaluate()
-            residual_force = self.mass * (x[3:6] - self._next[3:6]) / self.period
-            self.force = self.force + self.gain * residual_force  # a new array: the last one was handed out
+            # force + gain * (mass * (v - v_predicted) / period), the residual force's step, in plain
+            # floats (three values: numpy's per-call cost was most of it); a new array, the last one
+            # was handed out
+            mass, period, gain = self.mass, self.period, self.gain
+            self.force = np.array([f + gain * (mass * (v - p) / period) for f, v, p in
+                                   zip(self.force.tolist(), x[3:6].tolist(), self._next_velocity.tolist())])
             norm = math.sqrt(self.force.dot(self.force))  # np.linalg.norm's arithmetic, without its checks
             if norm > self.limit:
                 self.force *= self.limit / norm
