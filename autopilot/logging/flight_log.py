@@ -97,7 +97,7 @@ class FlightLog:
         self._named_schemas: dict[str, foxglove.Schema] = {}  # schemas of json_channel topics, by name
         self._last_t_ns = 0
         self._dirty = False  # messages in the open chunk
-        self._pending: list[tuple[_Channel, int, Any]] = []  # (channel, t_ns, bytes or message) not yet encoded
+        self._pending: list[tuple[_Channel, int, Any]] = []  # (channel, t_ns, bytes, message or (encode, arg)) not yet encoded
         # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
         # flush by a sample. Starting at -1: the first message is flushed at once, so even a log
         # killed within its first second holds the schema, the channel and a message.
@@ -169,6 +169,16 @@ class FlightLog:
             for item in data:
                 self._add_locked(channel, t_ns, item)
 
+    def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
+        """write_encoded() of the messages encode(arg) gives (a list of JSON bytes), called at the next
+        drain: a hot path's formatting done once the step is answered, in the same place in the log."""
+        with self._lock:
+            if self._closed:
+                return
+            if t_ns > self._last_t_ns:
+                self._last_t_ns = t_ns
+            self._add_locked(channel, t_ns, (encode, arg))
+
     @staticmethod
     def time_ns(t: float) -> int | None:
         """Sim time t (s) as an MCAP timestamp in ns, or None if it cannot be one (NaN, < 0)."""
@@ -194,7 +204,13 @@ class FlightLog:
         pending, self._pending = self._pending, []
         self._dirty = True
         for ch, t_ns, item in pending:
-            ch.log(item if type(item) is bytes else to_json_bytes(item), t_ns)
+            if type(item) is bytes:
+                ch.log(item, t_ns)
+            elif type(item) is tuple:  # write_later's
+                for data in item[0](item[1]):
+                    ch.log(data, t_ns)
+            else:
+                ch.log(to_json_bytes(item), t_ns)
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,

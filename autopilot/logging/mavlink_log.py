@@ -17,10 +17,15 @@ to_dict plus JSON costs ~16 us per message, and this runs for ~1,200 frames per 
 from __future__ import annotations
 
 import binascii
+import struct
 from dataclasses import dataclass
 from typing import Any, Callable
 
 from autopilot.logging.schema import json_schema
+from autopilot.mavlink.link import mavlink
+
+_STATUSTEXT = mavlink.MAVLink_statustext_message
+_RUN_HEADER = struct.Struct("<BBBHB")  # a MAVLink 2 frame's seq, sysid, compid, msgid (24 bit), from its 5th byte
 
 BAD_DATA = "BAD_DATA"
 MAX_BAD_DATAGRAM = 280  # a MAVLink 2 frame's maximum: garbage beyond it says nothing more
@@ -49,8 +54,11 @@ def frame_schema() -> dict:
 
 
 class MavlinkRecorder:
-    """A link's tap: tap(direction, msg, data, addr) per frame, tap.frames(direction, msgs, addr) for the
-    messages of one read. `clock` gives sim time (s) for the stamps.
+    """A link's tap: tap(direction, msg, data, addr) per frame, tap.frames(direction, msgs, addr, run) for
+    the messages of one read. `clock` gives sim time (s) for the stamps.
+
+    A read's records are formatted at the log's next drain (FlightLog.write_later), once the step is
+    answered: the receive path only queues the read, ~1 us instead of ~2 us a frame.
 
     `on_statustext(t, severity, text, source)` is told about every STATUSTEXT received, so that
     /log (foxglove.Log) shows what the simulator or a ground station said.
@@ -67,29 +75,37 @@ class MavlinkRecorder:
         # The frames of one datagram share time, direction and peer: their record's start is made once.
         self._key: tuple | None = None
         self._t, self._t_ns = 0.0, 0
-        self._prefix = b""
+        self._prefix: bytes | None = None
         self._names: dict[str, bytes] = {}  # a message type's '"name":...,"msgid":...,' made once
+        self._ids: dict[int, bytes] = {}  # the same by message id, for the frames of a read's run
         self._said: list = []  # STATUSTEXTs received, told on_statustext once their records are written
         self._write = flight_log.write_encoded
+        self._write_later = flight_log.write_later
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
         """One frame (data, its bytes), or msg None: a datagram without a valid frame."""
         self._stamp(direction, addr)
         if msg is None:
             self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
-                self._prefix, BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
+                self._start_now(), BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
             return
-        self._write(self._channel, self._t_ns, self._record(direction, msg, data))
-        if self._said:
+        self._write(self._channel, self._t_ns, self._record(self._start_now(), msg, data))
+        if direction == "rx" and self.on_statustext is not None and msg.get_type() == "STATUSTEXT":
+            self._said.append(msg)
             self._tell()
 
-    def frames(self, direction: str, msgs: list, addr: tuple[str, int]) -> None:
-        """The messages of one read, each with its own bytes (msg.get_msgbuf()): as many calls of
-        the recorder, stamped and handed to the log at once."""
+    def frames(self, direction: str, msgs: list, addr: tuple[str, int], run: bytes = b"") -> None:
+        """The messages of one read: first those of `run`, the bytes of the read's leading whole
+        unsigned MAVLink 2 frames (the link's fast path; its messages need not be pymavlink's), then
+        the others, each with its own bytes (msg.get_msgbuf()). As many records as calls of the
+        recorder would make, formatted at the drain; a read with a STATUSTEXT now, to tell it."""
         self._stamp(direction, addr)
-        self._write(self._channel, self._t_ns, *[self._record(direction, msg, msg.get_msgbuf()) for msg in msgs])
-        if self._said:
+        if direction == "rx" and self.on_statustext is not None and _STATUSTEXT in map(type, msgs):
+            self._write(self._channel, self._t_ns, *self._records((self._t, direction, addr, msgs, run)))
+            self._said += [msg for msg in msgs if type(msg) is _STATUSTEXT]
             self._tell()
+        else:
+            self._write_later(self._channel, self._t_ns, self._records, (self._t, direction, addr, msgs, run))
 
     def _stamp(self, direction: str, addr: tuple[str, int]) -> None:
         t = self.clock()
@@ -101,17 +117,39 @@ class MavlinkRecorder:
                 t = t_ns * 1e-9
             self._last_t_ns = self._t_ns = t_ns
             self._t = t
-            self._prefix = ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
+            self._prefix = None  # made when a record needs it
 
-    def _record(self, direction: str, msg: Any, data: bytes) -> bytes:
+    def _start_now(self) -> bytes:
+        """The start of the records of the current stamp (_stamp)."""
+        if self._prefix is None:
+            self._prefix = _start(self._t, self._key[1], self._key[2])
+        return self._prefix
+
+    def _records(self, read: tuple) -> list[bytes]:
+        """The records of one read (frames()'s arguments, stamped)."""
+        t, direction, addr, msgs, run = read
+        prefix, ids, out = _start(t, direction, addr), self._ids, []
+        at, n, k = 0, len(run), 0
+        while at < n:
+            end = at + 12 + run[at + 1]
+            seq, sysid, compid, low, high = _RUN_HEADER.unpack_from(run, at + 4)
+            msgid = low | (high << 16)
+            named = ids.get(msgid)
+            if named is None:
+                named = ids[msgid] = b'"name":"%s","msgid":%d,' % (mavlink.mavlink_map[msgid].msgname.encode(), msgid)
+            out.append(b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
+                prefix, named, sysid, compid, seq, binascii.b2a_base64(run[at:end], newline=False)))
+            at, k = end, k + 1
+        out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
+        return out
+
+    def _record(self, prefix: bytes, msg: Any, data: bytes) -> bytes:
         name = msg.get_type()
         named = self._names.get(name)
         if named is None:
             named = self._names[name] = b'"name":"%s","msgid":%d,' % (name.encode(), msg.get_msgId())
-        if name == "STATUSTEXT" and direction == "rx" and self.on_statustext is not None:
-            self._said.append(msg)
         return b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
-            self._prefix, named, msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(),
+            prefix, named, msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(),
             binascii.b2a_base64(data, newline=False))
 
     def _tell(self) -> None:
@@ -120,3 +158,8 @@ class MavlinkRecorder:
             self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"),
                                f"{self.link}:{msg.get_srcSystem()}/{msg.get_srcComponent()}")
         self._said.clear()
+
+
+def _start(t: float, direction: str, addr: tuple[str, int]) -> bytes:
+    """What the records of frames that crossed together begin with."""
+    return ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()

@@ -25,6 +25,7 @@ of logging).
 from __future__ import annotations
 
 import inspect
+import operator
 import os
 import select
 import socket
@@ -53,7 +54,7 @@ class _Layout:
     """One message type's decoding, worked out once: what pymavlink's MAVLink.decode() does per frame."""
 
     __slots__ = ("cls", "unpack", "unpack_from", "size", "extra", "names", "build", "fields", "direct", "state",
-                 "payload", "encode", "wire_id")
+                 "payload", "encode", "wire_id", "view")
 
     def __init__(self, cls):
         self.cls, self.unpack, self.unpack_from, self.size = cls, cls.unpacker.unpack, cls.unpacker.unpack_from, cls.unpacker.size
@@ -82,6 +83,7 @@ class _Layout:
         self.encode = eval(f'lambda {args}: _pack({wire}).rstrip(b"\\x00") or b"\\x00"',  # noqa: S307
                            {"_pack": cls.unpacker.pack, "_D": [p.default for p in params]})
         self.wire_id = cls.id.to_bytes(3, "little")  # as the header carries it
+        self.view = _view_class(cls, self.names, self.fields) if self.direct else None
         # What the constructor sets besides the fields (type, field list, instance field...): copied
         # into each decoded message instead of running the constructor per frame.
         state = self.cls(*self._args(self.unpack(bytes(self.size)))).__dict__
@@ -90,6 +92,37 @@ class _Layout:
     def _args(self, t: tuple) -> list:
         args = [t[i] if n == 1 or isinstance(t[i], bytes) else list(t[i:i + n]) for i, n in self.fields]
         return [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+
+
+class View(tuple):
+    """A received message's fields, read as a pymavlink message's (msg.time_usec, msg.get_type()): the
+    unpacked payload itself, each field a property of the message's own View class. What receive(
+    views=True) gives for the frames the fast path decodes, instead of message objects, which carry
+    their header, bytes and a dict of fields: the third of the cost a reader of fields needs. No
+    header (get_srcSystem(), get_seq()...) and no bytes (the tap has them): anything that needs
+    more receives pymavlink's messages."""
+
+    __slots__ = ()
+    msgname = ""
+    _id = -1
+    _fieldnames: list = []
+
+    def get_type(self) -> str:
+        return self.msgname
+
+    def get_msgId(self) -> int:  # noqa: N802 (pymavlink's name)
+        return self._id
+
+    def get_fieldnames(self) -> list:
+        return self._fieldnames
+
+
+def _view_class(cls, names: tuple, fields: list) -> type:
+    """The View class of a message class: its fields (index into the unpacked tuple, array length)."""
+    attrs = {"__slots__": (), "msgname": cls.msgname, "_id": cls.id, "_fieldnames": list(names)}
+    for name, (i, n) in zip(names, fields):
+        attrs[name] = property(operator.itemgetter(i) if n == 1 else lambda v, i=i, n=n: list(v[i:i + n]))
+    return type(f"{cls.msgname}_view", (View,), attrs)
 
 
 _LAYOUTS: dict[int, _Layout] = {}
@@ -213,27 +246,62 @@ def _decode_frames(data: bytes, out: list) -> int:
     return at
 
 
-def parse_datagram(data: bytes) -> list[mavlink.MAVLink_message]:
+def _decode_views(data: bytes, out: list) -> int:
+    """_decode_frames() with Views for the messages without text: _decode_v2's checks, the rest of
+    its work left out (a lockstep step's four frames: the receive path's largest cost)."""
+    at, n = 0, len(data)
+    frames = memoryview(data)
+    while n - at >= 12:
+        magic, mlen, incompat, _, _, _, _, low, high = _V2_HEADER.unpack_from(data, at)
+        end = at + 12 + mlen
+        if magic != _MAGIC_V2 or incompat != 0 or end > n:
+            break
+        layout = _LAYOUTS.get(low | (high << 16)) or _layout(low | (high << 16))
+        if layout is None:
+            break
+        if layout.view is None:  # text: pymavlink's message
+            decoded = _decode_v2(data, at)
+            if decoded is None:
+                break
+            out.append(decoded[0])
+        elif _crc16(layout.extra, _crc16(frames[at + 1:end - 2])) != data[end - 2] | (data[end - 1] << 8):
+            break
+        elif mlen >= layout.size:
+            out.append(layout.view(layout.unpack_from(data, at + 10)))
+        else:  # trailing zeros cut on the wire: put back
+            out.append(layout.view(layout.unpack(data[at + 10:end - 2] + bytes(layout.size - mlen))))
+        at = end
+    return at
+
+
+def parse_datagram(data: bytes, views: bool = False) -> list[mavlink.MAVLink_message]:
     """Every valid frame of one datagram. The frames a lockstep link carries are decoded here with
-    precompiled layouts; from the first frame that is not such (or is damaged) on, pymavlink's
-    robust parser takes the rest, with a fresh parser: garbage costs only its own datagram."""
+    precompiled layouts (as Views, if asked); from the first frame that is not such (or is damaged)
+    on, pymavlink's robust parser takes the rest, with a fresh parser: garbage costs only its own
+    datagram."""
+    return _parse_datagram(data, views)[0]
+
+
+def _parse_datagram(data: bytes, views: bool) -> tuple[list, int]:
+    """parse_datagram()'s messages, and where the frames the layouts decoded end."""
     out: list = []
-    at = _decode_frames(data, out)
+    at = (_decode_views if views else _decode_frames)(data, out)
     if at < len(data):
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
         out += _parse(parser, data[at:])
-    return out
+    return out, at
 
 
-def _received(link, msgs: list, data: bytes, addr: Address, out: list) -> None:
-    """A read's messages counted, shown to the link's tap (a read without a valid frame as its raw
-    bytes) and added to `out` with their sender."""
+def _received(link, msgs: list, data: bytes, at: int, addr: Address, out: list) -> None:
+    """A read's messages counted, shown to the link's tap (with the bytes of the frames before `at`,
+    which the layouts decoded; a read without a valid frame as its raw bytes) and added to `out`
+    with their sender."""
     if not msgs:
         link.bad_datagrams += 1
     if link.tap is not None:
         if msgs:
-            link.tap.frames("rx", msgs, addr)
+            link.tap.frames("rx", msgs, addr, data if at == len(data) else data[:at])
         else:
             link.tap("rx", None, data, addr)
     link.received += len(msgs)
@@ -261,8 +329,9 @@ class UdpLink:
         """What packs (and, with a key, signs) every frame this link sends (signing.py)."""
         return self._packer
 
-    def receive(self) -> list[tuple[mavlink.MAVLink_message, Address]]:
-        """Every message waiting on the socket, with its sender; never raises on bad input."""
+    def receive(self, views: bool = False) -> list[tuple[mavlink.MAVLink_message, Address]]:
+        """Every message waiting on the socket, with its sender; never raises on bad input. `views`:
+        the fast path's messages without text as Views (see View)."""
         out = []
         while True:
             try:
@@ -271,7 +340,8 @@ class UdpLink:
                 return out
             except ConnectionResetError:  # ICMP port unreachable from an earlier send
                 continue
-            _received(self, parse_datagram(data), data, addr, out)
+            msgs, at = _parse_datagram(data, views)
+            _received(self, msgs, data, at, addr, out)
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None) -> None:
         self.send_all((msg,), addr)
@@ -405,8 +475,9 @@ class TcpLink:
         self.sock = self.peer = None
         self._next_try = time.monotonic() + self.RETRY_S
 
-    def receive(self) -> list[tuple[mavlink.MAVLink_message, Address]]:
+    def receive(self, views: bool = False) -> list[tuple[mavlink.MAVLink_message, Address]]:
         """Every message waiting on the connection, with the peer's address; never raises on bad input.
+        `views`: the fast path's messages without text as Views (see View).
         A read shorter than the buffer was all there was: no second read (a system call and an
         exception per lockstep step) to learn that; select() tells when there is more."""
         out = []
@@ -427,10 +498,10 @@ class TcpLink:
             # Whole frames at the start of a read decode fast; from a frame split across reads or
             # garbage on, pymavlink's parser takes the stream until its buffer is empty again.
             msgs: list = []
-            at = _decode_frames(data, msgs) if self._parser.buf_len() == 0 else 0
+            at = (_decode_views if views else _decode_frames)(data, msgs) if self._parser.buf_len() == 0 else 0
             if at < len(data):
                 msgs += _parse(self._parser, data[at:])
-            _received(self, msgs, data, self.peer, out)
+            _received(self, msgs, data, at, self.peer, out)
             if len(data) < MAX_DATAGRAM:
                 break
         return out

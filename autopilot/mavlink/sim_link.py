@@ -129,7 +129,7 @@ class SimLink:
 
     def receive(self) -> None:
         now = time.monotonic()
-        for msg, addr in self.link.receive():
+        for msg, addr in self.link.receive(views=True):  # fields are all it reads
             if self.stream:
                 self.peer = addr
             elif addr != self.peer:
