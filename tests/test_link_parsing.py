@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from autopilot.mavlink.link import Encoder, Waiter, mavlink, pack, parse_datagram
+from autopilot.mavlink.link import Encoder, View, Waiter, mavlink, pack, parse_datagram
 
 NAN = math.nan
 
@@ -48,26 +48,34 @@ def _reference(data: bytes):
 
 
 def _same(a, b) -> None:
-    assert type(a) is type(b)
-    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
-    assert (a.get_seq(), a.get_srcSystem(), a.get_srcComponent(), a.get_msgId()) == \
-           (b.get_seq(), b.get_srcSystem(), b.get_srcComponent(), b.get_msgId())
-    for name in a.get_fieldnames():
+    """a is b as pymavlink decoded it: the same object, or a View of the same fields."""
+    if isinstance(a, View):
+        assert (a.get_type(), a.get_msgId(), a.get_fieldnames()) == (b.get_type(), b.get_msgId(), b.get_fieldnames())
+    else:
+        assert type(a) is type(b)
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+        assert (a.get_seq(), a.get_srcSystem(), a.get_srcComponent(), a.get_msgId()) == \
+               (b.get_seq(), b.get_srcSystem(), b.get_srcComponent(), b.get_msgId())
+    for name in b.get_fieldnames():
         va, vb = getattr(a, name), getattr(b, name)
         assert repr(va) == repr(vb), name  # repr: NaN equals NaN, a list stays a list
 
 
-def test_one_step_in_one_datagram_parses_as_pymavlink_does():
+@pytest.mark.parametrize("views", [False, True])
+def test_one_step_in_one_datagram_parses_as_pymavlink_does(views):
     frames = _frames()
     data = b"".join(frames)
-    got, want = parse_datagram(data), _reference(data)
+    got, want = parse_datagram(data, views), _reference(data)
     assert len(got) == len(want) == len(frames)
     for a, b in zip(got, want):
         _same(a, b)
+    # Views for the messages without text, pymavlink's STATUSTEXT
+    assert [isinstance(m, View) for m in got] == [views and m.get_type() != "STATUSTEXT" for m in want]
 
 
+@pytest.mark.parametrize("views", [False, True])
 @pytest.mark.parametrize("damage", ["crc", "cut", "garbage_between", "v1_frame"])
-def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage):
+def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage, views):
     frames = _frames()
     if damage == "crc":  # a flipped byte inside the third frame's payload
         bad = bytearray(frames[2])
@@ -82,7 +90,7 @@ def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage):
         v1.WIRE_PROTOCOL_VERSION = "1.0"
         frames.insert(1, bytes(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(v1, force_mavlink1=True)))
     data = b"".join(frames)
-    got, want = parse_datagram(data), _reference(data)
+    got, want = parse_datagram(data, views), _reference(data)
     assert [m.get_type() for m in got] == [m.get_type() for m in want]
     for a, b in zip(got, want):
         _same(a, b)
@@ -92,7 +100,8 @@ def test_damaged_datagrams_lose_only_what_pymavlink_loses(damage):
 
 def test_garbage_gives_what_pymavlink_gives():
     for data in (b"\xfd" + bytes(range(200)), bytes(range(256)) * 3, b"\xfd\x09\x00", b""):
-        assert [m.get_type() for m in parse_datagram(data)] == [m.get_type() for m in _reference(data)]
+        for views in (False, True):
+            assert [m.get_type() for m in parse_datagram(data, views)] == [m.get_type() for m in _reference(data)]
 
 
 def test_frames_packed_with_the_layouts_are_pymavlinks_byte_for_byte():
@@ -165,6 +174,32 @@ def test_encoder_frames_are_pymavlinks_for_every_message_without_text():
     assert msg._signed and msg.get_type() == "HIL_SENSOR" and msg.xacc == pytest.approx(args[1], nan_ok=True, rel=1e-7)
 
 
+def test_views_read_as_pymavlinks_messages_for_every_message_without_text():
+    """A View (what SimLink reads the step's frames as) against pymavlink's decoding of the same frame:
+    every message type of the dialect without text, random and all-zero values (trailing zeros cut
+    on the wire), signed frames left to pymavlink."""
+    import random
+
+    rng = random.Random(16)
+    packer = mavlink.MAVLink(None, srcSystem=9, srcComponent=4)
+    count = 0
+    for cls in mavlink.mavlink_map.values():
+        if any("char" in kind for kind in cls.fieldtypes):
+            continue
+        for zeros in (False, True):
+            frame = bytes(cls(*_random_args(cls, rng, zeros)).pack(packer))
+            (got,), (want,) = parse_datagram(frame, views=True), _reference(frame)
+            assert isinstance(got, View) and isinstance(got, tuple), cls.__name__
+            _same(got, want)
+            count += 1
+    assert count > 300
+    signer = mavlink.MAVLink(None, srcSystem=9, srcComponent=4)
+    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.timestamp = bytes(range(32)), True, 1
+    frame = bytes(_messages()[4].pack(signer))
+    (got,) = parse_datagram(frame, views=True)
+    assert frame[2] & mavlink.MAVLINK_IFLAG_SIGNED and not isinstance(got, View) and got.get_type() == "HIL_SENSOR"
+
+
 def test_send_payloads_sends_what_send_all_sends_on_both_links():
     """A simulator step sent as Encoder payloads arrives as the message objects sent with send_all would,
     over UDP and TCP, with the sequence numbers running on."""
@@ -220,9 +255,10 @@ def test_udp_send_all_puts_whole_frames_in_datagrams_of_at_most_an_ethernet_fram
         sender.close()
 
 
-def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives():
+@pytest.mark.parametrize("views", [False, True])
+def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives(views):
     """Whole steps take the layouts, a frame split across reads or garbage hands the stream to pymavlink's
-    parser until its buffer is empty: the messages are pymavlink's either way, in order."""
+    parser until its buffer is empty: the messages are pymavlink's (or Views of them) either way, in order."""
     from autopilot.mavlink.link import TcpLink
 
     frames = _frames()
@@ -237,12 +273,12 @@ def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives():
         for a, b in zip([0] + cuts, cuts + [len(stream)]):
             client.sendall(stream[a:b])
             time.sleep(0.05)  # each piece read on its own
-            got += server.receive()
+            got += server.receive(views)
         want = _reference(stream)
         deadline = time.monotonic() + 2.0
         while len(got) < len(want) and time.monotonic() < deadline:
             time.sleep(0.01)
-            got += server.receive()
+            got += server.receive(views)
         assert [m.get_type() for m, _ in got] == [m.get_type() for m in want]
         for (a, _), b in zip(got, want):
             _same(a, b)
@@ -278,10 +314,12 @@ def test_a_waiter_polls_for_a_quick_peer_and_sleeps_once_it_is_slow():
     assert not Waiter(spin_s=0.0).polling and Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()
 
 
-def test_the_raw_frame_tap_logs_every_frame_of_a_read_as_it_crossed_the_link(tmp_path):
+@pytest.mark.parametrize("views", [False, True])
+def test_the_raw_frame_tap_logs_every_frame_of_a_read_as_it_crossed_the_link(tmp_path, views):
     """A TcpLink with the flight log's MavlinkRecorder: each frame of a read, a datagram of garbage and a
     sent frame become one /mavlink/sim record each, with pymavlink's header fields and the exact bytes;
-    a STATUSTEXT received is told to the log's /log adapter."""
+    a STATUSTEXT received is told to the log's /log adapter. A read without one is recorded at the
+    log's drain, in its place: a frame split across reads, then a step, the same."""
     import base64
 
     from autopilot.logging.flight_log import FlightLog
@@ -290,30 +328,37 @@ def test_the_raw_frame_tap_logs_every_frame_of_a_read_as_it_crossed_the_link(tmp
     from autopilot.mavlink.link import TcpLink
 
     frames = _frames()
+    step = [f for f, m in zip(frames, _messages()) if m.get_type() != "STATUSTEXT"]
+    split = len(step[0]) + 9  # inside the second frame
     server = TcpLink(("127.0.0.1", 0), listen=True)
     client = socket.create_connection(server.address)
-    said = []
+    said, clock = [], [0.5]
     try:
         assert server.accept(timeout=2.0)
         with FlightLog(tmp_path / "tap.mcap") as log:
-            server.tap = MavlinkRecorder(log, "sim", lambda: 0.5, lambda *a: said.append(a))
+            server.tap = MavlinkRecorder(log, "sim", lambda: clock[0], lambda *a: said.append(a))
             got = []
-            for chunk in (b"".join(frames), b"\x00garbage\x01"):
+            for chunk in (b"".join(frames), b"\x00garbage\x01", b"".join(step)[:split], b"".join(step)[split:],
+                          b"".join(step)):
                 client.sendall(chunk)
                 time.sleep(0.05)
-                got += server.receive()
-            server.send(_messages()[5])  # HIL_ACTUATOR_CONTROLS, sent
+                got += server.receive(views)
+                clock[0] += 0.25  # the records keep the time they were received at, not the drain's
+            server.send(_messages()[5])  # HIL_ACTUATOR_CONTROLS, sent: after the reads' records
         records = read_log(tmp_path / "tap.mcap").topics["/mavlink/sim"]
     finally:
         client.close()
         server.close()
-    want = _reference(b"".join(frames))
-    assert len(got) == len(want) == len(frames) and len(records) == len(frames) + 2
-    for record, msg, frame in zip(records, want, frames):
+    want = _reference(b"".join(frames) + b"".join(step) * 2)
+    sent_frames = frames + step * 2
+    assert len(got) == len(want) == len(sent_frames) and len(records) == len(sent_frames) + 2
+    times = [0.5] * len(frames) + [1.0] + [1.25] * (len(step) - 1) + [1.5] * len(step)
+    rx = records[:len(frames)] + records[len(frames) + 1:-1]
+    for record, msg, frame, t in zip(rx, want, sent_frames, times, strict=True):
         assert (record["direction"], record["name"], record["msgid"], record["sysid"], record["compid"], record["seq"]) == \
                ("rx", msg.get_type(), msg.get_msgId(), 7, 3, msg.get_seq())
-        assert base64.b64decode(record["frame"]) == frame and record["t"] == 0.5
-    bad, sent = records[-2:]
-    assert (bad["name"], bad["msgid"], base64.b64decode(bad["frame"])) == ("BAD_DATA", -1, b"\x00garbage\x01")
-    assert (sent["direction"], sent["name"], sent["seq"]) == ("tx", "HIL_ACTUATOR_CONTROLS", 0)
+        assert base64.b64decode(record["frame"]) == frame and record["t"] == t
+    bad, sent = records[len(frames)], records[-1]
+    assert (bad["name"], bad["msgid"], base64.b64decode(bad["frame"]), bad["t"]) == ("BAD_DATA", -1, b"\x00garbage\x01", 0.75)
+    assert (sent["direction"], sent["name"], sent["seq"], sent["t"]) == ("tx", "HIL_ACTUATOR_CONTROLS", 0, 1.75)
     assert said == [(0.5, 4, "hello there", "sim:7/3")]
