@@ -250,7 +250,6 @@ def _decode_views(data: bytes, out: list) -> int:
     """_decode_frames() with Views for the messages without text: _decode_v2's checks, the rest of
     its work left out (a lockstep step's four frames: the receive path's largest cost)."""
     at, n = 0, len(data)
-    frames = memoryview(data)
     while n - at >= 12:
         magic, mlen, incompat, _, _, _, _, low, high = _V2_HEADER.unpack_from(data, at)
         end = at + 12 + mlen
@@ -264,7 +263,7 @@ def _decode_views(data: bytes, out: list) -> int:
             if decoded is None:
                 break
             out.append(decoded[0])
-        elif _crc16(layout.extra, _crc16(frames[at + 1:end - 2])) != data[end - 2] | (data[end - 1] << 8):
+        elif _crc16(data[at + 1:end - 2] + layout.extra) != data[end - 2] | (data[end - 1] << 8):
             break
         elif mlen >= layout.size:
             out.append(layout.view(layout.unpack_from(data, at + 10)))

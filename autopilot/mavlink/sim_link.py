@@ -129,10 +129,15 @@ class SimLink:
 
     def receive(self) -> None:
         now = time.monotonic()
-        for msg, addr in self.link.receive(views=True):  # fields are all it reads
-            if self.stream:
-                self.peer = addr
-            elif addr != self.peer:
+        received = self.link.receive(views=True)  # fields are all it reads
+        if self.stream:  # the connection is the simulator
+            if received:
+                self.peer, self._peer_heard = received[-1][1], now
+            for msg, _ in received:
+                self._on_message(msg)
+            return
+        for msg, addr in received:
+            if addr != self.peer:
                 if self.peer is not None and now - self._peer_heard <= PEER_TIMEOUT_S:
                     self._foreign(addr)
                     continue
