@@ -58,7 +58,8 @@ class MavlinkRecorder:
     the messages of one read. `clock` gives sim time (s) for the stamps.
 
     A read's records are formatted at the log's next drain (FlightLog.write_later), once the step is
-    answered: the receive path only queues the read, ~1 us instead of ~2 us a frame.
+    answered: on the receive path the read is only stamped and queued (a step's four frames: ~2 us
+    instead of ~9), its header fields read from its bytes later.
 
     `on_statustext(t, severity, text, source)` is told about every STATUSTEXT received, so that
     /log (foxglove.Log) shows what the simulator or a ground station said.

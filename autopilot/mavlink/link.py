@@ -11,14 +11,15 @@ The hot path, a lockstep step's frames, skips pymavlink's generic code both ways
 frames of known messages are decoded and packed with per-message layouts worked out once from
 pymavlink's own tables (the same message objects, the same bytes: tests/test_link_parsing.py), the CRC
 in Rust (fastcrc); everything else (MAVLink 1, signed, damaged, text fields) goes through pymavlink.
-Both links send a step's messages in one write.
+A reader of fields only (SimLink) asks for Views: the same fields, no message object. Both links send
+a step's messages in one write.
 
 `Waiter` is how a lockstep peer waits for the other's answer (see its docstring).
 
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx"
-and the exact frame bytes for each frame sent, tap.frames("rx", msgs, addr) for the messages of each
-read (their bytes: msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that
-held no valid frame (logging/mavlink_log.py records both links this way; the link itself stays free
+and the exact frame bytes for each frame sent, tap.frames("rx", msgs, addr, run) for the messages of
+each read (`run`: the bytes of the read's leading frames, which the layouts decoded; the others' are
+msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that held no valid frame (logging/mavlink_log.py records both links this way; the link itself stays free
 of logging).
 """
 
