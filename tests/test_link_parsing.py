@@ -287,6 +287,51 @@ def test_a_tcp_stream_cut_anywhere_gives_what_pymavlinks_stream_parser_gives(vie
         server.close()
 
 
+def test_a_tcp_link_acknowledges_at_once_only_a_peer_that_writes_a_step_in_pieces():
+    """QUICKACK (each read acknowledged at once) from a peer's second read before the answer: a lockstep
+    peer that writes its step at once never needs it, nor does one that re-sends an unanswered step
+    after QUICKACK_GAP_S; one that writes a step in pieces (RotorPy: its frames one write each, Nagle on)
+    has it from its second piece on, for the rest of the connection."""
+    from autopilot.mavlink.link import QUICKACK_GAP_S, TcpLink
+
+    frames = _frames()
+    server = TcpLink(("127.0.0.1", 0), listen=True)
+    answer = _messages()[5]
+
+    def read(client, data):
+        client.sendall(data)
+        time.sleep(0.02)
+        assert server.receive()
+
+    try:
+        client = socket.create_connection(server.address)
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        assert server.accept(timeout=2.0)
+        for _ in range(3):  # lockstep: a step, its answer
+            read(client, b"".join(frames))
+            server.send(answer)
+        read(client, b"".join(frames))  # unanswered (held), re-sent later
+        time.sleep(QUICKACK_GAP_S)
+        read(client, b"".join(frames))
+        assert not server.quickack
+        server.send(answer)
+        read(client, frames[0])  # a step in pieces
+        assert not server.quickack
+        read(client, frames[1])
+        assert server.quickack
+        server.send(answer)
+        read(client, b"".join(frames))
+        assert server.quickack
+        client.close()
+        time.sleep(0.02)
+        server.receive()  # the peer's close
+        client = socket.create_connection(server.address)
+        assert server.accept(timeout=2.0) and not server.quickack  # a new peer is judged again
+        client.close()
+    finally:
+        server.close()
+
+
 def _cpu_while_waiting(waiter: Waiter, sources, timeout: float) -> tuple[list, float]:
     start = time.thread_time()
     ready = waiter.wait(sources, timeout)

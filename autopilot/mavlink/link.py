@@ -45,6 +45,7 @@ SEND_DATAGRAM_MAX = 1472  # frames sent per datagram, in bytes: one Ethernet fra
 CONNECT_TIMEOUT_S = 0.5
 SPIN_S = 0.002  # Waiter: how long a lockstep peer's answer is polled for before the wait blocks
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
+QUICKACK_GAP_S = 0.1  # TcpLink: two reads this close with no answer between: a peer that writes a step in pieces
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
 _MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 _CRC = struct.Struct("<H")
@@ -420,6 +421,8 @@ class TcpLink:
         self.address: Address = self._server.getsockname() if self._server else address
         self._packer = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._parser = None
+        self.quickack = False  # each read acknowledged at once (receive())
+        self._unanswered_read = None  # when the last read not answered since was
         self._next_try = 0.0
         self.connections = 0
         self.received = 0
@@ -467,6 +470,7 @@ class TcpLink:
         self.sock, self.peer = sock, peer
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
+        self.quickack, self._unanswered_read = False, None
         self.connections += 1
 
     def _drop(self) -> None:
@@ -492,9 +496,18 @@ class TcpLink:
                 self._drop()
                 return out
             if QUICKACK is not None:
-                # Acknowledge at once: a peer without TCP_NODELAY (pymavlink's tcpin, so RotorPy) holds
-                # its next small frame until our ACK, which Linux would otherwise delay by up to 40 ms.
-                self.sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
+                # Acknowledge at once, if the peer needs it: one without TCP_NODELAY (pymavlink's tcpin,
+                # so RotorPy) that writes a step in pieces holds the next piece until our ACK, which
+                # Linux would otherwise delay by up to 40 ms. Such a peer shows itself by a second read
+                # before our answer (a lockstep peer's re-sent step comes much later); from then on
+                # every read is acknowledged. Otherwise the answer carries the ACK: a QUICKACK would
+                # cost a segment each way, ~1.3 us of this thread a step.
+                if not self.quickack:
+                    now = time.monotonic()
+                    last, self._unanswered_read = self._unanswered_read, now
+                    self.quickack = last is not None and now - last < QUICKACK_GAP_S
+                if self.quickack:
+                    self.sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
             # Whole frames at the start of a read decode fast; from a frame split across reads or
             # garbage on, pymavlink's parser takes the stream until its buffer is empty again.
             msgs: list = []
@@ -524,6 +537,7 @@ class TcpLink:
         try:
             self.sock.sendall(frames[0] if len(frames) == 1 else b"".join(frames))
             self.sent += len(frames)
+            self._unanswered_read = None
         except OSError:
             self._drop()
             return
