@@ -97,7 +97,8 @@ class FlightLog:
         self._named_schemas: dict[str, foxglove.Schema] = {}  # schemas of json_channel topics, by name
         self._last_t_ns = 0
         self._dirty = False  # messages in the open chunk
-        self._pending: list[tuple[_Channel, int, Any]] = []  # (channel, t_ns, bytes, message or (encode, arg)) not yet encoded
+        # (channel, t_ns, item) not yet encoded: bytes, a message, or write_later's (encode, arg)
+        self._pending: list[tuple[_Channel, int, Any]] = []
         # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
         # flush by a sample. Starting at -1: the first message is flushed at once, so even a log
         # killed within its first second holds the schema, the channel and a message.
@@ -171,7 +172,8 @@ class FlightLog:
 
     def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
         """write_encoded() of the messages encode(arg) gives (a list of JSON bytes), called at the next
-        drain: a hot path's formatting done once the step is answered, in the same place in the log."""
+        drain: a hot path's formatting done once the step is answered, in the same place in the log.
+        encode runs under the log's lock (it must not write to the log), on either thread that drains."""
         with self._lock:
             if self._closed:
                 return

@@ -19,8 +19,8 @@ a step's messages in one write.
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx"
 and the exact frame bytes for each frame sent, tap.frames("rx", msgs, addr, run) for the messages of
 each read (`run`: the bytes of the read's leading frames, which the layouts decoded; the others' are
-msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that held no valid frame (logging/mavlink_log.py records both links this way; the link itself stays free
-of logging).
+msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that held no valid frame
+(logging/mavlink_log.py records both links this way; the link itself stays free of logging).
 """
 
 from __future__ import annotations
