@@ -26,6 +26,16 @@ HOLD_AFTER_S = 0.5  # sim time the vehicle settles on the ground before a hold m
 class GroundHold:
     def __init__(self, sim: SimLink, arm_check: Callable[[], str | None], flying: Callable[[], bool]):
         self.sim, self.arm_check, self.flying = sim, arm_check, flying
+        self._gcs_in_at: float | None = None  # the simulated time the GCS was first let in
+
+    def gcs_in(self) -> bool:
+        """Whether GCS requests are served: from the first moment the vehicle settled on, for good.
+        An estimator that complains later (a fix lost in flight) must not silence the ground station's
+        link; only a simulator that starts again from an earlier time closes it again."""
+        t = self.sim.time_s
+        if self._gcs_in_at is None or t < self._gcs_in_at:
+            self._gcs_in_at = t if self.settled() else None
+        return self._gcs_in_at is not None
 
     def settled(self) -> bool:
         t = self.sim.time_s if self.sim.time_usec >= 0 else -1.0
@@ -53,7 +63,7 @@ def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[
             sim.receive()
         # Until the hold begins, GCS requests wait in the socket buffer: every command of a held
         # run then acts at the same simulated instant.
-        settling = hold is not None and not hold.settled()
+        settling = hold is not None and not hold.gcs_in()
         if gcs_fd in ready and not settling:
             gcs.poll()
         else:

@@ -330,6 +330,41 @@ def test_ground_hold_asks_the_estimator_only_until_its_deadline():
         link.close()
 
 
+def test_the_ground_station_once_let_in_is_not_shut_out_by_a_later_estimator_complaint():
+    """GroundHold.gcs_in: closed until the vehicle settled, then open for good (the loop serves the
+    GCS link and its telemetry only while it is open: a fix lost in flight before ESTIMATOR_WAIT_S
+    used to silence both); open again only after settling anew when the simulator starts over."""
+    from autopilot.bus import Bus
+    from autopilot.loop import HOLD_AFTER_S, GroundHold
+    from autopilot.mavlink.link import UdpLink
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.params import ParamStore
+
+    link = UdpLink((HOST, 0))
+    try:
+        sim = SimLink(Bus(), link, LocalProjection(*DEFAULT_HOME), ParamStore(), log=lambda _line: None)
+        answer, asked = ["estimator settling"], []
+
+        def arm_check():
+            asked.append(sim.time_s)
+            return answer[0]
+
+        hold = GroundHold(sim, arm_check, lambda: False)
+        sim.time_usec = round(2 * HOLD_AFTER_S * 1e6)
+        assert not hold.gcs_in()
+        answer[0] = None
+        assert hold.gcs_in()
+        answer[0] = "estimator not converged (horizontal position uncertainty 3.00 m > 1)"
+        n = len(asked)
+        sim.time_usec = round(4 * HOLD_AFTER_S * 1e6)
+        assert hold.gcs_in() and not hold.settled()  # the hold asks again; the GCS stays in
+        assert len(asked) == n + 1  # only settled() asked: gcs_in() did not, once open
+        sim.time_usec = round(0.5 * HOLD_AFTER_S * 1e6)  # a new simulator, from the start
+        assert not hold.gcs_in()
+    finally:
+        link.close()
+
+
 def test_the_simulators_origin_is_projected_again_when_home_or_the_origin_moves():
     """The truth's offset (GPS_GLOBAL_ORIGIN in the local frame) is kept between steps, and is the
     projection's answer for the current home and origin, to the bit, after either moves."""
