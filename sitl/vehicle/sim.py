@@ -351,9 +351,11 @@ class Simulator:
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         while not self._stop and (end_step is None or self.step_index < end_step):
             self._send_sensors()
+            # The wind and the battery's cap need the state now, not the answer: worked out while the
+            # autopilot thinks, they are off the lockstep's critical path (same draws, same order).
+            self._advance_world()
             if not self._await_actuators():
                 break
-            self._advance_world()
             self.x = self.dynamics.step(self.x, self.motors, wind=self._wind, f_ext=self._push_force())
             self.step_index += 1
             last_step = time.monotonic()
