@@ -5,19 +5,29 @@ in a partial chunk. The file is therefore always read front to back with mcap's 
 which needs neither: reading stops at the first record that cannot be read, and `Log.truncated`
 says the footer was never reached. Chunk CRCs are checked, so a torn chunk is dropped whole
 rather than yielding garbage. For a complete file this gives the same messages the summary would.
+
+The records inside a chunk (nine in ten of them messages) are walked here, not by mcap: its
+reader builds a Message object through a byte stream per record, which made reading a flight's
+log take half as long as flying it. A message comes out as (channel id, bytes), and one on a topic
+not asked for costs a slice.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import struct
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable, Collection, Iterator
 
 import numpy as np
 import orjson
-from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap import stream_reader as mcap_stream
+from mcap.exceptions import UnsupportedCompressionError
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -88,8 +98,10 @@ class RecordStream:
     inside the magic, is merely truncated). Shared by `read_log` and `recover`.
     """
 
-    def __init__(self, f: Any, path: str) -> None:
+    def __init__(self, f: Any, path: str, raw_messages: bool = False) -> None:
+        """raw_messages: a chunk's messages come as (channel_id, data) tuples, not Message records."""
         self.path = path
+        self._raw = raw_messages
         self.truncated = False
         self.error: str | None = None
         self._f = f
@@ -108,10 +120,12 @@ class RecordStream:
         # A record cannot be longer than the file; the limit stops a torn length field from making
         # the reader allocate gigabytes.
         size_limit = max(os.fstat(self._f.fileno()).st_size, 1)
-        records = StreamReader(self._f, validate_crcs=True, record_size_limit=size_limit).records
+        reader = _IndexSkipping if self._raw else StreamReader
+        records = reader(self._f, emit_chunks=self._raw, validate_crcs=True, record_size_limit=size_limit).records
         while True:
             try:
                 record = next(records)
+                inner = _chunk_records(record) if self._raw and type(record) is Chunk else None
             except StopIteration:  # footer and closing magic read: the file is complete
                 return
             except Exception as e:  # noqa: BLE001
@@ -122,7 +136,62 @@ class RecordStream:
                 kind = type(e).__name__ if mod == "builtins" else f"{mod}.{type(e).__name__}"
                 self.error = f"{kind}: {e}"
                 return
-            yield record
+            if inner is None:
+                yield record
+            else:
+                yield from inner
+
+
+class _IndexSkipping(StreamReader):
+    """mcap's reader, leaving the message index records after each chunk unparsed (read through, so
+    the data section's CRC still covers them): they index what _chunk_records walks anyway, and
+    parsing their (time, offset) pairs a field at a time took as long as the messages."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
+_RECORD = struct.Struct("<BQ")  # opcode, length
+_CHANNEL_ID = struct.Struct("<H")
+_MESSAGE_HEAD = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list:
+    """A chunk's records, whole or not at all (a CRC or parse error raises before any is given):
+    messages as (channel_id, data), schemas and channels as mcap parses them."""
+    # decompressed as mcap does, with the codecs it found
+    if chunk.compression == "zstd":
+        if mcap_stream.zstandard is None:
+            raise UnsupportedCompressionError("zstandard")
+        data = mcap_stream.zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        if mcap_stream.lz4 is None:
+            raise UnsupportedCompressionError("lz4")
+        data = mcap_stream.lz4.decompress(chunk.data)
+    else:
+        data = chunk.data
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise CRCValidationError(expected=chunk.uncompressed_crc, actual=zlib.crc32(data), record=chunk)
+    out, at, end = [], 0, len(data)
+    head, channel_id = _RECORD.unpack_from, _CHANNEL_ID.unpack_from
+    message = Opcode.MESSAGE
+    while at < end:
+        opcode, length = head(data, at)
+        start, at = at + 9, at + 9 + length
+        if at > end:
+            raise struct.error(f"a record of {length} bytes runs past its chunk's end")
+        if opcode == message:
+            if length < _MESSAGE_HEAD:
+                raise struct.error(f"a message record of {length} bytes")
+            out.append((channel_id(data, start)[0], data[start + _MESSAGE_HEAD:at]))
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            # rare (a chunk's first use of a topic): parsed by mcap, as one record of an uncompressed chunk
+            out += breakup_chunk(Chunk(compression="", data=data[start - 9:at], message_end_time=0,
+                                       message_start_time=0, uncompressed_crc=0, uncompressed_size=0))
+    return out
 
 
 def read_log(path: str | os.PathLike[str],
@@ -137,7 +206,7 @@ def read_log(path: str | os.PathLike[str],
     path = os.fspath(path)
     log = Log(path=path)
     with open(path, "rb") as f:
-        stream = RecordStream(f, path)
+        stream = RecordStream(f, path, raw_messages=True)
         wanted = topics if topics is None or callable(topics) else set(topics).__contains__
         _Decoder(log, wanted).run(stream)
     log.truncated, log.error = stream.truncated, stream.error
@@ -153,16 +222,18 @@ class _Decoder:
 
     def run(self, records: Any) -> None:
         log = self.log
+        by_channel, loads = self.by_channel, orjson.loads
         for record in records:
-            if isinstance(record, Message):
+            if type(record) is tuple or isinstance(record, Message):
+                channel_id, data = record if type(record) is tuple else (record.channel_id, record.data)
                 try:
-                    msgs = self.by_channel[record.channel_id]
+                    msgs = by_channel[channel_id]
                 except KeyError:
-                    raise LogError(f"{log.path}: message on unknown channel {record.channel_id}") from None
+                    raise LogError(f"{log.path}: message on unknown channel {channel_id}") from None
                 if msgs is None:  # a topic not asked for
                     continue
                 try:
-                    msgs.append(orjson.loads(record.data))  # 4x the standard library's speed, same values
+                    msgs.append(loads(data))  # 4x the standard library's speed, same values
                 except ValueError as e:
                     raise LogError(f"{log.path}: undecodable JSON message: {e}") from None
             elif isinstance(record, Schema):
