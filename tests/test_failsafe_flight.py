@@ -28,7 +28,7 @@ from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
 from autopilot.mission import MissionItem
 from sitl.ground.mission_client import upload_mission
-from sitl.ground.station import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF, GroundStation, mavutil
+from sitl.ground.station import GroundStation, mavutil
 from sitl.vehicle.sensors import MEMS_IMU
 from sitl_process import against_sitl
 
@@ -149,8 +149,8 @@ def battery_and_rally(port: int) -> dict:
     rally = [MissionItem(0, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_RALLY_POINT,
                          x=round(lat * 1e7), y=round(lon * 1e7), z=ALT)]
     upload_mission(station.conn, rally, mission_type=mav.MAV_MISSION_TYPE_RALLY)
-    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, ALT)
+    station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, ALT)
     while -station.local_position()[2] < ALT - 0.2:
         pass
     lat, lon = geo(*GOTO_EN)  # nearer the rally point than home
@@ -196,8 +196,8 @@ def takeoff_through_the_ceiling(port: int) -> None:
     station.wait_armable(60)
     station.param_set("GF_MAX_VER_DIST", CEILING_M)
     station.param_set("GF_ACTION", 5)  # land
-    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 5.0)
+    station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 5.0)
     deadline = time.monotonic() + 200
     while time.monotonic() < deadline:  # until it has landed by itself
         hb = station.recv("HEARTBEAT", timeout=1.0)
@@ -228,8 +228,8 @@ def wait_disarmed(station: GroundStation, timeout_s: float) -> None:
 def take_off_to(station: GroundStation, altitude_m: float, reached_m: float) -> None:
     station.wait_heartbeat(120)
     station.wait_armable(60)
-    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m)
+    station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, altitude_m)
     while -station.local_position()[2] < reached_m:
         pass
 

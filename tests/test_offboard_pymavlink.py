@@ -16,8 +16,7 @@ import pytest
 from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
 from autopilot.mavlink.telemetry import MESSAGE_IDS
-from sitl.ground.station import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, MAV_CMD_NAV_TAKEOFF,
-                                 OFFBOARD_MAIN_MODE, OFFBOARD_POSITION_MASK, GcsError, GroundStation, mavutil)
+from sitl.ground.station import OFFBOARD_MAIN_MODE, OFFBOARD_POSITION_MASK, GcsError, GroundStation, mavutil
 from sitl_process import against_sitl
 
 pytestmark = pytest.mark.sitl
@@ -55,9 +54,9 @@ def fly(port: int) -> dict:
     station.wait_armable(60)
     station.param_set("COM_OBL_RC_ACT", LAND)
     with pytest.raises(GcsError, match="DENIED"):  # no stream yet
-        station.command(MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
-    station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 2.0)
+        station.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
+    station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    station.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 2.0)
     deadline = time.monotonic() + 30
     while station.local_position()[2] > -1.9 and time.monotonic() < deadline:
         pass
@@ -66,7 +65,7 @@ def fly(port: int) -> dict:
         station.command(512, msg_id)
         requested[name] = station.wait_for(name, 3.0) is not None
     stream(station, TARGET_NED, 1.0)
-    station.command(MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
+    station.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
     streamed = set()
     assert stream(station, TARGET_NED, 20, lambda m: math.dist((m.x, m.y, m.z), TARGET_NED) < 0.1, streamed)
     setpoint(station, TARGET_NED, x=math.nan)  # NaN where the mask says used: refused

@@ -24,15 +24,7 @@ from sitl.ground.mission_client import (  # noqa: E402
     MissionTransferError, clear_mission, download_mission, upload_mission,
 )
 
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_MISSION_START = 300
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-FORCE_DISARM_MAGIC = 21196
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-                    5: "IN_PROGRESS", 6: "CANCELLED"}
+FORCE_DISARM_MAGIC = 21196  # PX4's COMPONENT_ARM_DISARM param2 that disarms in flight (not in the dialect)
 # `quadpilot gcs mode NAME`: PX4 custom modes (main 4 = AUTO, sub mode), as MAVSDK and QGC name them.
 MODES = {"takeoff": 2, "hold": 3, "loiter": 3, "mission": 4, "rtl": 5, "land": 6}
 OFFBOARD_MAIN_MODE = 6
@@ -47,8 +39,6 @@ OFFBOARD_POSITION_MASK = (mavutil.mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
                           | mavutil.mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
                           | mavutil.mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
                           | mavutil.mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
-LANDED_ON_GROUND = 1
-MISSION_STATE_COMPLETE = 5
 STALL_TIMEOUT_S = 30.0  # no telemetry this long: the autopilot or the simulator is gone
 DEFAULT_CONNECT = f"udpin:0.0.0.0:{ports(0).qgc}"  # where the autopilot sends QGC's telemetry
 
@@ -173,7 +163,7 @@ class GroundStation:
                     # The autopilot says why in a STATUSTEXT that follows the ACK.
                     why = self._statustext_about(("denied", "refused", "not supported", "rejected",
                                                   "does not exist"), 1.0)
-                    raise GcsError(f"{_command_name(command)} refused: {MAV_RESULT_NAMES.get(msg.result, msg.result)}"
+                    raise GcsError(f"{_command_name(command)} refused: {_result_name(msg.result)}"
                                    + (f" ({why})" if why else ""))
                 return
         raise GcsError(f"no COMMAND_ACK for {_command_name(command)} within {timeout_s:.0f} s")
@@ -219,7 +209,7 @@ class GroundStation:
                     return True
             return False
         stream_until(lambda m: False, 1.0)  # PX4 wants the stream before the mode
-        self.command(MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
+        self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, OFFBOARD_MAIN_MODE, 0)
         for target in corners:
             if not stream_until(lambda m: math.hypot(m.x - target[0], m.y - target[1]) < 0.2, timeout_s):
                 raise GcsError(f"offboard: corner {target} not reached within {timeout_s:.0f} s")
@@ -230,7 +220,7 @@ class GroundStation:
         sub = MODES.get(name.lower())
         if sub is None:
             raise GcsError(f"unknown mode {name!r}; choose from {', '.join(sorted(MODES))}")
-        self.command(MAV_CMD_DO_SET_MODE, 1, 4, sub)
+        self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 4, sub)
 
     def wait_armable(self, timeout_s: float) -> None:
         """Until SYS_STATUS reports the pre-arm checks healthy (the estimator has converged)."""
@@ -279,8 +269,8 @@ class GroundStation:
         self.say(f"mission: {len(items)} items uploaded")
         self.wait_for("GLOBAL_POSITION_INT", 10.0)
         self.wait_armable(60.0)
-        self.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        self.command(MAV_CMD_MISSION_START, 0, len(items) - 1)
+        self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.command(mavutil.mavlink.MAV_CMD_MISSION_START, 0, len(items) - 1)
         self.say("mission: armed and started")
         self.follow(len(items), timeout_s, land_when_complete=True)
 
@@ -310,16 +300,16 @@ class GroundStation:
                 self.say(f"autopilot: {msg.text}")
             elif kind == "EXTENDED_SYS_STATE":
                 landed_state = msg.landed_state
-                in_air = in_air or landed_state != LANDED_ON_GROUND
+                in_air = in_air or landed_state != mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and (msg.get_signed() or not self.signing):
                 # signing passes unsigned heartbeats (PX4's allowlist): with a key, the autopilot's are signed
                 armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif (kind == "MISSION_CURRENT" and land_when_complete and not landing and in_air and armed
-                  and getattr(msg, "mission_state", 0) == MISSION_STATE_COMPLETE):
+                  and getattr(msg, "mission_state", 0) == mavutil.mavlink.MISSION_STATE_COMPLETE):
                 self.say("mission: complete, landing")
-                self.command(MAV_CMD_NAV_LAND)
+                self.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
                 landing = True
-            if in_air and not armed and landed_state == LANDED_ON_GROUND:
+            if in_air and not armed and landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND:
                 self.say("mission: landed and disarmed")
                 return
 
@@ -414,6 +404,12 @@ def _command_name(command: int) -> str:
     return entry.name if entry is not None else f"command {command}"
 
 
+def _result_name(result: int) -> str:
+    """A COMMAND_ACK's result as PX4's consoles say it: DENIED, TEMPORARILY_REJECTED, ..."""
+    entry = mavutil.mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else str(result)
+
+
 def format_status(seen: dict) -> str:
     lines = []
     hb = seen.get("HEARTBEAT")
@@ -494,31 +490,31 @@ def run(args) -> int:
             station.upload(mission.items)
             station.say(f"mission: {len(mission.items)} items uploaded")
             station.wait_armable(60.0)
-            station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            station.command(MAV_CMD_MISSION_START, 0, len(mission.items) - 1)
+            station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            station.command(mavutil.mavlink.MAV_CMD_MISSION_START, 0, len(mission.items) - 1)
             station.say("mission: armed and started")
             station.follow(len(mission.items), args.timeout, land_when_complete=True)
         elif cmd == "status":
             seen = station.status()
             print(format_status(seen))
         elif cmd == "arm":
-            station.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             print("armed")
         elif cmd == "disarm":
-            station.command(MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC if args.force else 0)
+            station.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC if args.force else 0)
             print("disarmed")
         elif cmd == "takeoff":
-            station.command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, math.nan if args.altitude is None
+            station.command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, math.nan if args.altitude is None
                             else args.altitude)
             print("taking off")
         elif cmd == "mode":
             station.set_mode(args.mode)
             print(f"mode {args.mode.upper()}")
         elif cmd == "land":
-            station.command(MAV_CMD_NAV_LAND)
+            station.command(mavutil.mavlink.MAV_CMD_NAV_LAND)
             print("landing")
         elif cmd == "rtl":
-            station.command(MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            station.command(mavutil.mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
             print("returning to launch")
         elif cmd == "goto":
             station.command_int(mavutil.mavlink.MAV_CMD_DO_REPOSITION,
