@@ -293,11 +293,12 @@ def test_sensors_are_synthesised_only_while_the_simulator_sends_none():
     assert not s3.active["gnss"]
 
 
-def test_ground_hold_asks_the_estimator_only_until_its_deadline():
-    """GroundHold: settled once HOLD_AFTER_S of simulated time has passed and the estimator is ready,
-    or at ESTIMATOR_WAIT_S whatever it says; from then on the estimator is not asked (every loop turn)."""
+@pytest.fixture
+def ground_hold():
+    """(sim, hold, answer, asked): a GroundHold on a SimLink whose estimator says answer[0] (None:
+    ready), every question's simulated time noted in `asked`."""
     from autopilot.bus import Bus
-    from autopilot.loop import ESTIMATOR_WAIT_S, HOLD_AFTER_S, GroundHold
+    from autopilot.loop import GroundHold
     from autopilot.mavlink.link import UdpLink
     from autopilot.mavlink.sim_link import SimLink
     from autopilot.params import ParamStore
@@ -311,58 +312,51 @@ def test_ground_hold_asks_the_estimator_only_until_its_deadline():
             asked.append(sim.time_s)
             return answer[0]
 
-        hold = GroundHold(sim, arm_check, lambda: False)
-        assert not hold.settled()  # no step yet
-        sim.time_usec = round(0.9 * HOLD_AFTER_S * 1e6)
-        assert not hold.holding()
-        sim.time_usec = round(HOLD_AFTER_S * 1e6)
-        assert not hold.settled()
-        answer[0] = None
-        assert hold.settled() and hold.holding()
-        answer[0] = "estimator not converged"
-        sim.time_usec = round((ESTIMATOR_WAIT_S - 0.1) * 1e6)
-        assert not hold.settled()
-        n = len(asked)
-        sim.time_usec = round(ESTIMATOR_WAIT_S * 1e6)
-        assert hold.settled() and hold.holding()
-        assert len(asked) == n
+        yield sim, GroundHold(sim, arm_check, lambda: False), answer, asked
     finally:
         link.close()
 
 
-def test_the_ground_station_once_let_in_is_not_shut_out_by_a_later_estimator_complaint():
+def test_ground_hold_asks_the_estimator_only_until_its_deadline(ground_hold):
+    """GroundHold: settled once HOLD_AFTER_S of simulated time has passed and the estimator is ready,
+    or at ESTIMATOR_WAIT_S whatever it says; from then on the estimator is not asked (every loop turn)."""
+    from autopilot.loop import ESTIMATOR_WAIT_S, HOLD_AFTER_S
+
+    sim, hold, answer, asked = ground_hold
+    assert not hold.settled()  # no step yet
+    sim.time_usec = round(0.9 * HOLD_AFTER_S * 1e6)
+    assert not hold.holding()
+    sim.time_usec = round(HOLD_AFTER_S * 1e6)
+    assert not hold.settled()
+    answer[0] = None
+    assert hold.settled() and hold.holding()
+    answer[0] = "estimator not converged"
+    sim.time_usec = round((ESTIMATOR_WAIT_S - 0.1) * 1e6)
+    assert not hold.settled()
+    n = len(asked)
+    sim.time_usec = round(ESTIMATOR_WAIT_S * 1e6)
+    assert hold.settled() and hold.holding()
+    assert len(asked) == n
+
+
+def test_the_ground_station_once_let_in_is_not_shut_out_by_a_later_estimator_complaint(ground_hold):
     """GroundHold.gcs_in: closed until the vehicle settled, then open for good (the loop serves the
     GCS link and its telemetry only while it is open: a fix lost in flight before ESTIMATOR_WAIT_S
     used to silence both); open again only after settling anew when the simulator starts over."""
-    from autopilot.bus import Bus
-    from autopilot.loop import HOLD_AFTER_S, GroundHold
-    from autopilot.mavlink.link import UdpLink
-    from autopilot.mavlink.sim_link import SimLink
-    from autopilot.params import ParamStore
+    from autopilot.loop import HOLD_AFTER_S
 
-    link = UdpLink((HOST, 0))
-    try:
-        sim = SimLink(Bus(), link, LocalProjection(*DEFAULT_HOME), ParamStore(), log=lambda _line: None)
-        answer, asked = ["estimator settling"], []
-
-        def arm_check():
-            asked.append(sim.time_s)
-            return answer[0]
-
-        hold = GroundHold(sim, arm_check, lambda: False)
-        sim.time_usec = round(2 * HOLD_AFTER_S * 1e6)
-        assert not hold.gcs_in()
-        answer[0] = None
-        assert hold.gcs_in()
-        answer[0] = "estimator not converged (horizontal position uncertainty 3.00 m > 1)"
-        n = len(asked)
-        sim.time_usec = round(4 * HOLD_AFTER_S * 1e6)
-        assert hold.gcs_in() and not hold.settled()  # the hold asks again; the GCS stays in
-        assert len(asked) == n + 1  # only settled() asked: gcs_in() did not, once open
-        sim.time_usec = round(0.5 * HOLD_AFTER_S * 1e6)  # a new simulator, from the start
-        assert not hold.gcs_in()
-    finally:
-        link.close()
+    sim, hold, answer, asked = ground_hold
+    sim.time_usec = round(2 * HOLD_AFTER_S * 1e6)
+    assert not hold.gcs_in()
+    answer[0] = None
+    assert hold.gcs_in()
+    answer[0] = "estimator not converged (horizontal position uncertainty 3.00 m > 1)"
+    n = len(asked)
+    sim.time_usec = round(4 * HOLD_AFTER_S * 1e6)
+    assert hold.gcs_in() and not hold.settled()  # the hold asks again; the GCS stays in
+    assert len(asked) == n + 1  # only settled() asked: gcs_in() did not, once open
+    sim.time_usec = round(0.5 * HOLD_AFTER_S * 1e6)  # a new simulator, from the start
+    assert not hold.gcs_in()
 
 
 def test_the_simulators_origin_is_projected_again_when_home_or_the_origin_moves():
