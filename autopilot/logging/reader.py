@@ -77,11 +77,12 @@ class Log:
             raise KeyError(f"{self.path}: topic {topic!r} has no field {name!r}") from None
         if not values:
             return np.empty(0)
-        if all(isinstance(v, bool) for v in values):
+        types = set(map(type, values))  # JSON's: bool, int, float, str, list, dict, NoneType
+        if types == {bool}:
             return np.array(values, dtype=bool)
         # Strings first: numpy would silently parse a numeric-looking string as a float
-        if any(isinstance(v, str) for v in values):
-            if all(isinstance(v, str) for v in values):
+        if str in types:
+            if types == {str}:
                 return np.array(values, dtype=str)
             return np.array(values, dtype=object)
         try:
