@@ -326,7 +326,7 @@ class Simulator:
             ready = self._waiter.wait([self.link], timeout)
             if not ready:
                 continue
-            for msg, addr in self.link.receive():
+            for msg, addr in self.link.receive(views=True):  # the answer's fields, no message object
                 if self.scheme == "udp" and addr != self.autopilot:  # only the autopilot drives the motors
                     self.foreign_frames += 1
                     continue
