@@ -10,7 +10,7 @@ lands in the file. It writes the header's library as "foxglove-sdk-python/<versi
 
 Crash safety: MCAP buffers messages in memory until a chunk is written, so a SIGKILL loses the open
 chunk. The chunk is therefore closed and handed to the OS at least once per `flush_period_s` of sim
-time (checked on every write) and of wall time (a background thread, which also covers a stalled
+time (checked on every write; a chunk is cut after the first message at or past the period) and of wall time (a background thread, which also covers a stalled
 loop that publishes nothing). Data handed to the OS survives the death of the process; it is not
 fsync'ed, so a power cut may still lose it. `autopilot.logging.reader.read_log` reads such a file.
 """
@@ -95,13 +95,20 @@ class FlightLog:
         self._channels: dict[str, _Channel] = {}
         self._schemas: dict[type, foxglove.Schema] = {}
         self._named_schemas: dict[str, foxglove.Schema] = {}  # schemas of json_channel topics, by name
-        self._last_t_ns = 0
+        self._last_t_ns = 0  # of the latest message handed to the writer
         self._dirty = False  # messages in the open chunk
-        self._pending: list[tuple[_Channel, int, Any]] = []  # (channel, t_ns, bytes or message) not yet encoded
+        # What was logged since the last drain, in order, encoded then (drain): (topic, message) from
+        # attach(), whose channel and change are judged at the drain; (channel, message) from write();
+        # (channel, t_ns, bytes or (encode, arg)) from write_encoded() and write_later(). Times become
+        # ns at the drain. One list for the log's life: attach() appends to it without the lock
+        # (list.append is atomic), the drain removes what it took.
+        self._pending: list[tuple] = []
+        self._last_recorded: dict[str, tuple] = {}  # LOGGED_ON_CHANGE topics: what was last logged
         # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
         # flush by a sample. Starting at -1: the first message is flushed at once, so even a log
         # killed within its first second holds the schema, the channel and a message.
         self._next_flush_ns = -1
+        self._flush_t = self._flush_time()
         self._last_flush_wall = time.monotonic()
 
         self._stop = threading.Event()
@@ -119,23 +126,12 @@ class FlightLog:
         (`drain`): messages are immutable, and the autopilot's loop drains once it has answered
         the simulator's step, so that encoding overlaps the simulator's work instead of adding to it.
         """
-        t = msg.t
         with self._lock:
             if self._closed:
                 return
-            ch = self._channels.get(topic)
-            if ch is None:
-                ch = self._register(topic, type(msg))
-            elif ch.cls is not type(msg):
-                raise TypeError(
-                    f"topic {topic!r} carries {getattr(ch.cls, '__name__', ch.cls)}, "
-                    f"got {type(msg).__name__}"
-                )
-            if 0.0 <= t < _MAX_T:
-                self._last_t_ns = t_ns = round(t * 1e9)
-            else:
-                t_ns = self._last_t_ns
-            self._add_locked(ch, t_ns, msg)
+            self._add_locked((self._channel_of(topic, msg), msg))
+            if msg.t >= self._flush_t:
+                self._drain_locked()
 
     def json_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> Any:
         """Register `topic` for messages that the caller encodes itself (`write_encoded`), with
@@ -164,55 +160,105 @@ class FlightLog:
         with self._lock:
             if self._closed:
                 return
-            if t_ns > self._last_t_ns:
-                self._last_t_ns = t_ns
             for item in data:
-                self._add_locked(channel, t_ns, item)
+                self._add_locked((channel, t_ns, item))
+            if t_ns >= self._next_flush_ns:
+                self._drain_locked()
+
+    def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
+        """write_encoded() of the messages encode(arg) gives (a list of JSON bytes), called at the next
+        drain: a hot path's formatting done once the step is answered, in the same place in the log."""
+        with self._lock:
+            if self._closed:
+                return
+            self._add_locked((channel, t_ns, (encode, arg)))
+            if t_ns >= self._next_flush_ns:
+                self._drain_locked()
 
     @staticmethod
     def time_ns(t: float) -> int | None:
         """Sim time t (s) as an MCAP timestamp in ns, or None if it cannot be one (NaN, < 0)."""
         return round(t * 1e9) if 0.0 <= t < _MAX_T else None
 
-    def _add_locked(self, ch: _Channel, t_ns: int, item: Any) -> None:
-        """Queue a message (bytes, or a dataclass to encode); the sim-time flush schedule drains."""
-        self._pending.append((ch, t_ns, item))
-        if t_ns >= self._next_flush_ns:
-            self._flush_locked()
-        elif len(self._pending) >= MAX_PENDING:
+    def _add_locked(self, entry: tuple) -> None:
+        self._pending.append(entry)
+        if len(self._pending) >= MAX_PENDING:
             self._drain_locked()
 
     def drain(self) -> None:
-        """Encode and hand the queued messages to the MCAP writer (into the open chunk)."""
+        """Encode and hand the queued messages to the MCAP writer (into the open chunk), closing the
+        chunk on the sim-time schedule: after the first message at or past `flush_period_s` from the
+        last flush, as if each had been written when it was logged."""
         with self._lock:
             if not self._closed:
                 self._drain_locked()
 
     def _drain_locked(self) -> None:
-        if not self._pending:
+        pending = self._pending
+        if not pending:
             return
-        pending, self._pending = self._pending, []
-        self._dirty = True
-        for ch, t_ns, item in pending:
-            ch.log(item if type(item) is bytes else to_json_bytes(item), t_ns)
+        taken = pending[:]
+        del pending[:len(taken)]  # what attach() appended meanwhile stays for the next drain
+        last, channels, on_change = self._last_t_ns, self._channels, self._last_recorded
+        for entry in taken:
+            if len(entry) == 2:  # (topic, message) from attach(), (channel, message) from write()
+                ch, msg = entry
+                if type(ch) is str:
+                    topic = ch
+                    if topic in LOGGED_ON_CHANGE:
+                        # the type and every field but t (a dataclasses.replace costs four times as much)
+                        key = (type(msg), *[getattr(msg, n) for n in _field_names(type(msg)) if n != "t"])
+                        if on_change.get(topic) == key:
+                            continue
+                        on_change[topic] = key
+                    ch = channels.get(topic)
+                    if ch is None or ch.cls is not type(msg):
+                        ch = self._channel_of(topic, msg)
+                t = msg.t
+                if 0.0 <= t < _MAX_T:  # else at the previous message's time
+                    last = round(t * 1e9)
+                t_ns = last
+                ch.log(to_json_bytes(msg), t_ns)
+            else:
+                ch, t_ns, item = entry
+                if t_ns > last:
+                    last = t_ns
+                if type(item) is bytes:
+                    ch.log(item, t_ns)
+                else:  # write_later's
+                    for data in item[0](item[1]):
+                        ch.log(data, t_ns)
+            self._dirty = True
+            if t_ns >= self._next_flush_ns:
+                self._last_t_ns = last
+                self._cut_chunk()
+        self._last_t_ns = last
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,
-        and LOGGED_ON_CHANGE ones when they change."""
-        last: dict[str, Any] = {}
+        and LOGGED_ON_CHANGE ones when they change. A publication only queues the message: which
+        channel, whether it changed, its encoding are the drain's."""
+        pending = self._pending
+        append = pending.append
 
         def record(topic: str, msg: Any) -> None:
-            if topic in NOT_LOGGED:
-                return
-            if topic in LOGGED_ON_CHANGE:
-                # the type and every field but t (a dataclasses.replace costs four times as much, at 400 Hz)
-                key = (type(msg), *[getattr(msg, n) for n in _field_names(type(msg)) if n != "t"])
-                if last.get(topic) == key:
-                    return
-                last[topic] = key
-            self.write(topic, msg)
+            if topic not in NOT_LOGGED and not self._closed:
+                append((topic, msg))
+                if msg.t >= self._flush_t or len(pending) >= MAX_PENDING:
+                    self.drain()  # the chunk is due (a caller that never drains has it on disk too)
 
         bus.subscribe_all(record)
+
+    def _channel_of(self, topic: str, msg: Any) -> _Channel:
+        """`topic`'s channel for `msg`, registered with its first message; TypeError if the type changed."""
+        ch = self._channels.get(topic)
+        if ch is None:
+            return self._register(topic, type(msg))
+        if ch.cls is not type(msg):
+            raise TypeError(
+                f"topic {topic!r} carries {getattr(ch.cls, '__name__', ch.cls)}, got {type(msg).__name__}"
+            )
+        return ch
 
     def _register(self, topic: str, cls: type) -> _Channel:
         known = self._schemas.get(cls)
@@ -249,11 +295,20 @@ class FlightLog:
 
     def _flush_locked(self) -> None:
         self._drain_locked()
+        self._cut_chunk()
+
+    def _cut_chunk(self) -> None:
         if self._dirty:
             self._writer.flush()  # closes the chunk and hands it to the OS
             self._dirty = False
         self._next_flush_ns = self._last_t_ns + self._period_ns
+        self._flush_t = self._flush_time()
         self._last_flush_wall = time.monotonic()
+
+    def _flush_time(self) -> float:
+        """A sim time (s) below which no message reaches _next_flush_ns: what a publication compares
+        its t with, instead of converting it to ns."""
+        return (self._next_flush_ns - 1) * 1e-9
 
     def _flush_loop(self) -> None:
         """Wall-clock flusher: runs once a period has passed without a flush."""

@@ -21,7 +21,8 @@ The schemas are written out below from Foxglove's published definitions (foxglov
 schemas/jsonschema): same names, field names and enum values; the scene primitives this log never
 uses (arrows, cubes, cylinders, triangles, texts, models) are declared only as arrays, always empty.
 Pose messages are formatted with % rather than through a dict and json: they are the adapter's hot
-path (three topics at 50 Hz) and formatting costs a third of encoding.
+path (three topics at 50 Hz) and formatting costs a third of encoding; and formatted by the log's
+drain (FlightLog.write_later), once the step is answered.
 """
 
 from __future__ import annotations
@@ -132,14 +133,31 @@ def _time(t_ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-def _pose_json(p: Sequence[float], q_wxyz: Sequence[float]) -> str | None:
-    """foxglove.Pose of a position and a [w, x, y, z] quaternion; None if any number is not finite
-    (JSON has no NaN and Foxglove's schema allows no null: such a pose is not drawn)."""
+def _pose_values(p: Sequence[float], q_wxyz: Sequence[float]) -> tuple[float, ...] | None:
+    """The numbers of a foxglove.Pose of a position and a [w, x, y, z] quaternion, in _POSE's order;
+    None if any is not finite (JSON has no NaN and Foxglove's schema allows no null: such a pose is
+    not drawn)."""
     v = (float(p[0]), float(p[1]), float(p[2]), float(q_wxyz[1]), float(q_wxyz[2]),
          float(q_wxyz[3]), float(q_wxyz[0]))
-    if not math.isfinite(sum(v)):  # NaN and inf survive a sum
-        return None
-    return ('{"position":{"x":%r,"y":%r,"z":%r},"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}' % v)
+    return v if math.isfinite(sum(v)) else None  # NaN and inf survive a sum
+
+
+_POSE = '{"position":{"x":%r,"y":%r,"z":%r},"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}'
+_TF = '"translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}'  # a Pose's, renamed
+_STAMP = '{"timestamp":{"sec":%d,"nsec":%d},'
+
+
+def _pose_in_frame(arg: tuple[int, tuple[float, ...]]) -> list[bytes]:
+    """foxglove.PoseInFrame in map at t_ns (a FlightLog.write_later encoder: formatted at the drain)."""
+    t_ns, v = arg
+    return [(_STAMP % divmod(t_ns, _BILLION) + '"frame_id":"%s","pose":' % MAP + _POSE % v + "}").encode()]
+
+
+def _frame_transform(arg: tuple[int, tuple[float, ...]]) -> list[bytes]:
+    """foxglove.FrameTransform map -> base_link at t_ns (a FlightLog.write_later encoder)."""
+    t_ns, v = arg
+    return [(_STAMP % divmod(t_ns, _BILLION) + '"parent_frame_id":"%s","child_frame_id":"%s",' % (MAP, BODY)
+             + _TF % v).encode()]
 
 
 def _color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
@@ -196,7 +214,7 @@ class FoxgloveAdapter:
         self._horizon_period = 1.0 / horizon_rate_hz - 1e-6
         self._location_period = 1.0 / location_rate_hz - 1e-6
         self._horizon_lifetime_ns = round(3e9 / horizon_rate_hz)  # gone soon after predictions stop
-        self._next = {"truth": 0.0, "estimate": 0.0, "horizon": 0.0, "location": 0.0}
+        self._next_truth = self._next_estimate = self._next_horizon = self._next_location = 0.0
         self._static_written = False
 
     def attach(self, bus: Any) -> None:
@@ -210,49 +228,50 @@ class FoxgloveAdapter:
 
     # --- writing ---
 
-    def _write(self, topic: str, t_ns: int, data: str) -> None:
+    def _channel(self, topic: str) -> Any:
         ch = self._channels.get(topic)
         if ch is None:
             name = TOPICS[topic]
             ch = self._channels[topic] = self.flight_log.json_channel(topic, name, SCHEMAS[name])
-        self.flight_log.write_encoded(ch, t_ns, data.encode())
+        return ch
 
-    def _due(self, stream: str, t: float, period: float) -> bool:
-        if t >= self._next[stream]:
-            self._next[stream] = t + period
-            return True
-        return False
+    def _write(self, topic: str, t_ns: int, data: str) -> None:
+        self.flight_log.write_encoded(self._channel(topic), t_ns, data.encode())
 
     # --- handlers ---
+    # The 400 Hz topics' handlers decide at publication whether a message is written (decimation by
+    # sim time, finite numbers) and leave its formatting to the log's drain (write_later), after the
+    # step is answered.
 
     def _on_truth(self, _topic: str, msg: Any) -> None:
-        if not self._due("truth", msg.t, self._period):
+        t = msg.t
+        if not t >= self._next_truth:
             return
-        t_ns = self.flight_log.time_ns(msg.t)
-        pose = _pose_json(msg.position, msg.quaternion)
+        self._next_truth = t + self._period
+        t_ns = self.flight_log.time_ns(t)
+        pose = _pose_values(msg.position, msg.quaternion)
         if t_ns is None or pose is None:
             return
-        sec, nsec = divmod(t_ns, _BILLION)
         if not self._static_written:
             self._static_written = True
             self._write("/tf_static", t_ns, _encode({
-                "timestamp": {"sec": sec, "nsec": nsec}, "parent_frame_id": MAP, "child_frame_id": MAP_NED,
+                "timestamp": _time(t_ns), "parent_frame_id": MAP, "child_frame_id": MAP_NED,
                 "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
                 "rotation": dict(zip("xyzw", _ENU_TO_NED))}))
-        # A Pose's position and orientation are a FrameTransform's translation and rotation.
-        tf = pose.replace('"position"', '"translation"', 1).replace('"orientation"', '"rotation"', 1)
-        self._write("/tf", t_ns, '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"%s",'
-                    '"child_frame_id":"%s",%s' % (sec, nsec, MAP, BODY, tf[1:]))
-        self._pose("/pose/truth", sec, nsec, t_ns, pose)
+        later = self.flight_log.write_later
+        later(self._channel("/tf"), t_ns, _frame_transform, (t_ns, pose))
+        later(self._channel("/pose/truth"), t_ns, _pose_in_frame, (t_ns, pose))
 
     def _on_estimate(self, _topic: str, msg: Any) -> None:
         t = msg.t
-        if self.projection is not None and self._due("location", t, self._location_period):
+        if self.projection is not None and t >= self._next_location:
+            self._next_location = t + self._location_period
             p = msg.position
             if math.isfinite(p[0] + p[1] + p[2]):
                 lat, lon, alt = self.projection.to_global(p)
                 self._location("/location", t, lat, lon, alt)
-        if self._due("estimate", t, self._period):
+        if t >= self._next_estimate:
+            self._next_estimate = t + self._period
             self._pose_of("/pose/estimate", t, msg.position, msg.quaternion)
 
     def _on_reference(self, _topic: str, msg: Any) -> None:
@@ -261,13 +280,9 @@ class FoxgloveAdapter:
 
     def _pose_of(self, topic: str, t: float, position, q_wxyz) -> None:
         t_ns = self.flight_log.time_ns(t)
-        pose = _pose_json(position, q_wxyz)
+        pose = _pose_values(position, q_wxyz)
         if t_ns is not None and pose is not None:
-            self._pose(topic, *divmod(t_ns, _BILLION), t_ns, pose)
-
-    def _pose(self, topic: str, sec: int, nsec: int, t_ns: int, pose: str) -> None:
-        self._write(topic, t_ns, '{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"%s","pose":%s}'
-                    % (sec, nsec, MAP, pose))
+            self.flight_log.write_later(self._channel(topic), t_ns, _pose_in_frame, (t_ns, pose))
 
     def _on_path(self, _topic: str, msg: Any) -> None:
         t_ns = self.flight_log.time_ns(msg.t)
@@ -280,8 +295,9 @@ class FoxgloveAdapter:
         self._write("/mission/path", t_ns, _encode({"deletions": [], "entities": [entity]}))
 
     def _on_prediction(self, _topic: str, msg: Any) -> None:
-        if not self._due("horizon", msg.t, self._horizon_period):
+        if not msg.t >= self._next_horizon:
             return
+        self._next_horizon = msg.t + self._horizon_period
         t_ns = self.flight_log.time_ns(msg.t)
         points = _points(_triples(msg.positions))
         if t_ns is None or not points:

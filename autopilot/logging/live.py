@@ -1,7 +1,7 @@
 """The live view: a Foxglove WebSocket server (foxglove-sdk) publishing the flight as it happens,
 on the same topics and schemas as its MCAP log, so a layout made for a log works live too.
 
-`LiveView` is the sink a `FoxgloveAdapter` writes to (json_channel, write_encoded, time_ns: the
+`LiveView` is the sink a `FoxgloveAdapter` writes to (json_channel, write_encoded, write_later, time_ns: the
 FlightLog interface the adapter uses), so the Foxglove topics (/tf, /pose/*, /mission/path,
 /nmpc/horizon, /location, /log) are encoded once, by the adapter; the plain bus topics (/power,
 /nmpc/status, /reference, ...) are encoded as FlightLog encodes them, and only while a client
@@ -62,6 +62,11 @@ class LiveView:
             self._latched[topic] = (channel, t_ns, data)
         if channel.has_sinks():
             channel.log(data, log_time=t_ns)
+
+    def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
+        """FlightLog.write_later's: here at once (nothing here waits for the step's answer)."""
+        for data in encode(arg):
+            self.write_encoded(channel, t_ns, data)
 
     # --- the plain bus topics -------------------------------------------------------------------
 
