@@ -84,15 +84,18 @@ class Failsafe:
         # control tick: the same inputs (and parameters) give the same answer, nothing.
         self._battery_judged = None  # the /power message
         self._motors_judged: tuple | None = None  # (/control/input, /actuator/command), no motor stopped
+        self._fence_idle: bool | None = None  # nothing to check (GF_ACTION none, or no fence nor limit); None: ask
         params.subscribe(self._on_param)
         bus.subscribe("/mission/uploaded", self._on_uploaded)
 
     def _on_param(self, _name: str, _value: float) -> None:
         self._battery_judged = None  # its thresholds, its capacity
+        self._fence_idle = None  # GF_ACTION, GF_MAX_*
 
     def _on_uploaded(self, _topic: str, msg) -> None:
         if msg.mission_type == MAV_MISSION_TYPE_FENCE:
             self.fence = Fence(list(msg.items))
+            self._fence_idle = None
 
     # -- every state estimate --
     def check(self, t: float, flying: bool, vehicle) -> list[Action]:
@@ -146,13 +149,14 @@ class Failsafe:
 
     def _geofence(self, vehicle, horizon, prediction) -> list[Action]:
         tick = horizon.t if horizon is not None else None
-        if tick == self._fence_tick:
-            return []  # checked once a control tick (the horizon's)
+        if tick == self._fence_tick or self._fence_idle:
+            return []  # checked once a control tick (the horizon's), and only with something to check
         p = self.params
         action = FENCE_ACTIONS[int(p["GF_ACTION"])]
         limits = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
-        if action == "none" or (self.fence.empty and not any(limits)):
-            return []  # only with something to check
+        self._fence_idle = action == "none" or (self.fence.empty and not any(limits))
+        if self._fence_idle:
+            return []
         self._fence_tick = tick
         points = [np.array(vehicle.position), self._stopping_point(vehicle)]
         if horizon is not None and horizon.active:

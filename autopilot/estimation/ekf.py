@@ -247,6 +247,7 @@ class _Update:
         self.s, self.ratio = np.zeros(rows), np.zeros(1)
         self.call = compiled.Bound(lib, f"ekf_update{rows}", [x, P, self.y, self.H, self.r, self.gate],
                            [self.x, self.P, self.dx, self.s, self.ratio])
+        self.x_m, self.P_m = memoryview(self.x), memoryview(self.P.reshape(-1))  # what an accepted update copies
 
 
 class ErrorStateEkf:
@@ -270,6 +271,12 @@ class ErrorStateEkf:
         self._hist_t = np.full(HISTORY, -np.inf)
         self._hist_pv = np.zeros((HISTORY, 6))  # position and velocity (x[0:6])
         self._hist_i = 0
+        # Flat memoryviews of the same arrays, for what every IMU sample copies: a view's item and
+        # slice assignments cost a fifth of numpy's on arrays this small (the same doubles).
+        self._imu_m, self._x_m, self._x_next_m = memoryview(self._imu), memoryview(self._x), memoryview(self._x_next)
+        self._P_m, self._P_next_m = memoryview(self._P.reshape(-1)), memoryview(self._P_next.reshape(-1))
+        self._pv_m, self._hist_t_m = memoryview(self._x)[0:6], memoryview(self._hist_t)
+        self._hist_pv_m = memoryview(self._hist_pv.reshape(-1))
         self.set_magnetic_field(*magnetic_field.declination_inclination_deg(*DEFAULT_HOME))
 
     # The state lives in the arrays the compiled functions are bound to: no setters, so they are changed
@@ -284,6 +291,11 @@ class ErrorStateEkf:
     def q(self) -> tuple[float, float, float, float]:
         """Attitude, body to world [w, x, y, z]."""
         return tuple(self._x[XQ].tolist())
+
+    def nominal(self) -> list[float]:
+        """The nominal state as floats, in x's order (XP, XV, XQ, XBA, XBG, XBB): one conversion for
+        a node that publishes several of its parts."""
+        return self._x.tolist()
 
     @property
     def R(self) -> np.ndarray:
@@ -333,20 +345,20 @@ class ErrorStateEkf:
     # -- propagation ----------------------------------------------------------------------------
     def predict(self, accel, gyro, dt: float) -> None:
         """Propagate over dt with the specific force (m/s^2) and rate (rad/s) measured in body FLU."""
-        imu = self._imu
-        imu[0:3] = accel
-        imu[3:6] = gyro
+        imu = self._imu_m
+        imu[0], imu[1], imu[2] = accel
+        imu[3], imu[4], imu[5] = gyro
         imu[6] = dt
         self._predict()
-        self._x[:] = self._x_next
-        self._P[:] = self._P_next
+        self._x_m[:] = self._x_next_m
+        self._P_m[:] = self._P_next_m
         self.t += dt
         self._record()
 
     def _record(self) -> None:
         i = self._hist_i = (self._hist_i + 1) % HISTORY
-        self._hist_t[i] = self.t
-        self._hist_pv[i] = self._x[0:6]
+        self._hist_t_m[i] = self.t
+        self._hist_pv_m[6 * i:6 * i + 6] = self._pv_m
 
     def past(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity at time t (the nearest recorded instant; now if t is in the future)."""
@@ -373,8 +385,8 @@ class ErrorStateEkf:
         ratio = float(u.ratio[0])
         accepted = ratio <= 1.0  # NaN: rejected
         if accepted:
-            self._x[:] = u.x
-            self._P[:] = u.P
+            self._x_m[:] = u.x_m
+            self._P_m[:] = u.P_m
             self._hist_pv += u.dx[0:6]  # the delayed fixes to come see the correction too
         return Fusion(u.y.copy(), u.s.copy(), ratio, accepted)
 

@@ -388,9 +388,9 @@ class EstimatorNode:
     # -- output ---------------------------------------------------------------------------------
     def _publish(self, imu: ImuSample) -> None:
         e = self.ekf
-        g, bg = imu.gyro_rad_s, e.bg.tolist()
-        self.state = VehicleState(imu.t, tuple(e.p.tolist()), tuple(e.v.tolist()), e.q,
-                                  (g[0] - bg[0], g[1] - bg[1], g[2] - bg[2]))
+        g, x = imu.gyro_rad_s, e.nominal()
+        self.state = VehicleState(imu.t, (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]),
+                                  (g[0] - x[13], g[1] - x[14], g[2] - x[15]))
         self.bus.publish("/estimator/state", self.state)
         if imu.t + 1e-9 >= self._next_status_t:
             self._next_status_t = imu.t + 1.0 / STATUS_RATE_HZ

@@ -74,11 +74,15 @@ class SyntheticSensors:
         self.active: dict[str, bool] = {"gnss": False, "baro": False, "mag": False}
         # Each kind's mode, read again when its parameter changes (_on runs three times a step)
         self._mode = {kind: MODES[int(params[name])] for name, kind in KIND_OF_PARAM.items()}
+        # Every kind off for good (its mode off, or auto and the simulator sends its own): nothing to
+        # look at until a parameter changes (the simulator that sends every sensor, ours, every step)
+        self._silent = False
         params.subscribe(self._on_param)
 
     def _on_param(self, name: str, value: float) -> None:
         if name in KIND_OF_PARAM:
             self._mode[KIND_OF_PARAM[name]] = MODES[int(value)]
+            self._silent = False
 
     def heard(self, kind: str, t: float) -> None:
         """The simulator sent a measurement of this kind ("gnss" for GNSS or external position)."""
@@ -102,9 +106,13 @@ class SyntheticSensors:
         n = self.noise
         if self._t0 is None:
             self._t0 = t
+        if self._silent:
+            return []
         gnss, mag, baro = self._on("gnss", t), self._on("mag", t), self._on("baro", t)
         out = []
         if not (gnss or mag or baro):
+            self._silent = all(mode == "off" or (mode == "auto" and self._heard[kind] != -math.inf)
+                               for kind, mode in self._mode.items())
             return out
         truth = truth()
         if gnss:

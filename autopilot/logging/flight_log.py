@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import atexit
 import json
+import math
 import os
 import threading
 import time
@@ -108,6 +109,7 @@ class FlightLog:
         # flush by a sample. Starting at -1: the first message is flushed at once, so even a log
         # killed within its first second holds the schema, the channel and a message.
         self._next_flush_ns = -1
+        self._drained = False  # drain() has been called: the chunks are cut there
         self._flush_t = self._flush_time()
         self._last_flush_wall = time.monotonic()
 
@@ -162,7 +164,7 @@ class FlightLog:
                 return
             for item in data:
                 self._add_locked((channel, t_ns, item))
-            if t_ns >= self._next_flush_ns:
+            if t_ns * 1e-9 >= self._flush_t:
                 self._drain_locked()
 
     def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
@@ -172,7 +174,7 @@ class FlightLog:
             if self._closed:
                 return
             self._add_locked((channel, t_ns, (encode, arg)))
-            if t_ns >= self._next_flush_ns:
+            if t_ns * 1e-9 >= self._flush_t:
                 self._drain_locked()
 
     @staticmethod
@@ -188,9 +190,14 @@ class FlightLog:
     def drain(self) -> None:
         """Encode and hand the queued messages to the MCAP writer (into the open chunk), closing the
         chunk on the sim-time schedule: after the first message at or past `flush_period_s` from the
-        last flush, as if each had been written when it was logged."""
+        last flush, as if each had been written when it was logged.
+
+        From a caller's first drain on, publications no longer cut a due chunk themselves: its drains
+        do (the loop's, once a step is answered), in the same place in the file."""
         with self._lock:
             if not self._closed:
+                self._drained = True
+                self._flush_t = math.inf
                 self._drain_locked()
 
     def _drain_locked(self) -> None:
@@ -245,7 +252,9 @@ class FlightLog:
             if topic not in NOT_LOGGED and not self._closed:
                 append((topic, msg))
                 if msg.t >= self._flush_t or len(pending) >= MAX_PENDING:
-                    self.drain()  # the chunk is due (a caller that never drains has it on disk too)
+                    with self._lock:  # the chunk is due (a caller that never drains has it on disk too)
+                        if not self._closed:
+                            self._drain_locked()
 
         bus.subscribe_all(record)
 
@@ -306,9 +315,9 @@ class FlightLog:
         self._last_flush_wall = time.monotonic()
 
     def _flush_time(self) -> float:
-        """A sim time (s) below which no message reaches _next_flush_ns: what a publication compares
-        its t with, instead of converting it to ns."""
-        return (self._next_flush_ns - 1) * 1e-9
+        """The sim time (s) at which a publication drains, the chunk being due: below it no message
+        reaches _next_flush_ns (compared in s, not converted to ns); never once the caller drains."""
+        return math.inf if self._drained else (self._next_flush_ns - 1) * 1e-9
 
     def _flush_loop(self) -> None:
         """Wall-clock flusher: runs once a period has passed without a flush."""
