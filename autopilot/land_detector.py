@@ -50,12 +50,14 @@ class LandDetector:
         self.f_z: float | None = None  # filtered body-z specific force (from the first sample)
         self._t: float | None = None
         self._since: float | None = None
-        self.state = LandDetected(0.0, False, False, False, False)
+        self.state: LandDetected | None = None  # before the first sample
 
     def on_command(self, control: ControlInput) -> None:
         self.command_n = float(sum(control.rotor_thrust_n))
 
     def update(self, imu: ImuSample, vehicle: VehicleState, descending: bool) -> LandDetected:
+        """The stages after this sample: a new LandDetected when one changes, else the one before
+        (its t is when the stages it says began; the commander node publishes each new one)."""
         t = imu.t
         dt = 0.0 if self._t is None else max(t - self._t, 0.0)
         self._t = t
@@ -83,5 +85,7 @@ class LandDetector:
         elif self._since is None:
             self._since = t
         landed = maybe and t - self._since >= DWELL_S
-        self.state = LandDetected(t, supported, contact, maybe, landed)
+        s = self.state
+        if s is None or (supported, contact, maybe, landed) != (s.supported, s.ground_contact, s.maybe_landed, s.landed):
+            self.state = LandDetected(t, supported, contact, maybe, landed)
         return self.state

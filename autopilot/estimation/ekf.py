@@ -248,6 +248,8 @@ class _Update:
         self.call = compiled.Bound(lib, f"ekf_update{rows}", [x, P, self.y, self.H, self.r, self.gate],
                            [self.x, self.P, self.dx, self.s, self.ratio])
         self.x_m, self.P_m = memoryview(self.x), memoryview(self.P.reshape(-1))  # what an accepted update copies
+        self.r_m, self.gate_m, self.ratio_m = memoryview(self.r), memoryview(self.gate), memoryview(self.ratio)
+        self.dpv = self.dx[0:6]  # the position and velocity correction
 
 
 class ErrorStateEkf:
@@ -266,6 +268,7 @@ class ErrorStateEkf:
         self._predict = compiled.Bound(lib, "ekf_predict", [self._x, self._P, self._imu, params], [self._x_next, self._P_next])
         self._updates = {rows: _Update(lib, rows, self._x, self._P) for rows in range(1, MAX_ROWS + 1)}
         self._field, self._mag_ref = np.zeros(3), np.zeros(3)
+        self._field_m = memoryview(self._field)
         mag = self._updates[3]  # the 3D magnetometer model writes its y and H straight into the update's
         self._mag_direction = compiled.Bound(lib, "ekf_mag_direction", [self._x, self._field, self._mag_ref], [mag.y, mag.H])
         self._hist_t = np.full(HISTORY, -np.inf)
@@ -379,15 +382,20 @@ class ErrorStateEkf:
 
     def _fuse(self, u: _Update, r_var, gate: float) -> Fusion:
         """The update with u's y and H."""
-        u.r[:] = r_var
-        u.gate[0] = gate
+        if type(r_var) is float:  # one variance for every row
+            r = u.r_m
+            for k in range(len(r)):
+                r[k] = r_var
+        else:
+            u.r[:] = r_var
+        u.gate_m[0] = gate
         u.call()
-        ratio = float(u.ratio[0])
+        ratio = u.ratio_m[0]
         accepted = ratio <= 1.0  # NaN: rejected
         if accepted:
             self._x_m[:] = u.x_m
             self._P_m[:] = u.P_m
-            self._hist_pv += u.dx[0:6]  # the delayed fixes to come see the correction too
+            np.add(self._hist_pv, u.dpv, out=self._hist_pv)  # the delayed fixes to come see the correction too
         return Fusion(u.y.copy(), u.s.copy(), ratio, accepted)
 
     def fuse_position(self, t_meas: float, pos, std, gate: float, axes=(0, 1, 2)) -> Fusion:
@@ -428,9 +436,10 @@ class ErrorStateEkf:
         """The measured field's direction (body FLU, any unit) against the Earth field's (mag_direction_function):
         its horizontal part gives heading, its dip gives tilt, which tells tilt from accelerometer bias
         even when the vehicle never turns (the heading-only fusion cannot)."""
-        m = self._field
-        m[:] = field_body
-        if m @ m < 1e-12:
+        x, y, z = field_body
+        m = self._field_m
+        m[0], m[1], m[2] = x, y, z
+        if x * x + y * y + z * z < 1e-12:
             return Fusion(np.zeros(3), np.full(3, math.inf), math.inf, False)
         self._mag_direction()
         return self._fuse(self._updates[3], std * std, gate)

@@ -146,6 +146,7 @@ class EstimatorNode:
         # on): the loop asks every turn (loop.GroundHold), the commander at 400 Hz until converged
         self._arm: tuple[str | None] | None = None
         self._updating = False
+        self._fuse = {"mag": self._fuse_mag, "baro": self._fuse_baro, "gnss": self._fuse_gnss, "vision": self._fuse_vision}
         for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
                             ("/sensors/vision", "vision")):
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
@@ -216,10 +217,11 @@ class EstimatorNode:
                 self.ekf.P[5, 5] += self.config.touchdown_velocity_noise ** 2 * dt
         self._last_imu = imu
         if self._queue:
-            self._queue.sort(key=lambda e: (e[0], e[1]))
+            self._queue.sort()  # by (t, seq): the seqs differ, so the rest is never compared
             queue, self._queue = self._queue, []
+            fuse = self._fuse
             for _t, _s, kind, msg in queue:
-                getattr(self, f"_fuse_{kind}")(msg)
+                fuse[kind](msg)
         if self._supported:
             self._fuse_at_rest()
         self._supervise(imu.t)
