@@ -167,7 +167,8 @@ class Commander:
             return "OFFBOARD"
         if self.main_mode == MAIN_POSCTL:
             return "ORBIT"
-        return MODE_NAMES.get(self.sub_mode, str(self.sub_mode))
+        name = MODE_NAMES.get(self.sub_mode)  # asked every step: the str() only when it is needed
+        return name if name is not None else str(self.sub_mode)
 
     def mission_seq(self) -> int:
         if self.plan is not None and self.state == "mission":

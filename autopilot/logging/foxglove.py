@@ -160,6 +160,14 @@ def _frame_transform(arg: tuple[int, tuple[float, ...]]) -> list[bytes]:
              + _TF % v).encode()]
 
 
+def _location_fix(arg: tuple[int, float, float, float]) -> list[bytes]:
+    """foxglove.LocationFix at t_ns (a FlightLog.write_later encoder)."""
+    t_ns, lat, lon, alt = arg
+    return [_encode({"timestamp": _time(t_ns), "frame_id": BODY, "latitude": float(lat), "longitude": float(lon),
+                     "altitude": float(alt), "position_covariance": [0.0] * 9, "position_covariance_type": 0,
+                     "metadata": []}).encode()]
+
+
 def _color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
     return {"r": r, "g": g, "b": b, "a": a}
 
@@ -312,10 +320,7 @@ class FoxgloveAdapter:
         t_ns = self.flight_log.time_ns(t)
         if t_ns is None or not math.isfinite(lat + lon + alt):
             return
-        self._write(topic, t_ns, _encode({
-            "timestamp": _time(t_ns), "frame_id": BODY, "latitude": float(lat), "longitude": float(lon),
-            "altitude": float(alt), "position_covariance": [0.0] * 9, "position_covariance_type": 0,
-            "metadata": []}))
+        self.flight_log.write_later(self._channel(topic), t_ns, _location_fix, (t_ns, lat, lon, alt))
 
     def _on_event(self, _topic: str, msg: Any) -> None:
         self.log_line(msg.t, EVENT_LEVELS.get(msg.level, 0), msg.text, "autopilot")
