@@ -31,7 +31,7 @@ class CommanderNode:
         self.land = land
         self.failsafe = failsafe
         self._imu: ImuSample | None = None
-        self._land_state = None
+        self._land_state = None  # the LandDetected last published
         self._epoch = commander.reached_epoch
         self._announced = 0  # entries of commander.reached already published
         self._plan = None
@@ -59,9 +59,8 @@ class CommanderNode:
         landed = False
         if self._imu is not None:
             detected = self.land.update(self._imu, state, c.flying and c.phase() == "land")
-            stages = (detected.supported, detected.ground_contact, detected.maybe_landed, detected.landed)
-            if stages != self._land_state:
-                self._land_state = stages
+            if detected is not self._land_state:  # the detector makes a new one when a stage changes
+                self._land_state = detected
                 bus.publish("/vehicle/land_detected", detected)
             landed = detected.landed
         for ask in self.failsafe.check(t, c.flying, state):

@@ -50,6 +50,7 @@ from autopilot.msgs import (BaroSample, EstimatorStatus, Event, ExternalPosition
                             MagSample, VehicleState)
 
 SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag", "rest_vz")
+INNOVATION_TOPICS = {sensor: f"/estimator/innovation/{sensor}" for sensor in SENSORS}
 STATUS_RATE_HZ = 10.0
 INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
@@ -348,7 +349,7 @@ class EstimatorNode:
         """Publish the update; track runs of rejections; True if this one was rejected."""
         msg = Innovation(t, sensor, tuple(res.innovation.tolist()), tuple(res.variance.tolist()),  # float64: the same floats
                          float(res.test_ratio), res.accepted)
-        self.bus.publish(f"/estimator/innovation/{sensor}", msg)
+        self.bus.publish(INNOVATION_TOPICS[sensor], msg)
         if res.accepted:
             if sensor in self._consistency:
                 self._consistency[sensor].clear()

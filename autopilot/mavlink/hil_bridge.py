@@ -51,17 +51,19 @@ def precise_truth(t: float, local, attitude, origin_enu, datum: float = 0.0) -> 
     GPS_GLOBAL_ORIGIN, at `origin_enu` in our frame) and ATTITUDE_QUATERNION (quaternion, FRD rates),
     heights from `datum` (sim_link.py). PX4's simulator link ignores both messages, so any simulator
     may send them (or not)."""
-    e, n, u = enu_ned_floats(local.x, local.y, local.z)
+    # enu_ned_floats and flu_frd_floats written out (the same operations): this runs every step
+    e, n, u = float(local.y), float(local.x), -float(local.z)
     up = float(u + origin_enu[2])
     position = (float(e + origin_enu[0]), float(n + origin_enu[1]), up - datum if datum else up)
     q = _quat_enu_flu((attitude.q1, attitude.q2, attitude.q3, attitude.q4))
-    return VehicleState(t, position, enu_ned_floats(local.vx, local.vy, local.vz), q,
-                        flu_frd_floats(attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed))
+    return VehicleState(t, position, (float(local.vy), float(local.vx), -float(local.vz)), q,
+                        (float(attitude.rollspeed), -float(attitude.pitchspeed), -float(attitude.yawspeed)))
 
 
 def imu_from_hil_sensor(msg) -> ImuSample:
-    return ImuSample(msg.time_usec * 1e-6, flu_frd_floats(msg.xacc, msg.yacc, msg.zacc),
-                     flu_frd_floats(msg.xgyro, msg.ygyro, msg.zgyro))
+    # flu_frd_floats written out (every step)
+    return ImuSample(msg.time_usec * 1e-6, (float(msg.xacc), -float(msg.yacc), -float(msg.zacc)),
+                     (float(msg.xgyro), -float(msg.ygyro), -float(msg.zgyro)))
 
 
 def mag_from_hil_sensor(msg) -> MagSample | None:

@@ -211,7 +211,7 @@ class SimLink:
         self.link.send(self._reply, self.peer)
 
     def _publish_sample(self, topic: str, msg) -> None:
-        if self.failures is not None:
+        if self.failures is not None and self.failures.failures:  # nearly always none injected
             msg = self.failures.sensor(topic, msg)
         if msg is not None:
             self.bus.publish(topic, msg)
