@@ -341,6 +341,59 @@ def test_close_is_idempotent_and_late_writes_are_dropped(tmp_path: Path) -> None
     assert not out.truncated and len(out.topics["/power"]) == 1
 
 
+def _file_order(path: Path) -> tuple[list, list]:
+    """The messages as they lie in the file (topic, log_time, bytes) and the chunks' time spans."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        messages = [(ch.topic, m.log_time, m.data) for _, ch, m in reader.iter_messages(log_time_order=False)]
+        chunks = [(c.message_start_time, c.message_end_time) for c in reader.get_summary().chunk_indexes]
+    return messages, chunks
+
+
+def test_a_drained_log_is_the_file_a_log_written_at_each_publication_would_be(tmp_path: Path) -> None:
+    """Publications only queue; the loop's drain after each step encodes them and cuts the chunks
+    (chunk due: after the first message at or past the period). The file is the same message for
+    message and chunk for chunk as one whose caller never drains (its publications cut the chunks),
+    including the Foxglove topics formatted at the drain and records written directly in between."""
+    from autopilot.geometry import DEFAULT_HOME, LocalProjection
+    from autopilot.logging import foxglove
+
+    files = []
+    for drained in (False, True):
+        bus, path = Bus(), tmp_path / f"drained{drained}.mcap"
+        with FlightLog(path, {}) as log:
+            log.attach(bus)
+            foxglove.FoxgloveAdapter(log, LocalProjection(*DEFAULT_HOME)).attach(bus)
+            frames = log.json_channel("/frames", "foxglove.Log", foxglove.SCHEMAS["foxglove.Log"])
+            for k in range(1300):  # 3.25 s of 400 Hz steps
+                t = k * 0.0025
+                log.write_encoded(frames, log.time_ns(t), b'{"k":%d}' % k)
+                bus.publish("/vehicle/truth", state(t))
+                bus.publish("/estimator/state", state(t))
+                bus.publish("/vehicle/status", msgs.VehicleStatus(t, k > 600, k > 600, "idle", "READY"))
+                if drained:
+                    log.drain()
+        files.append(_file_order(path))
+    (messages, chunks), (drained_messages, drained_chunks) = files
+    assert drained_messages == messages and drained_chunks == chunks
+    assert len(chunks) >= 4 and {"/pose/truth", "/tf", "/pose/estimate", "/vehicle/status"} <= {m[0] for m in messages}
+
+
+def test_a_publication_the_log_cannot_take_is_said_at_the_drain_after_the_rest(tmp_path: Path) -> None:
+    bus, path = Bus(), tmp_path / "bad.mcap"
+    log = FlightLog(path, {})
+    log.attach(bus)
+    bus.publish("/power", msgs.Power(0.0, 1.0, 1.0, 1.0, 1.0))
+    log.drain()
+    bus.publish("/power", msgs.Event(0.0025, "info", "not a Power"))  # a topic's type changed
+    bus.publish("/vehicle/truth", state(0.0025))
+    with pytest.raises(TypeError, match="/power"):
+        log.drain()
+    log.close()
+    out = read_log(path)
+    assert not out.truncated and len(out.topics["/power"]) == 1 and len(out.topics["/vehicle/truth"]) == 1
+
+
 def test_a_topic_keeps_its_type(tmp_path: Path) -> None:
     with FlightLog(tmp_path / "type.mcap", {}) as log:
         log.write("/power", msgs.Power(0.0, 1.0, 1.0, 1.0, 1.0))

@@ -207,6 +207,7 @@ class FlightLog:
         taken = pending[:]
         del pending[:len(taken)]  # what attach() appended meanwhile stays for the next drain
         last, channels, on_change = self._last_t_ns, self._channels, self._last_recorded
+        error = None  # a publication this log cannot take (not a message dataclass, a topic's type changed)
         for entry in taken:
             if len(entry) == 2:  # (topic, message) from attach(), (channel, message) from write()
                 ch, msg = entry
@@ -220,7 +221,11 @@ class FlightLog:
                         on_change[topic] = key
                     ch = channels.get(topic)
                     if ch is None or ch.cls is not type(msg):
-                        ch = self._channel_of(topic, msg)
+                        try:
+                            ch = self._channel_of(topic, msg)
+                        except TypeError as exc:  # said once the rest is logged
+                            error = error or exc
+                            continue
                 t = msg.t
                 if 0.0 <= t < _MAX_T:  # else at the previous message's time
                     last = round(t * 1e9)
@@ -240,6 +245,8 @@ class FlightLog:
                 self._last_t_ns = last
                 self._cut_chunk()
         self._last_t_ns = last
+        if error is not None:
+            raise error
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,
@@ -340,7 +347,7 @@ class FlightLog:
                 self._drain_locked()
             finally:
                 self._closed = True
-            self._writer.close()
+                self._writer.close()  # a complete file even if the drain found a message it cannot log
         self._stop.set()
         if self._flusher is not threading.current_thread():
             self._flusher.join()
