@@ -50,6 +50,7 @@ from autopilot.msgs import (BaroSample, EstimatorStatus, Event, ExternalPosition
                             MagSample, VehicleState)
 
 SENSORS = ("gnss_pos", "gnss_vel", "vision_pos", "baro", "mag", "rest_vz")
+INNOVATION_TOPICS = {sensor: f"/estimator/innovation/{sensor}" for sensor in SENSORS}
 STATUS_RATE_HZ = 10.0
 INIT_S = 0.25  # of IMU samples averaged for the initial attitude
 RESET_AFTER_S = 1.0  # a position/velocity source rejected this long in a row: reset to it
@@ -146,6 +147,7 @@ class EstimatorNode:
         # on): the loop asks every turn (loop.GroundHold), the commander at 400 Hz until converged
         self._arm: tuple[str | None] | None = None
         self._updating = False
+        self._fuse = {"mag": self._fuse_mag, "baro": self._fuse_baro, "gnss": self._fuse_gnss, "vision": self._fuse_vision}
         for topic, kind in (("/sensors/mag", "mag"), ("/sensors/baro", "baro"), ("/sensors/gnss", "gnss"),
                             ("/sensors/vision", "vision")):
             bus.subscribe(topic, lambda _t, msg, kind=kind: self._enqueue(kind, msg))
@@ -216,10 +218,11 @@ class EstimatorNode:
                 self.ekf.P[5, 5] += self.config.touchdown_velocity_noise ** 2 * dt
         self._last_imu = imu
         if self._queue:
-            self._queue.sort(key=lambda e: (e[0], e[1]))
+            self._queue.sort()  # by (t, seq): the seqs differ, so the rest is never compared
             queue, self._queue = self._queue, []
+            fuse = self._fuse
             for _t, _s, kind, msg in queue:
-                getattr(self, f"_fuse_{kind}")(msg)
+                fuse[kind](msg)
         if self._supported:
             self._fuse_at_rest()
         self._supervise(imu.t)
@@ -346,7 +349,7 @@ class EstimatorNode:
         """Publish the update; track runs of rejections; True if this one was rejected."""
         msg = Innovation(t, sensor, tuple(res.innovation.tolist()), tuple(res.variance.tolist()),  # float64: the same floats
                          float(res.test_ratio), res.accepted)
-        self.bus.publish(f"/estimator/innovation/{sensor}", msg)
+        self.bus.publish(INNOVATION_TOPICS[sensor], msg)
         if res.accepted:
             if sensor in self._consistency:
                 self._consistency[sensor].clear()
@@ -388,9 +391,9 @@ class EstimatorNode:
     # -- output ---------------------------------------------------------------------------------
     def _publish(self, imu: ImuSample) -> None:
         e = self.ekf
-        g, bg = imu.gyro_rad_s, e.bg.tolist()
-        self.state = VehicleState(imu.t, tuple(e.p.tolist()), tuple(e.v.tolist()), e.q,
-                                  (g[0] - bg[0], g[1] - bg[1], g[2] - bg[2]))
+        g, x = imu.gyro_rad_s, e.nominal()
+        self.state = VehicleState(imu.t, (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]),
+                                  (g[0] - x[13], g[1] - x[14], g[2] - x[15]))
         self.bus.publish("/estimator/state", self.state)
         if imu.t + 1e-9 >= self._next_status_t:
             self._next_status_t = imu.t + 1.0 / STATUS_RATE_HZ
