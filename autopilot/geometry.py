@@ -27,6 +27,19 @@ def quat_mul_floats(a, b) -> tuple[float, float, float, float]:
             aw * bz + ax * by - ay * bx + az * bw)
 
 
+def body_rate_between(q0, q1, dt: float) -> tuple[float, float, float]:
+    """The constant body rate (rad/s) that turns attitude q0 into q1 in dt: the rotation vector of
+    q0^-1 q1 over dt, the shorter way round. What a gyro integrating over the step would report."""
+    w, x, y, z = quat_mul_floats((q0[0], -q0[1], -q0[2], -q0[3]), q1)
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s == 0.0:
+        return (0.0, 0.0, 0.0)
+    k = 2.0 * math.atan2(s, w) / (s * dt)
+    return (k * x, k * y, k * z)
+
+
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion (body to world)."""
     w, x, y, z = q

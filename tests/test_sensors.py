@@ -165,3 +165,46 @@ def test_the_attitude_is_read_only_at_the_steps_reads_attitude_names(profile):
             vision += 1
             assert v.yaw == pytest.approx(0.3, abs=0.05)
     assert mags == 100 and vision == (99 if profile == "mocap" else 0)
+
+
+def test_a_tilted_touchdown_is_read_by_the_gyro_that_turned_it():
+    """Ground contact levels a vehicle that lands tilted within one step and leaves no rate behind
+    (dynamics.py): the simulator's gyro reads the rate that turned it that step, so an estimator
+    integrating the gyro ends level with the truth (it used to keep the landing tilt, read gravity as
+    acceleration and reject every fix after touchdown). Other steps read the state's rate."""
+    from autopilot.geometry import quat_mul_floats, tilt_of
+    from autopilot.mavlink.link import mavlink
+    from sitl.vehicle import dynamics
+    from sitl.vehicle.sim import Simulator, SimConfig
+
+    sim = Simulator(SimConfig(link="udp:127.0.0.1:9", sensors="ideal", world="ideal", turbulence="none"))
+    try:
+        roll = math.radians(6.0)
+        x = sim.x
+        x[dynamics.POS] = (0.0, 0.0, 0.004)
+        x[dynamics.VEL] = (0.0, 0.3, -0.5)
+        x[dynamics.QUAT] = (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0)
+        x[dynamics.OMEGA] = (0.0, 0.0, 0.0)
+        gyros, q, sent = [], [], []
+        for _ in range(3):
+            q.append(tuple(x[dynamics.QUAT].tolist()))
+            sim._step()
+            gyros.append(sim._gyro_override)
+            hil = sim._make_messages()[-1][1]  # HIL_SENSOR, the step's last message
+            cls = mavlink.MAVLink_hil_sensor_message
+            sent.append(cls.unpacker.unpack(hil + bytes(cls.unpacker.size - len(hil)))[4:7])  # gyro, FRD
+        q.append(tuple(x[dynamics.QUAT].tolist()))
+        assert x[2] == 0.0 and tilt_of(np.array(q[-1])) < 1e-12  # on the ground, levelled
+        touchdown = next(i for i, g in enumerate(gyros) if g is not None)
+        assert all(g is None for i, g in enumerate(gyros) if i != touchdown)  # resting: the state's rate (0)
+        wx, wy, wz = gyros[touchdown]
+        dt = sim.dynamics.dt
+        a = math.sqrt(wx * wx + wy * wy + wz * wz) * dt  # the step's rotation, integrated as an EKF does
+        turn = (math.cos(a / 2), *(math.sin(a / 2) * w * dt / a for w in (wx, wy, wz)))
+        assert np.allclose(quat_mul_floats(q[touchdown], turn), q[touchdown + 1], atol=1e-12)
+        assert wx == pytest.approx(-roll / dt, rel=0.05)  # about 6 degrees back in one step
+        # what HIL_SENSOR carries (ideal sensors: the rate itself, FRD): the turn, then rest
+        assert sent[touchdown] == pytest.approx((wx, -wy, -wz), rel=1e-6)
+        assert all(s == (0.0, 0.0, 0.0) for i, s in enumerate(sent) if i > touchdown)
+    finally:
+        sim.link.close()

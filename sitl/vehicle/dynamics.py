@@ -42,7 +42,8 @@ at run time, in one compiled library).
 Ground contact (z = 0 is home ground level), a simple hard contact applied after each RK4 step:
 if the new z is below 0, the vehicle is on the ground: z = 0, v = 0 (vertical stop and full static
 friction), omega = 0 and the attitude is levelled to its yaw only (it stands on its legs; a vehicle
-that was already resting keeps its attitude bit for bit, so ground rest has no round-off drift). A vehicle
+that was already resting keeps its attitude bit for bit, so ground rest has no round-off drift; the
+simulator's gyro reads the touchdown step's levelling as a rate, sim.py). A vehicle
 resting with thrust below its weight thus stays exactly at rest (each step's fall of g dt^2/2 is
 projected back); with thrust above its weight the step ends above ground and it lifts off. Rotor
 speeds are untouched by contact. The accelerometer on the ground reads the contact force: with the

@@ -38,8 +38,8 @@ import numpy as np
 from autopilot import magnetic_field
 from autopilot.airframe import GRAVITY, QUADX_1KG, Airframe
 from autopilot.atmosphere import pressure_altitude_m
-from autopilot.geometry import (DEFAULT_HOME, LocalProjection, enu_ned_floats, enu_to_ned, flu_frd_floats,
-                                quat_frames_floats, quat_to_rot_floats)
+from autopilot.geometry import (DEFAULT_HOME, LocalProjection, body_rate_between, enu_ned_floats, enu_to_ned,
+                                flu_frd_floats, quat_frames_floats, quat_to_rot_floats)
 from autopilot.mavlink.link import Encoder, TcpLink, UdpLink, Waiter, mavlink, parse_endpoint
 from autopilot.mavlink.ports import HOST, ports
 from sitl.vehicle import dynamics
@@ -50,6 +50,7 @@ from sitl.vehicle.world import DEFAULT_WORLD, SPREAD_STREAM, WIND_STREAM, WORLDS
 from sitl.vehicle.sensors import DEFAULT_PROFILE, PROFILES, Fault, SensorSuite, pressure_hpa
 
 RESEND_AFTER_S = 0.2
+TOUCHDOWN_Z = 0.1  # m: below this a step may touch down (it moves the vehicle by millimetres)
 IMU_CONVENTIONS = ("delta-v", "instantaneous")
 HIL_SENSOR_IMU = 0x3F  # fields_updated: accel and gyro
 HIL_SENSOR_MAG = 0x1C0
@@ -169,6 +170,7 @@ class Simulator:
         self._field_enu = tuple(enu_to_ned(magnetic_field.field_ned_gauss(*config.home)).tolist())
         self._cached: tuple[int, list] | None = None
         self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
+        self._gyro_override: tuple[float, float, float] | None = None  # the touchdown step's levelling rate
         self._last_mag_frd = (0.0, 0.0, 0.0)
         self._last_baro = (pressure_hpa(config.home[2]), float(config.home[2]))
         yaw_enu = math.pi / 2 - math.radians(config.start_yaw_deg)
@@ -222,8 +224,18 @@ class Simulator:
         """One physics step with the answer's motor command, the world as _advance_world left it."""
         if self.config.pushes:
             self.dynamics.f_ext[:] = self._push_force()
+        x = self.x
+        q0 = x[dynamics.QUAT].tolist() if x[2] < TOUCHDOWN_Z else None
         self.dynamics.advance()
         self.step_index += 1
+        # Touchdown levels the attitude within the step (dynamics.py's contact) and leaves no rate
+        # behind: the gyro then reads the rate that turned it, as one integrating over the step
+        # would, or an estimator keeps the tilt it landed with and reads gravity as acceleration.
+        self._gyro_override = None
+        if q0 is not None and x[2] == 0.0:
+            q1 = x[dynamics.QUAT].tolist()
+            if q1 != q0:
+                self._gyro_override = body_rate_between(q0, q1, self.dynamics.dt)
         # --imu delta-v: the step's mean specific force, R^T (dv/dt - g), as a delta-velocity IMU
         # reads it: it then also feels the ground's impulse at touchdown, which the instantaneous
         # specific force misses (contact stops the vehicle between two samples).
@@ -260,7 +272,8 @@ class Simulator:
             fx, fy, fz = self._field_enu
             field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
                           r02 * fx + r12 * fy + r22 * fz)
-        meas = self.sensors.sample(self.step_index, t, accel_flu, w, field_body, alt, pos, vel, yaw)
+        gyro = w if self._gyro_override is None else self._gyro_override
+        meas = self.sensors.sample(self.step_index, t, accel_flu, gyro, field_body, alt, pos, vel, yaw)
         vn, ve, vd = vel_ned
         ax, ay, az = accel_frd
         out = [(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.payload(
