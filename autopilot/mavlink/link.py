@@ -137,28 +137,35 @@ def _layout(msgid: int) -> _Layout | None:
     return layout
 
 
-def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | None:
-    """The unsigned MAVLink 2 frame of a known message at data[at:], and where the next begins;
-    None for anything else (MAVLink 1, signed, unknown id, cut short, bad CRC), which pymavlink's own
-    parser then handles as before. Gives the same message object pymavlink's decode() does."""
+def _frame_at(data: bytes, at: int) -> tuple[_Layout, tuple, int] | None:
+    """(layout, header fields, end) of the unsigned MAVLink 2 frame of a known message at data[at:],
+    its CRC checked; None for anything else (MAVLink 1, signed, unknown id, cut short, bad CRC), which
+    pymavlink's own parser then handles."""
     if len(data) - at < 12:
         return None
-    magic, mlen, incompat, compat, seq, sysid, compid, low, high = _V2_HEADER.unpack_from(data, at)
-    end = at + 12 + mlen
-    if magic != _MAGIC_V2 or incompat != 0 or end > len(data):
+    head = _V2_HEADER.unpack_from(data, at)  # magic, len, incompat, compat, seq, sysid, compid, msgid
+    end = at + 12 + head[1]
+    if head[0] != _MAGIC_V2 or head[2] != 0 or end > len(data):
         return None
-    msgid = low | (high << 16)
+    msgid = head[7] | (head[8] << 16)
     layout = _LAYOUTS.get(msgid) or _layout(msgid)
-    if layout is None:
+    if layout is None or _crc16(data[at + 1:end - 2] + layout.extra) != data[end - 2] | (data[end - 1] << 8):
         return None
+    return layout, head, end
+
+
+def _unpacked(layout: _Layout, data: bytes, at: int, mlen: int) -> tuple:
+    """The payload's fields of the frame at data[at:], the trailing zeros cut on the wire put back."""
+    if mlen >= layout.size:
+        return layout.unpack_from(data, at + 10)
+    return layout.unpack(data[at + 10:at + 10 + mlen] + bytes(layout.size - mlen))
+
+
+def _message(layout: _Layout, data: bytes, at: int, head: tuple, end: int) -> mavlink.MAVLink_message:
+    """The message object pymavlink's decode() gives for the checked frame at data[at:end]."""
+    _, mlen, incompat, compat, seq, sysid, compid, low, high = head
     frame = bytearray(data[at:end])
-    crc = frame[-2] | (frame[-1] << 8)
-    if _crc16(layout.extra, _crc16(memoryview(frame)[1:-2])) != crc:
-        return None
-    payload = frame[10:-2]
-    size = layout.size
-    # trailing zeros cut on the wire: put back
-    t = layout.unpack_from(frame, 10) if mlen >= size else layout.unpack(payload + bytes(size - mlen))
+    t = _unpacked(layout, data, at, mlen)
     if layout.direct:
         msg = layout.cls.__new__(layout.cls)
         msg.__dict__ = state = layout.build(t, layout.state)  # the constructor's _signed = False included
@@ -167,10 +174,20 @@ def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | No
         state = msg.__dict__
         state["_signed"] = False
     state["_msgbuf"] = frame
-    state["_payload"] = payload
-    state["_crc"] = crc
-    state["_header"] = mavlink.MAVLink_header(msgid, incompat, compat, mlen, seq, sysid, compid)
-    return msg, end
+    state["_payload"] = frame[10:-2]
+    state["_crc"] = frame[-2] | (frame[-1] << 8)
+    state["_header"] = mavlink.MAVLink_header(low | (high << 16), incompat, compat, mlen, seq, sysid, compid)
+    return msg
+
+
+def _decode_v2(data: bytes, at: int) -> tuple[mavlink.MAVLink_message, int] | None:
+    """The unsigned MAVLink 2 frame of a known message at data[at:] (see _frame_at), and where the
+    next begins. Gives the same message object pymavlink's decode() does."""
+    checked = _frame_at(data, at)
+    if checked is None:
+        return None
+    layout, head, end = checked
+    return _message(layout, data, at, head, end), end
 
 
 def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
@@ -249,28 +266,15 @@ def _decode_frames(data: bytes, out: list) -> int:
 
 
 def _decode_views(data: bytes, out: list) -> int:
-    """_decode_frames() with Views for the messages without text: _decode_v2's checks, the rest of
-    its work left out (a lockstep step's four frames: the receive path's largest cost)."""
-    at, n = 0, len(data)
-    while n - at >= 12:
-        magic, mlen, incompat, _, _, _, _, low, high = _V2_HEADER.unpack_from(data, at)
-        end = at + 12 + mlen
-        if magic != _MAGIC_V2 or incompat != 0 or end > n:
-            break
-        layout = _LAYOUTS.get(low | (high << 16)) or _layout(low | (high << 16))
-        if layout is None:
-            break
+    """_decode_frames() with Views for the messages without text (a lockstep step's four frames: the
+    receive path's largest cost was building their message objects)."""
+    at = 0
+    while (checked := _frame_at(data, at)) is not None:
+        layout, head, end = checked
         if layout.view is None:  # text: pymavlink's message
-            decoded = _decode_v2(data, at)
-            if decoded is None:
-                break
-            out.append(decoded[0])
-        elif _crc16(data[at + 1:end - 2] + layout.extra) != data[end - 2] | (data[end - 1] << 8):
-            break
-        elif mlen >= layout.size:
-            out.append(layout.view(layout.unpack_from(data, at + 10)))
-        else:  # trailing zeros cut on the wire: put back
-            out.append(layout.view(layout.unpack(data[at + 10:end - 2] + bytes(layout.size - mlen))))
+            out.append(_message(layout, data, at, head, end))
+        else:
+            out.append(layout.view(_unpacked(layout, data, at, head[1])))
         at = end
     return at
 
