@@ -77,8 +77,7 @@ class MavlinkRecorder:
         self._key: tuple | None = None
         self._t, self._t_ns = 0.0, 0
         self._prefix: bytes | None = None
-        self._names: dict[str, bytes] = {}  # a message type's '"name":...,"msgid":...,' made once
-        self._ids: dict[int, bytes] = {}  # the same by message id, for the frames of a read's run
+        self._named: dict[int, bytes] = {}  # by message id: its '"name":...,"msgid":...,', made once
         self._said: list = []  # STATUSTEXTs received, told on_statustext once their records are written
         self._write = flight_log.write_encoded
         self._write_later = flight_log.write_later
@@ -129,29 +128,26 @@ class MavlinkRecorder:
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, ids, out = _start(t, direction, addr), self._ids, []
+        prefix, named_by_id, out = _start(t, direction, addr), self._named, []
         at, n, k = 0, len(run), 0
         while at < n:
             end = at + 12 + run[at + 1]
             seq, sysid, compid, low, high = _RUN_HEADER.unpack_from(run, at + 4)
             msgid = low | (high << 16)
-            named = ids.get(msgid)
-            if named is None:
-                named = ids[msgid] = b'"name":"%s","msgid":%d,' % (mavlink.mavlink_map[msgid].msgname.encode(), msgid)
-            out.append(b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
-                prefix, named, sysid, compid, seq, binascii.b2a_base64(run[at:end], newline=False)))
+            named = named_by_id.get(msgid) or self._name(msgid, mavlink.mavlink_map[msgid].msgname)
+            out.append(_line(prefix, named, sysid, compid, seq, run[at:end]))
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
 
     def _record(self, prefix: bytes, msg: Any, data: bytes) -> bytes:
-        name = msg.get_type()
-        named = self._names.get(name)
-        if named is None:
-            named = self._names[name] = b'"name":"%s","msgid":%d,' % (name.encode(), msg.get_msgId())
-        return b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
-            prefix, named, msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(),
-            binascii.b2a_base64(data, newline=False))
+        msgid = msg.get_msgId()
+        named = self._named.get(msgid) or self._name(msgid, msg.get_type())
+        return _line(prefix, named, msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), data)
+
+    def _name(self, msgid: int, name: str) -> bytes:
+        named = self._named[msgid] = b'"name":"%s","msgid":%d,' % (name.encode(), msgid)
+        return named
 
     def _tell(self) -> None:
         for msg in self._said:
@@ -164,3 +160,9 @@ class MavlinkRecorder:
 def _start(t: float, direction: str, addr: tuple[str, int]) -> bytes:
     """What the records of frames that crossed together begin with."""
     return ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
+
+
+def _line(prefix: bytes, named: bytes, sysid: int, compid: int, seq: int, frame: bytes) -> bytes:
+    """One frame's record: its stamp's start, its name and id, its header fields, its bytes."""
+    return b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
+        prefix, named, sysid, compid, seq, binascii.b2a_base64(frame, newline=False))
