@@ -131,9 +131,7 @@ class FlightLog:
         with self._lock:
             if self._closed:
                 return
-            self._add_locked((self._channel_of(topic, msg), msg))
-            if msg.t >= self._flush_t:
-                self._drain_locked()
+            self._add_locked((self._channel_of(topic, msg), msg), msg.t)
 
     def json_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> Any:
         """Register `topic` for messages that the caller encodes itself (`write_encoded`), with
@@ -162,10 +160,9 @@ class FlightLog:
         with self._lock:
             if self._closed:
                 return
+            t = t_ns * 1e-9
             for item in data:
-                self._add_locked((channel, t_ns, item))
-            if t_ns * 1e-9 >= self._flush_t:
-                self._drain_locked()
+                self._add_locked((channel, t_ns, item), t)
 
     def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
         """write_encoded() of the messages encode(arg) gives (a list of JSON bytes), called at the next
@@ -174,18 +171,17 @@ class FlightLog:
         with self._lock:
             if self._closed:
                 return
-            self._add_locked((channel, t_ns, (encode, arg)))
-            if t_ns * 1e-9 >= self._flush_t:
-                self._drain_locked()
+            self._add_locked((channel, t_ns, (encode, arg)), t_ns * 1e-9)
 
     @staticmethod
     def time_ns(t: float) -> int | None:
         """Sim time t (s) as an MCAP timestamp in ns, or None if it cannot be one (NaN, < 0)."""
         return round(t * 1e9) if 0.0 <= t < _MAX_T else None
 
-    def _add_locked(self, entry: tuple) -> None:
+    def _add_locked(self, entry: tuple, t: float) -> None:
+        """Queue an entry of sim time t (s); drain if its chunk is due or the queue is full."""
         self._pending.append(entry)
-        if len(self._pending) >= MAX_PENDING:
+        if t >= self._flush_t or len(self._pending) >= MAX_PENDING:
             self._drain_locked()
 
     def drain(self) -> None:
