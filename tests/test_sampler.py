@@ -29,3 +29,22 @@ def test_waits_encoding_and_decoding_in_the_stepping_loop():
     assert classify(pack, LOOPS["sim"]) == "mavlink encode"
     assert classify([("/x/autopilot/mavlink/link.py", "_decode_v2", ""), SIM_RUN], LOOPS["sim"]) == "mavlink decode"
     assert classify([("/x/sitl/vehicle/dynamics.py", "step", ""), SIM_RUN], None) == "physics"
+
+
+def test_the_bench_times_unprofiled_flights_and_scales_the_profiled_breakdown_to_them():
+    from sitl.tools.bench_sitl import median_row
+
+    def row(rtf, breakdown=None):
+        return {"config": "truth", "rtf": rtf, "wall_s": 60.0 / rtf, "sim_s": 60.0, "fly_wall_s": 9.0, "held_s": 1.0,
+                "rmse_m": 0.04, "solve_ms_total": 500.0, "breakdown_ms_per_sim_s": breakdown or {}}
+
+    # the profiled flight ran at 8x: 125 ms of wall time per simulated second, 25 of them solving
+    profiled = row(8.0, {"sim": {"physics": 50.0, "socket wait": 75.0},
+                         "autopilot": {"nmpc solve": 25.0, "control tick": 60.0, "socket wait": 40.0}})
+    out = median_row([row(9.0), row(10.0), row(12.0)], profiled)
+    assert out["rtf"] == 10.0 and out["flights"] == 3 and out["profiled_rtf"] == 8.0
+    # each process's breakdown adds up to the timed flights' 100 ms per simulated second, in the same shares
+    for cats in out["breakdown_ms_per_sim_s"].values():
+        assert abs(sum(cats.values()) - 100.0) < 1e-9
+    assert abs(out["breakdown_ms_per_sim_s"]["autopilot"]["nmpc solve"] - 20.0) < 1e-9
+    assert abs(out["solve_share"] - 0.2) < 1e-9

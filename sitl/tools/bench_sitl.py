@@ -1,18 +1,21 @@
 """`quadpilot bench sitl`: how fast the lockstep loop runs, and where each simulated second goes.
 
-Flies the square at --speed max in three configurations, --flights times each, as `quadpilot fly`
-does (two processes, MAVLink over UDP, lockstep, the ground station uploading and starting the
-mission), with the sampling profiler of sitl/tools/sampler.py in both children:
+Flies the square at --speed max in three configurations as `quadpilot fly` does (two processes,
+MAVLink over UDP, lockstep, the ground station uploading and starting the mission):
 
   default      EKF on the rtk sensors, full MCAP log
   truth        --estimator truth --sensors ideal, full MCAP log
   truth-nolog  --estimator truth --sensors ideal, no log
 
-Per configuration it reports the real-time factor (simulated time / wall time spent stepping, from
-the simulator's own count: the steps the autopilot holds on the ground while the ground station
-uploads are left out), the median over the flights, and per process the wall milliseconds per
-simulated second in each category of sampler.py (medians over the flights; socket wait without the
-held time). Figures from a shared machine are noisy: compare runs made one right after the other.
+Per configuration, --flights flights give the real-time factor (simulated time / wall time spent
+stepping, from the simulator's own count: the steps the autopilot holds on the ground while the
+ground station uploads are left out; the median over the flights). One more flight, with the
+sampling profiler of sitl/tools/sampler.py in both children, gives per process the wall
+milliseconds per simulated second in each category of sampler.py (socket wait without the held
+time). The profiler is kept out of the timed flights because it slows a flight by a tenth or more
+now that a step is short; its shares of the profiled flight's wall time are applied to the timed
+flights' wall time, so a breakdown adds up to what the factor says. Figures from a shared machine
+are noisy: compare runs made one right after the other.
 """
 
 from __future__ import annotations
@@ -50,17 +53,18 @@ class BenchError(RuntimeError):
 
 
 def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 600.0, items=None,
-             watch=None, speed: str = "max") -> dict:
-    """One flight of the square (or of `items`) in `config` at `speed` (max or a factor); its figures.
-    watch(children), if given, runs in a thread while it flies."""
+             watch=None, speed: str = "max", profiled: bool = False) -> dict:
+    """One flight of the square (or of `items`) in `config` at `speed` (max or a factor); its figures,
+    with the sampler's breakdown if `profiled`. watch(children), if given, runs in a thread while it flies."""
     from sitl.ground.station import GcsError, GroundStation  # slow import, only needed here
 
     spec = CONFIGS[config]
     controller = controllers.DEFAULT_CONTROLLER
     log_path = str(work / f"{config}.mcap") if spec["log"] else None
     profile = work / f"{config}-profile"
-    out_path = work / f"{config}.out"
-    os.environ[ENV] = str(profile)
+    out_path = work / f"{config}{'-profiled' if profiled else ''}.out"
+    if profiled:
+        os.environ[ENV] = str(profile)
     try:
         with launcher.claimed_instance(first_instance) as instance, open(out_path, "w") as out:
             api = ports(instance).api_address
@@ -80,7 +84,7 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
                 children.stop()
             fly_wall = time.monotonic() - wall_start
     finally:
-        del os.environ[ENV]
+        os.environ.pop(ENV, None)
     stopped = _STOPPED.search(out_path.read_text())
     if stopped is None:
         raise BenchError(f"{config}: the simulator did not report its stepping time (see {out_path})")
@@ -92,7 +96,7 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
     if paced is not None:  # --speed F: the factor over each 10 s window of simulated time
         low, high, short, windows = paced.groups()
         row["windows"] = {"min": float(low), "max": float(high), "short": int(short), "count": int(windows)}
-    for role in ("sim", "autopilot"):
+    for role in ("sim", "autopilot") if profiled else ():
         try:
             seconds = json.loads((profile / f"{role}.json").read_text())["seconds"]
         except (OSError, ValueError, KeyError) as exc:
@@ -109,18 +113,18 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
     return row
 
 
-def median_row(rows: list[dict]) -> dict:
-    """One row for a configuration: medians over its flights (the RMSE is the same every flight)."""
+def median_row(rows: list[dict], profiled: dict) -> dict:
+    """One row for a configuration: medians over its timed flights (the RMSE is the same every flight),
+    and the profiled flight's breakdown scaled to their wall time per simulated second."""
     out = dict(rows[0])
     for key in ("rtf", "wall_s", "sim_s", "fly_wall_s", "held_s", "solve_ms_total"):
         values = [r[key] for r in rows if r[key] is not None]
         out[key] = statistics.median(values) if values else None
     out["flights"] = len(rows)
-    out["breakdown_ms_per_sim_s"] = {}
-    for role in ("sim", "autopilot"):
-        keys = sorted({k for r in rows for k in r["breakdown_ms_per_sim_s"][role]})
-        out["breakdown_ms_per_sim_s"][role] = {
-            k: statistics.median(r["breakdown_ms_per_sim_s"][role].get(k, 0.0) for r in rows) for k in keys}
+    out["profiled_rtf"] = profiled["rtf"]
+    scale = profiled["rtf"] / out["rtf"]
+    out["breakdown_ms_per_sim_s"] = {role: {k: v * scale for k, v in cats.items()}
+                                     for role, cats in profiled["breakdown_ms_per_sim_s"].items()}
     # the NMPC's share of the autopilot's wall time per simulated second (the issue's "a third")
     autopilot = out["breakdown_ms_per_sim_s"]["autopilot"]
     out["solve_share"] = autopilot.get("nmpc solve", 0.0) / (1e3 / out["rtf"])
@@ -134,6 +138,8 @@ def table(rows: list[dict]) -> str:
         lines.append(f"{r['config']:12} {r['rtf']:6.2f}x real time  ({r['sim_s']:.1f} s simulated in "
                      f"{r['wall_s']:.1f} s stepping, {r['fly_wall_s']:.1f} s the whole fly; median of "
                      f"{r['flights']})  RMSE {rmse} m  NMPC solve {100 * r['solve_share']:.0f}% of the wall time")
+        lines.append(f"    (breakdown from one profiled flight, {r['profiled_rtf']:.2f}x under the sampler, "
+                     f"scaled to the timed flights)")
         for role, cats in r["breakdown_ms_per_sim_s"].items():
             parts = ", ".join(f"{k} {v:.0f}" for k, v in sorted(cats.items(), key=lambda kv: -kv[1]))
             lines.append(f"    {role:9} ms per simulated s: {parts}")
@@ -152,14 +158,17 @@ def bench_sitl(flights: int, as_json: bool, configs=tuple(CONFIGS), first_instan
         rows = []
         for config in configs:
             flown = []
-            for n in range(flights):
-                print(f"bench sitl: {config} flight {n + 1}/{flights} ...", file=sys.stderr, flush=True)
+            for n in range(flights + 1):
+                profiled = n == flights
+                what = "profiled flight" if profiled else f"flight {n + 1}/{flights}"
+                print(f"bench sitl: {config} {what} ...", file=sys.stderr, flush=True)
                 try:
-                    flown.append(fly_once(config, work, first_instance))
+                    flown.append(fly_once(config, work, first_instance, profiled=profiled))
                 except BenchError as exc:
                     print(f"quadpilot bench sitl: {exc}", file=sys.stderr)
                     return 1
-            rows.append(median_row(flown))
+            *timed, profiled_row = flown
+            rows.append(median_row(timed, profiled_row))
     print(json.dumps({"rows": rows}, indent=2) if as_json else table(rows))
     return 0
 
