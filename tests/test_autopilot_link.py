@@ -84,6 +84,8 @@ def test_commands_answer_with_true_results(autopilot):
 
 def test_garbage_on_both_ports_does_not_stop_the_process(autopilot):
     conn, instance, proc = autopilot
+    square = load_mission(ROOT / "mission_files" / "square.plan").items
+    upload_mission(conn, square)  # its own mission: the test must not depend on which ran before it
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for n in range(500):
             junk = os.urandom(1 + n % 280)
@@ -92,4 +94,4 @@ def test_garbage_on_both_ports_does_not_stop_the_process(autopilot):
     time.sleep(0.5)
     assert proc.poll() is None
     assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
-    assert download_mission(conn)  # still answers the mission protocol
+    assert same(download_mission(conn), square)  # still answers the mission protocol, the mission intact
