@@ -390,20 +390,25 @@ def test_the_raw_frame_tap_logs_every_frame_of_a_read_as_it_crossed_the_link(tmp
                 got += server.receive(views)
                 clock[0] += 0.25  # the records keep the time they were received at, not the drain's
             server.send(_messages()[5])  # HIL_ACTUATOR_CONTROLS, sent: after the reads' records
+            actuators = _messages()[5]  # and again from its values (the autopilot's answer), recorded at the drain
+            encoder = Encoder(type(actuators))
+            server.send_payloads([(encoder, encoder.payload(*[getattr(actuators, n) for n in actuators.get_fieldnames()]))])
         records = read_log(tmp_path / "tap.mcap").topics["/mavlink/sim"]
     finally:
         client.close()
         server.close()
     want = _reference(b"".join(frames) + b"".join(step) * 2)
     sent_frames = frames + step * 2
-    assert len(got) == len(want) == len(sent_frames) and len(records) == len(sent_frames) + 2
+    assert len(got) == len(want) == len(sent_frames) and len(records) == len(sent_frames) + 3
     times = [0.5] * len(frames) + [1.0] + [1.25] * (len(step) - 1) + [1.5] * len(step)
-    rx = records[:len(frames)] + records[len(frames) + 1:-1]
+    rx = records[:len(frames)] + records[len(frames) + 1:-2]
     for record, msg, frame, t in zip(rx, want, sent_frames, times, strict=True):
         assert (record["direction"], record["name"], record["msgid"], record["sysid"], record["compid"], record["seq"]) == \
                ("rx", msg.get_type(), msg.get_msgId(), 7, 3, msg.get_seq())
         assert base64.b64decode(record["frame"]) == frame and record["t"] == t
-    bad, sent = records[len(frames)], records[-1]
+    bad, sent, packed = records[len(frames)], records[-2], records[-1]
     assert (bad["name"], bad["msgid"], base64.b64decode(bad["frame"]), bad["t"]) == ("BAD_DATA", -1, b"\x00garbage\x01", 0.75)
     assert (sent["direction"], sent["name"], sent["seq"], sent["t"]) == ("tx", "HIL_ACTUATOR_CONTROLS", 0, 1.75)
+    assert packed == dict(sent, seq=1, frame=packed["frame"])
+    assert base64.b64decode(packed["frame"])[10:-2] == base64.b64decode(sent["frame"])[10:-2]  # the same payload
     assert said == [(0.5, 4, "hello there", "sim:7/3")]

@@ -10,7 +10,7 @@ import math
 from autopilot.estimation.synthetic import Truth
 from autopilot.geometry import (LocalProjection, enu_ned_floats, flu_frd_floats, quat_frames_floats,
                                 quat_ned_frd_to_enu_flu, yaw_of)
-from autopilot.mavlink.link import mavlink
+from autopilot.mavlink.link import Encoder, mavlink
 from autopilot.msgs import ActuatorCommand, BaroSample, ExternalPosition, GnssFix, ImuSample, MagSample, VehicleState
 
 LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0, as PX4's simulator_mavlink sets it
@@ -114,10 +114,14 @@ def actuator_fields(cmd: ActuatorCommand) -> tuple[list[float], int]:
     return controls, mode
 
 
-def actuator_message(fields: tuple[list[float], int], time_usec: int):
-    """The answer to the step at `time_usec`: `fields` from actuator_fields."""
+_ANSWER = Encoder(mavlink.MAVLink_hil_actuator_controls_message)
+
+
+def actuator_message(fields: tuple[list[float], int], time_usec: int) -> list:
+    """The answer to the step at `time_usec` (`fields` from actuator_fields), as a link's send_payloads
+    takes it: packed from its values, no message object (every step; 1.1 against 2.3 us)."""
     controls, mode = fields
-    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, LOCKSTEP)
+    return [(_ANSWER, _ANSWER.payload(time_usec, controls, mode, LOCKSTEP))]
 
 
 def heartbeat(armed: bool):

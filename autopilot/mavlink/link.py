@@ -17,9 +17,10 @@ a step's messages in one write.
 `Waiter` is how a lockstep peer waits for the other's answer (see its docstring).
 
 `tap`, if set, sees the raw traffic: tap(direction, msg, data, addr) with direction "rx" or "tx"
-and the exact frame bytes for each frame sent, tap.frames("rx", msgs, addr, run) for the messages of
+and the exact frame bytes for each message sent, tap.frames("rx", msgs, addr, run) for the messages of
 each read (`run`: the bytes of the read's leading frames, which the layouts decoded; the others' are
-msg.get_msgbuf()), and tap("rx", None, data, addr) for a received datagram that held no valid frame
+msg.get_msgbuf()), tap.frames("tx", (), addr, run) for the frames of payloads sent (send_payloads),
+and tap("rx", None, data, addr) for a received datagram that held no valid frame
 (logging/mavlink_log.py records both links this way; the link itself stays free of logging).
 """
 
@@ -387,9 +388,13 @@ class UdpLink:
 
 
 def _tap_sent(tap, frames: list, msgs, addr: Address) -> None:
-    """The tap's "tx" calls for frames sent; messages sent as payloads are decoded back for it."""
+    """The tap's "tx" calls for frames sent; those sent as payloads (no message objects) go to it as
+    one run of frames, as a read's do (tap.frames), not decoded back into messages."""
     if tap is not None:
-        for msg, data in zip(msgs if msgs is not None else [parse_datagram(f)[0] for f in frames], frames):
+        if msgs is None:
+            tap.frames("tx", (), addr, frames[0] if len(frames) == 1 else b"".join(frames))
+            return
+        for msg, data in zip(msgs, frames):
             tap("tx", msg, data, addr)
 
 

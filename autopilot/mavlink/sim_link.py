@@ -159,7 +159,7 @@ class SimLink:
             return False
         if cand.answered is None or msg.time_usec <= cand.answered:
             cand.answered = msg.time_usec
-            self.link.send(hil_bridge.actuator_message(self._actuator, msg.time_usec), addr)
+            self.link.send_payloads(hil_bridge.actuator_message(self._actuator, msg.time_usec), addr)
             return False
         self.peer = addr
         self._candidates.clear()
@@ -213,7 +213,7 @@ class SimLink:
         self.time_usec = sensor.time_usec
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
         self._reply = hil_bridge.actuator_message(self._actuator, sensor.time_usec)
-        self.link.send(self._reply, self.peer)
+        self.link.send_payloads(self._reply, self.peer)
 
     def _publish_sample(self, topic: str, msg) -> None:
         if self.failures is not None and self.failures.failures:  # nearly always none injected
@@ -281,7 +281,7 @@ class SimLink:
             self.synthetic.heard("gnss", sample.t)
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self.time_usec and self._reply is not None:
-                self.link.send(self._reply, self.peer)  # our answer was lost: say it again
+                self.link.send_payloads(self._reply, self.peer)  # our answer was lost: say it again
             elif msg.time_usec > (self._waiting.time_usec if self._waiting is not None else self.time_usec):
                 self._waiting = msg
 
