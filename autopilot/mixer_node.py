@@ -37,12 +37,13 @@ class MixerNode:
             mix = self.mixer.idle(armed)
             asked = mix.rotor_thrust_n
             asked_n = _vec(asked)
+        # The command first: the simulator link answers the step with it, and what follows waits for no one.
+        command = ActuatorCommand(t, _vec(mix.motor_commands), armed)
+        bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
         u = (self._effectiveness @ asked).tolist()
         bus.publish("/control/input", ControlInput(
             t, u[0], tuple(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
             asked_n, tuple(mix.saturated.tolist())))
-        command = ActuatorCommand(t, _vec(mix.motor_commands), armed)
-        bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
         p_eq8, p_w = self.mixer.power(mix.rotor_speed_rad_s)
         self.energy_eq8 += p_eq8 * self.period
         self.energy_j += p_w * self.period

@@ -58,10 +58,11 @@ class NavigatorNode:
             horizon = self.plan.horizon(t, self.preview_steps, self.preview_dt)
             if self._supported and self.plan.phase(t) == "land":
                 horizon = _floored(horizon, self._z - LAND_LEAD_M)
+            self.bus.publish("/reference/horizon", horizon)
+            # after the tick, which answers the step (sim_link.py): only the log and the GCS read it
             self.bus.publish("/reference", reference_at(horizon))
         else:
-            horizon = dataclasses.replace(NO_REFERENCE, t=t, dt=self.period)
-        self.bus.publish("/reference/horizon", horizon)
+            self.bus.publish("/reference/horizon", dataclasses.replace(NO_REFERENCE, t=t, dt=self.period))
 
 
 

@@ -386,3 +386,51 @@ def test_the_simulators_origin_is_projected_again_when_home_or_the_origin_moves(
         np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
     finally:
         link.close()
+
+
+def test_a_step_is_answered_when_its_command_is_published_and_what_follows_runs_after():
+    """The step's /actuator/command is its answer, sent the moment it is published (as PX4's
+    simulator_mavlink sends on actuator_outputs), with the step's time: subscribers after it run once
+    the simulator has it. A step without a command is answered with the latest one when its chain is
+    done; a second command in a step answers nothing until the next step."""
+    from autopilot.bus import Bus
+    from autopilot.mavlink.link import UdpLink, parse_datagram
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.msgs import ActuatorCommand
+    from autopilot.params import ParamStore
+
+    link, peer = UdpLink((HOST, 0)), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        peer.bind((HOST, 0))
+        peer.setblocking(False)
+        bus = Bus()
+        sim = SimLink(bus, link, LocalProjection(*DEFAULT_HOME), ParamStore(), log=lambda _line: None)
+        sim.peer = peer.getsockname()
+        commands, seen = {}, []  # the commands each step's chain publishes; the answers sent when each is done
+
+        def answers():
+            out = []
+            while True:
+                try:
+                    out += parse_datagram(peer.recv(4096))
+                except BlockingIOError:
+                    return [(m.time_usec, m.controls[0]) for m in out]
+
+        def chain(_topic, imu):
+            for u in commands.get(round(imu.t * 1e6), ()):
+                bus.publish("/actuator/command", ActuatorCommand(imu.t, (u, u, u, u), True))
+                seen.append(answers())
+
+        bus.subscribe("/sensors/imu", chain)
+        for step, us in enumerate((2500, 5000, 7500)):
+            commands[us] = [(0.25,), (), (0.5, 0.75)][step]
+            sim._waiting = mavlink.MAVLink_hil_sensor_message(us, *[0.0] * 12, 0, 0)
+            sim.step()
+            seen.append(answers())
+        assert seen == [[(2500, 0.25)], [], [(5000, 0.25)], [(7500, 0.5)], [], []]
+        sim._waiting = mavlink.MAVLink_hil_sensor_message(10000, *[0.0] * 12, 0, 0)
+        sim.step()
+        assert answers() == [(10000, 0.75)]
+    finally:
+        link.close()
+        peer.close()

@@ -48,13 +48,13 @@ class ControlNode:
         state = bus.latest["/estimator/state"]
         x = np.array((*state.position, *state.velocity, *state.quaternion, *state.angular_velocity), dtype=float)
         decision = self.controller.update(t, x, reference)
-        if decision.solution is not None:
-            self._publish_solution(t, decision)
         if decision.change is not None:
             bus.publish("/events", Event(t, "warning" if decision.source != "nmpc" else "info",
                                          f"{decision.change} at t={t:.2f}s"))
         self._x = x
         bus.publish("/control/setpoint", RotorSetpoint(t, True, _floats(decision.thrusts), self.controller.name))
+        if decision.solution is not None:  # after the setpoint: the step is answered by then (sim_link.py)
+            self._publish_solution(t, decision)
 
     def _on_applied(self, _topic: str, flown: ControlInput) -> None:
         if self._x is not None:

@@ -16,8 +16,11 @@ Each HIL_SENSOR is one step of simulated time. The messages that came with it ar
 messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth`, the
 step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
 get), then magnetometer and barometer, and `/sensors/imu` last, which is the estimator's clock.
-Everything downstream runs inside that publication; the step's answer is then the latest
-`/actuator/command`, sent with the step's time. Of the steps a simulator that does not wait
+Everything downstream runs inside that publication. The step's answer is its `/actuator/command`,
+sent with the step's time the moment it is published (as PX4's simulator_mavlink sends on each
+actuator_outputs): what the chain does after the command (the log's records, what the next tick
+needs) runs while the simulator steps. A step without a new command (three of four at 100 Hz
+control) is answered with the latest once the chain is done. Of the steps a simulator that does not wait
 (RotorPy waits 10 ms of wall time) sent meanwhile, only the newest is stepped. A HIL_SENSOR of a
 step already answered means the
 answer was lost: it is sent again, unchanged.
@@ -95,6 +98,7 @@ class SimLink:
         self._queue: list = []  # (topic, msg) of hil_bridge.SENSOR_MESSAGES, for the next step
         self._last_t: dict[str, float] = {}
         self._reply = None
+        self._answering: int | None = None  # the step's time while its chain runs and it is not answered yet
         self._command = ActuatorCommand(0.0, (0.0, 0.0, 0.0, 0.0), False)
         self._actuator = hil_bridge.actuator_fields(self._command)  # the answer's fields, per command
         self._events: list[tuple[str, str]] = []  # said at the next step (they carry simulated time)
@@ -210,9 +214,14 @@ class SimLink:
                               ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))):
             if sample is not None:  # the converters know which fields this step updated
                 self._publish_sample(topic, sample)
-        self.time_usec = sensor.time_usec
+        self.time_usec = self._answering = sensor.time_usec
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
-        self._reply = hil_bridge.actuator_message(self._actuator, sensor.time_usec)
+        if self._answering is not None:  # no command this step
+            self._answer()
+
+    def _answer(self) -> None:
+        self._reply = hil_bridge.actuator_message(self._actuator, self._answering)
+        self._answering = None
         self.link.send_payloads(self._reply, self.peer)
 
     def _publish_sample(self, topic: str, msg) -> None:
@@ -263,6 +272,8 @@ class SimLink:
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
         self._command = cmd
         self._actuator = hil_bridge.actuator_fields(cmd)
+        if self._answering is not None:  # the step's command: its answer
+            self._answer()
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
