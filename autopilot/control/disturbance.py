@@ -70,8 +70,6 @@ class DisturbanceObserver:
     def update(self, x: np.ndarray) -> np.ndarray:
         """Call once per tick with the state estimate, before solving; returns the force (N, ENU)."""
         if self._primed:
-            self._d[:] = self.force
-            self._evaluate()
             # force + gain * (mass * (v - v_predicted) / period), the residual force's step, in plain
             # floats (three values: numpy's per-call cost was most of it); a new array, the last one
             # was handed out
@@ -84,6 +82,9 @@ class DisturbanceObserver:
         return self.force
 
     def applied(self, x: np.ndarray, rotor_thrusts: np.ndarray) -> None:
-        """The state and the rotor thrusts the vehicle flew with over the coming period."""
-        self._x[:], self._t[:] = x, rotor_thrusts
+        """The state and the rotor thrusts the vehicle flew with over the coming period: the model's
+        prediction over it is made now, with the current estimate (which holds until the next
+        update), not in the next tick before its solve."""
+        self._x[:], self._t[:], self._d[:] = x, rotor_thrusts, self.force
+        self._evaluate()
         self._primed = True
