@@ -114,7 +114,7 @@ class Autopilot:
                                                                     self.failures)
         scheme, address = parse_endpoint(config.sim)
         self.sim = SimLink(bus, TcpLink(address) if scheme == "tcp" else UdpLink(address), projection, params, log,
-                           self.failures)
+                           self.failures, truth_first=config.estimator == "truth")
         self.live = None if config.foxglove_port is None else live.serve(bus, projection, config.foxglove_port, log)
         self.flight_log = None
         if config.log_path:

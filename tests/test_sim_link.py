@@ -431,6 +431,20 @@ def test_a_step_is_answered_when_its_command_is_published_and_what_follows_runs_
         sim._waiting = mavlink.MAVLink_hil_sensor_message(10000, *[0.0] * 12, 0, 0)
         sim.step()
         assert answers() == [(10000, 0.75)]
+        # The truth, when no estimator flies on it (truth_first=False), is worked out and published
+        # after the answer; with --estimator truth before the sensors, as the estimator needs it.
+        truths = []
+        bus.subscribe("/vehicle/truth", lambda _t, truth: truths.append((truth.t, answers(), bus.latest.get("/sensors/imu"))))
+        sim._on_message(mavlink.MAVLink_gps_global_origin_message(473977420, 85455940, 488000, 0))
+        sim._on_message(mavlink.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
+        sim._on_message(mavlink.MAVLink_attitude_quaternion_message(0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        for truth_first, us in ((False, 12500), (True, 15000)):
+            sim.truth_first = truth_first
+            sim._waiting = mavlink.MAVLink_hil_sensor_message(us, *[0.0] * 12, 0, 0)
+            sim.step()
+            t, answered, imu = truths[-1]
+            assert t == us * 1e-6 and (answered == [(us, 0.75)]) is not truth_first
+            assert (imu.t == t) is not truth_first  # after the step's sensors, or before them
     finally:
         link.close()
         peer.close()

@@ -34,7 +34,8 @@ estimator's height, which starts at 0 where the vehicle stands (estimation/node.
 reference): the truth's heights are then taken from there too, or the log would carry that fix's
 height error (metres) as an offset.
 
-Truth, for the log and `--estimator truth` only (the EKF never reads it): the simulator's
+Truth, for the log and `--estimator truth` only (the EKF never reads it: then it is worked out and
+published after the step's answer, `truth_first=False`): the simulator's
 HIL_STATE_QUATERNION, with body rates from the step's gyro; or, when the simulator sends them (ours
 does), LOCAL_POSITION_NED + ATTITUDE_QUATERNION from its GPS_GLOBAL_ORIGIN, at float precision.
 """
@@ -67,8 +68,10 @@ class _Candidate:
 
 
 class SimLink:
-    def __init__(self, bus, link, projection: LocalProjection, params, log=print, failures=None):
+    def __init__(self, bus, link, projection: LocalProjection, params, log=print, failures=None,
+                 truth_first: bool = True):
         self.bus = bus
+        self.truth_first = truth_first  # /vehicle/truth before the sensors (an estimator reads it), or after the answer
         self.failures = failures  # a FailureInjector, or None
         self.link = link
         self.projection = projection
@@ -200,9 +203,8 @@ class SimLink:
             for level, text in self._events:
                 bus.publish("/events", Event(t, level, text))
             self._events.clear()
-        truth = self._truth(sensor, t)
-        if truth is not None:
-            bus.publish("/vehicle/truth", truth)
+        if self.truth_first:
+            self._publish_truth(sensor, t)
         for topic, msg in fixes:
             if msg.t > self._last_t.get(topic, -1.0):
                 self._last_t[topic] = msg.t
@@ -218,6 +220,13 @@ class SimLink:
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
         if self._answering is not None:  # no command this step
             self._answer()
+        if not self.truth_first:
+            self._publish_truth(sensor, t)
+
+    def _publish_truth(self, sensor, t: float) -> None:
+        truth = self._truth(sensor, t)
+        if truth is not None:
+            self.bus.publish("/vehicle/truth", truth)
 
     def _answer(self) -> None:
         self._reply = hil_bridge.actuator_message(self._actuator, self._answering)
