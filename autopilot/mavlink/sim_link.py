@@ -13,8 +13,8 @@ over once the simulator has been silent for PEER_TIMEOUT_S; frames from anyone e
 (`foreign_frames`) and reported on `/events`, never acted on.
 
 Each HIL_SENSOR is one step of simulated time. The messages that came with it are turned into typed
-messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth`, the
-step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
+messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth` (when
+an estimator reads it; see Truth below), the step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
 get), then magnetometer and barometer, and `/sensors/imu` last, which is the estimator's clock.
 Everything downstream runs inside that publication. The step's answer is its `/actuator/command`,
 sent with the step's time the moment it is published (as PX4's simulator_mavlink sends on each
