@@ -386,3 +386,65 @@ def test_the_simulators_origin_is_projected_again_when_home_or_the_origin_moves(
         np.testing.assert_array_equal(sim._origin_enu(), expected(*origin))
     finally:
         link.close()
+
+
+def test_a_step_is_answered_when_its_command_is_published_and_what_follows_runs_after():
+    """The step's /actuator/command is its answer, sent the moment it is published (as PX4's
+    simulator_mavlink sends on actuator_outputs), with the step's time: subscribers after it run once
+    the simulator has it. A step without a command is answered with the latest one when its chain is
+    done; a second command in a step answers nothing until the next step."""
+    from autopilot.bus import Bus
+    from autopilot.mavlink.link import UdpLink, parse_datagram
+    from autopilot.mavlink.sim_link import SimLink
+    from autopilot.msgs import ActuatorCommand
+    from autopilot.params import ParamStore
+
+    link, peer = UdpLink((HOST, 0)), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        peer.bind((HOST, 0))
+        peer.setblocking(False)
+        bus = Bus()
+        sim = SimLink(bus, link, LocalProjection(*DEFAULT_HOME), ParamStore(), log=lambda _line: None)
+        sim.peer = peer.getsockname()
+        commands, seen = {}, []  # the commands each step's chain publishes; the answers sent when each is done
+
+        def answers():
+            out = []
+            while True:
+                try:
+                    out += parse_datagram(peer.recv(4096))
+                except BlockingIOError:
+                    return [(m.time_usec, m.controls[0]) for m in out]
+
+        def chain(_topic, imu):
+            for u in commands.get(round(imu.t * 1e6), ()):
+                bus.publish("/actuator/command", ActuatorCommand(imu.t, (u, u, u, u), True))
+                seen.append(answers())
+
+        bus.subscribe("/sensors/imu", chain)
+        for step, us in enumerate((2500, 5000, 7500)):
+            commands[us] = [(0.25,), (), (0.5, 0.75)][step]
+            sim._waiting = mavlink.MAVLink_hil_sensor_message(us, *[0.0] * 12, 0, 0)
+            sim.step()
+            seen.append(answers())
+        assert seen == [[(2500, 0.25)], [], [(5000, 0.25)], [(7500, 0.5)], [], []]
+        sim._waiting = mavlink.MAVLink_hil_sensor_message(10000, *[0.0] * 12, 0, 0)
+        sim.step()
+        assert answers() == [(10000, 0.75)]
+        # The truth, when no estimator flies on it (truth_first=False), is worked out and published
+        # after the answer; with --estimator truth before the sensors, as the estimator needs it.
+        truths = []
+        bus.subscribe("/vehicle/truth", lambda _t, truth: truths.append((truth.t, answers(), bus.latest.get("/sensors/imu"))))
+        sim._on_message(mavlink.MAVLink_gps_global_origin_message(473977420, 85455940, 488000, 0))
+        sim._on_message(mavlink.MAVLink_local_position_ned_message(0, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0))
+        sim._on_message(mavlink.MAVLink_attitude_quaternion_message(0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        for truth_first, us in ((False, 12500), (True, 15000)):
+            sim.truth_first = truth_first
+            sim._waiting = mavlink.MAVLink_hil_sensor_message(us, *[0.0] * 12, 0, 0)
+            sim.step()
+            t, answered, imu = truths[-1]
+            assert t == us * 1e-6 and (answered == [(us, 0.75)]) is not truth_first
+            assert (imu.t == t) is not truth_first  # after the step's sensors, or before them
+    finally:
+        link.close()
+        peer.close()

@@ -13,11 +13,14 @@ over once the simulator has been silent for PEER_TIMEOUT_S; frames from anyone e
 (`foreign_frames`) and reported on `/events`, never acted on.
 
 Each HIL_SENSOR is one step of simulated time. The messages that came with it are turned into typed
-messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth`, the
-step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
+messages (hil_bridge.py: frames converted there) and published in this order: `/vehicle/truth` (when
+an estimator reads it; see Truth below), the step's GNSS and external position (each once: a simulator may re-send a step whose answer it did not
 get), then magnetometer and barometer, and `/sensors/imu` last, which is the estimator's clock.
-Everything downstream runs inside that publication; the step's answer is then the latest
-`/actuator/command`, sent with the step's time. Of the steps a simulator that does not wait
+Everything downstream runs inside that publication. The step's answer is its `/actuator/command`,
+sent with the step's time the moment it is published (as PX4's simulator_mavlink sends on each
+actuator_outputs): what the chain does after the command (the log's records, what the next tick
+needs) runs while the simulator steps. A step without a new command (three of four at 100 Hz
+control) is answered with the latest once the chain is done. Of the steps a simulator that does not wait
 (RotorPy waits 10 ms of wall time) sent meanwhile, only the newest is stepped. A HIL_SENSOR of a
 step already answered means the
 answer was lost: it is sent again, unchanged.
@@ -31,7 +34,8 @@ estimator's height, which starts at 0 where the vehicle stands (estimation/node.
 reference): the truth's heights are then taken from there too, or the log would carry that fix's
 height error (metres) as an offset.
 
-Truth, for the log and `--estimator truth` only (the EKF never reads it): the simulator's
+Truth, for the log and `--estimator truth` only (the EKF never reads it: then it is worked out and
+published after the step's answer, `truth_first=False`): the simulator's
 HIL_STATE_QUATERNION, with body rates from the step's gyro; or, when the simulator sends them (ours
 does), LOCAL_POSITION_NED + ATTITUDE_QUATERNION from its GPS_GLOBAL_ORIGIN, at float precision.
 """
@@ -64,8 +68,10 @@ class _Candidate:
 
 
 class SimLink:
-    def __init__(self, bus, link, projection: LocalProjection, params, log=print, failures=None):
+    def __init__(self, bus, link, projection: LocalProjection, params, log=print, failures=None,
+                 truth_first: bool = True):
         self.bus = bus
+        self.truth_first = truth_first  # /vehicle/truth before the sensors (an estimator reads it), or after the answer
         self.failures = failures  # a FailureInjector, or None
         self.link = link
         self.projection = projection
@@ -95,6 +101,7 @@ class SimLink:
         self._queue: list = []  # (topic, msg) of hil_bridge.SENSOR_MESSAGES, for the next step
         self._last_t: dict[str, float] = {}
         self._reply = None
+        self._answering: int | None = None  # the step's time while its chain runs and it is not answered yet
         self._command = ActuatorCommand(0.0, (0.0, 0.0, 0.0, 0.0), False)
         self._actuator = hil_bridge.actuator_fields(self._command)  # the answer's fields, per command
         self._events: list[tuple[str, str]] = []  # said at the next step (they carry simulated time)
@@ -159,7 +166,7 @@ class SimLink:
             return False
         if cand.answered is None or msg.time_usec <= cand.answered:
             cand.answered = msg.time_usec
-            self.link.send(hil_bridge.actuator_message(self._actuator, msg.time_usec), addr)
+            self.link.send_payloads(hil_bridge.actuator_message(self._actuator, msg.time_usec), addr)
             return False
         self.peer = addr
         self._candidates.clear()
@@ -196,9 +203,8 @@ class SimLink:
             for level, text in self._events:
                 bus.publish("/events", Event(t, level, text))
             self._events.clear()
-        truth = self._truth(sensor, t)
-        if truth is not None:
-            bus.publish("/vehicle/truth", truth)
+        if self.truth_first:
+            self._publish_truth(sensor, t)
         for topic, msg in fixes:
             if msg.t > self._last_t.get(topic, -1.0):
                 self._last_t[topic] = msg.t
@@ -210,10 +216,22 @@ class SimLink:
                               ("/sensors/baro", hil_bridge.baro_from_hil_sensor(sensor))):
             if sample is not None:  # the converters know which fields this step updated
                 self._publish_sample(topic, sample)
-        self.time_usec = sensor.time_usec
+        self.time_usec = self._answering = sensor.time_usec
         self._publish_sample("/sensors/imu", hil_bridge.imu_from_hil_sensor(sensor))
-        self._reply = hil_bridge.actuator_message(self._actuator, sensor.time_usec)
-        self.link.send(self._reply, self.peer)
+        if self._answering is not None:  # no command this step
+            self._answer()
+        if not self.truth_first:
+            self._publish_truth(sensor, t)
+
+    def _publish_truth(self, sensor, t: float) -> None:
+        truth = self._truth(sensor, t)
+        if truth is not None:
+            self.bus.publish("/vehicle/truth", truth)
+
+    def _answer(self) -> None:
+        self._reply = hil_bridge.actuator_message(self._actuator, self._answering)
+        self._answering = None
+        self.link.send_payloads(self._reply, self.peer)
 
     def _publish_sample(self, topic: str, msg) -> None:
         if self.failures is not None and self.failures.failures:  # nearly always none injected
@@ -263,6 +281,8 @@ class SimLink:
     def _on_command(self, _topic: str, cmd: ActuatorCommand) -> None:
         self._command = cmd
         self._actuator = hil_bridge.actuator_fields(cmd)
+        if self._answering is not None:  # the step's command: its answer
+            self._answer()
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
@@ -281,7 +301,7 @@ class SimLink:
             self.synthetic.heard("gnss", sample.t)
         elif kind == "HIL_SENSOR":
             if msg.time_usec == self.time_usec and self._reply is not None:
-                self.link.send(self._reply, self.peer)  # our answer was lost: say it again
+                self.link.send_payloads(self._reply, self.peer)  # our answer was lost: say it again
             elif msg.time_usec > (self._waiting.time_usec if self._waiting is not None else self.time_usec):
                 self._waiting = msg
 
