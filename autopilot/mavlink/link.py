@@ -47,6 +47,7 @@ SPIN_S = 0.002  # Waiter: how long a lockstep peer's answer is polled for before
 QUICKACK = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 QUICKACK_GAP_S = 0.1  # TcpLink: two reads this close with no answer between: a peer that writes a step in pieces
 _V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
+_V2_HEAD = struct.Struct("<7B3s")  # the same header to pack, the message id as the wire's 3 bytes (one pack a frame)
 _MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 _CRC = struct.Struct("<H")
 _crc16 = fastcrc.crc16.mcrf4xx  # MAVLink's X.25 CRC, as pymavlink computes it with fastcrc
@@ -212,7 +213,7 @@ def pack(msg: mavlink.MAVLink_message, packer: mavlink.MAVLink) -> bytes:
 
 def _frame(layout: _Layout, payload: bytes, seq: int, sysid: int, compid: int) -> tuple[bytes, int]:
     """The unsigned MAVLink 2 frame of a payload (trailing zeros cut), and its CRC."""
-    head = bytes((_MAGIC_V2, len(payload), 0, 0, seq, sysid, compid)) + layout.wire_id + payload
+    head = _V2_HEAD.pack(_MAGIC_V2, len(payload), 0, 0, seq, sysid, compid, layout.wire_id) + payload
     crc = _crc16(head[1:] + layout.extra)
     return head + _CRC.pack(crc), crc
 

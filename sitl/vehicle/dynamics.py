@@ -386,8 +386,9 @@ class Dynamics:
         # they change and reads the state where it is, with nothing copied in or out per step.
         self.state, self.command = np.zeros(STATE_SIZE), np.zeros(4)
         self.wind, self.f_ext = np.zeros(3), np.zeros(3)
+        self.next_state = np.zeros(STATE_SIZE)  # predict()'s
         self._advance = compiled.Bound(lib, "truth_step", [self.state, self.command, self.wind, self.f_ext, self._p],
-                                       [self._x_next, self.mean_specific_force])
+                                       [self.next_state, self.mean_specific_force])
 
     @property
     def rotor_speed_cap(self) -> float:
@@ -417,8 +418,17 @@ class Dynamics:
 
     def advance(self) -> None:
         """step() of `state` in place, with `command`, `wind` and `f_ext` as they are (the same arithmetic)."""
+        self.predict()
+        self.commit()
+
+    def predict(self) -> None:
+        """advance() without applying it: the next state in `next_state` (and the step's mean specific
+        force in mean_specific_force), `state` untouched, until commit()."""
         self._advance()
-        self.state[:] = self._x_next
+
+    def commit(self) -> None:
+        """Apply the step predict() worked out (advance() is predict() then commit())."""
+        self.state[:] = self.next_state
 
     def derivative(self, x17: np.ndarray, motor_cmd_normalised, wind=(0.0, 0.0, 0.0),
                    f_ext=(0.0, 0.0, 0.0)) -> np.ndarray:

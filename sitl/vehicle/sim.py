@@ -169,6 +169,9 @@ class Simulator:
         self.sensors = SensorSuite(PROFILES[config.sensors], self.rng, config.rate_hz, config.faults)
         self._field_enu = tuple(enu_to_ned(magnetic_field.field_ned_gauss(*config.home)).tolist())
         self._cached: tuple[int, list] | None = None
+        # _predict()'s: the command it stepped with (its bytes), and (step, messages, what the sensors read)
+        self._predicted_for: bytes | None = None
+        self._truth_ahead: tuple[int, list, tuple] | None = None
         self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
         self._gyro_override: tuple[float, float, float] | None = None  # the touchdown step's levelling rate
         self._last_mag_frd = (0.0, 0.0, 0.0)
@@ -194,10 +197,10 @@ class Simulator:
         # Integer microseconds from the step count: no float drift, identical on every run.
         return self.step_index * self._step_us
 
-    def _push_force(self) -> tuple[float, float, float]:
+    def _push_force(self, t_us: int) -> tuple[float, float, float]:
         if not self.config.pushes:
             return (0.0, 0.0, 0.0)
-        t = self.time_usec * 1e-6
+        t = t_us * 1e-6
         total = [0.0, 0.0, 0.0]
         for push in self.config.pushes:
             if push.t_s <= t < push.t_s + push.duration_s:
@@ -208,9 +211,11 @@ class Simulator:
         self._stop = True
 
     def _advance_world(self) -> None:
-        """The wind and the battery's rotor speed cap over the coming step, from the state now, and
-        the sensors' noise of the next step (it depends on no state)."""
+        """The wind, the battery's rotor speed cap and the pushes over the coming step, from the state
+        and the time now, and the sensors' noise of the next step (it depends on no state)."""
         self.sensors.prepare(self.step_index + 1)
+        if self.config.pushes:
+            self.dynamics.f_ext[:] = self._push_force(self.time_usec)
         xs = self.x.tolist()
         if self.wind.w20 > 0.0:
             mx, my, mz = self.wind.mean_floats
@@ -220,13 +225,28 @@ class Simulator:
         if self.battery is not None:
             self.dynamics.rotor_speed_cap = self.battery.step(xs[dynamics.ROTOR_SPEED], self.dynamics.dt)
 
+    def _predict(self) -> None:
+        """The coming step and its truth messages with the motor command held, the world advanced:
+        the autopilot changes its command at its control ticks (every fourth step at 400 Hz) and
+        answers the steps between with the same one, so three steps in four need no answer for their
+        physics and truth, which are then worked out while the autopilot thinks. The same arithmetic
+        on the same inputs: if the answer's command is the same to the bit, _step keeps the step,
+        else it steps again."""
+        self.dynamics.predict()
+        self._predicted_for = self.motors.tobytes()
+        step = self.step_index + 1
+        self._truth_ahead = (step, *self._truth(step, self.dynamics.next_state.tolist(),
+                                                 self.dynamics.mean_specific_force.tolist()))
+
     def _step(self) -> None:
         """One physics step with the answer's motor command, the world as _advance_world left it."""
-        if self.config.pushes:
-            self.dynamics.f_ext[:] = self._push_force()
         x = self.x
         q0 = x[dynamics.QUAT].tolist() if x[2] < TOUCHDOWN_Z else None
-        self.dynamics.advance()
+        if self.motors.tobytes() != self._predicted_for:  # not _predict's step: the answer changed the command
+            self._truth_ahead = None
+            self.dynamics.predict()
+        self._predicted_for = None
+        self.dynamics.commit()
         self.step_index += 1
         # Touchdown levels the attitude within the step (dynamics.py's contact) and leaves no rate
         # behind: the gyro then reads the rate that turned it, as one integrating over the step
@@ -250,30 +270,31 @@ class Simulator:
         return self._cached[1]
 
     def _make_messages(self) -> list:
-        x, t_us = self.x, self.time_usec
-        t = t_us * 1e-6
+        step, ahead = self.step_index, self._truth_ahead
+        if ahead is not None and ahead[0] == step:
+            _, out, truth = ahead
+        else:
+            out, truth = self._truth(step, self.x.tolist(), self._mean_specific_force)
+        self._truth_ahead = None
+        return out + self._sensor_messages(step, *truth)
+
+    def _truth(self, step: int, xs: list, mean_specific_force: list | None) -> tuple[list, tuple]:
+        """Step `step`'s truth messages from its state (plain floats) and the mean specific force of
+        the step that reached it, and what the sensors read of it (pos, vel, q, w, alt, accel_flu):
+        a function of these alone, so that _predict can work them out ahead."""
+        t_us = step * self._step_us
         # The state as plain floats: the frame swaps and field conversions below are the geometry
         # helpers' arithmetic without an array per value (the same doubles, so the same frames).
-        xs = x.tolist()
         pos, vel, q, w = xs[dynamics.POS], xs[dynamics.VEL], xs[dynamics.QUAT], xs[dynamics.OMEGA]
         q_ned = quat_frames_floats(q)
         rates_frd = flu_frd_floats(*w)
-        accel_flu = self._mean_specific_force
+        accel_flu = mean_specific_force
         if accel_flu is None or self._instantaneous:
-            accel_flu = self.dynamics.specific_force_body(x, self.motors, wind=self._wind,
-                                                          f_ext=self._push_force()).tolist()
+            accel_flu = self.dynamics.specific_force_body(np.array(xs), self.motors, wind=self._wind,
+                                                          f_ext=self._push_force(t_us)).tolist()
         accel_frd = flu_frd_floats(*accel_flu)
         lat, lon, alt = self.projection.to_global(pos)
         vel_ned = enu_ned_floats(*vel)
-        field_body, yaw = None, 0.0  # read only at the magnetometer's and the external position's rate
-        if self.sensors.reads_attitude(self.step_index):
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
-            yaw = math.atan2(r10, r00)
-            fx, fy, fz = self._field_enu
-            field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
-                          r02 * fx + r12 * fy + r22 * fz)
-        gyro = w if self._gyro_override is None else self._gyro_override
-        meas = self.sensors.sample(self.step_index, t, accel_flu, gyro, field_body, alt, pos, vel, yaw)
         vn, ve, vd = vel_ned
         ax, ay, az = accel_frd
         out = [(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.payload(
@@ -284,12 +305,28 @@ class Simulator:
         # truth at float precision goes as messages PX4's simulator link ignores (ODOMETRY would be
         # external vision to it): local NED from the origin, and the attitude with FRD rates.
         t_ms = t_us // 1000
-        if self.step_index % self._origin_every == 0:
+        if step % self._origin_every == 0:
             home = self.config.home
             out.append((_GPS_GLOBAL_ORIGIN, _GPS_GLOBAL_ORIGIN.payload(
                 int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us)))
         out.append((_LOCAL_POSITION_NED, _LOCAL_POSITION_NED.payload(t_ms, *enu_ned_floats(*pos), *vel_ned)))
         out.append((_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.payload(t_ms, *q_ned, *rates_frd, (0.0, 0.0, 0.0, 0.0))))
+        return out, (pos, vel, q, w, alt, accel_flu)
+
+    def _sensor_messages(self, step: int, pos, vel, q, w, alt: float, accel_flu) -> list:
+        """Step `step`'s sensor messages (HIL_GPS, VISION_POSITION_ESTIMATE, HIL_SENSOR) of the truth
+        _truth read: the sensors' state moves on here, once a step, after the answer."""
+        t_us = step * self._step_us
+        field_body, yaw = None, 0.0  # read only at the magnetometer's and the external position's rate
+        if self.sensors.reads_attitude(step):
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
+            yaw = math.atan2(r10, r00)
+            fx, fy, fz = self._field_enu
+            field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
+                          r02 * fx + r12 * fy + r22 * fz)
+        gyro = w if self._gyro_override is None else self._gyro_override
+        meas = self.sensors.sample(step, t_us * 1e-6, accel_flu, gyro, field_body, alt, pos, vel, yaw)
+        out = []
         for fix in meas.gnss:
             f_lat, f_lon, f_alt = self.projection.to_global(fix.position)
             f_vel = enu_to_ned(fix.velocity)
@@ -336,7 +373,8 @@ class Simulator:
                 resent = True
                 deadline = time.monotonic() + RESEND_AFTER_S
                 continue
-            ready = self._waiter.wait([self.link], timeout)
+            # the descriptor, not the link: select() would ask the link's fileno() at every poll
+            ready = self._waiter.wait([self.link.fileno()], timeout)
             if not ready:
                 continue
             for msg, addr in self.link.receive(views=True):  # the answer's fields, no message object
@@ -384,9 +422,11 @@ class Simulator:
         while not self._stop and (end_step is None or self.step_index < end_step):
             self._send_sensors()
             # The wind and the battery over the coming step and the next step's sensor noise depend
-            # on the state now or on nothing, not on the answer: worked out while the autopilot
-            # computes it, off the lockstep's critical path.
+            # on the state now or on nothing, not on the answer, and the step itself most often on
+            # the command held: worked out while the autopilot computes it, off the lockstep's
+            # critical path.
             self._advance_world()
+            self._predict()
             if not self._await_actuators():
                 break
             self._step()

@@ -1,0 +1,59 @@
+"""The simulator's step worked out ahead with the command held (Simulator._predict) is the step it
+would work out after the answer: the same messages, whether the answer keeps the command or not."""
+
+import math
+
+import pytest
+
+from sitl.vehicle.sim import Push, SimConfig, Simulator
+
+HOVER = 0.52
+
+
+def _commands(n: int) -> list[list[float]]:
+    """Held for four steps, then changed, as the autopilot's control ticks do; and the changes a
+    float comparison would miss or mistake: -0.0 after 0.0, NaN (commands 0), values past [0, 1]."""
+    out = []
+    for k in range(n):
+        tick = k // 4
+        u = HOVER + 0.05 * math.sin(0.7 * tick)
+        out.append([u, u + 0.01, u - 0.01, u])
+    out[40:48] = [[0.0] * 4] * 4 + [[-0.0] * 4] * 4
+    out[60:64] = [[math.nan, 1.5, -0.2, HOVER]] * 4
+    return out
+
+
+def _fly(config: SimConfig, predict: bool, n: int) -> tuple[list, int]:
+    """Each step's messages, the run loop's way (predict) or stepping only after the answer; and how
+    many steps the prediction served."""
+    sim = Simulator(config, log=lambda *_: None)
+    try:
+        messages, served = [], 0
+        for cmd in _commands(n):
+            messages.append([payload for _, payload in sim._messages()])
+            sim._advance_world()
+            if predict:
+                sim._predict()
+            # as _await_actuators writes the answer's command: NaN commands 0, the rest held to [0, 1]
+            sim.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in cmd]
+            sim._step()
+            served += sim._truth_ahead is not None
+        return messages, served
+    finally:
+        sim.link.close()
+
+
+@pytest.mark.parametrize("config", [
+    SimConfig(link="udp:127.0.0.1:9"),  # realistic world, rtk sensors
+    SimConfig(link="udp:127.0.0.1:9", sensors="ideal", imu="instantaneous",
+              pushes=(Push(0.05, (3.0, 0.0, -2.0), 0.1),)),
+    SimConfig(link="udp:127.0.0.1:9", sensors="mocap", world="ideal", turbulence="none"),
+], ids=["realistic-rtk", "instantaneous-pushed", "ideal-mocap"])
+def test_the_step_worked_out_ahead_gives_the_same_messages(config):
+    n = 200
+    ahead, served = _fly(config, True, n)
+    after, none = _fly(config, False, n)
+    assert none == 0
+    assert served >= n // 2  # the held command's steps were served ahead
+    assert served < n - n // 8  # and the changed ones were not
+    assert ahead == after
