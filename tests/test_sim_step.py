@@ -1,5 +1,6 @@
 """The simulator's step worked out ahead with the command held (Simulator._predict) is the step it
-would work out after the answer: the same messages, whether the answer keeps the command or not."""
+would work out after the answer: the same messages, whether the answer keeps the command or not,
+with or without the sensors' messages worked out ahead too."""
 
 import math
 
@@ -23,12 +24,13 @@ def _commands(n: int) -> list[list[float]]:
     return out
 
 
-def _fly(config: SimConfig, predict: bool, n: int) -> tuple[list, int]:
-    """Each step's messages, the run loop's way (predict) or stepping only after the answer; and how
-    many steps the prediction served."""
+def _fly(config: SimConfig, height: float, predict: bool, n: int) -> tuple[list, int, int]:
+    """Each step's messages, the run loop's way (predict) or stepping only after the answer; how many
+    steps the prediction served, and of those how many with the sensors' messages."""
     sim = Simulator(config, log=lambda *_: None)
+    sim.x[2] = height
     try:
-        messages, served = [], 0
+        messages, served, sensors = [], 0, 0
         for cmd in _commands(n):
             messages.append([payload for _, payload in sim._messages()])
             sim._advance_world()
@@ -37,23 +39,27 @@ def _fly(config: SimConfig, predict: bool, n: int) -> tuple[list, int]:
             # as _await_actuators writes the answer's command: NaN commands 0, the rest held to [0, 1]
             sim.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in cmd]
             sim._step()
-            served += sim._truth_ahead is not None
-        return messages, served
+            served += sim._ahead is not None
+            sensors += sim._ahead is not None and sim._ahead[2] is None
+        return messages, served, sensors
     finally:
         sim.link.close()
 
 
-@pytest.mark.parametrize("config", [
-    SimConfig(link="udp:127.0.0.1:9"),  # realistic world, rtk sensors
-    SimConfig(link="udp:127.0.0.1:9", sensors="ideal", imu="instantaneous",
-              pushes=(Push(0.05, (3.0, 0.0, -2.0), 0.1),)),
-    SimConfig(link="udp:127.0.0.1:9", sensors="mocap", world="ideal", turbulence="none"),
-], ids=["realistic-rtk", "instantaneous-pushed", "ideal-mocap"])
-def test_the_step_worked_out_ahead_gives_the_same_messages(config):
+@pytest.mark.parametrize("config, height", [
+    (SimConfig(link="udp:127.0.0.1:9"), 0.0),  # realistic world, rtk sensors, from the ground
+    (SimConfig(link="udp:127.0.0.1:9"), 2.0),
+    (SimConfig(link="udp:127.0.0.1:9", sensors="ideal", imu="instantaneous",
+               pushes=(Push(0.05, (3.0, 0.0, -2.0), 0.1),)), 2.0),
+    (SimConfig(link="udp:127.0.0.1:9", sensors="mocap", world="ideal", turbulence="none"), 2.0),
+], ids=["realistic-rtk-ground", "realistic-rtk", "instantaneous-pushed", "ideal-mocap"])
+def test_the_step_worked_out_ahead_gives_the_same_messages(config, height):
     n = 200
-    ahead, served = _fly(config, True, n)
-    after, none = _fly(config, False, n)
+    ahead, served, sensors = _fly(config, height, True, n)
+    after, none, _ = _fly(config, height, False, n)
     assert none == 0
     assert served >= n // 2  # the held command's steps were served ahead
     assert served < n - n // 8  # and the changed ones were not
+    # in the air, the IMU-only steps with their sensors' messages too, not the others
+    assert (0 < sensors < served) if height > 0 else sensors == 0
     assert ahead == after

@@ -244,7 +244,8 @@ class SensorSuite:
     A step's noise depends on no truth: `prepare(step)` draws it and works out what follows from it
     alone (the biases' walk, the noise terms, the schedule), so that a caller can do that before the
     truth is known (the simulator does it while the autopilot computes its answer); `sample`
-    prepares its step itself when that was not done. Either way the same draws, in the same order."""
+    prepares its step itself when that was not done. Either way the same draws, in the same order.
+    A step that reads_imu_only() may be sampled again, for another truth: the same noise is added."""
 
     def __init__(self, profile: SensorProfile, rng: np.random.Generator, rate_hz: float,
                  faults: tuple[Fault, ...] = (), home_alt_m: float = 0.0):
@@ -294,6 +295,15 @@ class SensorSuite:
         position's steps): the caller need not work them out for the others."""
         return step % self._every_mag == 0 or (self._vision_on and step % self._every_vision == 0)
 
+    def reads_imu_only(self, step: int, t: float) -> bool:
+        """Whether sample(step) at time t reads the IMU alone (no other sensor samples, no measurement
+        is due for delivery) and so moves no sensor's state on: the simulator samples such a step
+        ahead, for the truth it expects, and again if the truth turns out otherwise."""
+        if self._prepared != step:
+            self.prepare(step)
+        return (self._mag_noise is None and self._baro_noise is None and self._gnss_noise is None
+                and self._vision_noise is None and not _due(self._gnss_queue, t) and not _due(self._vision_queue, t))
+
     def prepare(self, step: int) -> None:
         """Step `step`'s draws and what follows from them alone (see the class)."""
         # IMU: 6 white noise, 6 bias increments, always drawn, in this order. The arithmetic is written
@@ -339,7 +349,6 @@ class SensorSuite:
         read only at the steps reads_attitude() names."""
         if self._prepared != step:
             self.prepare(step)
-        self._prepared = None  # used: a second sample of the step draws anew
         b0, b1, b2, e0, e1, e2, g0, g1, g2, e3, e4, e5 = self._imu_terms
         ax, ay, az = accel_true
         wx, wy, wz = gyro_true
@@ -409,8 +418,13 @@ class SensorSuite:
         self._vision_queue.append((t + v.latency_s, meas))
 
 
+def _due(queue: deque, t: float) -> bool:
+    """Whether the queue's first measurement is to be delivered by time t."""
+    return bool(queue) and queue[0][0] <= t + 1e-9
+
+
 def _release(queue: deque, t: float) -> list:
     out = []
-    while queue and queue[0][0] <= t + 1e-9:
+    while _due(queue, t):
         out.append(queue.popleft()[1])
     return out

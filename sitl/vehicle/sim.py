@@ -169,9 +169,10 @@ class Simulator:
         self.sensors = SensorSuite(PROFILES[config.sensors], self.rng, config.rate_hz, config.faults)
         self._field_enu = tuple(enu_to_ned(magnetic_field.field_ned_gauss(*config.home)).tolist())
         self._cached: tuple[int, list] | None = None
-        # _predict()'s: the command it stepped with (its bytes), and (step, messages, what the sensors read)
+        # _predict()'s: the command it stepped with (its bytes), and (step, its messages, what its
+        # sensors read of the truth, None when the messages include theirs)
         self._predicted_for: bytes | None = None
-        self._truth_ahead: tuple[int, list, tuple] | None = None
+        self._ahead: tuple[int, list, tuple | None] | None = None
         self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
         self._gyro_override: tuple[float, float, float] | None = None  # the touchdown step's levelling rate
         self._last_mag_frd = (0.0, 0.0, 0.0)
@@ -226,24 +227,27 @@ class Simulator:
             self.dynamics.rotor_speed_cap = self.battery.step(xs[dynamics.ROTOR_SPEED], self.dynamics.dt)
 
     def _predict(self) -> None:
-        """The coming step and its truth messages with the motor command held, the world advanced:
-        the autopilot changes its command at its control ticks (every fourth step at 400 Hz) and
-        answers the steps between with the same one, so three steps in four need no answer for their
-        physics and truth, which are then worked out while the autopilot thinks. The same arithmetic
-        on the same inputs: if the answer's command is the same to the bit, _step keeps the step,
-        else it steps again."""
+        """The coming step and its messages with the motor command held, the world advanced: the
+        autopilot changes its command at its control ticks (every fourth step at 400 Hz) and answers
+        the steps between with the same one, so three steps in four need no answer for their physics
+        and messages, which are then worked out while the autopilot thinks. The same arithmetic on
+        the same inputs: if the answer's command is the same to the bit, _step keeps the step, else
+        it steps again. The sensors' messages only where sampling them moves no sensor on (the IMU
+        alone), and airborne, where no touchdown replaces the gyro's reading (_step)."""
         self.dynamics.predict()
         self._predicted_for = self.motors.tobytes()
         step = self.step_index + 1
-        self._truth_ahead = (step, *self._truth(step, self.dynamics.next_state.tolist(),
-                                                 self.dynamics.mean_specific_force.tolist()))
+        out, truth = self._truth(step, self.dynamics.next_state.tolist(), self.dynamics.mean_specific_force.tolist())
+        if self.x[2] >= TOUCHDOWN_Z and self.sensors.reads_imu_only(step, step * self._step_us * 1e-6):
+            out, truth = out + self._sensor_messages(step, None, *truth), None
+        self._ahead = (step, out, truth)
 
     def _step(self) -> None:
         """One physics step with the answer's motor command, the world as _advance_world left it."""
         x = self.x
         q0 = x[dynamics.QUAT].tolist() if x[2] < TOUCHDOWN_Z else None
         if self.motors.tobytes() != self._predicted_for:  # not _predict's step: the answer changed the command
-            self._truth_ahead = None
+            self._ahead = None
             self.dynamics.predict()
         self._predicted_for = None
         self.dynamics.commit()
@@ -270,13 +274,13 @@ class Simulator:
         return self._cached[1]
 
     def _make_messages(self) -> list:
-        step, ahead = self.step_index, self._truth_ahead
+        step, ahead = self.step_index, self._ahead
         if ahead is not None and ahead[0] == step:
             _, out, truth = ahead
         else:
             out, truth = self._truth(step, self.x.tolist(), self._mean_specific_force)
-        self._truth_ahead = None
-        return out + self._sensor_messages(step, *truth)
+        self._ahead = None
+        return out if truth is None else out + self._sensor_messages(step, self._gyro_override, *truth)
 
     def _truth(self, step: int, xs: list, mean_specific_force: list | None) -> tuple[list, tuple]:
         """Step `step`'s truth messages from its state (plain floats) and the mean specific force of
@@ -313,9 +317,9 @@ class Simulator:
         out.append((_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.payload(t_ms, *q_ned, *rates_frd, (0.0, 0.0, 0.0, 0.0))))
         return out, (pos, vel, q, w, alt, accel_flu)
 
-    def _sensor_messages(self, step: int, pos, vel, q, w, alt: float, accel_flu) -> list:
+    def _sensor_messages(self, step: int, gyro_override, pos, vel, q, w, alt: float, accel_flu) -> list:
         """Step `step`'s sensor messages (HIL_GPS, VISION_POSITION_ESTIMATE, HIL_SENSOR) of the truth
-        _truth read: the sensors' state moves on here, once a step, after the answer."""
+        _truth read (the gyro's overridden at a touchdown): the sensors' state moves on here."""
         t_us = step * self._step_us
         field_body, yaw = None, 0.0  # read only at the magnetometer's and the external position's rate
         if self.sensors.reads_attitude(step):
@@ -324,7 +328,7 @@ class Simulator:
             fx, fy, fz = self._field_enu
             field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
                           r02 * fx + r12 * fy + r22 * fz)
-        gyro = w if self._gyro_override is None else self._gyro_override
+        gyro = w if gyro_override is None else gyro_override
         meas = self.sensors.sample(step, t_us * 1e-6, accel_flu, gyro, field_body, alt, pos, vel, yaw)
         out = []
         for fix in meas.gnss:
