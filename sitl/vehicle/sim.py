@@ -284,8 +284,8 @@ class Simulator:
 
     def _truth(self, step: int, xs: list, mean_specific_force: list | None) -> tuple[list, tuple]:
         """Step `step`'s truth messages from its state (plain floats) and the mean specific force of
-        the step that reached it, and what the sensors read of it (pos, vel, q, w, alt, accel_flu):
-        a function of these alone, so that _predict can work them out ahead."""
+        the step that reached it, and what the sensors read of it (pos, vel, w, alt, accel_flu,
+        field_body, yaw): a function of these alone, so that _predict can work them out ahead."""
         t_us = step * self._step_us
         # The state as plain floats: the frame swaps and field conversions below are the geometry
         # helpers' arithmetic without an array per value (the same doubles, so the same frames).
@@ -299,6 +299,13 @@ class Simulator:
         accel_frd = flu_frd_floats(*accel_flu)
         lat, lon, alt = self.projection.to_global(pos)
         vel_ned = enu_ned_floats(*vel)
+        field_body, yaw = None, 0.0  # read only at the magnetometer's and the external position's rate
+        if self.sensors.reads_attitude(step):
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
+            yaw = math.atan2(r10, r00)
+            fx, fy, fz = self._field_enu
+            field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
+                          r02 * fx + r12 * fy + r22 * fz)
         vn, ve, vd = vel_ned
         ax, ay, az = accel_frd
         out = [(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.payload(
@@ -315,19 +322,13 @@ class Simulator:
                 int(round(home[0] * 1e7)), int(round(home[1] * 1e7)), int(round(home[2] * 1000)), t_us)))
         out.append((_LOCAL_POSITION_NED, _LOCAL_POSITION_NED.payload(t_ms, *enu_ned_floats(*pos), *vel_ned)))
         out.append((_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.payload(t_ms, *q_ned, *rates_frd, (0.0, 0.0, 0.0, 0.0))))
-        return out, (pos, vel, q, w, alt, accel_flu)
+        return out, (pos, vel, w, alt, accel_flu, field_body, yaw)
 
-    def _sensor_messages(self, step: int, gyro_override, pos, vel, q, w, alt: float, accel_flu) -> list:
+    def _sensor_messages(self, step: int, gyro_override, pos, vel, w, alt: float, accel_flu, field_body,
+                         yaw: float) -> list:
         """Step `step`'s sensor messages (HIL_GPS, VISION_POSITION_ESTIMATE, HIL_SENSOR) of the truth
         _truth read (the gyro's overridden at a touchdown): the sensors' state moves on here."""
         t_us = step * self._step_us
-        field_body, yaw = None, 0.0  # read only at the magnetometer's and the external position's rate
-        if self.sensors.reads_attitude(step):
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_rot_floats(q)
-            yaw = math.atan2(r10, r00)
-            fx, fy, fz = self._field_enu
-            field_body = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz,
-                          r02 * fx + r12 * fy + r22 * fz)
         gyro = w if gyro_override is None else gyro_override
         meas = self.sensors.sample(step, t_us * 1e-6, accel_flu, gyro, field_body, alt, pos, vel, yaw)
         out = []
