@@ -24,13 +24,14 @@ def _commands(n: int) -> list[list[float]]:
     return out
 
 
-def _fly(config: SimConfig, height: float, predict: bool, n: int) -> tuple[list, int, int]:
+def _fly(config: SimConfig, height: float, predict: bool, n: int) -> tuple[list, int, int, int]:
     """Each step's messages, the run loop's way (predict) or stepping only after the answer; how many
-    steps the prediction served, and of those how many with the sensors' messages."""
+    steps the prediction served, of those how many with the sensors' messages, and how many
+    predictions the answer voided."""
     sim = Simulator(config, log=lambda *_: None)
     sim.x[2] = height
     try:
-        messages, served, sensors = [], 0, 0
+        messages, served, sensors, voided = [], 0, 0, 0
         for cmd in _commands(n):
             messages.append([payload for _, payload in sim._messages()])
             sim._advance_world()
@@ -38,10 +39,12 @@ def _fly(config: SimConfig, height: float, predict: bool, n: int) -> tuple[list,
                 sim._predict()
             # as _await_actuators writes the answer's command: NaN commands 0, the rest held to [0, 1]
             sim.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in cmd]
+            predicted = sim._predicted_for is not None
             sim._step()
+            voided += predicted and sim._ahead is None
             served += sim._ahead is not None
             sensors += sim._ahead is not None and sim._ahead[2] is None
-        return messages, served, sensors
+        return messages, served, sensors, voided
     finally:
         sim.link.close()
 
@@ -55,11 +58,13 @@ def _fly(config: SimConfig, height: float, predict: bool, n: int) -> tuple[list,
 ], ids=["realistic-rtk-ground", "realistic-rtk", "instantaneous-pushed", "ideal-mocap"])
 def test_the_step_worked_out_ahead_gives_the_same_messages(config, height):
     n = 200
-    ahead, served, sensors = _fly(config, height, True, n)
-    after, none, _ = _fly(config, height, False, n)
+    ahead, served, sensors, voided = _fly(config, height, True, n)
+    after, none, _, _ = _fly(config, height, False, n)
     assert none == 0
     assert served >= n // 2  # the held command's steps were served ahead
     assert served < n - n // 8  # and the changed ones were not
+    # nor, once the changes' period shows, predicted: only the first changes and the odd ones
+    assert 2 <= voided <= 8
     # in the air, the IMU-only steps with their sensors' messages too, not the others
     assert (0 < sensors < served) if height > 0 else sensors == 0
     assert ahead == after

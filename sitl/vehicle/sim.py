@@ -172,6 +172,8 @@ class Simulator:
         # _predict()'s: the command it stepped with (its bytes), and (step, its messages, what its
         # sensors read of the truth, None when the messages include theirs)
         self._predicted_for: bytes | None = None
+        self._command = b""  # the command's bytes, and the steps whose answers changed it (the last two)
+        self._changes: tuple[int | None, int | None] = (None, None)
         self._ahead: tuple[int, list, tuple | None] | None = None
         self._mean_specific_force: list[float] | None = None  # over the last step, body FLU
         self._gyro_override: tuple[float, float, float] | None = None  # the touchdown step's levelling rate
@@ -233,7 +235,12 @@ class Simulator:
         and messages, which are then worked out while the autopilot thinks. The same arithmetic on
         the same inputs: if the answer's command is the same to the bit, _step keeps the step, else
         it steps again. The sensors' messages only where sampling them moves no sensor on (the IMU
-        alone), and airborne, where no touchdown replaces the gyro's reading (_step)."""
+        alone), and airborne, where no touchdown replaces the gyro's reading (_step). Not for a step
+        whose answer is due to change the command (as far apart from the last change as that from
+        the one before): it would be worked out for nothing."""
+        before, last = self._changes
+        if before is not None and self.step_index - last == last - before:
+            return
         self.dynamics.predict()
         self._predicted_for = self.motors.tobytes()
         step = self.step_index + 1
@@ -246,7 +253,10 @@ class Simulator:
         """One physics step with the answer's motor command, the world as _advance_world left it."""
         x = self.x
         q0 = x[dynamics.QUAT].tolist() if x[2] < TOUCHDOWN_Z else None
-        if self.motors.tobytes() != self._predicted_for:  # not _predict's step: the answer changed the command
+        command = self.motors.tobytes()
+        if command != self._command:
+            self._command, self._changes = command, (self._changes[1], self.step_index)
+        if command != self._predicted_for:  # not _predict's step (the answer changed the command)
             self._ahead = None
             self.dynamics.predict()
         self._predicted_for = None
