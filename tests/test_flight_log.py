@@ -380,6 +380,56 @@ def test_a_drained_log_is_the_file_a_log_written_at_each_publication_would_be(tm
     assert len(chunks) >= 4 and {"/pose/truth", "/tf", "/pose/estimate", "/vehicle/status"} <= {m[0] for m in messages}
 
 
+def test_one_message_on_two_topics_and_a_message_changed_between_drains(tmp_path: Path) -> None:
+    """The drain encodes a message published on two topics once (the truth configuration's state on
+    /vehicle/truth and /estimator/state): both records are its own. A message object changed after
+    a drain (a mutable dataclass: nothing in autopilot.msgs) is encoded again at the next."""
+
+    @dataclasses.dataclass
+    class Mutable:
+        t: float
+        x: float
+
+    bus, path = Bus(), tmp_path / "twice.mcap"
+    with FlightLog(path, {}) as log:
+        log.attach(bus)
+        a, b = state(0.0), state(0.0025)
+        for topic in ("/vehicle/truth", "/estimator/state"):
+            bus.publish(topic, a)
+        bus.publish("/vehicle/truth", b)
+        bus.publish("/estimator/state", msgs.VehicleState(0.0025, (9.0, 9.0, 9.0), b.velocity, b.quaternion,
+                                                          b.angular_velocity))
+        m = Mutable(0.005, 1.0)
+        bus.publish("/test/mutable", m)
+        log.drain()
+        m.t, m.x = 0.0075, 2.0
+        bus.publish("/test/mutable", m)
+        log.drain()
+    out = read_log(path).topics
+    assert [r["position"] for r in out["/vehicle/truth"]] == [list(a.position), list(b.position)]
+    assert [r["position"] for r in out["/estimator/state"]] == [list(a.position), [9.0, 9.0, 9.0]]
+    assert out["/test/mutable"] == [{"t": 0.005, "x": 1.0}, {"t": 0.0075, "x": 2.0}]
+
+
+@pytest.mark.parametrize("value", [np.float64(0.1), np.float32(0.1), np.int64(3), np.bool_(True),
+                                   np.array([0.1, np.nan]), np.array([1, 2], dtype=np.int32),
+                                   (np.float64(1e-5), 2.0), [np.float32(1.5)], math.inf, 1e16, "ü"])
+def test_json_without_options_first_is_the_same_json(value: typing.Any) -> None:
+    """to_json_bytes tries orjson without its numpy options first: what only they encode raises
+    there and takes them; everything else comes out the same either way."""
+    import orjson
+
+    from autopilot.logging.schema import _default, to_json_bytes
+
+    @dataclasses.dataclass(frozen=True)
+    class Holder:
+        t: float
+        v: typing.Any
+
+    msg = Holder(0.5, value)
+    assert to_json_bytes(msg) == orjson.dumps(msg, default=_default, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
 def test_a_publication_the_log_cannot_take_is_said_at_the_drain_after_the_rest(tmp_path: Path) -> None:
     bus, path = Bus(), tmp_path / "bad.mcap"
     log = FlightLog(path, {})
@@ -704,6 +754,38 @@ def test_raw_mavlink_frames_round_trip(synthetic: Path) -> None:
     assert base64.b64decode(frames[0]["frame"]) == b"\xfd" + bytes(20)
     bad = frames[-1]
     assert (bad["name"], bad["msgid"]) == ("BAD_DATA", -1) and len(base64.b64decode(bad["frame"])) == 280
+
+
+def test_a_sent_frame_is_recorded_from_its_bytes_at_the_drain_as_it_was_sent(tmp_path: Path) -> None:
+    """A frame the links send (one whole unsigned MAVLink 2 frame) is formatted at the drain from its
+    bytes: the same record as from the message's header when it was sent, even when the message is
+    packed again (a reply said again) before the drain. Other frames (signed, MAVLink 1, a fake) are
+    recorded from the message at once."""
+    import base64
+
+    from pymavlink.dialects.v20 import common
+
+    from autopilot.mavlink.link import pack
+
+    packer = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    reply = common.MAVLink_hil_actuator_controls_message(5, [0.5] * 16, 1, 0)
+    heartbeat = common.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+    path, peer = tmp_path / "tx.mcap", ("127.0.0.1", 4560)
+    sent = []
+    with FlightLog(path, {}) as log:
+        tap = MavlinkRecorder(log, "sim", lambda: 0.25)
+        for msg in (reply, heartbeat, reply):
+            frame = pack(msg, packer)
+            tap("tx", msg, frame, peer)
+            sent.append((msg.get_type(), msg.get_msgId(), msg.get_seq(), frame))
+        tap("tx", FakeMavlink("HIL_SENSOR", 7), b"\xfd" + bytes(20), peer)
+        log.drain()
+    records = read_log(path).topics["/mavlink/sim"]
+    assert [(r["name"], r["msgid"], r["seq"], base64.b64decode(r["frame"])) for r in records[:3]] == sent
+    assert [r["seq"] for r in records[:3]] == [0, 1, 2]
+    assert all((r["t"], r["direction"], r["peer"], r["sysid"], r["compid"]) == (0.25, "tx", "127.0.0.1:4560", 1, 1)
+               for r in records[:3])
+    assert (records[3]["name"], records[3]["seq"], records[3]["compid"]) == ("HIL_SENSOR", 7, 200)
 
 
 def test_recover_a_cut_log_gives_a_complete_indexed_file(synthetic: Path, tmp_path: Path) -> None:

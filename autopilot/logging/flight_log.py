@@ -20,10 +20,11 @@ from __future__ import annotations
 import atexit
 import json
 import math
+import operator
 import os
 import threading
 import time
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -44,13 +45,14 @@ _MAX_T = 1.8e10
 
 
 class _Channel:
-    __slots__ = ("log", "cls")
+    __slots__ = ("log", "cls", "on_change")
 
-    def __init__(self, channel: foxglove.Channel, cls: type | str) -> None:
+    def __init__(self, channel: foxglove.Channel, cls: type | str, on_change: bool = False) -> None:
         # log(data, t_ns): publish_time = log_time, sequence 1, 2, ... The Rust channel's own: the
         # Python wrapper's checks of what it is given cost half as much again per message.
         self.log = channel.base.log
         self.cls = cls
+        self.on_change = on_change  # a LOGGED_ON_CHANGE topic's (attach())
 
 
 class FlightLog:
@@ -101,8 +103,8 @@ class FlightLog:
         # What was logged since the last drain, in order, encoded then (drain): (topic, message) from
         # attach(), whose channel and change are judged at the drain; (channel, message) from write();
         # (channel, t_ns, bytes or (encode, arg)) from write_encoded() and write_later(). Times become
-        # ns at the drain. One list for the log's life: attach() appends to it without the lock
-        # (list.append is atomic), the drain removes what it took.
+        # ns at the drain. One list for the log's life: attach(), write_encoded() and write_later()
+        # append to it without the lock (list.append is atomic), the drain removes what it took.
         self._pending: list[tuple] = []
         self._last_recorded: dict[str, tuple] = {}  # LOGGED_ON_CHANGE topics: what was last logged
         # The sim-time schedule is in integer ns so that float round-off in t cannot postpone a
@@ -157,21 +159,24 @@ class FlightLog:
 
         The hot path of adapters that format their messages directly; t_ns must come from
         `time_ns` so that the time inside a message and its log_time agree."""
-        with self._lock:
-            if self._closed:
-                return
-            t = t_ns * 1e-9
-            for item in data:
-                self._add_locked((channel, t_ns, item), t)
+        if self._closed:
+            return
+        pending, t = self._pending, t_ns * 1e-9
+        for item in data:
+            pending.append((channel, t_ns, item))
+            if t >= self._flush_t or len(pending) >= MAX_PENDING:
+                self._drain_due()
 
     def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
         """write_encoded() of the messages encode(arg) gives (a list of JSON bytes), called at the next
         drain: a hot path's formatting done once the step is answered, in the same place in the log.
         encode runs under the log's lock (it must not write to the log), on either thread that drains."""
-        with self._lock:
-            if self._closed:
-                return
-            self._add_locked((channel, t_ns, (encode, arg)), t_ns * 1e-9)
+        if self._closed:
+            return
+        pending = self._pending
+        pending.append((channel, t_ns, (encode, arg)))
+        if t_ns * 1e-9 >= self._flush_t or len(pending) >= MAX_PENDING:
+            self._drain_due()
 
     @staticmethod
     def time_ns(t: float) -> int | None:
@@ -183,6 +188,13 @@ class FlightLog:
         self._pending.append(entry)
         if t >= self._flush_t or len(self._pending) >= MAX_PENDING:
             self._drain_locked()
+
+    def _drain_due(self) -> None:
+        """A queued entry's chunk is due or the queue is full: drain now (a caller that never drains
+        has it on disk too)."""
+        with self._lock:
+            if not self._closed:
+                self._drain_locked()
 
     def drain(self) -> None:
         """Encode and hand the queued messages to the MCAP writer (into the open chunk), closing the
@@ -203,47 +215,75 @@ class FlightLog:
             return
         taken = pending[:]
         del pending[:len(taken)]  # what attach() appended meanwhile stays for the next drain
-        last, channels, on_change = self._last_t_ns, self._channels, self._last_recorded
+        last, channels, due = self._last_t_ns, self._channels, self._next_flush_ns
+        # The message encoded last and its bytes: the truth configuration publishes one state on
+        # /vehicle/truth and on /estimator/state. Within one drain only, so it is what encoding each
+        # would give (both are encoded here, now).
+        encoded_msg, encoded = None, b""
+        logged = False  # since the last cut: the chunk is dirty
         error = None  # a publication this log cannot take (not a message dataclass, a topic's type changed)
         for entry in taken:
-            if len(entry) == 2:  # (topic, message) from attach(), (channel, message) from write()
-                ch, msg = entry
-                if type(ch) is str:
-                    topic = ch
-                    if topic in LOGGED_ON_CHANGE:
-                        # the type and every field but t (a dataclasses.replace costs four times as much)
-                        key = (type(msg), *[getattr(msg, n) for n in _field_names(type(msg)) if n != "t"])
-                        if on_change.get(topic) == key:
-                            continue
-                        on_change[topic] = key
-                    ch = channels.get(topic)
-                    if ch is None or ch.cls is not type(msg):
-                        try:
-                            ch = self._channel_of(topic, msg)
-                        except TypeError as exc:  # said once the rest is logged
-                            error = error or exc
-                            continue
-                t = msg.t
-                if 0.0 <= t < _MAX_T:  # else at the previous message's time
-                    last = round(t * 1e9)
-                t_ns = last
-                ch.log(to_json_bytes(msg), t_ns)
-            else:
-                ch, t_ns, item = entry
+            ch = entry[0]
+            if type(ch) is str:  # (topic, message) from attach(): its channel and change judged here
+                msg = entry[1]
+                ch = channels.get(ch)
+                if ch is None or ch.cls is not type(msg) or ch.on_change:
+                    try:
+                        ch = self._judge(entry[0], msg)
+                    except TypeError as exc:  # said once the rest is logged
+                        error = error or exc
+                        continue
+                    if ch is None:  # unchanged
+                        continue
+            elif len(entry) == 2:  # (channel, message) from write()
+                msg = entry[1]
+            else:  # (channel, t_ns, bytes or (encode, arg)) from write_encoded() and write_later()
+                t_ns, item = entry[1], entry[2]
                 if t_ns > last:
                     last = t_ns
                 if type(item) is bytes:
                     ch.log(item, t_ns)
                 else:  # write_later's
+                    log = ch.log
                     for data in item[0](item[1]):
-                        ch.log(data, t_ns)
-            self._dirty = True
-            if t_ns >= self._next_flush_ns:
-                self._last_t_ns = last
-                self._cut_chunk()
+                        log(data, t_ns)
+                if t_ns >= due:
+                    due, logged = self._cut_locked(last), False
+                else:
+                    logged = True
+                continue
+            t = msg.t
+            if 0.0 <= t < _MAX_T:  # else at the previous message's time
+                last = round(t * 1e9)
+            if msg is not encoded_msg:
+                encoded_msg, encoded = msg, to_json_bytes(msg)
+            ch.log(encoded, last)
+            if last >= due:
+                due, logged = self._cut_locked(last), False
+            else:
+                logged = True
         self._last_t_ns = last
+        if logged:
+            self._dirty = True
         if error is not None:
             raise error
+
+    def _cut_locked(self, last_t_ns: int) -> int:
+        """The drain's cut of a due chunk after a message at last_t_ns; the next cut's time."""
+        self._last_t_ns = last_t_ns
+        self._dirty = True
+        self._cut_chunk()
+        return self._next_flush_ns
+
+    def _judge(self, topic: str, msg: Any) -> _Channel | None:
+        """The channel of an attach() entry whose topic is new, changed type or is logged on change:
+        None if it is unchanged; TypeError if the type changed."""
+        if topic in LOGGED_ON_CHANGE:  # judged before the type, as a message of another type changes it
+            key = (type(msg), _change_key(type(msg))(msg))
+            if self._last_recorded.get(topic) == key:
+                return None
+            self._last_recorded[topic] = key
+        return self._channel_of(topic, msg)
 
     def attach(self, bus: Any) -> None:
         """Log the topics published on `bus` (an `autopilot.bus.Bus`) from now on: all but NOT_LOGGED,
@@ -256,9 +296,7 @@ class FlightLog:
             if topic not in NOT_LOGGED and not self._closed:
                 append((topic, msg))
                 if msg.t >= self._flush_t or len(pending) >= MAX_PENDING:
-                    with self._lock:  # the chunk is due (a caller that never drains has it on disk too)
-                        if not self._closed:
-                            self._drain_locked()
+                    self._drain_due()
 
         bus.subscribe_all(record)
 
@@ -277,7 +315,7 @@ class FlightLog:
         known = self._schemas.get(cls)
         if known is None:
             known = self._schemas[cls] = _schema(cls.__name__, json_schema(cls))
-        ch = _Channel(self._channel(topic, known), cls)
+        ch = _Channel(self._channel(topic, known), cls, topic in LOGGED_ON_CHANGE)
         self._channels[topic] = ch
         return ch
 
@@ -359,6 +397,18 @@ class FlightLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+_CHANGE_KEYS: dict[type, Callable[[Any], Any]] = {}
+
+
+def _change_key(cls: type) -> Callable[[Any], Any]:
+    """What a LOGGED_ON_CHANGE message is judged by: its fields but t, read at once (attrgetter)."""
+    key = _CHANGE_KEYS.get(cls)
+    if key is None:
+        names = [n for n in _field_names(cls) if n != "t"]
+        key = _CHANGE_KEYS[cls] = operator.attrgetter(*names) if names else type
+    return key
 
 
 def _schema(name: str, schema: Mapping[str, Any]) -> foxglove.Schema:

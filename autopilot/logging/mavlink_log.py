@@ -25,7 +25,8 @@ from autopilot.logging.schema import json_schema
 from autopilot.mavlink.link import mavlink
 
 _STATUSTEXT = mavlink.MAVLink_statustext_message
-_RUN_HEADER = struct.Struct("<BBBHB")  # a MAVLink 2 frame's seq, sysid, compid, msgid (24 bit), from its 5th byte
+_RUN_HEADER = struct.Struct("<BBHB")  # a MAVLink 2 frame's sysid, compid, msgid (24 bit), from its 6th byte
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 
 BAD_DATA = "BAD_DATA"
 MAX_BAD_DATAGRAM = 280  # a MAVLink 2 frame's maximum: garbage beyond it says nothing more
@@ -78,12 +79,17 @@ class MavlinkRecorder:
         self._t, self._t_ns = 0.0, 0
         self._prefix: bytes | None = None
         self._named: dict[int, bytes] = {}  # by message id: its '"name":...,"msgid":...,', made once
+        self._heads: dict[bytes, bytes] = {}  # by a frame's sysid, compid, msgid bytes: _head()
         self._said: list = []  # STATUSTEXTs received, told on_statustext once their records are written
         self._write = flight_log.write_encoded
         self._write_later = flight_log.write_later
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
         """One frame (data, its bytes), or msg None: a datagram without a valid frame."""
+        if msg is not None and type(data) is bytes and _whole_unsigned_v2(data):
+            # what the links pack (a sent frame): its record formatted at the drain, like a read's
+            self.frames(direction, (msg,), addr, data)
+            return
         self._stamp(direction, addr)
         if msg is None:
             self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
@@ -128,17 +134,23 @@ class MavlinkRecorder:
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, named_by_id, out = _start(t, direction, addr), self._named, []
+        prefix, heads, b64, out = _start(t, direction, addr), self._heads, binascii.b2a_base64, []
         at, n, k = 0, len(run), 0
         while at < n:
             end = at + 12 + run[at + 1]
-            seq, sysid, compid, low, high = _RUN_HEADER.unpack_from(run, at + 4)
-            msgid = low | (high << 16)
-            named = named_by_id.get(msgid) or self._name(msgid, mavlink.mavlink_map[msgid].msgname)
-            out.append(_line(prefix, named, sysid, compid, seq, run[at:end]))
+            head = heads.get(run[at + 5:at + 10]) or self._head(run[at + 5:at + 10])
+            out.append(b'%s%s%d,"frame":"%s"}' % (prefix, head, run[at + 4], b64(run[at:end], newline=False)))
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
+
+    def _head(self, key: bytes) -> bytes:
+        """A record's fields from its name to its seq's key, for a frame's sysid, compid and msgid bytes."""
+        sysid, compid, low, high = _RUN_HEADER.unpack(key)
+        msgid = low | (high << 16)
+        named = self._named.get(msgid) or self._name(msgid, mavlink.mavlink_map[msgid].msgname)
+        head = self._heads[key] = b'%s"sysid":%d,"compid":%d,"seq":' % (named, sysid, compid)
+        return head
 
     def _record(self, prefix: bytes, msg: Any, data: bytes) -> bytes:
         msgid = msg.get_msgId()
@@ -155,6 +167,11 @@ class MavlinkRecorder:
             self.on_statustext(self._t, int(msg.severity), text.rstrip("\x00"),
                                f"{self.link}:{msg.get_srcSystem()}/{msg.get_srcComponent()}")
         self._said.clear()
+
+
+def _whole_unsigned_v2(data: bytes) -> bool:
+    """data is one whole unsigned MAVLink 2 frame (what frames()'s run holds)."""
+    return len(data) > 11 and data[0] == _MAGIC_V2 and not data[2] and len(data) == 12 + data[1]
 
 
 def _start(t: float, direction: str, addr: tuple[str, int]) -> bytes:

@@ -123,5 +123,12 @@ def to_json_bytes(msg: Any) -> bytes:
 
     orjson (Rust) encodes dataclasses, nested ones and numpy arrays itself, five times faster than
     the standard library, and writes non-finite floats as null; floats are written in their
-    shortest round-trip form, so a reader gets back the very same doubles."""
-    return _dumps(msg, default=_default, option=orjson.OPT_SERIALIZE_NUMPY)
+    shortest round-trip form, so a reader gets back the very same doubles.
+
+    Without options first: the messages hold plain numbers, and passing the options costs a sixth
+    of an encoding. orjson raises on what only they handle (numpy arrays and scalars other than
+    float64, objects with tolist()) and encodes everything else the same either way."""
+    try:
+        return _dumps(msg)
+    except TypeError:
+        return _dumps(msg, default=_default, option=orjson.OPT_SERIALIZE_NUMPY)
