@@ -745,6 +745,31 @@ def test_every_message_validates_and_timestamps_equal_log_time(synthetic: Path) 
                 assert round(body["t"] * 1e9) == message.log_time, channel.topic
 
 
+@pytest.mark.parametrize("x", [0.1, -0.0, 1e-05, 1e16, 5e-324, 123456.789, -2.5e-300, 47.397742])
+def test_foxglove_formats_are_the_json_of_their_messages(x: float) -> None:
+    """The poses, the location fix and the horizon are %-formatted: the very text json gives for
+    the message as a dict (the schema's field order, floats as json writes them)."""
+    enc, t_ns = foxglove._encode, 12_345_678_901
+    stamp = {"sec": 12, "nsec": 345_678_901}
+    v = (x, -x, x / 3, 0.5, -0.5, x, 1.0)
+    pose = {"position": dict(zip("xyz", v[:3])), "orientation": dict(zip("xyzw", v[3:]))}
+    assert foxglove._pose_in_frame((t_ns, v)) == [
+        enc({"timestamp": stamp, "frame_id": "map", "pose": pose}).encode()]
+    assert foxglove._frame_transform((t_ns, v)) == [
+        enc({"timestamp": stamp, "parent_frame_id": "map", "child_frame_id": "base_link",
+             "translation": pose["position"], "rotation": pose["orientation"]}).encode()]
+    assert foxglove._location_fix((t_ns, x, -x, np.float64(x / 7))) == [
+        enc({"timestamp": stamp, "frame_id": "base_link", "latitude": x, "longitude": -x, "altitude": x / 7,
+             "position_covariance": [0.0] * 9, "position_covariance_type": 0, "metadata": []}).encode()]
+    flat = (x, 1, -x, 2.0, x * 3, np.float64(0.25))
+    entity = foxglove._entity(t_ns, "nmpc_horizon", 300_000_000,
+                              [foxglove._line(foxglove._points(foxglove._triples(flat)), foxglove.HORIZON_COLOR, 3.0)])
+    xyz = foxglove._finite_xyz(flat)
+    assert foxglove._horizon_update((foxglove._horizon_format(300_000_000), t_ns, xyz)) == [
+        enc({"deletions": [], "entities": [entity]}).encode()]
+    assert foxglove._finite_xyz((x, math.nan, 0.0)) is None and foxglove._finite_xyz((math.inf, 0.0, 0.0)) is None
+
+
 def test_raw_mavlink_frames_round_trip(synthetic: Path) -> None:
     import base64
 

@@ -20,9 +20,10 @@ ROS REP 103, so no conversion is needed. Every message's `timestamp` is its log_
 The schemas are written out below from Foxglove's published definitions (foxglove-sdk,
 schemas/jsonschema): same names, field names and enum values; the scene primitives this log never
 uses (arrows, cubes, cylinders, triangles, texts, models) are declared only as arrays, always empty.
-Pose messages are formatted with % rather than through a dict and json: they are the adapter's hot
-path (three topics at 50 Hz) and formatting costs a third of encoding; and formatted by the log's
-drain (FlightLog.write_later), once the step is answered.
+Pose, location and horizon messages are formatted with % rather than through a dict and json (one
+format each, made from json's own text: the same bytes): they are the adapter's hot path (three
+topics at 50 Hz, the horizon's 21 points at 10 Hz) and formatting costs a third of encoding; and
+formatted by the log's drain (FlightLog.write_later), once the step is answered.
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ def _time(t_ns: int) -> dict[str, int]:
 
 
 def _pose_values(p: Sequence[float], q_wxyz: Sequence[float]) -> tuple[float, ...] | None:
-    """The numbers of a foxglove.Pose of a position and a [w, x, y, z] quaternion, in _POSE's order;
+    """The numbers of a foxglove.Pose of a position and a [w, x, y, z] quaternion, in _POSE_PLACES' order;
     None if any is not finite (JSON has no NaN and Foxglove's schema allows no null: such a pose is
     not drawn)."""
     v = (float(p[0]), float(p[1]), float(p[2]), float(q_wxyz[1]), float(q_wxyz[2]),
@@ -142,30 +143,43 @@ def _pose_values(p: Sequence[float], q_wxyz: Sequence[float]) -> tuple[float, ..
     return v if math.isfinite(sum(v)) else None  # NaN and inf survive a sum
 
 
-_POSE = '{"position":{"x":%r,"y":%r,"z":%r},"orientation":{"x":%r,"y":%r,"z":%r,"w":%r}}'
-_TF = '"translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}'  # a Pose's, renamed
-_STAMP = '{"timestamp":{"sec":%d,"nsec":%d},'
+def _format(message: dict) -> bytes:
+    """The JSON _encode writes for `message` as a bytes %-format: its "%d", "%r" and "%s" strings become
+    the places (%r of a finite float is the text json writes for it)."""
+    text = _encode(message)
+    for place in ("%d", "%r", "%s"):
+        text = text.replace(f'"{place}"', place)
+    return text.encode()
+
+
+_STAMP = {"sec": "%d", "nsec": "%d"}
+_POSE_PLACES = {"position": dict.fromkeys("xyz", "%r"), "orientation": dict.fromkeys("xyzw", "%r")}
+# One format per message: its time's sec and nsec, then its numbers
+_POSE_IN_FRAME = _format({"timestamp": _STAMP, "frame_id": MAP, "pose": _POSE_PLACES})
+_FRAME_TRANSFORM = _format({"timestamp": _STAMP, "parent_frame_id": MAP, "child_frame_id": BODY,
+                            "translation": _POSE_PLACES["position"], "rotation": _POSE_PLACES["orientation"]})
+_LOCATION_FIX = _format({"timestamp": _STAMP, "frame_id": BODY, "latitude": "%r", "longitude": "%r",
+                         "altitude": "%r", "position_covariance": [0.0] * 9, "position_covariance_type": 0,
+                         "metadata": []})
+_POINT = _format(dict.fromkeys("xyz", "%r"))
 
 
 def _pose_in_frame(arg: tuple[int, tuple[float, ...]]) -> list[bytes]:
     """foxglove.PoseInFrame in map at t_ns (a FlightLog.write_later encoder: formatted at the drain)."""
     t_ns, v = arg
-    return [(_STAMP % divmod(t_ns, _BILLION) + '"frame_id":"%s","pose":' % MAP + _POSE % v + "}").encode()]
+    return [_POSE_IN_FRAME % (*divmod(t_ns, _BILLION), *v)]
 
 
 def _frame_transform(arg: tuple[int, tuple[float, ...]]) -> list[bytes]:
     """foxglove.FrameTransform map -> base_link at t_ns (a FlightLog.write_later encoder)."""
     t_ns, v = arg
-    return [(_STAMP % divmod(t_ns, _BILLION) + '"parent_frame_id":"%s","child_frame_id":"%s",' % (MAP, BODY)
-             + _TF % v).encode()]
+    return [_FRAME_TRANSFORM % (*divmod(t_ns, _BILLION), *v)]
 
 
 def _location_fix(arg: tuple[int, float, float, float]) -> list[bytes]:
     """foxglove.LocationFix at t_ns (a FlightLog.write_later encoder)."""
     t_ns, lat, lon, alt = arg
-    return [_encode({"timestamp": _time(t_ns), "frame_id": BODY, "latitude": float(lat), "longitude": float(lon),
-                     "altitude": float(alt), "position_covariance": [0.0] * 9, "position_covariance_type": 0,
-                     "metadata": []}).encode()]
+    return [_LOCATION_FIX % (*divmod(t_ns, _BILLION), float(lat), float(lon), float(alt))]
 
 
 def _color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
@@ -201,6 +215,27 @@ def _points(xyz: Sequence[Sequence[float]]) -> list[dict[str, float]] | None:
     return out
 
 
+def _finite_xyz(flat: Sequence[float]) -> list[tuple[float, float, float]] | None:
+    """[x0, y0, z0, x1, ...] as float triples (_points' numbers), None if one is not finite."""
+    out = [(float(flat[i]), float(flat[i + 1]), float(flat[i + 2])) for i in range(0, len(flat) - 2, 3)]
+    if not all(math.isfinite(x + y + z) for x, y, z in out):
+        return None
+    return out
+
+
+def _horizon_update(arg: tuple[bytes, int, list[tuple[float, float, float]]]) -> list[bytes]:
+    """foxglove.SceneUpdate of the NMPC's horizon (a FlightLog.write_later encoder): the adapter's
+    format (_horizon_format) with t_ns and the points."""
+    form, t_ns, xyz = arg
+    return [form % (*divmod(t_ns, _BILLION), b"[%s]" % b",".join([_POINT % p for p in xyz]))]
+
+
+def _horizon_format(lifetime_ns: int) -> bytes:
+    entity = _entity(0, "nmpc_horizon", lifetime_ns, [_line("%s", HORIZON_COLOR, 3.0)])
+    entity["timestamp"] = _STAMP
+    return _format({"deletions": [], "entities": [entity]})
+
+
 # --- the adapter ---------------------------------------------------------------------------------------
 
 
@@ -221,7 +256,7 @@ class FoxgloveAdapter:
         self._period = 1.0 / rate_hz - 1e-6
         self._horizon_period = 1.0 / horizon_rate_hz - 1e-6
         self._location_period = 1.0 / location_rate_hz - 1e-6
-        self._horizon_lifetime_ns = round(3e9 / horizon_rate_hz)  # gone soon after predictions stop
+        self._horizon = _horizon_format(round(3e9 / horizon_rate_hz))  # gone soon after predictions stop
         self._next_truth = self._next_estimate = self._next_horizon = self._next_location = 0.0
         self._static_written = False
 
@@ -307,11 +342,10 @@ class FoxgloveAdapter:
             return
         self._next_horizon = msg.t + self._horizon_period
         t_ns = self.flight_log.time_ns(msg.t)
-        points = _points(_triples(msg.positions))
-        if t_ns is None or not points:
+        xyz = _finite_xyz(msg.positions)
+        if t_ns is None or not xyz:
             return
-        entity = _entity(t_ns, "nmpc_horizon", self._horizon_lifetime_ns, [_line(points, HORIZON_COLOR, 3.0)])
-        self._write("/nmpc/horizon", t_ns, _encode({"deletions": [], "entities": [entity]}))
+        self.flight_log.write_later(self._channel("/nmpc/horizon"), t_ns, _horizon_update, (self._horizon, t_ns, xyz))
 
     def _on_gnss(self, _topic: str, msg: Any) -> None:
         self._location("/gnss", msg.t, msg.lat_deg, msg.lon_deg, msg.alt_m)

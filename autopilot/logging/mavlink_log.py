@@ -80,6 +80,8 @@ class MavlinkRecorder:
         self._prefix: bytes | None = None
         self._named: dict[int, bytes] = {}  # by message id: its '"name":...,"msgid":...,', made once
         self._heads: dict[bytes, bytes] = {}  # by a frame's sysid, compid, msgid bytes: _head()
+        self._tails: dict[tuple, bytes] = {}  # by direction and peer: their part of a record's start
+        self._t_key, self._t_text = None, b""  # the time of the latest start made, and its text
         self._said: list = []  # STATUSTEXTs received, told on_statustext once their records are written
         self._write = flight_log.write_encoded
         self._write_later = flight_log.write_later
@@ -128,13 +130,13 @@ class MavlinkRecorder:
     def _start_now(self) -> bytes:
         """The start of the records of the current stamp (_stamp)."""
         if self._prefix is None:
-            self._prefix = _start(self._t, self._key[1], self._key[2])
+            self._prefix = self._start(self._t, self._key[1], self._key[2])
         return self._prefix
 
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, heads, b64, out = _start(t, direction, addr), self._heads, binascii.b2a_base64, []
+        prefix, heads, b64, out = self._start(t, direction, addr), self._heads, binascii.b2a_base64, []
         at, n, k = 0, len(run), 0
         while at < n:
             end = at + 12 + run[at + 1]
@@ -143,6 +145,17 @@ class MavlinkRecorder:
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
+
+    def _start(self, t: float, direction: str, addr: tuple[str, int]) -> bytes:
+        """What the records of frames that crossed together begin with; a step's reads and sends share
+        their time's text."""
+        if not (t == self._t_key and type(t) is float and t):  # equal but written apart: 0.0, -0.0; 1, 1.0
+            self._t_key, self._t_text = t, b'{"t":%r,' % t
+        tail = self._tails.get((direction, addr))
+        if tail is None:
+            tail = self._tails[(direction, addr)] = ('"direction":"%s","peer":"%s:%d",' % (
+                direction, addr[0], addr[1])).encode()
+        return self._t_text + tail
 
     def _head(self, key: bytes) -> bytes:
         """A record's fields from its name to its seq's key, for a frame's sysid, compid and msgid bytes."""
@@ -174,9 +187,6 @@ def _whole_unsigned_v2(data: bytes) -> bool:
     return len(data) > 11 and data[0] == _MAGIC_V2 and not data[2] and len(data) == 12 + data[1]
 
 
-def _start(t: float, direction: str, addr: tuple[str, int]) -> bytes:
-    """What the records of frames that crossed together begin with."""
-    return ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
 
 
 def _line(prefix: bytes, named: bytes, sysid: int, compid: int, seq: int, frame: bytes) -> bytes:
