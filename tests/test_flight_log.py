@@ -781,11 +781,10 @@ def test_raw_mavlink_frames_round_trip(synthetic: Path) -> None:
     assert (bad["name"], bad["msgid"]) == ("BAD_DATA", -1) and len(base64.b64decode(bad["frame"])) == 280
 
 
-def test_a_sent_frame_is_recorded_from_its_bytes_at_the_drain_as_it_was_sent(tmp_path: Path) -> None:
-    """A frame the links send (one whole unsigned MAVLink 2 frame) is formatted at the drain from its
-    bytes: the same record as from the message's header when it was sent, even when the message is
-    packed again (a reply said again) before the drain. Other frames (signed, MAVLink 1, a fake) are
-    recorded from the message at once."""
+def test_a_sent_frame_is_recorded_from_its_bytes_as_it_was_sent(tmp_path: Path) -> None:
+    """A frame the links send (one whole unsigned MAVLink 2 frame) is recorded from its bytes: the
+    record the message's header gave when it was sent, also for a message packed again (a reply said
+    again) before the drain. Other frames (signed, MAVLink 1, a fake) are recorded from the message."""
     import base64
 
     from pymavlink.dialects.v20 import common

@@ -87,17 +87,19 @@ class MavlinkRecorder:
         self._write_later = flight_log.write_later
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
-        """One frame (data, its bytes), or msg None: a datagram without a valid frame."""
-        if msg is not None and type(data) is bytes and _whole_unsigned_v2(data):
-            # what the links pack (a sent frame): its record formatted at the drain, like a read's
-            self.frames(direction, (msg,), addr, data)
-            return
+        """One frame (data, its bytes), or msg None: a datagram without a valid frame. A frame sent is
+        formatted now (the answer is out; queued for the drain it would cost the drain more than it
+        saves here), from its bytes when it is what the links pack, a whole unsigned MAVLink 2 frame."""
         self._stamp(direction, addr)
         if msg is None:
             self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
                 self._start_now(), BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
             return
-        self._write(self._channel, self._t_ns, self._record(self._start_now(), msg, data))
+        if type(data) is bytes and _whole_unsigned_v2(data):
+            record = self._frame_record(self._start_now(), data, 0, len(data))
+        else:
+            record = self._record(self._start_now(), msg, data)
+        self._write(self._channel, self._t_ns, record)
         if direction == "rx" and self.on_statustext is not None and msg.get_type() == "STATUSTEXT":
             self._said.append(msg)
             self._tell()
@@ -136,15 +138,19 @@ class MavlinkRecorder:
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, heads, b64, out = self._start(t, direction, addr), self._heads, binascii.b2a_base64, []
+        prefix, record, out = self._start(t, direction, addr), self._frame_record, []
         at, n, k = 0, len(run), 0
         while at < n:
             end = at + 12 + run[at + 1]
-            head = heads.get(run[at + 5:at + 10]) or self._head(run[at + 5:at + 10])
-            out.append(b'%s%s%d,"frame":"%s"}' % (prefix, head, run[at + 4], b64(run[at:end], newline=False)))
+            out.append(record(prefix, run, at, end))
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
+
+    def _frame_record(self, prefix: bytes, data: bytes, at: int, end: int) -> bytes:
+        """The record of the unsigned MAVLink 2 frame data[at:end], its header read from its bytes."""
+        head = self._heads.get(data[at + 5:at + 10]) or self._head(data[at + 5:at + 10])
+        return b'%s%s%d,"frame":"%s"}' % (prefix, head, data[at + 4], binascii.b2a_base64(data[at:end], newline=False))
 
     def _start(self, t: float, direction: str, addr: tuple[str, int]) -> bytes:
         """What the records of frames that crossed together begin with; a step's reads and sends share
