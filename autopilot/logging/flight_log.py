@@ -214,7 +214,7 @@ class FlightLog:
         if not pending:
             return
         taken = pending[:]
-        del pending[:len(taken)]  # what attach() appended meanwhile stays for the next drain
+        del pending[:len(taken)]  # what was appended meanwhile (another thread) stays for the next drain
         last, channels, due = self._last_t_ns, self._channels, self._next_flush_ns
         # The message encoded last and its bytes: the truth configuration publishes one state on
         # /vehicle/truth and on /estimator/state. Within one drain only, so it is what encoding each
