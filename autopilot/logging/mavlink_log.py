@@ -96,10 +96,9 @@ class MavlinkRecorder:
                 self._start_now(), BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
             return
         if type(data) is bytes and _whole_unsigned_v2(data):
-            record = self._frame_record(self._start_now(), data, 0, len(data))
+            self._write(self._channel, self._t_ns, *self._records((self._t, direction, addr, (msg,), data)))
         else:
-            record = self._record(self._start_now(), msg, data)
-        self._write(self._channel, self._t_ns, record)
+            self._write(self._channel, self._t_ns, self._record(self._start_now(), msg, data))
         if direction == "rx" and self.on_statustext is not None and msg.get_type() == "STATUSTEXT":
             self._said.append(msg)
             self._tell()
@@ -138,19 +137,15 @@ class MavlinkRecorder:
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, record, out = self._start(t, direction, addr), self._frame_record, []
+        prefix, heads, b64, out = self._start(t, direction, addr), self._heads, binascii.b2a_base64, []
         at, n, k = 0, len(run), 0
-        while at < n:
+        while at < n:  # each frame's header from its bytes: seq, then sysid, compid, msgid (_head)
             end = at + 12 + run[at + 1]
-            out.append(record(prefix, run, at, end))
+            head = heads.get(run[at + 5:at + 10]) or self._head(run[at + 5:at + 10])
+            out.append(b'%s%s%d,"frame":"%s"}' % (prefix, head, run[at + 4], b64(run[at:end], newline=False)))
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
-
-    def _frame_record(self, prefix: bytes, data: bytes, at: int, end: int) -> bytes:
-        """The record of the unsigned MAVLink 2 frame data[at:end], its header read from its bytes."""
-        head = self._heads.get(data[at + 5:at + 10]) or self._head(data[at + 5:at + 10])
-        return b'%s%s%d,"frame":"%s"}' % (prefix, head, data[at + 4], binascii.b2a_base64(data[at:end], newline=False))
 
     def _start(self, t: float, direction: str, addr: tuple[str, int]) -> bytes:
         """What the records of frames that crossed together begin with; a step's reads and sends share
