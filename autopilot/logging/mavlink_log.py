@@ -25,7 +25,8 @@ from autopilot.logging.schema import json_schema
 from autopilot.mavlink.link import mavlink
 
 _STATUSTEXT = mavlink.MAVLink_statustext_message
-_RUN_HEADER = struct.Struct("<BBBHB")  # a MAVLink 2 frame's seq, sysid, compid, msgid (24 bit), from its 5th byte
+_RUN_HEADER = struct.Struct("<BBHB")  # a MAVLink 2 frame's sysid, compid, msgid (24 bit), from its 6th byte
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 
 BAD_DATA = "BAD_DATA"
 MAX_BAD_DATAGRAM = 280  # a MAVLink 2 frame's maximum: garbage beyond it says nothing more
@@ -78,18 +79,26 @@ class MavlinkRecorder:
         self._t, self._t_ns = 0.0, 0
         self._prefix: bytes | None = None
         self._named: dict[int, bytes] = {}  # by message id: its '"name":...,"msgid":...,', made once
+        self._heads: dict[bytes, bytes] = {}  # by a frame's sysid, compid, msgid bytes: _head()
+        self._tails: dict[tuple, bytes] = {}  # by direction and peer: their part of a record's start
+        self._t_key, self._t_text = None, b""  # the time of the latest start made, and its text
         self._said: list = []  # STATUSTEXTs received, told on_statustext once their records are written
         self._write = flight_log.write_encoded
         self._write_later = flight_log.write_later
 
     def __call__(self, direction: str, msg: Any, data: bytes, addr: tuple[str, int]) -> None:
-        """One frame (data, its bytes), or msg None: a datagram without a valid frame."""
+        """One frame (data, its bytes), or msg None: a datagram without a valid frame. A frame sent is
+        formatted now (the answer is out; queued for the drain it would cost the drain more than it
+        saves here), from its bytes when it is what the links pack, a whole unsigned MAVLink 2 frame."""
         self._stamp(direction, addr)
         if msg is None:
             self._write(self._channel, self._t_ns, b'%s"name":"%s","msgid":-1,"sysid":0,"compid":0,"seq":0,"frame":"%s"}' % (
                 self._start_now(), BAD_DATA.encode(), binascii.b2a_base64(data[:MAX_BAD_DATAGRAM], newline=False)))
             return
-        self._write(self._channel, self._t_ns, self._record(self._start_now(), msg, data))
+        if type(data) is bytes and _whole_unsigned_v2(data):
+            self._write(self._channel, self._t_ns, *self._records((self._t, direction, addr, (msg,), data)))
+        else:
+            self._write(self._channel, self._t_ns, self._record(self._start_now(), msg, data))
         if direction == "rx" and self.on_statustext is not None and msg.get_type() == "STATUSTEXT":
             self._said.append(msg)
             self._tell()
@@ -122,23 +131,40 @@ class MavlinkRecorder:
     def _start_now(self) -> bytes:
         """The start of the records of the current stamp (_stamp)."""
         if self._prefix is None:
-            self._prefix = _start(self._t, self._key[1], self._key[2])
+            self._prefix = self._start(self._t, self._key[1], self._key[2])
         return self._prefix
 
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, named_by_id, out = _start(t, direction, addr), self._named, []
+        prefix, heads, b64, out = self._start(t, direction, addr), self._heads, binascii.b2a_base64, []
         at, n, k = 0, len(run), 0
-        while at < n:
+        while at < n:  # each frame's header from its bytes: seq, then sysid, compid, msgid (_head)
             end = at + 12 + run[at + 1]
-            seq, sysid, compid, low, high = _RUN_HEADER.unpack_from(run, at + 4)
-            msgid = low | (high << 16)
-            named = named_by_id.get(msgid) or self._name(msgid, mavlink.mavlink_map[msgid].msgname)
-            out.append(_line(prefix, named, sysid, compid, seq, run[at:end]))
+            head = heads.get(run[at + 5:at + 10]) or self._head(run[at + 5:at + 10])
+            out.append(b'%s%s%d,"frame":"%s"}' % (prefix, head, run[at + 4], b64(run[at:end], newline=False)))
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
+
+    def _start(self, t: float, direction: str, addr: tuple[str, int]) -> bytes:
+        """What the records of frames that crossed together begin with; a step's reads and sends share
+        their time's text."""
+        if not (t == self._t_key and type(t) is float and t):  # equal but written apart: 0.0, -0.0; 1, 1.0
+            self._t_key, self._t_text = t, b'{"t":%r,' % t
+        tail = self._tails.get((direction, addr))
+        if tail is None:
+            tail = self._tails[(direction, addr)] = ('"direction":"%s","peer":"%s:%d",' % (
+                direction, addr[0], addr[1])).encode()
+        return self._t_text + tail
+
+    def _head(self, key: bytes) -> bytes:
+        """A record's fields from its name to its seq's key, for a frame's sysid, compid and msgid bytes."""
+        sysid, compid, low, high = _RUN_HEADER.unpack(key)
+        msgid = low | (high << 16)
+        named = self._named.get(msgid) or self._name(msgid, mavlink.mavlink_map[msgid].msgname)
+        head = self._heads[key] = b'%s"sysid":%d,"compid":%d,"seq":' % (named, sysid, compid)
+        return head
 
     def _record(self, prefix: bytes, msg: Any, data: bytes) -> bytes:
         msgid = msg.get_msgId()
@@ -157,9 +183,11 @@ class MavlinkRecorder:
         self._said.clear()
 
 
-def _start(t: float, direction: str, addr: tuple[str, int]) -> bytes:
-    """What the records of frames that crossed together begin with."""
-    return ('{"t":%r,"direction":"%s","peer":"%s:%d",' % (t, direction, addr[0], addr[1])).encode()
+def _whole_unsigned_v2(data: bytes) -> bool:
+    """data is one whole unsigned MAVLink 2 frame (what frames()'s run holds)."""
+    return len(data) > 11 and data[0] == _MAGIC_V2 and not data[2] and len(data) == 12 + data[1]
+
+
 
 
 def _line(prefix: bytes, named: bytes, sysid: int, compid: int, seq: int, frame: bytes) -> bytes:
