@@ -43,6 +43,7 @@ def test_the_bench_times_unprofiled_flights_and_scales_the_profiled_breakdown_to
                          "autopilot": {"nmpc solve": 25.0, "control tick": 60.0, "socket wait": 40.0}})
     out = median_row([row(9.0), row(10.0), row(12.0)], profiled)
     assert out["rtf"] == 10.0 and out["flights"] == 3 and out["profiled_rtf"] == 8.0
+    assert out["rtf_flights"] == [9.0, 10.0, 12.0]
     # each process's breakdown adds up to the timed flights' 100 ms per simulated second, in the same shares
     for cats in out["breakdown_ms_per_sim_s"].values():
         assert abs(sum(cats.values()) - 100.0) < 1e-9

@@ -121,6 +121,7 @@ def median_row(rows: list[dict], profiled: dict) -> dict:
         values = [r[key] for r in rows if r[key] is not None]
         out[key] = statistics.median(values) if values else None
     out["flights"] = len(rows)
+    out["rtf_flights"] = [r["rtf"] for r in rows]  # the spread: a shared machine's noise is in it
     out["profiled_rtf"] = profiled["rtf"]
     scale = profiled["rtf"] / out["rtf"]
     out["breakdown_ms_per_sim_s"] = {role: {k: v * scale for k, v in cats.items()}
@@ -135,9 +136,10 @@ def table(rows: list[dict]) -> str:
     lines = []
     for r in rows:
         rmse = "n/a" if r["rmse_m"] is None else f"{r['rmse_m']:.6f}"
+        spread = ", ".join(f"{x:.2f}" for x in r["rtf_flights"])
         lines.append(f"{r['config']:12} {r['rtf']:6.2f}x real time  ({r['sim_s']:.1f} s simulated in "
                      f"{r['wall_s']:.1f} s stepping, {r['fly_wall_s']:.1f} s the whole fly; median of "
-                     f"{r['flights']})  RMSE {rmse} m  NMPC solve {100 * r['solve_share']:.0f}% of the wall time")
+                     f"{spread})  RMSE {rmse} m  NMPC solve {100 * r['solve_share']:.0f}% of the wall time")
         lines.append(f"    (breakdown from one profiled flight, {r['profiled_rtf']:.2f}x under the sampler, "
                      f"scaled to the timed flights)")
         for role, cats in r["breakdown_ms_per_sim_s"].items():
