@@ -137,12 +137,12 @@ class MavlinkRecorder:
     def _records(self, read: tuple) -> list[bytes]:
         """The records of one read (frames()'s arguments, stamped)."""
         t, direction, addr, msgs, run = read
-        prefix, heads, b64, out = self._start(t, direction, addr), self._heads, binascii.b2a_base64, []
+        prefix, heads, out = self._start(t, direction, addr), self._heads, []
         at, n, k = 0, len(run), 0
         while at < n:  # each frame's header from its bytes: seq, then sysid, compid, msgid (_head)
             end = at + 12 + run[at + 1]
             head = heads.get(run[at + 5:at + 10]) or self._head(run[at + 5:at + 10])
-            out.append(b'%s%s%d,"frame":"%s"}' % (prefix, head, run[at + 4], b64(run[at:end], newline=False)))
+            out.append(_line(prefix, head, run[at + 4], run[at:end]))
             at, k = end, k + 1
         out += [self._record(prefix, msg, msg.get_msgbuf()) for msg in msgs[k:]]
         return out
@@ -163,13 +163,13 @@ class MavlinkRecorder:
         sysid, compid, low, high = _RUN_HEADER.unpack(key)
         msgid = low | (high << 16)
         named = self._named.get(msgid) or self._name(msgid, mavlink.mavlink_map[msgid].msgname)
-        head = self._heads[key] = b'%s"sysid":%d,"compid":%d,"seq":' % (named, sysid, compid)
+        head = self._heads[key] = _head_text(named, sysid, compid)
         return head
 
     def _record(self, prefix: bytes, msg: Any, data: bytes) -> bytes:
         msgid = msg.get_msgId()
         named = self._named.get(msgid) or self._name(msgid, msg.get_type())
-        return _line(prefix, named, msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), data)
+        return _line(prefix, _head_text(named, msg.get_srcSystem(), msg.get_srcComponent()), msg.get_seq(), data)
 
     def _name(self, msgid: int, name: str) -> bytes:
         named = self._named[msgid] = b'"name":"%s","msgid":%d,' % (name.encode(), msgid)
@@ -188,9 +188,11 @@ def _whole_unsigned_v2(data: bytes) -> bool:
     return len(data) > 11 and data[0] == _MAGIC_V2 and not data[2] and len(data) == 12 + data[1]
 
 
+def _head_text(named: bytes, sysid: int, compid: int) -> bytes:
+    """A record's fields from its name to its seq's key."""
+    return b'%s"sysid":%d,"compid":%d,"seq":' % (named, sysid, compid)
 
 
-def _line(prefix: bytes, named: bytes, sysid: int, compid: int, seq: int, frame: bytes) -> bytes:
-    """One frame's record: its stamp's start, its name and id, its header fields, its bytes."""
-    return b'%s%s"sysid":%d,"compid":%d,"seq":%d,"frame":"%s"}' % (
-        prefix, named, sysid, compid, seq, binascii.b2a_base64(frame, newline=False))
+def _line(prefix: bytes, head: bytes, seq: int, frame: bytes) -> bytes:
+    """One frame's record: its stamp's start, its head (_head_text), its seq, its bytes."""
+    return b'%s%s%d,"frame":"%s"}' % (prefix, head, seq, binascii.b2a_base64(frame, newline=False))
