@@ -161,22 +161,16 @@ class FlightLog:
         `time_ns` so that the time inside a message and its log_time agree."""
         if self._closed:
             return
-        pending, t = self._pending, t_ns * 1e-9
+        t = t_ns * 1e-9
         for item in data:
-            pending.append((channel, t_ns, item))
-            if t >= self._flush_t or len(pending) >= MAX_PENDING:
-                self._drain_due()
+            self._queue((channel, t_ns, item), t)
 
     def write_later(self, channel: Any, t_ns: int, encode: Any, arg: Any) -> None:
         """write_encoded() of the messages encode(arg) gives (a list of JSON bytes), called at the next
         drain: a hot path's formatting done once the step is answered, in the same place in the log.
         encode runs under the log's lock (it must not write to the log), on either thread that drains."""
-        if self._closed:
-            return
-        pending = self._pending
-        pending.append((channel, t_ns, (encode, arg)))
-        if t_ns * 1e-9 >= self._flush_t or len(pending) >= MAX_PENDING:
-            self._drain_due()
+        if not self._closed:
+            self._queue((channel, t_ns, (encode, arg)), t_ns * 1e-9)
 
     @staticmethod
     def time_ns(t: float) -> int | None:
@@ -188,6 +182,14 @@ class FlightLog:
         self._pending.append(entry)
         if t >= self._flush_t or len(self._pending) >= MAX_PENDING:
             self._drain_locked()
+
+    def _queue(self, entry: tuple, t: float) -> None:
+        """Queue an entry of sim time t (s) without the lock (list.append is atomic); drain if its
+        chunk is due or the queue is full."""
+        pending = self._pending
+        pending.append(entry)
+        if t >= self._flush_t or len(pending) >= MAX_PENDING:
+            self._drain_due()
 
     def _drain_due(self) -> None:
         """A queued entry's chunk is due or the queue is full: drain now (a caller that never drains
@@ -292,7 +294,7 @@ class FlightLog:
         pending = self._pending
         append = pending.append
 
-        def record(topic: str, msg: Any) -> None:
+        def record(topic: str, msg: Any) -> None:  # _queue inlined: every publication comes here
             if topic not in NOT_LOGGED and not self._closed:
                 append((topic, msg))
                 if msg.t >= self._flush_t or len(pending) >= MAX_PENDING:
