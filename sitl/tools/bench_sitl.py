@@ -105,7 +105,7 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
         if "socket wait" in seconds:
             seconds["socket wait"] = max(0.0, seconds["socket wait"] - held_s)
         row["breakdown_ms_per_sim_s"][role] = {k: 1e3 * v / sim_s for k, v in sorted(seconds.items())}
-    if log_path:
+    if log_path and not profiled:  # the profiled flight gives only its breakdown
         figures = summary.summarize(log_path)
         row["rmse_m"] = figures.get("rmse_m")
         if figures.get("solve_ms_mean") is not None:
