@@ -4,6 +4,7 @@ Foxglove's protocol (as the Foxglove app does), which receives /tf and /pose mes
 from __future__ import annotations
 
 import json
+import re
 import socket
 import struct
 import subprocess
@@ -22,6 +23,7 @@ pytestmark = pytest.mark.sitl
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30 servers speak (and the Foxglove app)
 WANTED = {"/tf", "/pose/truth", "/pose/reference", "/mission/path", "/power"}
 MESSAGE_DATA = 0x01  # binary opcode: subscription id u32, log time u64 ns, payload
+REFUSED = re.compile(r"Unknown channel ID: (\d+)")  # a status message's text
 
 
 def free_tcp_port(start: int = 8765 + 220) -> int:
@@ -46,10 +48,18 @@ def _connect(port: int, proc: subprocess.Popen, timeout_s: float = 120.0):
             time.sleep(0.5)
 
 
+def _subscribe(ws, channel_ids: list[int]) -> None:
+    if channel_ids:  # subscription id = channel id
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in channel_ids]}))
+
+
 def test_live_view_serves_the_flight_to_a_websocket_client(tmp_path: Path) -> None:
     port = free_tcp_port()
     log = tmp_path / "live.mcap"
-    cmd = fly_command(short_mission(tmp_path / "short.plan"), log) + ["--foxglove", str(port)]
+    # Paced, with a hold: at --speed max the ~8 s flight is over in ~1 s, and a client that connects a
+    # poll late (as Foxglove's user does) sees too little of it for the counts below
+    cmd = fly_command(short_mission(tmp_path / "short.plan", hold_s=3.0), log) + [
+        "--foxglove", str(port), "--speed", "3"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     received: dict[str, list[tuple[int, dict]]] = {t: [] for t in WANTED}
     schemas: dict[str, str] = {}
@@ -72,9 +82,13 @@ def test_live_view_serves_the_flight_to_a_websocket_client(tmp_path: Path) -> No
                         for c in new:
                             schemas[c["topic"]] = c["schemaName"]
                             subscriptions[c["id"]] = c["topic"]
-                        if new:
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                                {"id": c["id"], "channelId": c["id"]} for c in new]}))
+                        _subscribe(ws, [c["id"] for c in new])
+                    elif msg["op"] == "status" and (refused := REFUSED.fullmatch(msg["message"])):
+                        # foxglove-sdk 0.30 sends a channel's advertisement before it files the channel
+                        # under the client, so a subscription that comes back fast is refused as unknown
+                        # (about one run in five here, on a channel made mid-flight): ask again
+                        assert int(refused[1]) in subscriptions, msg
+                        _subscribe(ws, [int(refused[1])])
                     continue
                 assert frame[0] == MESSAGE_DATA
                 sub_id, t_ns = struct.unpack_from("<IQ", frame, 1)
@@ -83,6 +97,7 @@ def test_live_view_serves_the_flight_to_a_websocket_client(tmp_path: Path) -> No
         out, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, out[-3000:]
     assert f"Foxglove live view on ws://localhost:{port}" in out
+    assert "Callback failed" not in out  # the SDK's word for a listener callback the view lacks
 
     for topic in ("/tf", "/pose/truth", "/pose/reference", "/mission/path"):
         assert schemas[topic] == foxglove.TOPICS[topic]

@@ -19,6 +19,9 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import foxglove
+from foxglove.websocket import ServerListener
+
 from autopilot.logging.flight_log import NOT_LOGGED, FlightLog
 from autopilot.logging.foxglove import FoxgloveAdapter
 from autopilot.logging.schema import json_schema, to_json_bytes
@@ -28,11 +31,11 @@ HOST = "127.0.0.1"
 LATCHED = frozenset({"/mission/path", "/tf_static"})  # published once, re-sent to late subscribers
 
 
-class LiveView:
-    def __init__(self, port: int = DEFAULT_PORT, name: str = "quadpilot"):
-        import foxglove  # a run without --foxglove never needs it here
+class LiveView(ServerListener):
+    """The server and the sink. A ServerListener (on_subscribe re-sends what is latched); the SDK's
+    class gives the other callbacks, which the server calls too (on_unsubscribe at every disconnect)."""
 
-        self._foxglove = foxglove
+    def __init__(self, port: int = DEFAULT_PORT, name: str = "quadpilot"):
         self._context = foxglove.Context()
         self._channels: dict[str, Any] = {}
         self._latched: dict[str, tuple[Any, int, bytes]] = {}
@@ -51,8 +54,8 @@ class LiveView:
         ch = self._channels.get(topic)
         if ch is None:
             data = schema if isinstance(schema, bytes) else json.dumps(schema, separators=(",", ":")).encode()
-            ch = self._channels[topic] = self._foxglove.Channel(
-                topic, schema=self._foxglove.Schema(name=schema_name, encoding="jsonschema", data=data),
+            ch = self._channels[topic] = foxglove.Channel(
+                topic, schema=foxglove.Schema(name=schema_name, encoding="jsonschema", data=data),
                 message_encoding="json", context=self._context)
         return ch
 
