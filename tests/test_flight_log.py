@@ -763,7 +763,7 @@ def test_foxglove_formats_are_the_json_of_their_messages(x: float) -> None:
              "position_covariance": [0.0] * 9, "position_covariance_type": 0, "metadata": []}).encode()]
     flat = (x, 1, -x, 2.0, x * 3, np.float64(0.25))
     entity = foxglove._entity(t_ns, "nmpc_horizon", 300_000_000,
-                              [foxglove._line(foxglove._points(foxglove._triples(flat)), foxglove.HORIZON_COLOR, 3.0)])
+                              [foxglove._line(foxglove._points(flat), foxglove.HORIZON_COLOR, 3.0)])
     xyz = foxglove._finite_xyz(flat)
     assert foxglove._horizon_update((foxglove._horizon_format(300_000_000), t_ns, xyz)) == [
         enc({"deletions": [], "entities": [entity]}).encode()]

@@ -203,24 +203,18 @@ def _entity(t_ns: int, entity_id: str, lifetime_ns: int, lines=(), spheres=()) -
             "cylinders": [], "lines": list(lines), "triangles": [], "texts": [], "models": []}
 
 
-def _triples(flat: Sequence[float]) -> list[Sequence[float]]:
-    """[x0, y0, z0, x1, ...] as [(x0, y0, z0), ...]."""
-    return [flat[i:i + 3] for i in range(0, len(flat) - 2, 3)]
-
-
-def _points(xyz: Sequence[Sequence[float]]) -> list[dict[str, float]] | None:
-    out = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])} for p in xyz]
-    if not all(math.isfinite(p["x"] + p["y"] + p["z"]) for p in out):
-        return None
-    return out
-
-
 def _finite_xyz(flat: Sequence[float]) -> list[tuple[float, float, float]] | None:
-    """[x0, y0, z0, x1, ...] as float triples (_points' numbers), None if one is not finite."""
+    """[x0, y0, z0, x1, ...] as float triples, None if one is not finite."""
     out = [(float(flat[i]), float(flat[i + 1]), float(flat[i + 2])) for i in range(0, len(flat) - 2, 3)]
     if not all(math.isfinite(x + y + z) for x, y, z in out):
         return None
     return out
+
+
+def _points(flat: Sequence[float]) -> list[dict[str, float]] | None:
+    """[x0, y0, z0, x1, ...] as foxglove.Point3 objects, None if one is not finite."""
+    xyz = _finite_xyz(flat)
+    return None if xyz is None else [{"x": x, "y": y, "z": z} for x, y, z in xyz]
 
 
 def _horizon_update(arg: tuple[bytes, int, list[tuple[float, float, float]]]) -> list[bytes]:
@@ -329,7 +323,7 @@ class FoxgloveAdapter:
 
     def _on_path(self, _topic: str, msg: Any) -> None:
         t_ns = self.flight_log.time_ns(msg.t)
-        line, balls = _points(_triples(msg.corners)), _points(_triples(msg.items))
+        line, balls = _points(msg.corners), _points(msg.items)
         if t_ns is None or line is None or balls is None:
             return
         spheres = [{"pose": {"position": p, "orientation": _IDENTITY_POSE["orientation"]},
