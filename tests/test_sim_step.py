@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from sitl.vehicle.sim import Push, SimConfig, Simulator
+from sitl.vehicle.sim import Push, SimConfig, Simulator, motor_commands
 
 HOVER = 0.52
 
@@ -37,8 +37,7 @@ def _fly(config: SimConfig, height: float, predict: bool, n: int) -> tuple[list,
             sim._advance_world()
             if predict:
                 sim._predict()
-            # as _await_actuators writes the answer's command: NaN commands 0, the rest held to [0, 1]
-            sim.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in cmd]
+            sim.motors[:] = motor_commands(cmd)  # as _await_actuators takes the answer
             predicted = sim._predicted_for is not None
             sim._step()
             voided += predicted and sim._ahead is None

@@ -397,8 +397,7 @@ class Simulator:
                     self.foreign_frames += 1
                     continue
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == t_us:
-                    # NaN commands 0, the rest is held to [0, 1]: nan_to_num and clip on 4 floats, -0.0 kept
-                    self.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in msg.controls[:4]]
+                    self.motors[:] = motor_commands(msg.controls)
                     if resent:
                         self.held_s += time.monotonic() - start
                     return True
@@ -458,6 +457,12 @@ class Simulator:
                     "the autopilot" if self.link.bad_datagrams or self.foreign_frames else "")
                  + (f"; {pacer.summary()}" if pacer is not None else ""))
         return 0
+
+
+def motor_commands(controls) -> list[float]:
+    """An answer's first four controls as the motors' commands: NaN commands 0, the rest is held to
+    [0, 1] (nan_to_num and clip on 4 floats, -0.0 kept)."""
+    return [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in controls[:4]]
 
 
 def _int16(value: float) -> int:
