@@ -200,6 +200,112 @@ def test_views_read_as_pymavlinks_messages_for_every_message_without_text():
     assert frame[2] & mavlink.MAVLINK_IFLAG_SIGNED and not isinstance(got, View) and got.get_type() == "HIL_SENSOR"
 
 
+def _step(packer, t: int, fields_updated: int = 0x1FFF, heartbeat_version: int = 3) -> bytes:
+    """A simulator step's datagram, its frames' lengths set by the fields: HIL_SENSOR cut by 3 bytes on
+    the wire with fields_updated 0x1FFF, by 2 with 0x10FFFF; HEARTBEAT by 1 with mavlink_version 0."""
+    msgs = [mavlink.MAVLink_hil_state_quaternion_message(t, [0.9, 0.1, -0.2, 0.3], 0.1, -0.2, 0.3, 473977418,
+                                                         85455939, 488123, -12, 34, -56, 0, 0, 1, -2, 1003),
+            mavlink.MAVLink_hil_sensor_message(t, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.21, 0.015, 0.43,
+                                               1013.25, 0.0, 0.0, 20.0, fields_updated, 0),
+            mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, heartbeat_version)]
+    return b"".join(pack(msg, packer) for msg in msgs)
+
+
+def _reframed(frame: bytes, msgid: int | None = None, incompat: int | None = None) -> bytes:
+    """frame with another message id or incompat flags, its CRC made valid for them."""
+    from autopilot.mavlink.link import _crc16
+
+    head = bytearray(frame[:-2])
+    if msgid is not None:
+        head[7:10] = msgid.to_bytes(3, "little")
+    if incompat is not None:
+        head[2] = incompat
+    extra = mavlink.mavlink_map[int.from_bytes(head[7:10], "little")].crc_extra
+    return bytes(head) + _crc16(bytes(head[1:]) + bytes((extra,))).to_bytes(2, "little")
+
+
+def test_a_datagram_of_a_shape_seen_decodes_as_pymavlink_and_anything_else_is_checked_frame_by_frame():
+    """The datagram shapes a link remembers (_Shape): a later datagram of the same length decodes
+    through one only when every frame's magic, length, flags, id and CRC hold. Each variant of the
+    same length below comes out as pymavlink's parser gives it (a flipped byte: that frame lost; the
+    magic byte and the flags, which no CRC covers: what pymavlink makes of them)."""
+    from autopilot.mavlink.link import SHAPES_MAX
+
+    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    first = _step(packer, 2500)
+    shapes: dict = {}
+    parse_datagram(first, views=True, shapes=shapes)
+    assert list(shapes) == [len(first)]
+    same = _step(packer, 5000)  # the shape again: other values, sequence numbers
+    frames = [same[:76], same[76:76 + 74], same[76 + 74:]]
+    assert [len(f) for f in frames] == [76, 74, 21]
+    flipped = bytearray(same)
+    flipped[76 + 20] ^= 0x10  # in HIL_SENSOR's payload: its CRC fails
+    crc_flipped = bytearray(same)
+    crc_flipped[-1] ^= 0x01  # HEARTBEAT's CRC itself
+    variants = {
+        "same": same,
+        "payload byte flipped": bytes(flipped),
+        "crc byte flipped": bytes(crc_flipped),
+        "lengths moved": _step(packer, 7500, fields_updated=0x10FFFF, heartbeat_version=0),  # 75 + 20 bytes
+        "another message id": frames[0] + _reframed(frames[1], msgid=mavlink.MAVLINK_MSG_ID_HIGHRES_IMU) + frames[2],
+        "signed flag": frames[0] + frames[1] + _reframed(frames[2], incompat=mavlink.MAVLINK_IFLAG_SIGNED),
+        "no magic": frames[0] + b"\xfe" + frames[1][1:] + frames[2],
+    }
+    for name, data in variants.items():
+        assert len(data) == len(first), name
+        got, want = parse_datagram(data, views=True, shapes=shapes), _reference(data)
+        assert [m.get_type() for m in got] == [m.get_type() for m in want], name
+        for a, b in zip(got, want):
+            _same(a, b)
+        # only the same shape passes the shape's checks (the others' frames were decoded one by one)
+        assert (shapes[len(first)].views(data) is not None) == (name == "same"), name
+    assert list(shapes) == [len(first)]  # the first shape of a length stays
+
+    # a stream of datagrams of new lengths (a hostile sender's) fills SHAPES_MAX shapes at most
+    for n in range(1, 3 * SHAPES_MAX):
+        data = first[:76] * n
+        got = parse_datagram(data, views=True, shapes=shapes)
+        assert [m.get_type() for m in got] == ["HIL_STATE_QUATERNION"] * n
+    assert len(shapes) == SHAPES_MAX
+
+
+def test_links_remember_the_shape_of_a_step_and_still_check_every_frame():
+    """UdpLink and TcpLink read a step's frames through the shape of the step before (_Shape), and
+    a damaged frame in a datagram of that shape is lost as pymavlink loses it, not read."""
+    from autopilot.mavlink.link import TcpLink, UdpLink
+
+    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    steps = [_step(packer, 2500 * k) for k in range(1, 4)]
+    damaged = bytearray(steps[2])
+    damaged[76 + 20] ^= 0x10
+    steps[2] = bytes(damaged)
+    receiver, sender = UdpLink(("127.0.0.1", 0)), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server = TcpLink(("127.0.0.1", 0), listen=True)
+    client = socket.create_connection(server.address)
+    try:
+        assert server.accept(timeout=2.0)
+        for link, send in ((receiver, lambda d: sender.sendto(d, receiver.address)), (server, client.sendall)):
+            for data in steps:
+                send(data)
+                got = []
+                deadline = time.monotonic() + 2.0
+                while not got and time.monotonic() < deadline:
+                    time.sleep(0.005)
+                    got = [m for m, _ in link.receive(views=True)]
+                want = _reference(data)
+                assert [m.get_type() for m in got] == [m.get_type() for m in want]
+                for a, b in zip(got, want):
+                    _same(a, b)
+            assert list(link._shapes) == [len(steps[0])]
+        assert [m.get_type() for m in want] == ["HIL_STATE_QUATERNION", "HEARTBEAT"]
+    finally:
+        for link in (receiver, server):
+            link.close()
+        sender.close()
+        client.close()
+
+
 def test_send_payloads_sends_what_send_all_sends_on_both_links():
     """A simulator step sent as Encoder payloads arrives as the message objects sent with send_all would,
     over UDP and TCP, with the sequence numbers running on."""

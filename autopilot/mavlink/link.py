@@ -267,32 +267,79 @@ def _decode_frames(data: bytes, out: list) -> int:
     return at
 
 
-def _decode_views(data: bytes, out: list) -> int:
+class _Shape:
+    """One datagram's frames, as _decode_views found them: Views all, whole, back to back. A simulator
+    sends a step's frames in the same order and lengths step after step (two or three shapes a
+    flight), so a later datagram of the same length is checked against this one in one call (each
+    frame's magic, length, incompat flags and message id where this one had them) and its payloads
+    then unpacked where they are, each CRC checked as _frame_at checks it. None where anything
+    differs: the datagram is then decoded frame by frame."""
+
+    __slots__ = ("header", "expected", "frames")
+
+    def __init__(self, data: bytes, frames: list[tuple[_Layout, int, int]]):
+        self.header = operator.itemgetter(*(at + i for _, at, _ in frames for i in (0, 1, 2, 7, 8, 9)))
+        self.expected = self.header(data)
+        self.frames = [self._frame(layout, at, end) for layout, at, end in frames]
+
+    @staticmethod
+    def _frame(layout: _Layout, at: int, end: int) -> tuple:
+        """Where the frame's CRC is computed from and found, its payload's place and the zeros cut from
+        it on the wire (as _unpacked puts them back), its CRC extra, View and unpacker."""
+        mlen = end - at - 12
+        return (at + 1, end - 2, at + 10, at + 10 + min(mlen, layout.size), bytes(max(layout.size - mlen, 0)),
+                layout.extra, layout.view, layout.unpack)
+
+    def views(self, data: bytes) -> list | None:
+        if self.header(data) != self.expected:
+            return None
+        out = []
+        for start, crc, payload, stop, zeros, extra, view, unpack in self.frames:
+            if _crc16(data[start:crc] + extra) != data[crc] | (data[crc + 1] << 8):
+                return None
+            out.append(view(unpack(data[payload:stop] + zeros)))
+        return out
+
+
+SHAPES_MAX = 16  # datagram shapes a link remembers (_Shape), the first seen: hostile input cannot grow it
+
+
+def _decode_views(data: bytes, out: list, shapes: dict[int, _Shape] | None = None) -> int:
     """_decode_frames() with Views for the messages without text (a lockstep step's four frames: the
-    receive path's largest cost was building their message objects)."""
-    at = 0
+    receive path's largest cost was building their message objects). `shapes`: the link's _Shapes
+    by datagram length, looked up first and added to."""
+    shape = shapes.get(len(data)) if shapes is not None else None
+    if shape is not None and (views := shape.views(data)) is not None:
+        out += views
+        return len(data)
+    at, frames = 0, []
     while (checked := _frame_at(data, at)) is not None:
         layout, head, end = checked
         if layout.view is None:  # text: pymavlink's message
             out.append(_message(layout, data, at, head, end))
+            frames = None
         else:
             out.append(layout.view(_unpacked(layout, data, at, head[1])))
+            if frames is not None:
+                frames.append((layout, at, end))
         at = end
+    if shapes is not None and frames and at == len(data) and shape is None and len(shapes) < SHAPES_MAX:
+        shapes[at] = _Shape(data, frames)
     return at
 
 
-def parse_datagram(data: bytes, views: bool = False) -> list[mavlink.MAVLink_message]:
+def parse_datagram(data: bytes, views: bool = False, shapes: dict | None = None) -> list[mavlink.MAVLink_message]:
     """Every valid frame of one datagram. The frames a lockstep link carries are decoded here with
     precompiled layouts (as Views, if asked); from the first frame that is not such (or is damaged)
     on, pymavlink's robust parser takes the rest, with a fresh parser: garbage costs only its own
-    datagram."""
-    return _parse_datagram(data, views)[0]
+    datagram. `shapes`: the datagram shapes seen (views only; see _Shape)."""
+    return _parse_datagram(data, views, shapes)[0]
 
 
-def _parse_datagram(data: bytes, views: bool) -> tuple[list, int]:
+def _parse_datagram(data: bytes, views: bool, shapes: dict | None = None) -> tuple[list, int]:
     """parse_datagram()'s messages, and where the frames the layouts decoded end."""
     out: list = []
-    at = (_decode_views if views else _decode_frames)(data, out)
+    at = _decode_views(data, out, shapes) if views else _decode_frames(data, out)
     if at < len(data):
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
@@ -327,6 +374,7 @@ class UdpLink:
         self.sent = 0
         self.bad_datagrams = 0
         self.tap: Callable[[str, object, bytes, Address], None] | None = None
+        self._shapes: dict[int, _Shape] = {}  # the datagram shapes received (views)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -347,7 +395,7 @@ class UdpLink:
                 return out
             except ConnectionResetError:  # ICMP port unreachable from an earlier send
                 continue
-            msgs, at = _parse_datagram(data, views)
+            msgs, at = _parse_datagram(data, views, self._shapes)
             _received(self, msgs, data, at, addr, out)
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None) -> None:
@@ -438,6 +486,7 @@ class TcpLink:
         self.received = 0
         self.sent = 0
         self.bad_datagrams = 0  # reads that held no valid frame
+        self._shapes: dict[int, _Shape] = {}  # the read shapes received (views; a step's read is its datagram)
         self.tap: Callable[[str, object, bytes, Address], None] | None = None
 
     @property
@@ -521,7 +570,9 @@ class TcpLink:
             # Whole frames at the start of a read decode fast; from a frame split across reads or
             # garbage on, pymavlink's parser takes the stream until its buffer is empty again.
             msgs: list = []
-            at = (_decode_views if views else _decode_frames)(data, msgs) if self._parser.buf_len() == 0 else 0
+            at = 0
+            if self._parser.buf_len() == 0:
+                at = _decode_views(data, msgs, self._shapes) if views else _decode_frames(data, msgs)
             if at < len(data):
                 msgs += _parse(self._parser, data[at:])
             _received(self, msgs, data, at, self.peer, out)
