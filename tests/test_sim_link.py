@@ -448,3 +448,22 @@ def test_a_step_is_answered_when_its_command_is_published_and_what_follows_runs_
     finally:
         link.close()
         peer.close()
+
+
+def test_the_answer_packed_after_its_time_is_the_encoders_payload_of_the_whole_message():
+    """The answer's payload but its time is packed once per command (hil_bridge.actuator_fields): with
+    any time in front it is what the Encoder packs of the whole message, trailing zeros cut as MAVLink 2
+    cuts them (a disarmed zero command, -0.0, NaN, full range)."""
+    from autopilot.mavlink import hil_bridge
+    from autopilot.mavlink.link import Encoder
+    from autopilot.msgs import ActuatorCommand
+
+    encoder = Encoder(mavlink.MAVLink_hil_actuator_controls_message)
+    for motors, armed in (((0.0, 0.0, 0.0, 0.0), False), ((0.25, -0.0, float("nan"), 1.0), True),
+                          ((0.0, 0.0, 0.0, 0.0), True), ((1e-38, 0.5, 0.75, 1.0), False)):
+        fields = hil_bridge.actuator_fields(ActuatorCommand(0.0, motors, armed))
+        mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        for time_usec in (0, 1, 2500, 256 ** 3, 2 ** 64 - 1):
+            ((enc, payload),) = hil_bridge.actuator_message(fields, time_usec)
+            assert enc.layout is encoder.layout
+            assert payload == encoder.payload(time_usec, list(motors) + [0.0] * 12, mode, hil_bridge.LOCKSTEP)

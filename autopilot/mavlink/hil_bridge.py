@@ -6,6 +6,7 @@ The only place on the autopilot side where simulator frames are converted (DESIG
 from __future__ import annotations
 
 import math
+import struct
 
 from autopilot.estimation.synthetic import Truth
 from autopilot.geometry import (LocalProjection, enu_ned_floats, flu_frd_floats, quat_frames_floats,
@@ -106,22 +107,23 @@ def external_position_from_odometry(msg) -> ExternalPosition:
     return ExternalPosition(msg.time_usec * 1e-6, enu_ned_floats(msg.x, msg.y, msg.z), std, yaw_of(q))
 
 
-def actuator_fields(cmd: ActuatorCommand) -> tuple[list[float], int]:
-    """HIL_ACTUATOR_CONTROLS' controls and mode for a command: made once per command (each control
-    tick), sent with every step."""
+_ANSWER = Encoder(mavlink.MAVLink_hil_actuator_controls_message)
+_TIME_USEC = struct.Struct("<Q")  # its time_usec, the first 8 bytes of its payload (the wire puts the widest first)
+
+
+def actuator_fields(cmd: ActuatorCommand) -> bytes:
+    """HIL_ACTUATOR_CONTROLS' payload for a command after its time_usec: packed once per command (each
+    control tick), sent with every step. Its last byte, the mode, is never 0 (custom mode is always
+    on), so MAVLink 2's cut of trailing zeros ends there, as it would with any time in front."""
     controls = [float(u) for u in cmd.motors] + [0.0] * 12
     mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0)
-    return controls, mode
+    return _ANSWER.payload(0, controls, mode, LOCKSTEP)[_TIME_USEC.size:]
 
 
-_ANSWER = Encoder(mavlink.MAVLink_hil_actuator_controls_message)
-
-
-def actuator_message(fields: tuple[list[float], int], time_usec: int) -> list:
+def actuator_message(fields: bytes, time_usec: int) -> list:
     """The answer to the step at `time_usec` (`fields` from actuator_fields), as a link's send_payloads
-    takes it: packed from its values, no message object (every step; 1.1 against 2.3 us)."""
-    controls, mode = fields
-    return [(_ANSWER, _ANSWER.payload(time_usec, controls, mode, LOCKSTEP))]
+    takes it: its time packed before the command's payload, no message object (every step)."""
+    return [(_ANSWER, _TIME_USEC.pack(time_usec) + fields)]
 
 
 def heartbeat(armed: bool):

@@ -103,7 +103,7 @@ class SimLink:
         self._reply = None
         self._answering: int | None = None  # the step's time while its chain runs and it is not answered yet
         self._command = ActuatorCommand(0.0, (0.0, 0.0, 0.0, 0.0), False)
-        self._actuator = hil_bridge.actuator_fields(self._command)  # the answer's fields, per command
+        self._actuator = hil_bridge.actuator_fields(self._command)  # the answer's payload but its time, per command
         self._events: list[tuple[str, str]] = []  # said at the next step (they carry simulated time)
         bus.subscribe("/actuator/command", self._on_command)
 
