@@ -11,8 +11,9 @@ The hot path, a lockstep step's frames, skips pymavlink's generic code both ways
 frames of known messages are decoded and packed with per-message layouts worked out once from
 pymavlink's own tables (the same message objects, the same bytes: tests/test_link_parsing.py), the CRC
 in Rust (fastcrc); everything else (MAVLink 1, signed, damaged, text fields) goes through pymavlink.
-A reader of fields only (SimLink) asks for Views: the same fields, no message object. Both links send
-a step's messages in one write.
+A reader of fields only (SimLink) asks for Views: the same fields, no message object; a datagram of a
+shape the link has read before (a step's frames, the same ones step after step) is checked against it
+and unpacked in one pass (_Shape). Both links send a step's messages in one write.
 
 `Waiter` is how a lockstep peer waits for the other's answer (see its docstring).
 
