@@ -273,8 +273,9 @@ class _Shape:
     sends a step's frames in the same order and lengths step after step (two or three shapes a
     flight), so a later datagram of the same length is checked against this one in one call (each
     frame's magic, length, incompat flags and message id where this one had them) and its payloads
-    then unpacked where they are, each CRC checked as _frame_at checks it. None where anything
-    differs: the datagram is then decoded frame by frame."""
+    then unpacked where they are, each CRC checked as _frame_at checks it: what passes is what
+    _frame_at would pass frame by frame, the same Views. None where anything differs: the datagram
+    is then decoded frame by frame."""
 
     __slots__ = ("header", "expected", "frames")
 
