@@ -33,7 +33,14 @@ class Mixer:
         self.airframe = airframe
 
     def mix(self, rotor_thrusts_n) -> Mix:
-        """Per rotor in plain floats (four values: numpy's per-call cost was most of a tick's mixing),
+        """The rotor limits applied to the asked thrusts: mix_floats()'s figures as arrays."""
+        return Mix(*(np.array(values) for values in self.mix_floats(rotor_thrusts_n)))
+
+    def mix_floats(self, rotor_thrusts_n) -> tuple[tuple, tuple, tuple, tuple]:
+        """mix()'s figures as tuples of Python floats (and bools), in Mix's field order: what the mixer
+        node publishes, without arrays made only to be turned back into tuples.
+
+        Per rotor in plain floats (four values: numpy's per-call cost was most of a tick's mixing),
         the airframe's rotor_speed_rad_s and rotor_thrust_n and np.clip's arithmetic, the same
         figures to the bit (tests/test_mixer.py holds them to the vectorised formulas): a NaN thrust
         stays NaN and is flagged, a negative one gives zero speed and is flagged."""
@@ -47,7 +54,7 @@ class Mixer:
             commands.append(held / high)
             saturated.append(held != w or f < 0.0)
             thrusts.append(k_thrust * (held * held))
-        return Mix(np.array(speeds), np.array(commands), np.array(saturated), np.array(thrusts))
+        return tuple(speeds), tuple(commands), tuple(saturated), tuple(thrusts)
 
     def idle(self, armed: bool) -> Mix:
         """No controller flying: idle when armed, stopped when not."""

@@ -21,6 +21,10 @@ class MixerNode:
         self.failures = failures  # a FailureInjector, or None
         self.mixer = mixer
         self._effectiveness = mixer.airframe.mixer  # the airframe is frozen: built once, not each tick
+        # mix_floats()'s tuples of the idle mixes, stopped and armed: they depend on the airframe alone
+        self._idle = {armed: tuple(_vec(a) for a in (idle.rotor_speed_rad_s, idle.motor_commands, idle.saturated,
+                                                     idle.rotor_thrust_n))
+                      for armed, idle in ((False, mixer.idle(False)), (True, mixer.idle(True)))}
         self.period = period_s
         self.energy_eq8 = 0.0
         self.energy_j = 0.0
@@ -30,21 +34,18 @@ class MixerNode:
         bus, t = self.bus, sp.t
         armed = bus.latest["/vehicle/status"].armed
         if sp.active:
-            asked = np.array(sp.thrust_n, dtype=float)
-            mix = self.mixer.mix(asked)
-            asked_n = sp.thrust_n  # the setpoint's floats are asked's
+            asked_n = sp.thrust_n
+            speeds, commands, saturated, thrusts = self.mixer.mix_floats(asked_n)
         else:
-            mix = self.mixer.idle(armed)
-            asked = mix.rotor_thrust_n
-            asked_n = _vec(asked)
+            speeds, commands, saturated, thrusts = self._idle[armed]
+            asked_n = thrusts
         # The command first: the simulator link answers the step with it, and what follows waits for no one.
-        command = ActuatorCommand(t, _vec(mix.motor_commands), armed)
+        command = ActuatorCommand(t, commands, armed)
         bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
-        u = (self._effectiveness @ asked).tolist()
-        bus.publish("/control/input", ControlInput(
-            t, u[0], tuple(u[1:]), _vec(mix.rotor_speed_rad_s), sp.controller, _vec(mix.rotor_thrust_n),
-            asked_n, tuple(mix.saturated.tolist())))
-        p_eq8, p_w = self.mixer.power(mix.rotor_speed_rad_s)
+        u = (self._effectiveness @ np.array(asked_n, dtype=float)).tolist()
+        bus.publish("/control/input", ControlInput(t, u[0], tuple(u[1:]), speeds, sp.controller, thrusts, asked_n,
+                                                   saturated))
+        p_eq8, p_w = self.mixer.power(speeds)
         self.energy_eq8 += p_eq8 * self.period
         self.energy_j += p_w * self.period
         bus.publish("/power", Power(t, p_eq8, p_w, self.energy_eq8, self.energy_j))

@@ -150,3 +150,40 @@ def test_per_rotor_floats_are_the_vectorised_formulas_to_the_bit(airframe):
             assert got.dtype == np.float64 and got.tobytes() == want.tobytes(), (thrusts, got, want)
         np.testing.assert_array_equal(mix.saturated, (held != speeds) | (thrusts < 0.0))
         assert mix.saturated.dtype == bool
+
+
+def test_the_mixer_node_publishes_mix_and_idle_figures_to_the_bit():
+    """The node publishes mix_floats()' tuples (and idle mixes kept from its start): the same floats
+    as mix() and idle(), bit for bit, for active setpoints (NaN, signed zeros, limits) and inactive
+    ones armed and disarmed, with eq. 8's power of those speeds integrated over each period."""
+    from autopilot.bus import Bus
+    from autopilot.mixer_node import MixerNode
+    from autopilot.msgs import RotorSetpoint, VehicleStatus
+
+    def bits(values):
+        return np.asarray(values, dtype=float).tobytes()
+
+    bus, period = Bus(), 0.01
+    MixerNode(bus, MIXER, period)
+    rng = np.random.default_rng(3)
+    special = [np.nan, -0.0, 0.0, -0.5, F_MAX * 1.5]
+    cases = [(True, tuple(f)) for f in rng.uniform(-1.0, 1.3 * F_MAX, size=(50, 4)).tolist()]
+    cases += [(True, tuple(rng.choice(special, size=4).tolist())) for _ in range(20)]
+    cases += [(False, (0.0,) * 4)] * 3
+    energy = 0.0
+    for k, ((active, thrusts), armed) in enumerate(zip(cases, [True, False] * len(cases))):
+        t = k * period
+        bus.publish("/vehicle/status", VehicleStatus(t, armed, active, "mission", "MISSION"))
+        bus.publish("/control/setpoint", RotorSetpoint(t, active, thrusts, "nmpc"))
+        mix = MIXER.mix(thrusts) if active else MIXER.idle(armed)
+        command, flown, power = (bus.latest[topic] for topic in ("/actuator/command", "/control/input", "/power"))
+        assert command.armed is armed and bits(command.motors) == bits(mix.motor_commands)
+        assert bits(flown.rotor_speed_rad_s) == bits(mix.rotor_speed_rad_s)
+        assert bits(flown.rotor_thrust_n) == bits(mix.rotor_thrust_n)
+        assert flown.saturated == tuple(mix.saturated.tolist()) and all(type(s) is bool for s in flown.saturated)
+        assert bits(flown.rotor_thrust_setpoint_n) == bits(thrusts if active else mix.rotor_thrust_n)
+        u = AF.mixer @ np.array(flown.rotor_thrust_setpoint_n)
+        assert bits((flown.thrust_n, *flown.torque_nm)) == bits(u)
+        p_eq8, _ = MIXER.power(mix.rotor_speed_rad_s)
+        energy += p_eq8 * period
+        assert bits((power.power_eq8, power.energy_eq8)) == bits((p_eq8, energy))  # NaN from a NaN rotor on
