@@ -291,3 +291,38 @@ def test_disturbance_observer_predicts_with_thrust_step_bit_for_bit(variant):
         force = force + observer.gain * (observer.mass * (x[3:6] - predicted[3:6]) / observer.period)
         np.testing.assert_array_equal(observer.update(x), force)
     assert np.any(force != 0.0)
+
+
+def test_disturbance_observer_limits_its_estimate_as_the_norm_says_bit_for_bit():
+    """The observer leaves out the norm where every component is under half the limit: its estimates
+    are still the vectorised step's with np.linalg.norm's limit, to the bit, for residual forces well
+    inside, near (on one axis or all) and beyond the limit, and NaN."""
+    from autopilot import controllers
+    from autopilot.control.disturbance import DisturbanceObserver
+
+    config = controllers.ocp_config("nmpc-aero", None)
+    observer, step = DisturbanceObserver(config, 0.01), ocp.thrust_step(config, dt=0.01)
+    rng = np.random.default_rng(11)
+    per_velocity = observer.gain * observer.mass / observer.period  # N of estimate per m/s of residual
+    x0, limited, inside = np.zeros(ocp.NX), 0, 0
+    x0[6] = 1.0
+    for k in range(400):
+        x = x0
+        observer.reset()  # each tick's estimate from zero: the residual alone says where it lands
+        thrusts = 2.5 + rng.normal(0.0, 0.3, ocp.NU)
+        observer.applied(x, thrusts)
+        predicted = np.asarray(step(x, thrusts, np.zeros(3))).ravel()
+        target = observer.limit * rng.uniform(0.0, 1.5) * (rng.random(3) < 0.8)
+        residual = rng.choice([-1.0, 1.0], 3) * target / per_velocity
+        if k % 41 == 20:
+            residual[k % 3] = np.nan
+        x = predicted + np.concatenate([np.zeros(3), residual, np.zeros(ocp.NX - 6)])
+        force = observer.gain * (observer.mass * (x[3:6] - predicted[3:6]) / observer.period)
+        norm = np.linalg.norm(force)
+        if norm > observer.limit:
+            force = force * (observer.limit / norm)
+            limited += 1
+        inside += bool(np.all(np.abs(force) < observer.limit / 2))
+        got = observer.update(x)
+        assert got.tobytes() == force.tobytes(), (k, got, force)
+    assert limited >= 50 and inside >= 50, (limited, inside)  # both ways taken

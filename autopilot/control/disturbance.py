@@ -74,11 +74,17 @@ class DisturbanceObserver:
             # floats (three values: numpy's per-call cost was most of it); a new array, the last one
             # was handed out
             mass, period, gain = self.mass, self.period, self.gain
-            self.force = np.array([f + gain * (mass * (v - p) / period) for f, v, p in
-                                   zip(self.force.tolist(), x[3:6].tolist(), self._next_velocity.tolist())])
-            norm = math.sqrt(self.force.dot(self.force))  # np.linalg.norm's arithmetic, without its checks
-            if norm > self.limit:
-                self.force *= self.limit / norm
+            fx, fy, fz = [f + gain * (mass * (v - p) / period) for f, v, p in
+                          zip(self.force.tolist(), x[3:6].tolist(), self._next_velocity.tolist())]
+            self.force = np.array((fx, fy, fz))
+            # The norm is at most sqrt(3) times the largest component: with each under half the limit
+            # it is inside it, and the norm (a BLAS call, ~3 us of a tick in flight) can change
+            # nothing. Anything else (a NaN too) is judged by the norm.
+            half = 0.5 * self.limit
+            if not (abs(fx) < half and abs(fy) < half and abs(fz) < half):
+                norm = math.sqrt(self.force.dot(self.force))  # np.linalg.norm's arithmetic, without its checks
+                if norm > self.limit:
+                    self.force *= self.limit / norm
         return self.force
 
     def applied(self, x: np.ndarray, rotor_thrusts: np.ndarray) -> None:
