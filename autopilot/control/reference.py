@@ -44,7 +44,9 @@ class ReferenceStates:
             self._quaternions, self._first = (q, q * -1), (float(q[0, 0]), float(q[0, 3]))
             self._yaw, self._flipped = yaw, None
         # q and -q are the same attitude: pick the sign nearest the vehicle's so the error is small.
-        flipped = bool(self._first[0] * q_now[0] + self._first[1] * q_now[3] < 0)
+        # (in plain floats: numpy's scalar arithmetic was most of this test's cost)
+        w, _, _, z = q_now.tolist()
+        flipped = self._first[0] * w + self._first[1] * z < 0
         if flipped is not self._flipped:
             ref[:, 6:10] = self._quaternions[flipped]
             self._flipped = flipped
