@@ -34,11 +34,13 @@ class Mixer:
 
     def mix(self, rotor_thrusts_n) -> Mix:
         """The rotor limits applied to the asked thrusts: mix_floats()'s figures as arrays."""
-        return Mix(*(np.array(values) for values in self.mix_floats(rotor_thrusts_n)))
+        floats = np.asarray(rotor_thrusts_n, dtype=float).tolist()
+        return Mix(*(np.array(values) for values in self.mix_floats(floats)))
 
-    def mix_floats(self, rotor_thrusts_n) -> tuple[tuple, tuple, tuple, tuple]:
-        """mix()'s figures as tuples of Python floats (and bools), in Mix's field order: what the mixer
-        node publishes, without arrays made only to be turned back into tuples.
+    def mix_floats(self, rotor_thrusts_n: tuple[float, ...]) -> tuple[tuple, tuple, tuple, tuple]:
+        """mix() of four Python floats (a setpoint's), its figures as tuples of Python floats (and
+        bools) in Mix's field order: what the mixer node publishes, without arrays made only to be
+        turned back into tuples.
 
         Per rotor in plain floats (four values: numpy's per-call cost was most of a tick's mixing),
         the airframe's rotor_speed_rad_s and rotor_thrust_n and np.clip's arithmetic, the same
@@ -47,7 +49,7 @@ class Mixer:
         a = self.airframe
         k_thrust, low, high = a.k_thrust, a.rotor_speed_min_rad_s, a.rotor_speed_max_rad_s
         speeds, commands, saturated, thrusts = [], [], [], []
-        for f in np.asarray(rotor_thrusts_n, dtype=float).tolist():
+        for f in rotor_thrusts_n:
             w = math.sqrt((f if f > 0.0 or f != f else 0.0) / k_thrust)  # np.maximum(f, 0.0) keeps NaN
             held = low if w < low else (high if w > high else w)  # NaN compares False: stays NaN
             speeds.append(held)
@@ -69,6 +71,7 @@ class Mixer:
     def power(self, rotor_speed_rad_s) -> tuple[float, float]:
         """(power_eq8 in N·rad/s, shaft power in W)."""
         a = self.airframe
-        # np.sum's reduction (the same order of additions), without its Python wrapper (100 Hz)
-        cubes = float(np.add.reduce(np.asarray(rotor_speed_rad_s, dtype=float) ** 3))
+        # np.sum's reduction (the same order of additions), without its Python wrapper (100 Hz); numpy's
+        # power (not Python's: they differ in the last bit), taking the speeds as they come
+        cubes = float(np.add.reduce(np.power(rotor_speed_rad_s, 3.0)))
         return a.k_thrust * cubes, a.k_moment * a.k_thrust * cubes

@@ -150,6 +150,10 @@ def test_per_rotor_floats_are_the_vectorised_formulas_to_the_bit(airframe):
             assert got.dtype == np.float64 and got.tobytes() == want.tobytes(), (thrusts, got, want)
         np.testing.assert_array_equal(mix.saturated, (held != speeds) | (thrusts < 0.0))
         assert mix.saturated.dtype == bool
+        cubes = float(np.sum(held ** 3))  # eq. 8, vectorised, from the speeds as an array and as floats
+        want = np.array([airframe.k_thrust * cubes, airframe.k_moment * airframe.k_thrust * cubes]).tobytes()
+        for speeds_in in (mix.rotor_speed_rad_s, tuple(mix.rotor_speed_rad_s.tolist())):
+            assert np.array(mixer.power(speeds_in)).tobytes() == want, (thrusts, speeds_in)
 
 
 def test_the_mixer_node_publishes_mix_and_idle_figures_to_the_bit():
