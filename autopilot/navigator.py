@@ -262,7 +262,7 @@ class _Sampled:
         pos, vel, yaw = self.sample(times)
         acc, jerk = self.derivatives(times)
         for a in (pos, vel, yaw, acc, jerk):
-            a.flags.writeable = False
+            a.setflags(write=False)  # not .flags.writeable: that makes a flags object first (~2x the cost)
         return ReferenceHorizon(float(t), float(dt), True, pos, vel, acc, jerk, yaw)
 
     def reference(self, t: float) -> Reference:
@@ -383,7 +383,7 @@ class Plan(_Sampled):
             self._rows_key, self._rows = (k, steps), (vel, yaw, zeros, self._p0[k], self._v[k], self._t0_list[k])
         vel, yaw, zeros, p0, v, t0 = self._rows
         pos = p0 + v * (times - t0)
-        pos.flags.writeable = False
+        pos.setflags(write=False)
         return ReferenceHorizon(float(t), float(dt), True, pos, vel, zeros, zeros, yaw)
 
     def sample(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
