@@ -42,7 +42,8 @@ class MixerNode:
         # The command first: the simulator link answers the step with it, and what follows waits for no one.
         command = ActuatorCommand(t, commands, armed)
         bus.publish("/actuator/command", self.failures.actuators(command) if self.failures is not None else command)
-        u = (self._effectiveness @ np.array(asked_n, dtype=float)).tolist()
+        # U = M t (eq. 2) through ndarray.dot: the same BLAS gemv as @, without matmul's ufunc dispatch
+        u = self._effectiveness.dot(np.array(asked_n, dtype=float)).tolist()
         bus.publish("/control/input", ControlInput(t, u[0], tuple(u[1:]), speeds, sp.controller, thrusts, asked_n,
                                                    saturated))
         p_eq8, p_w = self.mixer.power(speeds)
