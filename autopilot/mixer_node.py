@@ -9,6 +9,8 @@ energy, which the battery telemetry and the log report. An injected motor failur
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from autopilot.mixer import Mixer
@@ -21,10 +23,9 @@ class MixerNode:
         self.failures = failures  # a FailureInjector, or None
         self.mixer = mixer
         self._effectiveness = mixer.airframe.mixer  # the airframe is frozen: built once, not each tick
-        # mix_floats()'s tuples of the idle mixes, stopped and armed: they depend on the airframe alone
-        self._idle = {armed: tuple(_vec(a) for a in (idle.rotor_speed_rad_s, idle.motor_commands, idle.saturated,
-                                                     idle.rotor_thrust_n))
-                      for armed, idle in ((False, mixer.idle(False)), (True, mixer.idle(True)))}
+        # The idle mixes, stopped and armed, as mix_floats() gives its tuples (Mix's field order): they
+        # depend on the airframe alone
+        self._idle = {armed: tuple(_vec(a) for a in dataclasses.astuple(mixer.idle(armed))) for armed in (False, True)}
         self.period = period_s
         self.energy_eq8 = 0.0
         self.energy_j = 0.0
