@@ -188,7 +188,7 @@ class HpipmRtiSolver(_Base):
         cpu_ms = (time.thread_time_ns() - cpu) * 1e-6
         finite = bool(np.logical_and.reduce(np.isfinite(self._traj)))  # .all() without its Python wrapper
         _, iterations, cost, hpipm, defect = self._info.tolist()  # the status is the return code
-        status = self.HPIPM_STATUS.get(code, f"hpipm_{code}")
+        status = self.HPIPM_STATUS.get(code) or f"hpipm_{code}"  # the name formatted only for an unknown code
         # The divergence guard: the QP solved the linearised problem, the defect says how far the new
         # iterate is from the nonlinear dynamics. The solution outlives this tick's buffers: copies.
         return self._finish(self._traj_xs.copy(), self._traj_ts.copy(), status, iterations, cost, elapsed_ms,
