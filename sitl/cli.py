@@ -19,6 +19,16 @@ def _speed(text: str) -> str:
     return text
 
 
+def _positive_factor(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive factor of real time, not {text!r}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -212,7 +222,9 @@ def _sitl_parser(sub) -> None:
     from autopilot.controllers import CONTROLLERS, DEFAULT_CONTROLLER
 
     sitl = sub.add_parser("sitl", help="run simulator and autopilot for outside ground stations until Ctrl-C")
-    sitl.add_argument("--speed", type=_speed, default="1")
+    sitl.add_argument("--speed", type=_speed, default="1",
+                      help="a factor of real time, or 'max': lockstep as fast as possible while armed, real time "
+                           "while disarmed (where ground stations connect and talk in wall-clock time)")
     sitl.add_argument("--seed", type=int, default=0)
     sitl.add_argument("--log")
     sitl.add_argument("--controller", choices=sorted(CONTROLLERS), default=DEFAULT_CONTROLLER)
@@ -244,6 +256,8 @@ def _sim_parser(sub) -> None:
     sim.add_argument("--home", type=_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
                      help="where the vehicle starts (default PX4 SITL's, %s)" % ",".join(map(str, DEFAULT_HOME)))
     sim.add_argument("--speed", type=_speed, default="max")
+    sim.add_argument("--idle-speed", type=_positive_factor, metavar="F",
+                     help="pace simulated time at F times real time while the autopilot is disarmed (default: --speed)")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--rate", type=float, default=400.0, help="physics and IMU rate, Hz")
     sim.add_argument("--mass-scale", type=float, default=1.0, help="truth mass / model mass")
@@ -411,7 +425,8 @@ def main(argv=None) -> int:
         from sitl.vehicle.sim import SimConfig, main as sim_main
         return sim_main(SimConfig(link=args.sim or ports(args.instance).sim_endpoint, imu=args.imu,
                                   home=args.home, rate_hz=args.rate,
-                                  speed=None if args.speed == "max" else float(args.speed), seed=args.seed,
+                                  speed=None if args.speed == "max" else float(args.speed),
+                                  idle_speed=args.idle_speed, seed=args.seed,
                                   mass_scale=args.mass_scale, duration_s=args.duration, wind=args.wind,
                                   world=args.world, turbulence=args.turbulence,
                                   pushes=tuple(args.push),

@@ -166,8 +166,9 @@ def _die_with_parent() -> None:
 def start_children(instance: int, controller: str, speed: str, seed: int, log_path: str | None,
                    hold_on_ground: bool, gcs_targets: tuple[tuple[str, int], ...], metadata: dict[str, str],
                    sim_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-                   transport: str = "tcp", stdout=None) -> Children:
-    """`transport`: the simulator link, tcp (PX4's default: the simulator listens) or udp."""
+                   transport: str = "tcp", stdout=None, idle_speed: str | None = None) -> Children:
+    """`transport`: the simulator link, tcp (PX4's default: the simulator listens) or udp. `idle_speed`:
+    the simulator's pace while the autopilot is disarmed (None: `speed` throughout)."""
     py = [sys.executable, "-m", "sitl.cli"]
     link = ("--sim", f"udp:{HOST}:{ports(instance).sim}") if transport == "udp" else ()
     pilot = py + ["autopilot", "--instance", str(instance), "--controller", controller,
@@ -182,6 +183,8 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
         pilot.append("--realtime")
     pilot += [*autopilot_args, *link]
     sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args, *link]
+    if idle_speed is not None:
+        sim += ["--idle-speed", idle_speed]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return Children([subprocess.Popen(pilot, env=env, stdout=stdout, preexec_fn=_die_with_parent),
                      subprocess.Popen(sim, env=env, stdout=stdout, preexec_fn=_die_with_parent)])
@@ -298,7 +301,11 @@ def sitl(speed: str, seed: int, log_path: str | None, controller: str, instance:
                                              hold_on_ground=False, gcs_targets=(qgc, p.api_address),
                                              metadata={"seed": str(seed + k), "speed": speed,
                                                        "sim_args": " ".join(sim_args)},
-                                             sim_args=sim_args, autopilot_args=args).procs
+                                             sim_args=sim_args, autopilot_args=args,
+                                             # on the ground, disarmed, real time: a ground station
+                                             # connects and talks in wall-clock time, and full speed
+                                             # there would burn a core on seconds nobody flies
+                                             idle_speed="1" if speed == "max" else None).procs
             lines.append(f"  vehicle {system_id}: instance {instance + k}, MAVSDK udpin://0.0.0.0:{p.api}, "
                          f"parameters {params or 'not kept'}")
         print(f"quadpilot sitl: {vehicles} vehicle(s) from instance {instance}; ground stations: QGC udp:{qgc[1]}, "

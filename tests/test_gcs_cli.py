@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from autopilot.geometry import DEFAULT_HOME, LocalProjection
 from autopilot.logging.reader import read_log
 from autopilot.mavlink.ports import ports
 from autopilot.params import PARAMS
+from sitl.ground.station import mavutil
 from sitl.ground.mission_file import load_mission, save_plan
 from sitl_process import ROOT, running_sitl, sitl_output
 
@@ -41,12 +43,44 @@ def sitl(tmp_path_factory):
             if first.returncode == 0 or proc.poll() is not None:
                 break
         assert first.returncode == 0, first.stderr + sitl_output(tmp, instance)
-        yield gcs, tmp
+        yield gcs, tmp, instance
         assert proc.poll() is None, sitl_output(tmp, instance)
 
 
+def simulated_per_wall_second(port: int, wall_s: float) -> float:
+    """Simulated seconds per wall-clock second over `wall_s`, from the boot time (simulated time) of the
+    autopilot's ATTITUDE stream (wall-clock rate) as a ground station on `port` hears it."""
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    heard = []  # (wall s, simulated s)
+    try:
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end or len(heard) < 2:
+            msg = conn.recv_match(type="ATTITUDE", blocking=True, timeout=10)
+            assert msg is not None, "no ATTITUDE within 10 s"
+            heard.append((time.monotonic(), msg.time_boot_ms * 1e-3))
+    finally:
+        conn.close()
+    (wall0, sim0), (wall1, sim1) = heard[0], heard[-1]
+    return (sim1 - sim0) / (wall1 - wall0)
+
+
+def test_max_speed_keeps_real_time_while_disarmed_and_runs_ahead_once_armed(sitl):
+    """`quadpilot sitl --speed max`: on the ground, where a ground station talks in wall-clock time,
+    simulated time keeps real time; armed, the lockstep runs as fast as it can (here a few times real
+    time, so that a flight does not wait on the wall clock)."""
+    gcs, _, instance = sitl
+    port = ports(instance).qgc
+    assert simulated_per_wall_second(port, 3.0) == pytest.approx(1.0, abs=0.15)
+    assert gcs("arm").returncode == 0
+    try:
+        assert simulated_per_wall_second(port, 2.0) > 1.5
+    finally:
+        assert gcs("disarm").returncode == 0
+    assert simulated_per_wall_second(port, 2.0) == pytest.approx(1.0, abs=0.15)
+
+
 def test_params_get_set_list_and_a_refusal(sitl):
-    gcs, _ = sitl
+    gcs, _, _ = sitl
     r = gcs("param", "set", "MPC_XY_CRUISE", "1.5")
     assert r.returncode == 0 and r.stdout.strip() == "MPC_XY_CRUISE = 1.5", r.stderr
     assert gcs("param", "get", "MPC_XY_CRUISE").stdout.strip() == "MPC_XY_CRUISE = 1.5"
@@ -63,7 +97,7 @@ def test_params_get_set_list_and_a_refusal(sitl):
 
 
 def test_upload_download_clear_and_bad_input(sitl):
-    gcs, tmp = sitl
+    gcs, tmp, _ = sitl
     mission = tmp / "m.plan"
     items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_TAKEOFF, z=1.5, x=e7(0, 0)[0], y=e7(0, 0)[1]),
              m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_WAYPOINT, x=e7(1, 0)[0], y=e7(1, 0)[1], z=1.5)]
@@ -90,7 +124,7 @@ def test_upload_download_clear_and_bad_input(sitl):
 
 
 def test_fly_lands_a_mission_that_does_not_and_status_tells_the_flight(sitl):
-    gcs, tmp = sitl
+    gcs, tmp, _ = sitl
     mission = tmp / "hover.plan"
     items = [m.MissionItem(0, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_TAKEOFF, z=1.5, x=e7(0, 0)[0], y=e7(0, 0)[1]),
              m.MissionItem(1, m.FRAME_GLOBAL_RELATIVE_ALT, m.NAV_WAYPOINT, x=e7(0.5, 0.5)[0], y=e7(0.5, 0.5)[1],
@@ -108,7 +142,7 @@ def test_fly_lands_a_mission_that_does_not_and_status_tells_the_flight(sitl):
 
 
 def test_goto_orbit_and_offboard_from_the_command_line(sitl):
-    gcs, tmp = sitl
+    gcs, tmp, _ = sitl
     assert gcs("arm").returncode == 0
     assert gcs("takeoff", "--altitude", "2").returncode == 0
     lat, lon = (v * 1e-7 for v in e7(2.0, 0.0))

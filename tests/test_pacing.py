@@ -50,3 +50,17 @@ def test_a_factor_the_machine_cannot_give_is_reported_per_window():
     *windows, summary = said
     assert len(windows) == 3 and all("cannot hold --speed 10" in s and "x5.00" in s for s in windows)
     assert summary == "paced x10: 10 s windows x5.000 to x5.000, 3 of 3 short by more than 3%"
+
+
+def test_a_pace_begun_mid_run_schedules_from_there():
+    """The simulator's pace changes at arming and disarming (--idle-speed): the new schedule starts where
+    the run is, the time held so far included, instead of sleeping or racing to put the run's whole past
+    on the new factor."""
+    clock, said = FakeClock(), []
+    pacer = Pacer(1.0, said.append, clock=clock, sleep=clock.sleep, sim_s=20.0, held_s=3.0)
+    start, dt = clock.now, 0.0025
+    for k in range(1, round(12.0 / dt) + 1):  # 12 s more at x1
+        clock.now += 0.0002
+        pacer.pace(20.0 + k * dt, 3.0)
+    assert abs(clock.now - start - 12.0) < 1e-6
+    assert pacer.summary() == "paced x1: 10 s windows x1.000 to x1.000, 0 of 1 short by more than 3%"

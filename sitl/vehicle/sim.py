@@ -12,7 +12,10 @@ their time of validity, which is earlier than the step that delivers them by the
 same time_usec; in lockstep the simulator does not step until that answer is in, re-sending the
 sensors if an answer is lost (the same messages: a step's noise is drawn once). That makes a run a pure function of its inputs and seed, at any
 speed: `--speed max` runs as fast as both processes can, `--speed F` paces simulated time at F times
-wall-clock time.
+wall-clock time. `--idle-speed F` paces it at F while the autopilot's answers say it is disarmed
+(HIL_ACTUATOR_CONTROLS' mode, as Gazebo's PX4 plugin reads it): `quadpilot sitl --speed max` keeps
+real time on the ground, where a ground station connects and talks in wall-clock time and a lockstep
+at full speed would only burn a core and the log on simulated seconds nobody flies.
 
 The accelerometer (`--imu`): `delta-v` (the default) reads the step's mean specific force, as a
 delta-velocity IMU does, and so feels the ground's impulse at touchdown; `instantaneous` reads the
@@ -63,6 +66,7 @@ _ATTITUDE_QUATERNION = Encoder(mavlink.MAVLink_attitude_quaternion_message)
 _HIL_GPS = Encoder(mavlink.MAVLink_hil_gps_message)
 _VISION_POSITION_ESTIMATE = Encoder(mavlink.MAVLink_vision_position_estimate_message)
 _HIL_SENSOR = Encoder(mavlink.MAVLink_hil_sensor_message)
+_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # in HIL_ACTUATOR_CONTROLS.mode
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,7 @@ class SimConfig:
     imu: str = "delta-v"  # IMU_CONVENTIONS
     rate_hz: float = 400.0
     speed: float | None = None  # None: lockstep as fast as possible; else sim seconds per wall second
+    idle_speed: float | None = None  # the pace while the autopilot is disarmed (None: `speed` throughout)
     seed: int = 0
     home: tuple[float, float, float] = DEFAULT_HOME
     start_yaw_deg: float = 0.0  # MAVLink heading: 0 = north
@@ -113,10 +118,13 @@ class Pacer:
     WINDOW_S = 10.0
     SHORTFALL = 0.03
 
-    def __init__(self, speed: float, log, clock=time.monotonic, sleep=time.sleep):
+    def __init__(self, speed: float, log, clock=time.monotonic, sleep=time.sleep, sim_s: float = 0.0,
+                 held_s: float = 0.0):
+        """The schedule from now, at sim_s with held_s held so far (a run that changes its pace)."""
         self.speed, self.log, self.clock, self.sleep = speed, log, clock, sleep
-        self.start = self.clock()
-        self._window = (0.0, self.start, 0.0)  # sim time, wall time and held time at its start
+        now = self.clock()
+        self.start = now - held_s - sim_s / speed  # the wall time the schedule puts simulated time 0 at
+        self._window = (sim_s, now, held_s)  # sim time, wall time and held time at its start
         self.windows: list[float] = []  # the factor achieved over each whole window
 
     def pace(self, sim_s: float, held_s: float) -> None:
@@ -186,10 +194,10 @@ class Simulator:
         self.step_index = 0
         self.scheme, self.autopilot = parse_endpoint(config.link)
         self.link = TcpLink(self.autopilot, listen=True) if self.scheme == "tcp" else UdpLink((HOST, 0))
-        self._waiter = Waiter() if config.speed is None else Waiter(spin_s=0.0)  # paced: steps far apart
         self._stop = False
         self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
         self.foreign_frames = 0  # UDP: frames from anyone but the autopilot, ignored
+        self.armed = False  # as the autopilot's last answer says
         # worked out once, not per step
         self._step_us = round(1e6 / config.rate_hz)
         self._origin_every = round(config.rate_hz)  # GPS_GLOBAL_ORIGIN once a second
@@ -399,6 +407,7 @@ class Simulator:
                 if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == t_us:
                     # NaN commands 0, the rest is held to [0, 1]: nan_to_num and clip on 4 floats, -0.0 kept
                     self.motors[:] = [(u if u <= 1.0 else 1.0) if u >= 0.0 else 0.0 for u in msg.controls[:4]]
+                    self.armed = msg.mode & _ARMED != 0
                     if resent:
                         self.held_s += time.monotonic() - start
                     return True
@@ -406,6 +415,15 @@ class Simulator:
                 self.log("sim: the autopilot closed the connection")
                 return False
         return False
+
+    def _pace(self) -> Pacer | None:
+        """The pace of the steps from now on (None: full speed): --idle-speed while the autopilot is
+        disarmed, else --speed. Only at full speed do the waits for its answers poll: paced, steps are
+        far apart."""
+        cfg = self.config
+        speed = cfg.speed if self.armed or cfg.idle_speed is None else cfg.idle_speed
+        self._waiter = Waiter() if speed is None else Waiter(spin_s=0.0)
+        return None if speed is None else Pacer(speed, self.log, sim_s=self.time_usec * 1e-6, held_s=self.held_s)
 
     def _await_autopilot(self) -> bool:
         """TCP: accept the autopilot's connection and wait for its HEARTBEAT, as Gazebo and jMAVSim do."""
@@ -427,12 +445,13 @@ class Simulator:
         self.log(f"sim: world {cfg.world} (wind {','.join(f'{v:g}' for v in cfg.wind)} m/s, turbulence "
                  f"{self.turbulence}, seed {cfg.seed}), {cfg.rate_hz:.0f} Hz physics, sensors {cfg.sensors}, "
                  f"IMU {cfg.imu}{faults}, link {cfg.link}, "
-                 f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}")
+                 f"{'lockstep max speed' if cfg.speed is None else f'lockstep paced x{cfg.speed:g}'}"
+                 + (f", x{cfg.idle_speed:g} while disarmed" if cfg.idle_speed is not None else ""))
         if self.scheme == "tcp" and not self._await_autopilot():
             self.link.close()
             return 0
         wall_start = last_step = time.monotonic()
-        pacer = Pacer(cfg.speed, self.log) if cfg.speed is not None else None
+        pacer, paced_armed = self._pace(), self.armed
         end_step = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         while not self._stop and (end_step is None or self.step_index < end_step):
             self._send_sensors()
@@ -446,6 +465,8 @@ class Simulator:
                 break
             self._step()
             last_step = time.monotonic()
+            if self.armed != paced_armed and cfg.idle_speed is not None:  # armed or disarmed: a new pace
+                pacer, paced_armed = self._pace(), self.armed
             if pacer is not None:
                 pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()
