@@ -83,7 +83,8 @@ def test_review_of_a_flown_mission_produces_every_file(flown: Path, tmp_path: Pa
     s = json.loads((out / "summary.json").read_text())
     assert s["final_state"] == "landed" and s["items_reached"] == [0, 1, 2] and not s["truncated"]
     assert 0 < s["rmse_m"] < 0.1 and s["path_length_m"] > 2.0 and 100 < s["shaft_power_w_mean"] < 200
-    assert s["solve_ms_mean"] <= s["solve_ms_p95"] <= s["solve_ms_p99"] <= s["solve_ms_max"]
+    # (the mean is not bounded by p95: a few slow solves on a loaded machine lift it above)
+    assert 0 < s["solve_ms_mean"] <= s["solve_ms_max"] and s["solve_ms_p95"] <= s["solve_ms_p99"] <= s["solve_ms_max"]
     rate = float(read_log(flown, topics=[]).metadata["quadpilot"]["control_rate_hz"])
     assert s["deadline_ms"] == pytest.approx(1e3 / rate) and s["fallback_events"] == 0
     assert 0.0 < s["estimator_position_max_m"] < 0.1  # the EKF on the default (rtk) sensors
