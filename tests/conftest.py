@@ -22,27 +22,34 @@ from sitl.launcher import claimed_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Seconds per file from `pytest --junitxml` (the suite on 2 workers, a clean clone with a cold cache, the
-# 2-core machine at load 3-7; 2068 s of tests in 1043 s). Workers take the files in this table's order,
-# then the others in collection order: longest first, but bench agile ahead of all, as test_world_sitl
-# identifies from its flights (conftest's agile_bench) and would wait for them.
+# Seconds per file (the suite on 2 workers, a clean clone with a cold cache, the 2-core machine at load 5-6
+# from other runs: 1148 s of tests in 594 s, c5b4171). Workers take the files in this table's order, then
+# the others in collection order: longest first, but bench agile ahead of all, as test_world_sitl
+# identifies from its flights (conftest's agile_bench) and would wait for them. xdist hands a worker its
+# next file once two of its current file's tests are left: bench agile's flight comes at the end of its
+# file, so the campaign (the other file that flies two flights at once, on Ray) follows it on that worker
+# while the other flies the baselines' and the simulator link's flights one at a time.
 LONGEST_FIRST = {
-    "test_bench_agile.py": 247,
-    "test_baselines.py": 415,
-    "test_campaign.py": 344,
-    "test_sim_link.py": 336,
-    "test_sitl_estimator.py": 121,
-    "test_failsafe_flight.py": 105,
-    "test_mavproxy.py": 74,
-    "test_world_sitl.py": 60,
-    "test_gcs_cli.py": 60,
-    "test_review.py": 56,
-    "test_mavsdk_drive.py": 47,
-    "test_mavsdk_fleet.py": 29,
-    "test_sitl.py": 21,
-    "test_flight_log.py": 21,
-    "test_offboard_pymavlink.py": 18,
-    "test_offset_free.py": 16,
+    "test_bench_agile.py": 168,
+    "test_baselines.py": 119,
+    "test_campaign.py": 156,
+    "test_sim_link.py": 103,
+    "test_gcs_cli.py": 64,
+    "test_review.py": 63,
+    "test_sitl_estimator.py": 59,
+    "test_mavproxy.py": 51,
+    "test_world_sitl.py": 50,
+    "test_mavsdk_drive.py": 44,
+    "test_failsafe_flight.py": 44,
+    "test_offset_free.py": 27,
+    "test_mavsdk_fleet.py": 20,
+    "test_flight_log.py": 17,
+    "test_offboard_pymavlink.py": 15,
+    "test_mavsdk.py": 14,
+    "test_gcs_protocol.py": 14,
+    "test_signing.py": 12,
+    "test_navigator.py": 12,
+    "test_sitl.py": 11,
 }
 
 

@@ -70,13 +70,13 @@ def test_max_speed_keeps_real_time_while_disarmed_and_runs_ahead_once_armed(sitl
     time, so that a flight does not wait on the wall clock)."""
     gcs, _, instance = sitl
     port = ports(instance).qgc
-    assert simulated_per_wall_second(port, 3.0) == pytest.approx(1.0, abs=0.15)
+    assert simulated_per_wall_second(port, 2.0) == pytest.approx(1.0, abs=0.15)
     assert gcs("arm").returncode == 0
     try:
-        assert simulated_per_wall_second(port, 2.0) > 1.5
+        assert simulated_per_wall_second(port, 1.0) > 1.5
     finally:
         assert gcs("disarm").returncode == 0
-    assert simulated_per_wall_second(port, 2.0) == pytest.approx(1.0, abs=0.15)
+    assert simulated_per_wall_second(port, 1.5) == pytest.approx(1.0, abs=0.15)
 
 
 def test_params_get_set_list_and_a_refusal(sitl):
