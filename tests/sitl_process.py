@@ -19,8 +19,9 @@ def running_sitl(tmp_path: Path, first_instance: int, speed: str = "max", params
     """Yield (instance, process) of a running `quadpilot sitl [--vehicles N]`; stop it (and its
     children) after. Vehicle k's log is sitl-<instance>-k.mcap (k > 1).
 
-    `--speed max` runs lockstep as fast as the NMPC allows (~3x real time here) while the GCS link
-    keeps wall-clock heartbeats and telemetry, which is all a real client needs.
+    `--speed max` runs lockstep as fast as the NMPC allows while armed (~10x real time here), and at
+    real time while disarmed, where a client connects and talks in wall-clock time; the GCS link keeps
+    wall-clock heartbeats and telemetry throughout, which is all a real client needs.
     """
     with claimed_instance(first_instance, vehicles) as instance:
         out = (tmp_path / f"sitl-{instance}.out").open("w")
