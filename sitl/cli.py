@@ -9,16 +9,6 @@ import sys
 from autopilot.mavlink.ports import API, GCS_BIND, HOST, QGC, SIM, ports
 
 
-def _speed(text: str) -> str:
-    if text != "max":
-        try:
-            if float(text) <= 0:
-                raise ValueError
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"--speed must be 'max' or a positive factor, not {text!r}")
-    return text
-
-
 def _positive_factor(text: str) -> float:
     try:
         value = float(text)
@@ -27,6 +17,16 @@ def _positive_factor(text: str) -> float:
     if not 0.0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"expected a positive factor of real time, not {text!r}")
     return value
+
+
+def _speed(text: str) -> str:
+    """'max' or a positive factor (_positive_factor's: NaN and inf are not), kept as the children's text."""
+    if text != "max":
+        try:
+            _positive_factor(text)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"--speed must be 'max' or a positive factor, not {text!r}") from None
+    return text
 
 
 def _positive_int(text: str) -> int:

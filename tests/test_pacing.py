@@ -3,6 +3,11 @@ it, and a machine that cannot keep up is told so."""
 
 from __future__ import annotations
 
+import argparse
+
+import pytest
+
+from sitl import cli
 from sitl.vehicle.sim import Pacer
 
 
@@ -64,3 +69,13 @@ def test_a_pace_begun_mid_run_schedules_from_there():
         pacer.pace(20.0 + k * dt, 3.0)
     assert abs(clock.now - start - 12.0) < 1e-6
     assert pacer.summary() == "paced x1: 10 s windows x1.000 to x1.000, 0 of 1 short by more than 3%"
+
+
+@pytest.mark.parametrize("text", ["nan", "inf", "0", "-1", "fast"])
+def test_a_speed_that_is_not_max_or_a_positive_factor_is_refused(text):
+    """--speed and --idle-speed take what a Pacer can schedule: NaN or inf would sleep forever or never."""
+    with pytest.raises(argparse.ArgumentTypeError, match="--speed must be 'max' or a positive factor"):
+        cli._speed(text)
+    with pytest.raises(argparse.ArgumentTypeError, match="positive factor"):
+        cli._positive_factor(text)
+    assert cli._speed("max") == "max" and cli._speed("2.5") == "2.5" and cli._positive_factor("0.5") == 0.5
