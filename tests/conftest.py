@@ -61,6 +61,13 @@ def pytest_addoption(parser: pytest.Parser, pluginmanager: pytest.PytestPluginMa
         group.addoption("--no-loadscope-reorder", action="store_true", help="ignored: pytest-xdist is not installed")
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """`--numprocesses auto`: a worker more than the cores. A lockstep flight's two processes take
+    turns, and the ground-station tests fly at real time, so a worker per core leaves about a quarter of
+    the cores idle; one more keeps them busy."""
+    return len(os.sched_getaffinity(0)) + 1
+
+
 def pytest_report_header(config: pytest.Config) -> str | None:
     if not config.pluginmanager.has_plugin("xdist"):
         return "pytest-xdist is not installed: one process (pip install '.[test]' runs the suite on every core)"

@@ -466,6 +466,9 @@ class Simulator:
             last_step = time.monotonic()
             if self.armed != paced_armed and cfg.idle_speed is not None:  # armed or disarmed: a new pace
                 pacer, paced_armed = self._pace(), self.armed
+                self.log(f"sim: {'armed' if self.armed else 'disarmed'} at t = {self.time_usec * 1e-6:.3f} s: "
+                         + (f"lockstep paced x{cfg.speed:g}" if self.armed and cfg.speed is not None else
+                            "lockstep at full speed" if self.armed else f"paced x{cfg.idle_speed:g}"))
             if pacer is not None:
                 pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()
