@@ -1,6 +1,7 @@
-"""The suite runs on every core (pytest-xdist, `--numprocesses auto --dist loadfile` in pyproject.toml; in
-one process, saying so, where xdist is missing): a file's tests stay on one worker, so its module fixtures
-(a flight, an autopilot process) run once. Workers start the longest files first so that they finish
+"""The suite runs on every core (pytest-xdist, `--numprocesses auto --dist loadfile` in pyproject.toml, a
+worker more than the cores: pytest_xdist_auto_num_workers; in one process, saying so, where xdist is
+missing): a file's tests stay on one worker, so its module fixtures (a flight, an autopilot process)
+run once. Workers start the longest files first so that they finish
 together. Builds (the NMPC, the EKF, acados) are shared through the cache, one builder at a time
 (codegen.build_lock); SITL instances through claims (launcher.claimed_instance); a flight or a bench run
 that several files judge is run once per run, for every worker (fly_once, agile_bench)."""
@@ -22,34 +23,33 @@ from sitl.launcher import claimed_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Seconds per file (the suite on 2 workers, a clean clone with a cold cache, the 2-core machine at load 5-6
-# from other runs: 1148 s of tests in 594 s, c5b4171). Workers take the files in this table's order, then
-# the others in collection order: longest first, but bench agile ahead of all, as test_world_sitl
-# identifies from its flights (conftest's agile_bench) and would wait for them. xdist hands a worker its
-# next file once two of its current file's tests are left: bench agile's flight comes at the end of its
-# file, so the campaign (the other file that flies two flights at once, on Ray) follows it on that worker
-# while the other flies the baselines' and the simulator link's flights one at a time.
+# Seconds per file (the suite on 3 workers, the mean of two runs on clean clones with a cold cache, the
+# 2-core machine otherwise quiet: 1,094 s of tests in 366 and 386 s, f1c4014). Workers take the files in
+# this table's order, then the others in collection order: longest first, but bench agile ahead of all,
+# as test_world_sitl identifies from its flights (conftest's agile_bench) and would wait for them. Three
+# workers start bench agile, the baselines and the campaign together; xdist hands a worker its next file
+# once two of its current file's tests are left.
 LONGEST_FIRST = {
-    "test_bench_agile.py": 168,
-    "test_baselines.py": 119,
-    "test_campaign.py": 156,
-    "test_sim_link.py": 103,
-    "test_gcs_cli.py": 64,
-    "test_review.py": 63,
-    "test_sitl_estimator.py": 59,
-    "test_mavproxy.py": 51,
-    "test_world_sitl.py": 50,
-    "test_mavsdk_drive.py": 44,
-    "test_failsafe_flight.py": 44,
-    "test_offset_free.py": 27,
-    "test_mavsdk_fleet.py": 20,
-    "test_flight_log.py": 17,
+    "test_bench_agile.py": 145,
+    "test_baselines.py": 146,
+    "test_campaign.py": 139,
+    "test_sim_link.py": 119,
+    "test_sitl_estimator.py": 72,
+    "test_failsafe_flight.py": 51,
+    "test_world_sitl.py": 49,
+    "test_gcs_cli.py": 49,
+    "test_mavproxy.py": 47,
+    "test_mavsdk_drive.py": 43,
+    "test_review.py": 41,
+    "test_flight_log.py": 22,
+    "test_mavsdk_fleet.py": 17,
+    "test_sitl.py": 16,
     "test_offboard_pymavlink.py": 15,
     "test_mavsdk.py": 14,
-    "test_gcs_protocol.py": 14,
-    "test_signing.py": 12,
-    "test_navigator.py": 12,
-    "test_sitl.py": 11,
+    "test_gcs_protocol.py": 13,
+    "test_offset_free.py": 12,
+    "test_codegen.py": 10,
+    "test_acados_peer.py": 9,
 }
 
 
@@ -64,7 +64,8 @@ def pytest_addoption(parser: pytest.Parser, pluginmanager: pytest.PytestPluginMa
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     """`--numprocesses auto`: a worker more than the cores. A lockstep flight's two processes take
     turns, and the ground-station tests fly at real time, so a worker per core leaves about a quarter of
-    the cores idle; one more keeps them busy."""
+    the cores idle. On this 2-core machine, clean clones with a cold cache: 2 workers 420 and 432 s,
+    3 workers 366 and 386 s, 4 workers 414 s (the flights contend)."""
     return len(os.sched_getaffinity(0)) + 1
 
 
