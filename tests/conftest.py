@@ -1,10 +1,10 @@
 """The suite runs on every core (pytest-xdist, `--numprocesses auto --dist loadfile` in pyproject.toml, a
 worker more than the cores: pytest_xdist_auto_num_workers; in one process, saying so, where xdist is
-missing): a file's tests stay on one worker, so its module fixtures (a flight, an autopilot process)
-run once. Workers start the longest files first so that they finish
-together. Builds (the NMPC, the EKF, acados) are shared through the cache, one builder at a time
-(codegen.build_lock); SITL instances through claims (launcher.claimed_instance); a flight or a bench run
-that several files judge is run once per run, for every worker (fly_once, agile_bench)."""
+missing): a file's tests stay on one worker, so its module fixtures (a flight, an autopilot process) run
+once. Workers start the longest files first so that they finish together. Builds (the NMPC, the EKF,
+acados) are shared through the cache, one builder at a time (codegen.build_lock); SITL instances through
+claims (launcher.claimed_instance); a flight or a bench run that several files judge is run once per run,
+for every worker (fly_once, agile_bench)."""
 
 from __future__ import annotations
 
