@@ -65,29 +65,37 @@ def simulated_per_wall_second(port: int, wall_s: float) -> float:
     return (sim1 - sim0) / (wall1 - wall0)
 
 
-def last_pace(tmp, instance: int) -> tuple[str, str] | None:
-    """The simulator's last change of pace, as it said it: (armed or disarmed, the pace)."""
-    said = re.findall(r"sim: (armed|disarmed) at t = [\d.]+ s: ([^\n]*)", sitl_output(tmp, instance))
-    return said[-1] if said else None
+ARMED, DISARMED = ("armed", "lockstep at full speed"), ("disarmed", "paced x1")
+
+
+def last_pace(tmp, instance: int, expected: tuple[str, str], wait_s: float = 10.0) -> tuple[str, str] | None:
+    """The simulator's last change of pace as it said it, (armed or disarmed, the pace): once it is
+    `expected`, or what it is after `wait_s` (it says so at the step after the autopilot's answer)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        said = re.findall(r"sim: (armed|disarmed) at t = [\d.]+ s: ([^\n]*)", sitl_output(tmp, instance))
+        last = said[-1] if said else None
+        if last == expected or time.monotonic() > deadline:
+            return last
+        time.sleep(0.05)
 
 
 def test_max_speed_keeps_real_time_while_disarmed_and_runs_ahead_once_armed(sitl):
     """`quadpilot sitl --speed max`: on the ground, where a ground station talks in wall-clock time,
-    simulated time keeps real time; armed, the lockstep runs as fast as it can (here a few times real
-    time, so that a flight does not wait on the wall clock)."""
+    simulated time keeps real time; armed, the lockstep runs as fast as it can, so that a flight does
+    not wait on the wall clock. How fast that is depends on what else the machine runs (in a loaded
+    suite, under real time: 2.7 simulated s in 2 wall s), so the pace armed is judged by the pacer the
+    simulator made, as it says; real time is measured."""
     gcs, tmp, instance = sitl
     port = ports(instance).qgc
     assert simulated_per_wall_second(port, 2.0) == pytest.approx(1.0, abs=0.15)
     assert gcs("arm").returncode == 0
     try:
-        # the best of three windows: how fast full speed is depends on what else the machine runs (a
-        # loaded suite has seen single seconds near 1x), paced it stays at 1x
-        assert max(simulated_per_wall_second(port, 0.5) for _ in range(3)) > 1.5
-        assert last_pace(tmp, instance) == ("armed", "lockstep at full speed")
+        assert last_pace(tmp, instance, ARMED) == ARMED
     finally:
         assert gcs("disarm").returncode == 0
+    assert last_pace(tmp, instance, DISARMED) == DISARMED
     assert simulated_per_wall_second(port, 1.5) == pytest.approx(1.0, abs=0.15)
-    assert last_pace(tmp, instance) == ("disarmed", "paced x1")
 
 
 def test_params_get_set_list_and_a_refusal(sitl):

@@ -415,15 +415,12 @@ class Simulator:
                 return False
         return False
 
-    def _speed(self) -> float | None:
-        """The factor to keep now (None: full speed): --idle-speed while the autopilot is disarmed."""
-        cfg = self.config
-        return cfg.speed if self.armed or cfg.idle_speed is None else cfg.idle_speed
-
     def _pace(self) -> Pacer | None:
-        """The pace of the steps from now on (None: full speed; _speed). Only at full speed do the waits
-        for its answers poll: paced, steps are far apart."""
-        speed = self._speed()
+        """The pace of the steps from now on (None: full speed): --idle-speed while the autopilot is
+        disarmed, else --speed. Only at full speed do the waits for its answers poll: paced, steps are
+        far apart."""
+        cfg = self.config
+        speed = cfg.speed if self.armed or cfg.idle_speed is None else cfg.idle_speed
         self._waiter = Waiter() if speed is None else Waiter(spin_s=0.0)
         return None if speed is None else Pacer(speed, self.log, sim_s=self.time_usec * 1e-6, held_s=self.held_s)
 
@@ -468,9 +465,9 @@ class Simulator:
             self._step()
             last_step = time.monotonic()
             if self.armed != paced_armed and cfg.idle_speed is not None:  # armed or disarmed: a new pace
-                pacer, paced_armed, speed = self._pace(), self.armed, self._speed()
+                pacer, paced_armed = self._pace(), self.armed
                 self.log(f"sim: {'armed' if self.armed else 'disarmed'} at t = {self.time_usec * 1e-6:.3f} s: "
-                         + ("lockstep at full speed" if speed is None else f"paced x{speed:g}"))
+                         + ("lockstep at full speed" if pacer is None else f"paced x{pacer.speed:g}"))
             if pacer is not None:
                 pacer.pace(self.time_usec * 1e-6, self.held_s)
         self.link.close()
