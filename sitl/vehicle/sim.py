@@ -109,7 +109,7 @@ class SimConfig:
 
 
 class Pacer:
-    """Holds `--speed F`: each step waits for its place on an absolute wall-clock schedule, so the
+    """Holds `--speed F`: the steps keep to an absolute wall-clock schedule (within QUANTUM_S), so the
     factor cannot decay with the loop's jitter, and time the autopilot held the simulator (on the
     ground, waiting for a ground station) shifts the schedule instead of being caught up at full
     speed afterwards. Once per WINDOW_S of simulated time it says so if the machine fell more than
@@ -117,6 +117,11 @@ class Pacer:
 
     WINDOW_S = 10.0
     SHORTFALL = 0.03
+    # How far (wall time) the run may be ahead of its schedule before it sleeps back onto it: a sleep
+    # per 20 ms, not per step. Each wake from a sleep costs the two processes more CPU than the step's
+    # work (a step's Python starts cold): a paced square took 23.3 -> 16.8 CPU-s, a disarmed
+    # `sitl` ~0.3 -> 0.2 core. A ground station sees the world at most 20 ms early.
+    QUANTUM_S = 0.02
 
     def __init__(self, speed: float, log, clock=time.monotonic, sleep=time.sleep, sim_s: float = 0.0,
                  held_s: float = 0.0):
@@ -130,10 +135,11 @@ class Pacer:
     def pace(self, sim_s: float, held_s: float) -> None:
         """After the step that reached sim_s, with held_s of wall time held so far."""
         ahead = self.start + held_s + sim_s / self.speed - self.clock()
-        if ahead > 0:
-            self.sleep(ahead)
         t0, wall0, held0 = self._window
-        if sim_s - t0 >= self.WINDOW_S:
+        window_ends = sim_s - t0 >= self.WINDOW_S
+        if ahead > self.QUANTUM_S or (ahead > 0 and window_ends):  # a window is measured on the schedule
+            self.sleep(ahead)
+        if window_ends:
             now = self.clock()
             achieved = (sim_s - t0) / max(now - wall0 - (held_s - held0), 1e-9)
             self.windows.append(achieved)
