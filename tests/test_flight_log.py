@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import gc
 import json
 import math
 import os
@@ -318,6 +319,34 @@ def test_array_shapes_and_kinds(flight: tuple[Path, dict[str, list]]) -> None:
         log.array("/nope", "t")
     with pytest.raises(KeyError, match="no field"):
         log.array("/power", "nope")
+
+
+def test_array_is_a_new_array_each_call_and_follows_its_topic(flight: tuple[Path, dict[str, list]]) -> None:
+    log = read_log(flight[0])
+    first = log.array("/power", "t")
+    first[:] = -1.0  # the caller's to change
+    again = log.array("/power", "t")
+    np.testing.assert_array_equal(again, [m.t for m in flight[1]["/power"]])
+    log.topics["/power"].append({**log.topics["/power"][-1], "t": 99.0})
+    assert log.array("/power", "t")[-1] == 99.0 and len(log.array("/power", "t")) == len(again) + 1
+    log.topics["/power"] = log.topics["/power"][:2]
+    assert len(log.array("/power", "t")) == 2
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_reading_leaves_the_garbage_collector_as_it_was(flight: tuple[Path, dict[str, list]], tmp_path: Path,
+                                                         enabled: bool) -> None:
+    was = gc.isenabled()
+    (tmp_path / "bad.mcap").write_bytes(b"not MCAP")
+    try:
+        gc.enable() if enabled else gc.disable()
+        assert read_log(flight[0]).topics["/power"]
+        assert gc.isenabled() is enabled
+        with pytest.raises(LogError):
+            read_log(tmp_path / "bad.mcap")
+        assert gc.isenabled() is enabled
+    finally:
+        gc.enable() if was else gc.disable()
 
 
 def test_attachment_round_trip(tmp_path: Path) -> None:

@@ -14,6 +14,8 @@ not asked for costs a slice.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import os
 import struct
@@ -63,14 +65,24 @@ class Log:
     library: str = ""
     truncated: bool = False
     error: str | None = None  # why reading stopped early, when truncated
+    # array()'s stacks, by topic and field, with the message list and length they were made from
+    _arrays: dict[tuple[str, str], tuple[list, int, np.ndarray]] = field(
+        default_factory=dict, init=False, repr=False, compare=False)
 
     def array(self, topic: str, name: str) -> np.ndarray:
         """Field `name` of every message on `topic`, stacked: shape (n,) for a scalar field, (n, k)
         for a k-vector. Numbers are float64 with null as nan; all-bool fields give a bool array and
-        string fields a str array."""
+        string fields a str array. A new array each call; the stacking is done once (figures ask for
+        a topic's times again and again)."""
         msgs = self.topics.get(topic)
         if msgs is None:
             raise KeyError(f"{self.path}: no topic {topic!r} (has {', '.join(sorted(self.topics))})")
+        made = self._arrays.get((topic, name))
+        if made is None or made[0] is not msgs or made[1] != len(msgs):
+            made = self._arrays[topic, name] = (msgs, len(msgs), self._stack(topic, name, msgs))
+        return made[2].copy()
+
+    def _stack(self, topic: str, name: str, msgs: list[dict[str, Any]]) -> np.ndarray:
         try:
             values = [m[name] for m in msgs]
         except KeyError:
@@ -206,12 +218,30 @@ def read_log(path: str | os.PathLike[str],
     """
     path = os.fspath(path)
     log = Log(path=path)
-    with open(path, "rb") as f:
+    with open(path, "rb") as f, _decoding_untracked():
         stream = RecordStream(f, path, raw_messages=True)
         wanted = topics if topics is None or callable(topics) else set(topics).__contains__
         _Decoder(log, wanted).run(stream)
     log.truncated, log.error = stream.truncated, stream.error
     return log
+
+
+@contextlib.contextmanager
+def _decoding_untracked() -> Iterator[None]:
+    """A log decoded out of the cyclic garbage collector's way. Its messages (dicts and lists, no
+    cycles) are hundreds of thousands of new objects: the collections they set off, then and later,
+    scanned them again and again, at half the cost of reading a flight's log. So the collector is
+    off while they are made, then they are frozen (gc.freeze: never scanned; freed by their reference
+    counts as ever). A collection first leaves no garbage cycle among what is frozen with them."""
+    was_enabled = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if was_enabled:
+            gc.enable()
 
 
 class _Decoder:
