@@ -8,7 +8,8 @@ HOLD_AFTER_S of simulated time and the estimator converged; from then on, while 
 the ground with nothing to fly, steps are not answered (simulated time stands still) until a takeoff
 or mission starts. How long the GCS took to upload and arm then cannot change the flight.
 Waits poll while the simulator answers quickly (link.Waiter): lockstep at full speed is a ping-pong;
-not when it is paced (--realtime), when they would only spin away a core.
+not while it is paced (--realtime; --idle-realtime while disarmed), when they would only spin away a
+core: between two bursts of a paced simulator's steps each wait polled its 2 ms out before it slept.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from __future__ import annotations
 from typing import Callable
 
 from autopilot.mavlink.gcs import GcsLink
-from autopilot.mavlink.link import SPIN_S, Waiter
+from autopilot.mavlink.link import Waiter
 from autopilot.mavlink.sim_link import SimLink
 
 ESTIMATOR_WAIT_S = 30.0  # sim time a held run waits for the estimator before it lets the GCS in anyway
@@ -47,18 +48,18 @@ class GroundHold:
 
 
 def run(sim: SimLink, gcs: GcsLink, hold: GroundHold | None, stopped: Callable[[], bool],
-        after_step: Callable[[], None] = lambda: None, paced: bool = False) -> None:
+        after_step: Callable[[], None] = lambda: None, paced: Callable[[], bool] = lambda: False) -> None:
     """Serve both links until stopped(). after_step() is work that can wait until a step is answered
     (the log's encoding): it then runs while the simulator computes the next step, not before.
-    `paced`: the simulator keeps the wall clock's time, so waits for it always sleep."""
-    waiter = Waiter(spin_s=0.0 if paced else SPIN_S)
+    `paced()`: the simulator keeps the wall clock's time now, so waits for it sleep."""
+    waiter = Waiter()
     gcs_fd = gcs.link.fileno()
     while not stopped():
         sim.service()
         # Descriptors, not the links: select() would ask each link's fileno() at every poll of a wait.
         # The simulator's changes when its TCP connection does (service() reconnects).
         sim_fd = sim.fileno()
-        ready = waiter.wait([sim_fd, gcs_fd], 0.02)
+        ready = waiter.wait([sim_fd, gcs_fd], 0.02, poll=not paced())
         if sim_fd in ready:
             sim.receive()
         # Until the hold begins, GCS requests wait in the socket buffer: every command of a held

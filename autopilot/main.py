@@ -62,6 +62,7 @@ class AutopilotConfig:
     energy_weight: float = 0.0  # w_E of the NMPC's eq. 8 energy term (ocp.py); 0: the paper's tracking cost
     model_path: str | None = None  # an identified model (MODEL.json) for the NMPC; None: the airframe's
     realtime: bool = False  # paced by the wall clock: late solutions hand over to the fallback
+    idle_realtime: bool = False  # paced by the wall clock while disarmed (quadpilot sim --idle-speed)
     log_path: str | None = None
     params_path: str | None = None  # parameter file; default params.json next to the log (none without a log)
     param_overrides: dict = field(default_factory=dict)  # name -> value for this run, over the file's
@@ -155,7 +156,7 @@ class Autopilot:
         try:
             loop.run(self.sim, self.gcs, self.hold, lambda: self._stop,
                      after_step=self.flight_log.drain if self.flight_log is not None else lambda: None,
-                     paced=cfg.realtime)
+                     paced=lambda: cfg.realtime or (cfg.idle_realtime and not self.commander.armed))
         finally:
             if self.flight_log is not None:
                 self.flight_log.close()

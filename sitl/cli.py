@@ -306,6 +306,9 @@ def _autopilot_parser(sub) -> None:
     ap.add_argument("--realtime", action="store_true",
                     help="the simulator is paced by the wall clock: an NMPC solution later than one control "
                          "period hands that tick to the LQR fallback")
+    ap.add_argument("--idle-realtime", action="store_true",
+                    help="the simulator is paced by the wall clock while disarmed (quadpilot sim --idle-speed): "
+                         "waits for it then sleep rather than poll")
 
 
 def _tool(module: str, function: str):
@@ -442,7 +445,7 @@ def main(argv=None) -> int:
                                        estimator=args.estimator, control_rate_hz=args.control_rate, solver=args.solver,
                                        disturbance_estimate=not args.no_disturbance_estimate,
                                        energy_weight=args.energy_weight, model_path=args.model,
-                                       realtime=args.realtime,
+                                       realtime=args.realtime, idle_realtime=args.idle_realtime,
                                        log_path=args.log, params_path=args.params, signing_key=args.signing_key,
                                        param_overrides=dict(args.param), hold_on_ground=args.hold_on_ground, metadata=meta,
                                        foxglove_port=args.foxglove))

@@ -181,6 +181,8 @@ def start_children(instance: int, controller: str, speed: str, seed: int, log_pa
         pilot += ["--meta", f"{key}={value}"]
     if speed != "max":
         pilot.append("--realtime")
+    elif idle_speed is not None:
+        pilot.append("--idle-realtime")
     pilot += [*autopilot_args, *link]
     sim = py + ["sim", "--instance", str(instance), "--speed", speed, "--seed", str(seed), *sim_args, *link]
     if idle_speed is not None:

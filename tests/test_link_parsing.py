@@ -438,9 +438,9 @@ def test_a_tcp_link_acknowledges_at_once_only_a_peer_that_writes_a_step_in_piece
         server.close()
 
 
-def _cpu_while_waiting(waiter: Waiter, sources, timeout: float) -> tuple[list, float]:
+def _cpu_while_waiting(waiter: Waiter, sources, timeout: float, poll: bool = True) -> tuple[list, float]:
     start = time.thread_time()
-    ready = waiter.wait(sources, timeout)
+    ready = waiter.wait(sources, timeout, poll=poll)
     return ready, time.thread_time() - start
 
 
@@ -463,6 +463,24 @@ def test_a_waiter_polls_for_a_quick_peer_and_sleeps_once_it_is_slow():
         ready, spun = _cpu_while_waiting(waiter, [a], 0.1)
         assert ready == [] and spun > slept
     assert not Waiter(spin_s=0.0).polling and Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()
+
+
+def test_a_wait_told_its_peer_is_paced_sleeps_even_when_the_peer_was_quick():
+    # The autopilot's loop while a simulator paces it (--realtime, --idle-realtime while disarmed): no
+    # poll between two bursts of steps, though each burst's answers are quick.
+    a, b = socket.socketpair()
+    with a, b:
+        waiter = Waiter(spin_s=0.05)
+
+        def quick_then_silent(poll: bool) -> float:
+            b.send(b"x")
+            assert waiter.wait([a], 1.0, poll=False) == [a] and waiter.polling  # answered at once: quick
+            a.recv(16)
+            ready, cpu = _cpu_while_waiting(waiter, [a], 0.04, poll=poll)  # then nothing within spin_s
+            assert ready == [] and not waiter.polling
+            return cpu
+
+        assert quick_then_silent(poll=False) < quick_then_silent(poll=True)
 
 
 @pytest.mark.parametrize("views", [False, True])

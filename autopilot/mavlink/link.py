@@ -630,10 +630,12 @@ class Waiter:
         """Whether the next wait polls (its peer answered within spin_s the last time)."""
         return self._quick
 
-    def wait(self, sources: list, timeout: float) -> list:
-        """The readable ones among `sources` (anything with fileno()), within `timeout` seconds."""
+    def wait(self, sources: list, timeout: float, poll: bool = True) -> list:
+        """The readable ones among `sources` (anything with fileno()), within `timeout` seconds.
+        `poll=False`: block even for a quick peer (one its caller knows to be paced by the wall clock,
+        where a poll between its steps only spins away a core)."""
         start = time.monotonic()
-        if self._quick:
+        if self._quick and poll:
             end = start + min(self.spin_s, timeout)
             while True:
                 ready = select.select(sources, [], [], 0)[0]

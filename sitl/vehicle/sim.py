@@ -204,6 +204,7 @@ class Simulator:
         self.held_s = 0.0  # wall time spent waiting on steps that needed a re-send (a held or lost answer)
         self.foreign_frames = 0  # UDP: frames from anyone but the autopilot, ignored
         self.armed = False  # as the autopilot's last answer says
+        self._waiter, self._poll = Waiter(), True  # the waits for its answers poll only at full speed (_pace)
         # worked out once, not per step
         self._step_us = round(1e6 / config.rate_hz)
         self._origin_every = round(config.rate_hz)  # GPS_GLOBAL_ORIGIN once a second
@@ -403,7 +404,7 @@ class Simulator:
                 deadline = time.monotonic() + RESEND_AFTER_S
                 continue
             # the descriptor, not the link: select() would ask the link's fileno() at every poll
-            ready = self._waiter.wait([self.link.fileno()], timeout)
+            ready = self._waiter.wait([self.link.fileno()], timeout, poll=self._poll)
             if not ready:
                 continue
             for msg, addr in self.link.receive(views=True):  # the answer's fields, no message object
@@ -427,7 +428,7 @@ class Simulator:
         far apart."""
         cfg = self.config
         speed = cfg.speed if self.armed or cfg.idle_speed is None else cfg.idle_speed
-        self._waiter = Waiter() if speed is None else Waiter(spin_s=0.0)
+        self._poll = speed is None
         return None if speed is None else Pacer(speed, self.log, sim_s=self.time_usec * 1e-6, held_s=self.held_s)
 
     def _await_autopilot(self) -> bool:
