@@ -49,3 +49,16 @@ def test_the_bench_times_unprofiled_flights_and_scales_the_profiled_breakdown_to
         assert abs(sum(cats.values()) - 100.0) < 1e-9
     assert abs(out["breakdown_ms_per_sim_s"]["autopilot"]["nmpc solve"] - 20.0) < 1e-9
     assert abs(out["solve_share"] - 0.2) < 1e-9
+
+
+def test_the_bench_says_what_host_it_ran_on_first():
+    from sitl.tools.bench_sitl import host_figures, host_line
+
+    host = host_figures() | host_figures("after")
+    assert host["cores"] >= 1 and host["reference_ms_before"] > 0 and host["reference_ms_after"] > 0
+    line = host_line(host | {"load_1min_before": 0.5, "load_1min_after": 1.25})
+    assert line.startswith(f"host: {host['cores']} cores; load 0.50 before and 1.25 after;")
+    assert f"took {host['reference_ms_before']:.0f} before and {host['reference_ms_after']:.0f} after (ms" in line
+    # before the flights only what was measured; no load average (not on every system): n/a
+    line = host_line({"cores": 2, "load_1min_before": None, "reference_ms_before": 100.0})
+    assert "load n/a;" in line and "took 100 before (ms" in line

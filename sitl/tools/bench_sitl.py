@@ -15,12 +15,16 @@ milliseconds per simulated second in each category of sampler.py (socket wait wi
 time). The profiler is kept out of the timed flights because it slows a flight by a tenth or more
 now that a step is short; its shares of the profiled flight's wall time are applied to the timed
 flights' wall time, so a breakdown adds up to what the factor says. Figures from a shared machine
-are noisy: compare runs made one right after the other.
+are noisy: compare runs made one right after the other. The host's figures come first (`host`): its
+cores, its load average before and after, and the CPU time of a fixed piece of pure-Python work, by
+which factors from two machines compare (the same code flew the square at 12.4x in one round and at
+5.5x in another, on 2-core machines of the same kind).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import re
@@ -113,6 +117,48 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
     return row
 
 
+def reference_ms(repeats: int = 7) -> float:
+    """The least CPU time, in ms, of `repeats` runs of a fixed piece of pure-Python work: calls, a small
+    tuple, float arithmetic and a dict, 300,000 times over (what a step's Python is made of). The least,
+    as timeit advises: on a shared machine the same work took 100 to 195 ms a few seconds apart."""
+    def work() -> float:
+        seen, total = {}, 0.0
+        for i in range(300_000):
+            key = (i & 63, i & 7)
+            seen[key] = seen.get(key, 0.0) + i * 0.5
+            total += abs(seen[key] - total) * 1e-9
+        return total
+
+    times = []
+    collecting = gc.isenabled()
+    gc.disable()  # the collector's passes would time whatever else this process holds, not the machine
+    try:
+        for _ in range(repeats):
+            start = time.process_time()
+            work()
+            times.append(1e3 * (time.process_time() - start))
+    finally:
+        if collecting:
+            gc.enable()
+    return min(times)
+
+
+def host_figures(when: str = "before") -> dict:
+    """The host's cores, and its load average and reference_ms() now, under "..._before" or "..._after"."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return {"cores": cores, f"load_1min_{when}": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+            f"reference_ms_{when}": reference_ms()}
+
+
+def host_line(host: dict) -> str:
+    def known(key: str, fmt: str) -> str:  # "X before and Y after", of those measured
+        return " and ".join(f"{host[f'{key}_{when}']:{fmt}} {when}" for when in ("before", "after")
+                            if host.get(f"{key}_{when}") is not None) or "n/a"
+
+    return (f"host: {host['cores']} cores; load {known('load_1min', '.2f')}; a fixed piece of Python work "
+            f"(bench_sitl.reference_ms) took {known('reference_ms', '.0f')} (ms of CPU): compare machines by it")
+
+
 def median_row(rows: list[dict], profiled: dict) -> dict:
     """One row for a configuration: medians over its timed flights (the RMSE is the same every flight),
     and the profiled flight's breakdown scaled to their wall time per simulated second."""
@@ -154,6 +200,8 @@ def bench_sitl(flights: int, as_json: bool, configs=tuple(CONFIGS), first_instan
         print("quadpilot bench sitl: --flights must be positive", file=sys.stderr)
         return 2
     launcher.build_solver(controllers.DEFAULT_CONTROLLER)
+    host = host_figures()
+    print(f"bench sitl: {host_line(host)}", file=sys.stderr, flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-sitl-") as tmp:
         work = Path(keep or tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -171,7 +219,8 @@ def bench_sitl(flights: int, as_json: bool, configs=tuple(CONFIGS), first_instan
                     return 1
             *timed, profiled_row = flown
             rows.append(median_row(timed, profiled_row))
-    print(json.dumps({"rows": rows}, indent=2) if as_json else table(rows))
+    host |= host_figures("after")
+    print(json.dumps({"host": host, "rows": rows}, indent=2) if as_json else host_line(host) + "\n" + table(rows))
     return 0
 
 
