@@ -152,7 +152,8 @@ class Autopilot:
         self.log(f"autopilot: {cfg.controller}, estimator {cfg.estimator}, control {cfg.control_rate_hz:g} Hz; "
                  f"simulator {cfg.sim} ({'connecting' if self.sim.stream else 'listening'}), GCS port {self.gcs.link.address[1]} -> "
                  + ", ".join(f"{h}:{p}" for h, p in cfg.gcs_targets)
-                 + (f"; signing on (key {self.gcs.signing.path})" if self.gcs.signing.active else ""))
+                 + (f"; signing on (key {self.gcs.signing.path})" if self.gcs.signing.active else "")
+                 + ("; paced by the simulator while disarmed: waits sleep then" if cfg.idle_realtime else ""))
         try:
             loop.run(self.sim, self.gcs, self.hold, lambda: self._stop,
                      after_step=self.flight_log.drain if self.flight_log is not None else lambda: None,

@@ -89,6 +89,8 @@ def test_max_speed_keeps_real_time_while_disarmed_and_runs_ahead_once_armed(sitl
     gcs, tmp, instance = sitl
     port = ports(instance).qgc
     assert simulated_per_wall_second(port, 2.0) == pytest.approx(1.0, abs=0.15)
+    # the autopilot was told (--idle-realtime): its waits for a step sleep, not poll, while disarmed
+    assert "paced by the simulator while disarmed" in sitl_output(tmp, instance)
     assert gcs("arm").returncode == 0
     try:
         assert last_pace(tmp, instance, ARMED) == ARMED
