@@ -120,7 +120,7 @@ def fly_once(config: str, work: Path, first_instance: int, timeout_s: float = 60
 def reference_ms(repeats: int = 7) -> float:
     """The least CPU time, in ms, of `repeats` runs of a fixed piece of pure-Python work: calls, a small
     tuple, float arithmetic and a dict, 300,000 times over (what a step's Python is made of). The least,
-    as timeit advises: on a shared machine the same work took 100 to 195 ms a few seconds apart."""
+    as timeit advises: on a shared machine it was 96 to 160 ms from one minute to the next."""
     def work() -> float:
         seen, total = {}, 0.0
         for i in range(300_000):
