@@ -37,6 +37,11 @@ class FlyError(RuntimeError):
     pass
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its affinity, or os.cpu_count() where there is none (macOS)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def _port_free(port: int) -> bool:
     """Free for UDP and for TCP: the simulator link is TCP by default, the others UDP."""
     for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):

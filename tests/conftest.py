@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.launcher import claimed_instance
+from sitl.launcher import claimed_instance, usable_cores
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,8 +66,7 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     turns, and the ground-station tests fly at real time, so a worker per core leaves about a quarter of
     the cores idle. On this 2-core machine, clean clones with a cold cache: 2 workers 420 and 432 s,
     3 workers 366 and 386 s, 4 workers 414 s (the flights contend)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1  # not on macOS
-    return cores + 1
+    return usable_cores() + 1
 
 
 def pytest_report_header(config: pytest.Config) -> str | None:

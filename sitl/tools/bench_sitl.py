@@ -145,8 +145,7 @@ def reference_ms(repeats: int = 7) -> float:
 
 def host_figures(when: str = "before") -> dict:
     """The host's cores, and its load average and reference_ms() now, under "..._before" or "..._after"."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return {"cores": cores, f"load_1min_{when}": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+    return {"cores": launcher.usable_cores(), f"load_1min_{when}": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
             f"reference_ms_{when}": reference_ms()}
 
 
