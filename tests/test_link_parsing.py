@@ -462,7 +462,7 @@ def test_a_waiter_polls_for_a_quick_peer_and_sleeps_once_it_is_slow():
         a.recv(16)
         ready, spun = _cpu_while_waiting(waiter, [a], 0.1)
         assert ready == [] and spun > slept
-    assert not Waiter(spin_s=0.0).polling and Waiter(spin_s=0.0).wait([], 0.01) == []  # paced: a plain select()
+    assert not Waiter(spin_s=0.0).polling and Waiter(spin_s=0.0).wait([], 0.01) == []  # spin_s 0: never polls, a plain select()
 
 
 def test_a_wait_told_its_peer_is_paced_sleeps_even_when_the_peer_was_quick():
