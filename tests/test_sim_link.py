@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -202,6 +203,7 @@ def test_rotorpy_px4multirotor_flies_the_square_and_lands(claim, tmp_path):
                               "--connect", f"udpin:{HOST}:{p.qgc}"], cwd=ROOT, capture_output=True, text=True,
                              timeout=1600)
         assert gcs.returncode == 0, gcs.stdout[-2000:] + gcs.stderr[-2000:]
+        rotorpy.send_signal(signal.SIGUSR1)  # landed and disarmed: RotorPy flies on 5 s and stops
         rotorpy.wait(900)
     finally:
         for proc in (rotorpy, pilot):
