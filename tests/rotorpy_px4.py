@@ -7,7 +7,8 @@ It listens on tcp:localhost:PORT (tcpin, as it would for PX4), waits for the aut
 then steps at RATE_HZ for DURATION_S of simulated time, writing its true state (t, x, y, z, vz, armed
 rotor speeds) to TRUTH_CSV every step: the heights the test asserts come from RotorPy itself. SIGUSR1
 (the test's, once the flight has landed) ends the run STOP_AFTER_S of simulated time later: RotorPy
-steps at about half real time here, so flying out a margin sized for a slow start took a minute.
+steps at about half real time under the suite's load, so flying out a margin sized for a slow start
+took a minute.
 """
 
 from __future__ import annotations
